@@ -1,0 +1,348 @@
+"""Validated, frozen configuration of the environment.
+
+Every section is a frozen dataclass whose fields carry their unit in the name
+(``_m`` metres, ``_s`` seconds, ``_rad`` radians, ``_mps`` metres per second).
+:func:`build_config` turns keyword arguments (nested sections as dicts or
+dataclass instances) into an :class:`EnvConfig`, rejecting unknown keys by
+name and impossible values with a precise message.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
+
+LIKELIHOODS = ("gaussian", "paper")
+FUSION_RULES = ("beacon_first", "all", "beacon_only", "propagator", "scout")
+RESAMPLERS = ("systematic", "stratified", "multinomial")
+
+
+class ConfigError(ValueError):
+    """Raised for an unknown configuration key or an impossible value."""
+
+
+def _require(condition: bool, message: str) -> None:
+    if not condition:
+        raise ConfigError(message)
+
+
+def _positive(name: str, value: float) -> None:
+    _require(math.isfinite(value) and value > 0, f"{name} must be a finite number > 0, got {value!r}")
+
+
+def _non_negative(name: str, value: float) -> None:
+    _require(math.isfinite(value) and value >= 0, f"{name} must be a finite number >= 0, got {value!r}")
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """Car-like robot: kinematic bicycle model (paper eq. 5) and actuation noise.
+
+    The true motion uses the commanded input plus actuation noise; odometry (what
+    the particle filter is given) is the commanded input, so dead reckoning drifts.
+    """
+
+    wheelbase_m: float = 0.5
+    length_m: float = 0.7
+    width_m: float = 0.4
+    max_speed_mps: float = 1.0
+    max_steering_rad: float = 0.5
+    speed_noise_frac: float = 0.05  # std of true speed error, fraction of |v| per step
+    steering_noise_std_rad: float = 0.03  # std of true steering error per step
+    speed_bias_std_frac: float = 0.0  # std of a per-episode speed scale error
+    steering_bias_std_rad: float = 0.0  # std of a per-episode steering offset
+
+    def __post_init__(self) -> None:
+        for name in ("wheelbase_m", "length_m", "width_m", "max_speed_mps", "max_steering_rad"):
+            _positive(f"robot.{name}", getattr(self, name))
+        for name in ("speed_noise_frac", "steering_noise_std_rad", "speed_bias_std_frac", "steering_bias_std_rad"):
+            _non_negative(f"robot.{name}", getattr(self, name))
+        _require(self.max_steering_rad < math.pi / 2, "robot.max_steering_rad must be < pi/2 [rad]")
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """Laser scanner with front and rear sectors of width 2*sector_half_width_rad.
+
+    The same scanner detects the beacon and teammates (identity, range, bearing)
+    within ``range_max_m``, the sectors and line of sight.
+    """
+
+    n_rays: int = 64
+    range_max_m: float = 6.0
+    sector_half_width_rad: float = math.pi / 3
+    full_circle: bool = False  # True: one 360 deg sector instead of front and rear
+    range_noise_std_m: float = 0.02
+    detection_range_noise_std_m: float = 0.05
+    detection_bearing_noise_std_rad: float = 0.02
+
+    def __post_init__(self) -> None:
+        _require(isinstance(self.n_rays, int) and self.n_rays >= 2, f"sensors.n_rays must be an int >= 2, got {self.n_rays!r}")
+        _require(
+            self.full_circle or self.n_rays % 2 == 0,
+            f"sensors.n_rays must be even with front and rear sectors, got {self.n_rays}",
+        )
+        _positive("sensors.range_max_m", self.range_max_m)
+        _require(
+            0 < self.sector_half_width_rad <= math.pi / 2,
+            f"sensors.sector_half_width_rad must be in (0, pi/2] [rad], got {self.sector_half_width_rad!r}",
+        )
+        for name in ("range_noise_std_m", "detection_range_noise_std_m", "detection_bearing_noise_std_rad"):
+            _non_negative(f"sensors.{name}", getattr(self, name))
+
+
+@dataclass(frozen=True)
+class BeaconConfig:
+    """The fixed active beacon: 360 deg detection of robots within ``range_m``."""
+
+    position_m: tuple[float, float] = (5.0, 10.0)
+    range_m: float = 8.0
+    radius_m: float = 0.2  # physical size: robots collide with it and the laser sees it
+    range_noise_std_m: float = 0.05
+    bearing_noise_std_rad: float = 0.02
+
+    def __post_init__(self) -> None:
+        _require(len(self.position_m) == 2, f"beacon.position_m must be (x, y) [m], got {self.position_m!r}")
+        _positive("beacon.range_m", self.range_m)
+        _positive("beacon.radius_m", self.radius_m)
+        _non_negative("beacon.range_noise_std_m", self.range_noise_std_m)
+        _non_negative("beacon.bearing_noise_std_rad", self.bearing_noise_std_rad)
+
+
+@dataclass(frozen=True)
+class CircleObstacle:
+    """A static circular obstacle."""
+
+    center_m: tuple[float, float]
+    radius_m: float
+
+    def __post_init__(self) -> None:
+        _require(len(self.center_m) == 2, f"obstacle center_m must be (x, y), got {self.center_m!r}")
+        _positive("obstacle radius_m", self.radius_m)
+
+
+@dataclass(frozen=True)
+class PolygonObstacle:
+    """A static convex polygon obstacle, vertices counter-clockwise [m]."""
+
+    vertices_m: tuple[tuple[float, float], ...]
+
+    def __post_init__(self) -> None:
+        _require(len(self.vertices_m) >= 3, "polygon obstacle needs at least 3 vertices")
+        xs = [v[0] for v in self.vertices_m]
+        ys = [v[1] for v in self.vertices_m]
+        n = len(xs)
+        crosses = [
+            (xs[(i + 1) % n] - xs[i]) * (ys[(i + 2) % n] - ys[(i + 1) % n])
+            - (ys[(i + 1) % n] - ys[i]) * (xs[(i + 2) % n] - xs[(i + 1) % n])
+            for i in range(n)
+        ]
+        _require(all(c > 0 for c in crosses), f"polygon obstacle must be convex and counter-clockwise: {self.vertices_m!r}")
+
+
+Obstacle = CircleObstacle | PolygonObstacle
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """Rectangular arena [0, width] x [0, height] with walls and static obstacles."""
+
+    width_m: float = 30.0
+    height_m: float = 20.0
+    obstacles: tuple[Obstacle, ...] = ()
+    n_random_obstacles: int = 6  # drawn from the reset seed, in addition to ``obstacles``
+    random_obstacle_size_m: tuple[float, float] = (0.5, 1.5)  # radius range of random obstacles
+    start_clearance_m: float = 4.0  # random obstacles keep this distance from beacon and starts
+    physics_substeps: int = 4
+
+    def __post_init__(self) -> None:
+        _positive("world.width_m", self.width_m)
+        _positive("world.height_m", self.height_m)
+        _require(
+            isinstance(self.n_random_obstacles, int) and self.n_random_obstacles >= 0,
+            f"world.n_random_obstacles must be an int >= 0, got {self.n_random_obstacles!r}",
+        )
+        low, high = self.random_obstacle_size_m
+        _require(0 < low <= high, f"world.random_obstacle_size_m must satisfy 0 < low <= high, got {self.random_obstacle_size_m!r}")
+        _non_negative("world.start_clearance_m", self.start_clearance_m)
+        _require(
+            isinstance(self.physics_substeps, int) and self.physics_substeps >= 1,
+            f"world.physics_substeps must be an int >= 1, got {self.physics_substeps!r}",
+        )
+        for obstacle in self.obstacles:
+            _require(
+                isinstance(obstacle, (CircleObstacle, PolygonObstacle)),
+                f"world.obstacles entries must be CircleObstacle or PolygonObstacle, got {obstacle!r}",
+            )
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """Particle filter and cooperative fusion (paper sections 2, 3.2, 4.1).
+
+    ``resample_threshold`` is a fraction of M: resample when ESS falls *below*
+    it (the paper's text says "greater than", a typo).
+    """
+
+    n_particles: int = 1024
+    init_position_std_m: float = 0.1
+    init_heading_std_rad: float = 0.05
+    speed_noise_frac: float = 0.1  # xi_v std, fraction of |v| (eq. 7)
+    steering_noise_std_rad: float = 0.05  # xi_phi std (eq. 8)
+    likelihood: str = "gaussian"  # "gaussian" or "paper" (eq. 11-13)
+    range_sigma_m: float = 0.15  # Gaussian likelihood std of range
+    bearing_sigma_rad: float = 0.06  # Gaussian likelihood std of bearing
+    outlier_probability: float = 0.0  # Gaussian + uniform mixture weight of outliers
+    paper_kappa_range: float = 1.0  # kappa_rho of eq. 11
+    paper_kappa_bearing: float = 1.0  # kappa_phi of eq. 12
+    paper_min_error_range_m: float = 0.01  # guards the division of eq. 11
+    paper_min_error_bearing_rad: float = 0.005  # guards the division of eq. 12
+    fusion: str = "beacon_first"  # default rule for every robot (eq. 24)
+    teammate_uncertainty: bool = False  # inflate teammate-term noise by the teammate's covariance
+    update_only_when_moving: bool = False  # paper 4.1: reweight only while the robot moves
+    resample_threshold: float = 0.5
+    resampler: str = "systematic"
+    estimate_min_weight: float = 0.0  # w_min of eq. 4, on normalized weights
+
+    def __post_init__(self) -> None:
+        _require(
+            isinstance(self.n_particles, int) and self.n_particles >= 1,
+            f"filter.n_particles must be an int >= 1, got {self.n_particles!r}",
+        )
+        for name in ("init_position_std_m", "init_heading_std_rad", "speed_noise_frac", "steering_noise_std_rad"):
+            _non_negative(f"filter.{name}", getattr(self, name))
+        for name in (
+            "range_sigma_m",
+            "bearing_sigma_rad",
+            "paper_kappa_range",
+            "paper_kappa_bearing",
+            "paper_min_error_range_m",
+            "paper_min_error_bearing_rad",
+        ):
+            _positive(f"filter.{name}", getattr(self, name))
+        _require(self.likelihood in LIKELIHOODS, f"filter.likelihood must be one of {LIKELIHOODS}, got {self.likelihood!r}")
+        _require(self.fusion in FUSION_RULES, f"filter.fusion must be one of {FUSION_RULES}, got {self.fusion!r}")
+        _require(self.resampler in RESAMPLERS, f"filter.resampler must be one of {RESAMPLERS}, got {self.resampler!r}")
+        _require(0 <= self.outlier_probability < 1, f"filter.outlier_probability must be in [0, 1), got {self.outlier_probability!r}")
+        _require(0 <= self.resample_threshold <= 1, f"filter.resample_threshold must be in [0, 1], got {self.resample_threshold!r}")
+        _require(0 <= self.estimate_min_weight < 1, f"filter.estimate_min_weight must be in [0, 1), got {self.estimate_min_weight!r}")
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Top-level configuration of :class:`coopnav_env.env.CoopNavEnv`."""
+
+    n_robots: int = 3
+    dt_s: float = 0.1  # control period; the world runs world.physics_substeps per period
+    max_cycles: int = 1000  # truncation after this many steps
+    start_poses: tuple[tuple[float, float, float], ...] | None = None  # (x [m], y [m], theta [rad]); None: a row beside the beacon
+    start_offset_m: float = 2.0  # default starts: distance of the row from the beacon
+    start_spacing_m: float = 1.5  # default starts: lateral spacing
+    error_reward_weight: float = 0.1  # reward -= weight * position error [m] each step
+    collision_penalty: float = 1.0  # reward -= penalty for each new collision
+    render_mode: str | None = None
+    render_size_px: int = 800  # width of the rendered image; height follows the arena
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    sensors: SensorConfig = field(default_factory=SensorConfig)
+    beacon: BeaconConfig = field(default_factory=BeaconConfig)
+    world: WorldConfig = field(default_factory=WorldConfig)
+    filter: FilterConfig = field(default_factory=FilterConfig)
+
+    def __post_init__(self) -> None:
+        _require(
+            isinstance(self.n_robots, int) and 1 <= self.n_robots <= 16,
+            f"n_robots must be an int in [1, 16], got {self.n_robots!r}",
+        )
+        _positive("dt_s", self.dt_s)
+        _require(isinstance(self.max_cycles, int) and self.max_cycles >= 1, f"max_cycles must be an int >= 1, got {self.max_cycles!r}")
+        _positive("start_offset_m", self.start_offset_m)
+        _positive("start_spacing_m", self.start_spacing_m)
+        _non_negative("error_reward_weight", self.error_reward_weight)
+        _non_negative("collision_penalty", self.collision_penalty)
+        _require(
+            self.render_mode in (None, "rgb_array", "human"),
+            f"render_mode must be None, 'rgb_array' or 'human', got {self.render_mode!r}",
+        )
+        _require(isinstance(self.render_size_px, int) and self.render_size_px >= 64, "render_size_px must be an int >= 64")
+        if self.start_poses is not None:
+            _require(
+                len(self.start_poses) == self.n_robots,
+                f"start_poses has {len(self.start_poses)} poses for n_robots={self.n_robots}",
+            )
+            for pose in self.start_poses:
+                _require(len(pose) == 3, f"each start pose must be (x, y, theta), got {pose!r}")
+                self._require_inside(pose[0], pose[1], f"start pose {pose!r}")
+        else:
+            row = (self.n_robots - 1) * self.start_spacing_m + self.robot.length_m
+            _require(
+                row <= self.world.height_m - 2 * self.robot.length_m,
+                f"n_robots={self.n_robots} with start_spacing_m={self.start_spacing_m} needs a {row:.1f} m row, "
+                f"more than fits in world.height_m={self.world.height_m}",
+            )
+        bx, by = self.beacon.position_m
+        self._require_inside(bx, by, "beacon.position_m")
+
+    def _require_inside(self, x: float, y: float, what: str) -> None:
+        margin = self.robot.length_m / 2
+        _require(
+            margin <= x <= self.world.width_m - margin and margin <= y <= self.world.height_m - margin,
+            f"{what} lies outside the arena [0, {self.world.width_m}] x [0, {self.world.height_m}] [m]",
+        )
+
+
+ConfigT = TypeVar("ConfigT")
+
+
+def _from_mapping(cls: type[ConfigT], values: Mapping[str, Any], path: str) -> ConfigT:
+    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(values) - set(fields))
+    if unknown:
+        where = f" in section {path!r}" if path else ""
+        raise ConfigError(f"unknown config key(s) {unknown}{where}; valid keys: {sorted(fields)}")
+    kwargs: dict[str, Any] = {}
+    for name, value in values.items():
+        default = fields[name].default_factory if fields[name].default_factory is not dataclasses.MISSING else None
+        section_cls = type(default()) if default is not None else None
+        if section_cls is not None and dataclasses.is_dataclass(section_cls) and isinstance(value, Mapping):
+            kwargs[name] = _from_mapping(section_cls, value, f"{path}.{name}" if path else name)
+        else:
+            kwargs[name] = _freeze(value)
+    return cls(**kwargs)
+
+
+def _freeze(value: Any) -> Any:
+    """Lists become tuples so the frozen config is hashable and pickles the same."""
+    if isinstance(value, list):
+        return tuple(_freeze(v) for v in value)
+    return value
+
+
+def build_config(config: EnvConfig | None = None, **overrides: Any) -> EnvConfig:
+    """Build an :class:`EnvConfig` from keyword overrides.
+
+    Nested sections may be given as dicts (``filter={"n_particles": 256}``) or
+    as dataclass instances. With ``config``, overrides replace its fields.
+
+    Raises:
+        ConfigError: for an unknown key (listing the valid ones) or an impossible value.
+    """
+    if config is None:
+        return _from_mapping(EnvConfig, overrides, "")
+    merged: dict[str, Any] = {}
+    for name, value in overrides.items():
+        current = getattr(config, name, None)
+        if dataclasses.is_dataclass(current) and isinstance(value, Mapping):
+            section = {f.name: getattr(current, f.name) for f in dataclasses.fields(current)}
+            section.update(value)
+            merged[name] = section
+        else:
+            merged[name] = value
+    base = {f.name: getattr(config, f.name) for f in dataclasses.fields(config)}
+    unknown = sorted(set(merged) - set(base))
+    if unknown:
+        raise ConfigError(f"unknown config key(s) {unknown}; valid keys: {sorted(base)}")
+    base.update(merged)
+    return _from_mapping(EnvConfig, base, "")

@@ -1,0 +1,133 @@
+"""Range-bearing measurement models for the particle filter (paper eq. 9-14, 22-23).
+
+A *term* is one measurement between a robot and an anchor (the fixed beacon, or
+a teammate at its communicated estimate). Either the robot observes the anchor
+(``robot_observes=True``: bearing in the particle's frame) or the anchor
+observes the robot (bearing in the anchor's frame). :func:`term_log_likelihood`
+evaluates many terms over all particles in one call.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from coopnav_env.config import FilterConfig
+from coopnav_env.kinematics import FloatArray, wrap_angle
+
+_LOG_2PI = float(np.log(2.0 * np.pi))
+
+
+@dataclass(frozen=True)
+class MeasurementModel:
+    """How a particle's simulated measurement is compared with the real one.
+
+    ``kind="gaussian"``: ``log N(d_rho; 0, sigma_rho^2) + log N(d_phi; 0, sigma_phi^2)``,
+    optionally mixed with a uniform outlier density over ``[0, range_max] x (-pi, pi]``.
+    ``kind="paper"``: ``eta / (kappa_rho |d_rho|) / (kappa_phi |d_phi|)`` (eq. 11-13),
+    each ``|d|`` floored at ``min_error`` so the division never blows up.
+    """
+
+    kind: str = "gaussian"
+    range_sigma_m: float = 0.15
+    bearing_sigma_rad: float = 0.06
+    outlier_probability: float = 0.0
+    outlier_range_max_m: float = 10.0
+    kappa_range: float = 1.0
+    kappa_bearing: float = 1.0
+    eta: float = 1.0
+    min_error_range_m: float = 0.01
+    min_error_bearing_rad: float = 0.005
+
+    @classmethod
+    def from_filter_config(cls, config: FilterConfig, outlier_range_max_m: float) -> MeasurementModel:
+        """The model a :class:`FilterConfig` describes."""
+        return cls(
+            kind=config.likelihood,
+            range_sigma_m=config.range_sigma_m,
+            bearing_sigma_rad=config.bearing_sigma_rad,
+            outlier_probability=config.outlier_probability,
+            outlier_range_max_m=outlier_range_max_m,
+            kappa_range=config.paper_kappa_range,
+            kappa_bearing=config.paper_kappa_bearing,
+            min_error_range_m=config.paper_min_error_range_m,
+            min_error_bearing_rad=config.paper_min_error_bearing_rad,
+        )
+
+    def log_likelihood(
+        self,
+        range_error: FloatArray,
+        bearing_error: FloatArray,
+        extra_range_var: FloatArray | float = 0.0,
+        extra_bearing_var: FloatArray | float = 0.0,
+    ) -> FloatArray:
+        """Log likelihood of range errors [m] and wrapped bearing errors [rad].
+
+        ``extra_*_var`` widen the Gaussian (teammate belief spread); the paper
+        model ignores them.
+        """
+        if self.kind == "paper":
+            p_range = self.kappa_range * np.maximum(np.abs(range_error), self.min_error_range_m)
+            p_bearing = self.kappa_bearing * np.maximum(np.abs(bearing_error), self.min_error_bearing_rad)
+            return np.log(self.eta) - np.log(p_range) - np.log(p_bearing)
+        range_var = self.range_sigma_m**2 + np.asarray(extra_range_var)
+        bearing_var = self.bearing_sigma_rad**2 + np.asarray(extra_bearing_var)
+        log_gauss = -0.5 * (
+            range_error**2 / range_var + bearing_error**2 / bearing_var + np.log(range_var) + np.log(bearing_var)
+        ) - _LOG_2PI
+        if self.outlier_probability <= 0:
+            return log_gauss
+        log_uniform = -np.log(self.outlier_range_max_m) - _LOG_2PI
+        return np.logaddexp(np.log1p(-self.outlier_probability) + log_gauss, np.log(self.outlier_probability) + log_uniform)
+
+
+def simulated_range_bearing(
+    particles: FloatArray, anchors: FloatArray, robot_observes: NDArray[np.bool_]
+) -> tuple[FloatArray, FloatArray]:
+    """Measurements each particle would produce for each term (eq. 9-10, 22-23).
+
+    Args:
+        particles: ``(K, M, 3)`` particles of the robot each term belongs to.
+        anchors: ``(K, 3)`` anchor poses (beacon or communicated teammate estimate).
+        robot_observes: ``(K,)`` True where the robot measures the anchor.
+
+    Returns:
+        ``range (K, M)`` [m] and ``bearing (K, M)`` [rad] in the observer's frame.
+    """
+    dx = anchors[:, None, 0] - particles[..., 0]
+    dy = anchors[:, None, 1] - particles[..., 1]
+    ranges = np.hypot(dx, dy)
+    direction = np.arctan2(dy, dx)
+    bearing_from_robot = direction - particles[..., 2]
+    bearing_from_anchor = direction + np.pi - anchors[:, None, 2]
+    bearings = wrap_angle(np.where(robot_observes[:, None], bearing_from_robot, bearing_from_anchor))
+    return ranges, bearings
+
+
+def term_log_likelihood(
+    model: MeasurementModel,
+    particles: FloatArray,
+    anchors: FloatArray,
+    robot_observes: NDArray[np.bool_],
+    measured_range: FloatArray,
+    measured_bearing: FloatArray,
+    anchor_covariance: FloatArray | None = None,
+) -> FloatArray:
+    """Log likelihood ``(K, M)`` of K terms over M particles.
+
+    ``anchor_covariance (K, 3, 3)``, when given, widens the noise by the anchor's
+    own uncertainty: range variance by its mean position variance, bearing
+    variance by that over range^2, plus its heading variance when the anchor is
+    the observer.
+    """
+    ranges, bearings = simulated_range_bearing(particles, anchors, robot_observes)
+    range_error = measured_range[:, None] - ranges
+    bearing_error = wrap_angle(measured_bearing[:, None] - bearings)
+    if anchor_covariance is None:
+        return model.log_likelihood(range_error, bearing_error)
+    position_var = 0.5 * (anchor_covariance[:, 0, 0] + anchor_covariance[:, 1, 1])
+    heading_var = np.where(robot_observes, 0.0, anchor_covariance[:, 2, 2])
+    bearing_var = position_var / np.maximum(measured_range, 0.1) ** 2 + heading_var
+    return model.log_likelihood(range_error, bearing_error, position_var[:, None], bearing_var[:, None])

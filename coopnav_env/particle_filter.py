@@ -1,0 +1,225 @@
+"""A generic, batched particle filter over planar poses (paper section 2).
+
+``B`` independent filters of ``M`` particles each live in one array
+``particles (B, M, 3)`` so one numpy call serves a whole team. Weights are kept
+as normalized log weights: they are never NaN and never all zero (an update in
+which every particle becomes impossible is rejected and counted in
+:attr:`ParticleFilter.rejected_updates`).
+
+Resamplers are pure functions ``weights (B, M) -> indexes (B, M)``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from coopnav_env.kinematics import FloatArray, MotionModel, wrap_angle
+
+IntArray = NDArray[np.int64]
+
+
+def _cumulative(weights: FloatArray) -> FloatArray:
+    cumulative = np.cumsum(weights, axis=-1)
+    # Rounding can leave the last entry just below 1 and a draw of 0.99999 with no index.
+    cumulative[..., -1] = 1.0
+    return cumulative
+
+
+def _search_rows(cumulative: FloatArray, positions: FloatArray) -> IntArray:
+    """Row-wise ``searchsorted`` in one call: shift row b by b so rows do not overlap."""
+    n_rows, m = cumulative.shape
+    offsets = np.arange(n_rows, dtype=np.float64)[:, None]
+    flat = np.searchsorted((cumulative + offsets).ravel(), (positions + offsets).ravel(), side="right")
+    indexes = flat.reshape(n_rows, -1) - (np.arange(n_rows) * m)[:, None]
+    return np.minimum(indexes, m - 1).astype(np.int64)
+
+
+def systematic_resample(weights: FloatArray, rng: np.random.Generator) -> IntArray:
+    """Low-variance resampling: one uniform offset per row, M evenly spaced pointers."""
+    weights = np.atleast_2d(weights)
+    n_rows, m = weights.shape
+    positions = (np.arange(m)[None, :] + rng.random((n_rows, 1))) / m
+    return _search_rows(_cumulative(weights), positions)
+
+
+def stratified_resample(weights: FloatArray, rng: np.random.Generator) -> IntArray:
+    """One uniform draw in each of the M strata of [0, 1)."""
+    weights = np.atleast_2d(weights)
+    n_rows, m = weights.shape
+    positions = (np.arange(m)[None, :] + rng.random((n_rows, m))) / m
+    return _search_rows(_cumulative(weights), positions)
+
+
+def multinomial_resample(weights: FloatArray, rng: np.random.Generator) -> IntArray:
+    """M independent draws from the weights (highest variance; for reference)."""
+    weights = np.atleast_2d(weights)
+    n_rows, m = weights.shape
+    positions = np.sort(rng.random((n_rows, m)), axis=1)
+    return _search_rows(_cumulative(weights), positions)
+
+
+RESAMPLERS: dict[str, Callable[[FloatArray, np.random.Generator], IntArray]] = {
+    "systematic": systematic_resample,
+    "stratified": stratified_resample,
+    "multinomial": multinomial_resample,
+}
+
+
+def effective_sample_size(weights: FloatArray) -> FloatArray:
+    """ESS by paper eq. 2-3: ``M / (1 + cv^2)``, ``cv^2 = (1/M) sum (M w_i - 1)^2``.
+
+    For normalized weights this equals ``1 / sum(w_i^2)``: M for equal weights, 1
+    when one particle carries all the weight.
+    """
+    weights = np.asarray(weights, dtype=np.float64)
+    m = weights.shape[-1]
+    cv2 = np.mean((m * weights - 1.0) ** 2, axis=-1)
+    return m / (1.0 + cv2)
+
+
+def normalize_log_weights(log_weights: FloatArray) -> FloatArray:
+    """Shift rows so that ``sum(exp(row)) == 1`` (log-sum-exp, overflow free)."""
+    peak = np.max(log_weights, axis=-1, keepdims=True)
+    shifted = log_weights - peak
+    return shifted - np.log(np.sum(np.exp(shifted), axis=-1, keepdims=True))
+
+
+def weighted_pose_mean(
+    particles: FloatArray, weights: FloatArray, min_weight: float = 0.0
+) -> tuple[FloatArray, FloatArray]:
+    """Estimate by paper eq. 4 with the belief covariance.
+
+    Position: weighted mean over particles whose normalized weight exceeds
+    ``min_weight`` (all particles if none does); heading: circular mean.
+
+    Args:
+        particles: ``(B, M, 3)`` poses.
+        weights: ``(B, M)`` normalized weights.
+        min_weight: ``w_min`` of eq. 4.
+
+    Returns:
+        ``mean (B, 3)`` and ``covariance (B, 3, 3)`` (heading residuals wrapped).
+    """
+    w = np.where(weights > min_weight, weights, 0.0) if min_weight > 0 else weights
+    total = np.sum(w, axis=-1, keepdims=True)
+    w = np.where(total > 0, w / np.where(total > 0, total, 1.0), weights)
+    mean = np.empty(particles.shape[:-2] + (3,), dtype=np.float64)
+    mean[..., 0] = np.einsum("bm,bm->b", w, particles[..., 0])
+    mean[..., 1] = np.einsum("bm,bm->b", w, particles[..., 1])
+    mean[..., 2] = np.arctan2(
+        np.einsum("bm,bm->b", w, np.sin(particles[..., 2])),
+        np.einsum("bm,bm->b", w, np.cos(particles[..., 2])),
+    )
+    residual = particles - mean[..., None, :]
+    residual[..., 2] = wrap_angle(residual[..., 2])
+    covariance = np.einsum("bm,bmi,bmj->bij", w, residual, residual)
+    return mean, covariance
+
+
+class ParticleFilter:
+    """``B`` particle filters over poses ``(x, y, theta)``, updated in one call each.
+
+    Args:
+        n_filters: B, number of independent filters (one per robot).
+        n_particles: M, particles per filter.
+        rng: the only source of randomness (the env's generator).
+        resampler: ``"systematic"``, ``"stratified"`` or ``"multinomial"``.
+    """
+
+    def __init__(self, n_filters: int, n_particles: int, rng: np.random.Generator, resampler: str = "systematic") -> None:
+        if n_filters < 1 or n_particles < 1:
+            raise ValueError(f"need n_filters >= 1 and n_particles >= 1, got {n_filters}, {n_particles}")
+        if resampler not in RESAMPLERS:
+            raise ValueError(f"unknown resampler {resampler!r}; valid: {sorted(RESAMPLERS)}")
+        self.rng = rng
+        self.resample_fn = RESAMPLERS[resampler]
+        self.particles: FloatArray = np.zeros((n_filters, n_particles, 3))
+        self.log_weights: FloatArray = np.full((n_filters, n_particles), -np.log(n_particles))
+        self.rejected_updates = np.zeros(n_filters, dtype=np.int64)
+
+    @property
+    def n_filters(self) -> int:
+        return int(self.particles.shape[0])
+
+    @property
+    def n_particles(self) -> int:
+        return int(self.particles.shape[1])
+
+    @property
+    def weights(self) -> FloatArray:
+        """Normalized weights ``(B, M)``."""
+        return np.exp(self.log_weights)
+
+    def initialize(self, mean: FloatArray, std: FloatArray) -> None:
+        """Gaussian initial belief around ``mean (B, 3)`` with per-axis ``std (3,)`` or ``(B, 3)``."""
+        mean = np.asarray(mean, dtype=np.float64).reshape(self.n_filters, 1, 3)
+        std = np.broadcast_to(np.asarray(std, dtype=np.float64), (self.n_filters, 3))[:, None, :]
+        self.particles = mean + std * self.rng.standard_normal(self.particles.shape)
+        self.particles[..., 2] = wrap_angle(self.particles[..., 2])
+        self.log_weights = np.full(self.log_weights.shape, -np.log(self.n_particles))
+
+    def predict(
+        self, model: MotionModel, controls: FloatArray, control_std: FloatArray, dt: float
+    ) -> None:
+        """Propagate every particle with its own noisy copy of the controls (eq. 7-8).
+
+        Args:
+            model: motion model.
+            controls: ``(B, 2)`` inputs of each filter's robot.
+            control_std: ``(B, 2)`` std of the Gaussian input noise per filter.
+            dt: step [s].
+        """
+        controls = np.asarray(controls, dtype=np.float64)
+        noise = self.rng.standard_normal(self.particles.shape[:2] + (2,)) * np.asarray(control_std)[:, None, :]
+        u = controls[:, None, :] + noise
+        self.particles = model.step(self.particles, u[..., 0], u[..., 1], dt)
+
+    def update(self, log_likelihood: FloatArray, mask: NDArray[np.bool_] | None = None) -> None:
+        """Multiply the weights of filters in ``mask`` by ``exp(log_likelihood)``.
+
+        Args:
+            log_likelihood: ``(B, M)``; ``-inf`` marks an impossible particle.
+            mask: ``(B,)`` filters to update (default: all).
+
+        Raises:
+            ValueError: if the log likelihood has a NaN or the wrong shape.
+        """
+        log_likelihood = np.asarray(log_likelihood, dtype=np.float64)
+        if log_likelihood.shape != self.log_weights.shape:
+            raise ValueError(f"log_likelihood shape {log_likelihood.shape} != {self.log_weights.shape}")
+        if np.isnan(log_likelihood).any():
+            raise ValueError("log_likelihood contains NaN")
+        combined = self.log_weights + log_likelihood
+        possible = np.isfinite(np.max(combined, axis=1))
+        if mask is not None:
+            self.rejected_updates += (~possible & mask).astype(np.int64)
+            possible &= mask
+        else:
+            self.rejected_updates += (~possible).astype(np.int64)
+        if possible.any():
+            self.log_weights[possible] = normalize_log_weights(combined[possible])
+
+    def effective_sample_size(self) -> FloatArray:
+        """ESS of each filter ``(B,)`` (eq. 2-3)."""
+        return effective_sample_size(self.weights)
+
+    def resample(self, threshold_fraction: float) -> NDArray[np.bool_]:
+        """Resample the filters whose ESS is below ``threshold_fraction * M``.
+
+        Returns:
+            ``(B,)`` mask of the filters that were resampled (their weights reset to 1/M).
+        """
+        needed = self.effective_sample_size() < threshold_fraction * self.n_particles
+        if needed.any():
+            rows = np.flatnonzero(needed)
+            indexes = self.resample_fn(self.weights[rows], self.rng)
+            self.particles[rows] = np.take_along_axis(self.particles[rows], indexes[..., None], axis=1)
+            self.log_weights[rows] = -np.log(self.n_particles)
+        return needed
+
+    def estimate(self, min_weight: float = 0.0) -> tuple[FloatArray, FloatArray]:
+        """Pose estimate ``(B, 3)`` and covariance ``(B, 3, 3)`` (eq. 4)."""
+        return weighted_pose_mean(self.particles, self.weights, min_weight)

@@ -1,0 +1,127 @@
+"""Laser scans and range-bearing detections of the beacon and teammates.
+
+Detections are matrices over ``K = N + 1`` entities: index 0 is the fixed
+beacon (paper: robot 1), indexes 1..N are the robots. ``visible[a, b]`` is the
+paper's ``V_ab``: observer ``a`` detects ``b`` within range, field of view and
+line of sight. Ranges [m] and bearings [rad, in the observer's frame,
+counter-clockwise positive] carry Gaussian noise.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from coopnav_env.config import EnvConfig, SensorConfig
+from coopnav_env.kinematics import FloatArray, wrap_angle
+from coopnav_env.world import World, cast_rays
+
+BEACON = 0
+
+
+def laser_ray_angles(sensors: SensorConfig) -> FloatArray:
+    """Ray directions [rad] in the robot frame: front sector then rear sector.
+
+    Each sector spans ``2 * sector_half_width_rad``; ``full_circle`` spreads the
+    rays evenly over 360 deg.
+    """
+    if sensors.full_circle:
+        return wrap_angle(np.linspace(-np.pi, np.pi, sensors.n_rays, endpoint=False))
+    half = sensors.sector_half_width_rad
+    front = np.linspace(-half, half, sensors.n_rays // 2)
+    return np.concatenate([front, wrap_angle(front + np.pi)])
+
+
+def in_field_of_view(bearing: FloatArray, sensors: SensorConfig) -> NDArray[np.bool_]:
+    """Whether robot-frame bearings [rad] fall inside the front or rear sector."""
+    if sensors.full_circle:
+        return np.ones(np.shape(bearing), dtype=bool)
+    half = sensors.sector_half_width_rad
+    return (np.abs(bearing) <= half) | (np.abs(wrap_angle(bearing - np.pi)) <= half)
+
+
+class LaserScanner:
+    """Batched laser scan of every robot against the world in one ray cast."""
+
+    def __init__(self, config: EnvConfig, n_robots: int) -> None:
+        self.config = config.sensors
+        self.relative_angles = laser_ray_angles(config.sensors)
+        n_rays = len(self.relative_angles)
+        ray_owner = np.repeat(np.arange(n_robots), n_rays)
+        box_owner = np.repeat(np.arange(n_robots), 4)
+        self._not_own_box = ray_owner[:, None] != box_owner[None, :]
+
+    def true_ranges(self, world: World, poses: FloatArray) -> FloatArray:
+        """Noise-free ranges ``(N, n_rays)`` [m] from the robot centres."""
+        n_robots, n_rays = len(poses), len(self.relative_angles)
+        origins = np.repeat(poses[:, :2], n_rays, axis=0)
+        angles = (poses[:, 2:3] + self.relative_angles[None, :]).ravel()
+        box_segments, _ = world.robot_box_segments(poses)
+        segments = np.vstack([world.obstacle_segments, box_segments])
+        static_mask = np.ones((len(origins), len(world.obstacle_segments)), dtype=bool)
+        mask = np.hstack([static_mask, self._not_own_box])
+        circles = np.vstack([world.obstacle_circles, world.beacon_circle])
+        ranges = cast_rays(origins, angles, self.config.range_max_m, segments, circles, mask)
+        return ranges.reshape(n_robots, n_rays)
+
+    def scan(self, world: World, poses: FloatArray, rng: np.random.Generator) -> FloatArray:
+        """Noisy ranges ``(N, n_rays)`` [m], clipped to ``[0, range_max_m]``."""
+        ranges = self.true_ranges(world, poses)
+        noise = self.config.range_noise_std_m * rng.standard_normal(ranges.shape)
+        return np.clip(ranges + noise, 0.0, self.config.range_max_m)
+
+
+@dataclass(frozen=True)
+class Detections:
+    """Range-bearing detections among the beacon (index 0) and the robots (1..N).
+
+    Attributes:
+        visible: ``(K, K)`` bool, ``visible[a, b]`` = observer a detects b (V_ab).
+        ranges: ``(K, K)`` measured range [m] (meaningful where visible).
+        bearings: ``(K, K)`` measured bearing [rad] in a's frame (where visible).
+    """
+
+    visible: NDArray[np.bool_]
+    ranges: FloatArray
+    bearings: FloatArray
+
+    @property
+    def n_robots(self) -> int:
+        return int(self.visible.shape[0]) - 1
+
+
+def detect(config: EnvConfig, world: World, poses: FloatArray, rng: np.random.Generator) -> Detections:
+    """Detections between the beacon and robots at true ``poses (N, 3)``.
+
+    Robots see within ``sensors.range_max_m`` and their front/rear sectors; the
+    beacon sees 360 deg within ``beacon.range_m``. Obstacles block the line of
+    sight (robots do not).
+    """
+    n_entities = len(poses) + 1
+    positions = np.vstack([world.beacon_xy[None, :], poses[:, :2]])
+    headings = np.concatenate([[0.0], poses[:, 2]])
+    dx = positions[None, :, 0] - positions[:, None, 0]
+    dy = positions[None, :, 1] - positions[:, None, 1]
+    true_range = np.hypot(dx, dy)
+    true_bearing = wrap_angle(np.arctan2(dy, dx) - headings[:, None])
+    max_range = np.full(n_entities, config.sensors.range_max_m)
+    max_range[BEACON] = config.beacon.range_m
+    candidate = true_range <= max_range[:, None]
+    np.fill_diagonal(candidate, False)
+    candidate[1:] &= in_field_of_view(true_bearing[1:], config.sensors)
+    observer, target = np.nonzero(candidate)
+    if len(observer):
+        angles = np.arctan2(dy[observer, target], dx[observer, target])
+        distance = true_range[observer, target]
+        clear = cast_rays(positions[observer], angles, distance, world.obstacle_segments, world.obstacle_circles)
+        candidate[observer, target] = clear >= distance - 1e-9
+    range_std = np.full((n_entities, 1), config.sensors.detection_range_noise_std_m)
+    bearing_std = np.full((n_entities, 1), config.sensors.detection_bearing_noise_std_rad)
+    range_std[BEACON] = config.beacon.range_noise_std_m
+    bearing_std[BEACON] = config.beacon.bearing_noise_std_rad
+    noise = rng.standard_normal((2, n_entities, n_entities))
+    ranges = np.maximum(true_range + range_std * noise[0], 0.0)
+    bearings = wrap_angle(true_bearing + bearing_std * noise[1])
+    return Detections(visible=candidate, ranges=ranges, bearings=bearings)

@@ -1,0 +1,268 @@
+"""The pymunk world: arena walls, static obstacles, the beacon and car-like robots.
+
+A new :class:`World` (and ``pymunk.Space``) is built on every reset: a rewound
+space keeps cached contact impulses, so runs would not repeat. Robots are
+dynamic boxes whose velocity is set from the bicycle model at every physics
+substep; pymunk resolves contacts, so a blocked robot really stops or slides
+while its odometry still reports the commanded motion.
+
+Ray casting is one batched numpy computation over all rays and all segments
+and circles (walls, obstacle edges, robot boxes, obstacle and beacon circles).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pymunk
+from numpy.typing import NDArray
+
+from coopnav_env.config import CircleObstacle, EnvConfig, Obstacle, PolygonObstacle, WorldConfig
+from coopnav_env.kinematics import FloatArray
+
+ROBOT_COLLISION_TYPE = 1
+_MAX_PLACEMENT_ATTEMPTS = 2000
+
+
+def default_start_poses(config: EnvConfig) -> FloatArray:
+    """A row of robots ``start_offset_m`` beside the beacon, facing away from it [m, rad]."""
+    if config.start_poses is not None:
+        return np.asarray(config.start_poses, dtype=np.float64)
+    bx, by = config.beacon.position_m
+    toward_center = 1.0 if bx <= config.world.width_m / 2 else -1.0
+    heading = 0.0 if toward_center > 0 else math.pi
+    offsets = (np.arange(config.n_robots) - (config.n_robots - 1) / 2) * config.start_spacing_m
+    poses = np.zeros((config.n_robots, 3))
+    poses[:, 0] = bx + toward_center * config.start_offset_m
+    poses[:, 1] = by + offsets
+    poses[:, 2] = heading
+    return poses
+
+
+def _polygon_vertices(center: FloatArray, radius: float, n_sides: int, rotation: float) -> tuple[tuple[float, float], ...]:
+    angles = rotation + 2 * np.pi * np.arange(n_sides) / n_sides
+    return tuple((float(center[0] + radius * np.cos(a)), float(center[1] + radius * np.sin(a))) for a in angles)
+
+
+def obstacle_bounding_circle(obstacle: Obstacle) -> tuple[FloatArray, float]:
+    """Center [m] and radius [m] of a circle enclosing the obstacle."""
+    if isinstance(obstacle, CircleObstacle):
+        return np.asarray(obstacle.center_m, dtype=np.float64), obstacle.radius_m
+    vertices = np.asarray(obstacle.vertices_m, dtype=np.float64)
+    center = vertices.mean(axis=0)
+    return center, float(np.max(np.linalg.norm(vertices - center, axis=1)))
+
+
+def random_obstacles(
+    world: WorldConfig, keep_free: FloatArray, rng: np.random.Generator
+) -> tuple[Obstacle, ...]:
+    """Draw ``world.n_random_obstacles`` circles and regular polygons from ``rng``.
+
+    Each keeps ``world.start_clearance_m`` from every point in ``keep_free (K, 2)``,
+    a robot-length gap from the walls and from every other obstacle.
+
+    Raises:
+        ValueError: when the obstacles cannot be placed (arena too crowded).
+    """
+    low, high = world.random_obstacle_size_m
+    placed: list[tuple[FloatArray, float]] = [obstacle_bounding_circle(o) for o in world.obstacles]
+    obstacles: list[Obstacle] = []
+    for _ in range(world.n_random_obstacles):
+        for _attempt in range(_MAX_PLACEMENT_ATTEMPTS):
+            radius = float(rng.uniform(low, high))
+            margin = radius + 1.0
+            if 2 * margin >= min(world.width_m, world.height_m):
+                raise ValueError(f"random obstacles of radius {radius:.2f} m do not fit the arena")
+            center = np.array([rng.uniform(margin, world.width_m - margin), rng.uniform(margin, world.height_m - margin)])
+            kind = int(rng.integers(0, 4))  # 0: circle, 1-3: polygon with 3 + kind sides
+            rotation = float(rng.uniform(0, 2 * np.pi))
+            if np.any(np.linalg.norm(keep_free - center, axis=1) < world.start_clearance_m + radius):
+                continue
+            if any(np.linalg.norm(c - center) < r + radius + 1.0 for c, r in placed):
+                continue
+            obstacle: Obstacle = (
+                CircleObstacle((float(center[0]), float(center[1])), radius)
+                if kind == 0
+                else PolygonObstacle(_polygon_vertices(center, radius, kind + 3, rotation))
+            )
+            obstacles.append(obstacle)
+            placed.append((center, radius))
+            break
+        else:
+            raise ValueError(
+                f"could not place {world.n_random_obstacles} random obstacles in a "
+                f"{world.width_m} x {world.height_m} m arena; lower world.n_random_obstacles"
+            )
+    return tuple(obstacles)
+
+
+def _count_collision(arbiter: pymunk.Arbiter, space: pymunk.Space, counts: dict[int, int]) -> None:
+    for shape in arbiter.shapes:
+        if shape.collision_type == ROBOT_COLLISION_TYPE and shape.body.body_type == pymunk.Body.DYNAMIC:
+            index = shape.robot_index  # type: ignore[attr-defined]
+            counts[index] = counts.get(index, 0) + 1
+
+
+class World:
+    """Physics and geometry of one episode.
+
+    Args:
+        config: the environment configuration.
+        start_poses: ``(N, 3)`` initial robot poses [m, rad].
+        rng: the env's generator (random obstacles).
+    """
+
+    def __init__(self, config: EnvConfig, start_poses: FloatArray, rng: np.random.Generator) -> None:
+        self.config = config
+        world = config.world
+        beacon_xy = np.asarray(config.beacon.position_m, dtype=np.float64)
+        keep_free = np.vstack([beacon_xy[None, :], start_poses[:, :2]])
+        self.obstacles: tuple[Obstacle, ...] = world.obstacles + random_obstacles(world, keep_free, rng)
+        self.beacon_xy = beacon_xy
+        self.space = pymunk.Space()
+        self.space.gravity = (0.0, 0.0)
+        self.collision_counts: dict[int, int] = {}
+        self.space.on_collision(ROBOT_COLLISION_TYPE, None, begin=_count_collision, data=self.collision_counts)
+        self._add_static_geometry()
+        self.bodies = [self._add_robot(i, pose) for i, pose in enumerate(start_poses)]
+        self._check_start_free(start_poses)
+        self._build_static_arrays()
+
+    def _add_static_geometry(self) -> None:
+        w, h = self.config.world.width_m, self.config.world.height_m
+        static = self.space.static_body
+        corners = [(0.0, 0.0), (w, 0.0), (w, h), (0.0, h)]
+        shapes: list[pymunk.Shape] = [pymunk.Segment(static, corners[i], corners[(i + 1) % 4], 0.0) for i in range(4)]
+        for obstacle in self.obstacles:
+            if isinstance(obstacle, CircleObstacle):
+                shapes.append(pymunk.Circle(static, obstacle.radius_m, obstacle.center_m))
+            else:
+                shapes.append(pymunk.Poly(static, list(obstacle.vertices_m)))
+        shapes.append(pymunk.Circle(static, self.config.beacon.radius_m, tuple(self.beacon_xy)))
+        for shape in shapes:
+            shape.friction = 0.5
+            shape.elasticity = 0.0
+        self.space.add(*shapes)
+
+    def _add_robot(self, index: int, pose: FloatArray) -> pymunk.Body:
+        robot = self.config.robot
+        body = pymunk.Body(1.0, pymunk.moment_for_box(1.0, (robot.length_m, robot.width_m)))
+        body.position = (float(pose[0]), float(pose[1]))
+        body.angle = float(pose[2])
+        shape = pymunk.Poly.create_box(body, (robot.length_m, robot.width_m))
+        shape.collision_type = ROBOT_COLLISION_TYPE
+        shape.robot_index = index  # type: ignore[attr-defined]
+        shape.friction = 0.5
+        shape.elasticity = 0.0
+        self.space.add(body, shape)
+        return body
+
+    def _check_start_free(self, start_poses: FloatArray) -> None:
+        for index, body in enumerate(self.bodies):
+            for shape in body.shapes:
+                hits = [hit for hit in self.space.shape_query(shape) if hit.shape is not None and hit.shape.body is not body]
+                if hits:
+                    raise ValueError(f"start pose {start_poses[index].tolist()} of robot_{index} overlaps an obstacle or robot")
+
+    def _build_static_arrays(self) -> None:
+        """Segments ``(S, 4)`` and circles ``(C, 3)`` of walls, obstacles and beacon."""
+        w, h = self.config.world.width_m, self.config.world.height_m
+        corners = np.array([[0.0, 0.0], [w, 0.0], [w, h], [0.0, h]])
+        segments = [np.hstack([corners, np.roll(corners, -1, axis=0)])]
+        circles = []
+        for obstacle in self.obstacles:
+            if isinstance(obstacle, CircleObstacle):
+                circles.append([*obstacle.center_m, obstacle.radius_m])
+            else:
+                vertices = np.asarray(obstacle.vertices_m, dtype=np.float64)
+                segments.append(np.hstack([vertices, np.roll(vertices, -1, axis=0)]))
+        self.obstacle_segments: FloatArray = np.vstack(segments)
+        self.obstacle_circles: FloatArray = np.asarray(circles, dtype=np.float64).reshape(-1, 3)
+        self.beacon_circle: FloatArray = np.array([[*self.beacon_xy, self.config.beacon.radius_m]])
+
+    @property
+    def n_robots(self) -> int:
+        return len(self.bodies)
+
+    def robot_poses(self) -> FloatArray:
+        """True poses ``(N, 3)`` [m, rad] (ground truth: never for observations)."""
+        return np.array([[b.position.x, b.position.y, math.atan2(math.sin(b.angle), math.cos(b.angle))] for b in self.bodies])
+
+    def collisions(self) -> NDArray[np.int64]:
+        """Collisions begun so far per robot ``(N,)``."""
+        return np.array([self.collision_counts.get(i, 0) for i in range(self.n_robots)], dtype=np.int64)
+
+    def advance(self, speed: FloatArray, steering: FloatArray, dt: float) -> None:
+        """Drive every robot with true inputs ``speed (N,)`` [m/s], ``steering (N,)`` [rad] for ``dt`` [s]."""
+        substeps = self.config.world.physics_substeps
+        h = dt / substeps
+        yaw_rate = speed * np.tan(steering) / self.config.robot.wheelbase_m
+        for _ in range(substeps):
+            for body, v, omega in zip(self.bodies, speed, yaw_rate):
+                angle = body.angle
+                body.velocity = (float(v * math.cos(angle)), float(v * math.sin(angle)))
+                body.angular_velocity = float(omega)
+            self.space.step(h)
+
+    def robot_box_segments(self, poses: FloatArray) -> tuple[FloatArray, NDArray[np.int64]]:
+        """Edges ``(4N, 4)`` of the robot boxes at ``poses`` and the owning robot of each edge."""
+        robot = self.config.robot
+        half = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]], dtype=np.float64) * [robot.length_m / 2, robot.width_m / 2]
+        cos, sin = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+        x = poses[:, None, 0] + cos[:, None] * half[None, :, 0] - sin[:, None] * half[None, :, 1]
+        y = poses[:, None, 1] + sin[:, None] * half[None, :, 0] + cos[:, None] * half[None, :, 1]
+        start = np.stack([x, y], axis=-1)
+        end = np.roll(start, -1, axis=1)
+        segments = np.concatenate([start, end], axis=-1).reshape(-1, 4)
+        owners = np.repeat(np.arange(len(poses)), 4)
+        return segments, owners
+
+
+def cast_rays(
+    origins: FloatArray,
+    angles: FloatArray,
+    max_range: FloatArray | float,
+    segments: FloatArray,
+    circles: FloatArray,
+    segment_mask: NDArray[np.bool_] | None = None,
+) -> FloatArray:
+    """Distance [m] to the first hit of each ray, ``max_range`` where nothing is hit.
+
+    Args:
+        origins: ``(R, 2)`` ray starts [m].
+        angles: ``(R,)`` world-frame directions [rad].
+        max_range: scalar or ``(R,)`` [m].
+        segments: ``(S, 4)`` as ``x0, y0, x1, y1`` [m].
+        circles: ``(C, 3)`` as ``x, y, radius`` [m].
+        segment_mask: ``(R, S)``, False where a ray must ignore a segment (its own robot).
+    """
+    max_range = np.broadcast_to(np.asarray(max_range, dtype=np.float64), angles.shape)
+    best = max_range.copy()
+    dx, dy = np.cos(angles)[:, None], np.sin(angles)[:, None]
+    ox, oy = origins[:, 0:1], origins[:, 1:2]
+    if len(segments):
+        ex = (segments[:, 2] - segments[:, 0])[None, :]
+        ey = (segments[:, 3] - segments[:, 1])[None, :]
+        ax = segments[None, :, 0] - ox
+        ay = segments[None, :, 1] - oy
+        denom = dx * ey - dy * ex
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (ax * ey - ay * ex) / denom
+            u = (ax * dy - ay * dx) / denom
+        hit = (np.abs(denom) > 1e-12) & (t >= 0) & (u >= 0) & (u <= 1)
+        if segment_mask is not None:
+            hit &= segment_mask
+        best = np.minimum(best, np.min(np.where(hit, t, np.inf), axis=1))
+    if len(circles):
+        cx = circles[None, :, 0] - ox
+        cy = circles[None, :, 1] - oy
+        along = cx * dx + cy * dy
+        off2 = cx * cx + cy * cy - along * along
+        radius2 = circles[None, :, 2] ** 2
+        inside = cx * cx + cy * cy <= radius2
+        half_chord = np.sqrt(np.maximum(radius2 - off2, 0.0))
+        t = np.where(inside, 0.0, along - half_chord)
+        hit = (off2 <= radius2) & (t >= 0)
+        best = np.minimum(best, np.min(np.where(hit, t, np.inf), axis=1))
+    return best
