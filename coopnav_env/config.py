@@ -18,6 +18,7 @@ from typing import Any, TypeVar
 LIKELIHOODS = ("gaussian", "paper")
 FUSION_RULES = ("beacon_first", "all", "beacon_only", "propagator", "scout")
 RESAMPLERS = ("systematic", "stratified", "multinomial")
+BACKENDS = ("auto", "numba", "numpy")
 
 
 class ConfigError(ValueError):
@@ -166,7 +167,10 @@ class WorldConfig:
             f"world.n_random_obstacles must be an int >= 0, got {self.n_random_obstacles!r}",
         )
         low, high = self.random_obstacle_size_m
-        _require(0 < low <= high, f"world.random_obstacle_size_m must satisfy 0 < low <= high, got {self.random_obstacle_size_m!r}")
+        _require(
+            0 < low <= high,
+            f"world.random_obstacle_size_m must satisfy 0 < low <= high, got {self.random_obstacle_size_m!r}",
+        )
         _non_negative("world.start_clearance_m", self.start_clearance_m)
         _require(
             isinstance(self.physics_substeps, int) and self.physics_substeps >= 1,
@@ -206,6 +210,7 @@ class FilterConfig:
     resample_threshold: float = 0.5
     resampler: str = "systematic"
     estimate_min_weight: float = 0.0  # w_min of eq. 4, on normalized weights
+    backend: str = "auto"  # "numba" fused kernels, "numpy" reference; "auto": numba when installed
 
     def __post_init__(self) -> None:
         _require(
@@ -226,9 +231,13 @@ class FilterConfig:
         _require(self.likelihood in LIKELIHOODS, f"filter.likelihood must be one of {LIKELIHOODS}, got {self.likelihood!r}")
         _require(self.fusion in FUSION_RULES, f"filter.fusion must be one of {FUSION_RULES}, got {self.fusion!r}")
         _require(self.resampler in RESAMPLERS, f"filter.resampler must be one of {RESAMPLERS}, got {self.resampler!r}")
-        _require(0 <= self.outlier_probability < 1, f"filter.outlier_probability must be in [0, 1), got {self.outlier_probability!r}")
-        _require(0 <= self.resample_threshold <= 1, f"filter.resample_threshold must be in [0, 1], got {self.resample_threshold!r}")
-        _require(0 <= self.estimate_min_weight < 1, f"filter.estimate_min_weight must be in [0, 1), got {self.estimate_min_weight!r}")
+        _require(self.backend in BACKENDS, f"filter.backend must be one of {BACKENDS}, got {self.backend!r}")
+        for name, value, low, high in (
+            ("outlier_probability", self.outlier_probability, 0.0, 1.0),
+            ("resample_threshold", self.resample_threshold, 0.0, 1.0 + 1e-12),
+            ("estimate_min_weight", self.estimate_min_weight, 0.0, 1.0),
+        ):
+            _require(low <= value < high, f"filter.{name} must be in [{low}, {high:.0f}), got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -238,7 +247,8 @@ class EnvConfig:
     n_robots: int = 3
     dt_s: float = 0.1  # control period; the world runs world.physics_substeps per period
     max_cycles: int = 1000  # truncation after this many steps
-    start_poses: tuple[tuple[float, float, float], ...] | None = None  # (x [m], y [m], theta [rad]); None: a row beside the beacon
+    # (x [m], y [m], theta [rad]) per robot; None: a row beside the beacon
+    start_poses: tuple[tuple[float, float, float], ...] | None = None
     start_offset_m: float = 2.0  # default starts: distance of the row from the beacon
     start_spacing_m: float = 1.5  # default starts: lateral spacing
     error_reward_weight: float = 0.1  # reward -= weight * position error [m] each step
@@ -257,7 +267,9 @@ class EnvConfig:
             f"n_robots must be an int in [1, 16], got {self.n_robots!r}",
         )
         _positive("dt_s", self.dt_s)
-        _require(isinstance(self.max_cycles, int) and self.max_cycles >= 1, f"max_cycles must be an int >= 1, got {self.max_cycles!r}")
+        _require(
+            isinstance(self.max_cycles, int) and self.max_cycles >= 1, f"max_cycles must be an int >= 1, got {self.max_cycles!r}"
+        )
         _positive("start_offset_m", self.start_offset_m)
         _positive("start_spacing_m", self.start_spacing_m)
         _non_negative("error_reward_weight", self.error_reward_weight)
@@ -304,8 +316,8 @@ def _from_mapping(cls: type[ConfigT], values: Mapping[str, Any], path: str) -> C
         raise ConfigError(f"unknown config key(s) {unknown}{where}; valid keys: {sorted(fields)}")
     kwargs: dict[str, Any] = {}
     for name, value in values.items():
-        default = fields[name].default_factory if fields[name].default_factory is not dataclasses.MISSING else None
-        section_cls = type(default()) if default is not None else None
+        factory = fields[name].default_factory
+        section_cls = type(factory()) if callable(factory) else None
         if section_cls is not None and dataclasses.is_dataclass(section_cls) and isinstance(value, Mapping):
             kwargs[name] = _from_mapping(section_cls, value, f"{path}.{name}" if path else name)
         else:

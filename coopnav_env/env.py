@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import warnings
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium
 import numpy as np
@@ -54,7 +54,8 @@ class CoopNavEnv(ParallelEnv):  # type: ignore[misc]
     | belief_ess | 1 | effective sample size / M | [0, 1] |
     | beacon_detection | 4 | sees beacon, range / range_max, bearing / pi, beacon sees me | [-1, 1] |
     | teammate_detections | 4 T | per teammate: sees it, range / range_max, bearing / pi, it sees me | [-1, 1] |
-    | teammate_estimates | 5 T | communicated estimate in my estimated frame: dx, dy / diagonal, cos, sin of relative heading, its position std / diagonal | [-1, 1] |
+    | teammate_estimates | 5 T | communicated estimate in my estimated frame: dx, dy / diagonal, | [-1, 1] |
+    | | | cos, sin of relative heading, its position std / diagonal | |
     | last_command | 2 | last (clipped) action | [-1, 1] |
 
     Ranges and bearings of undetected entities are 0. Every value is clipped to
@@ -94,7 +95,12 @@ class CoopNavEnv(ParallelEnv):  # type: ignore[misc]
     - v0: initial release.
     """
 
-    metadata = {"name": "coopnav_v0", "render_modes": ["rgb_array", "human"], "render_fps": 10, "is_parallelizable": True}
+    metadata: ClassVar[dict[str, Any]] = {
+        "name": "coopnav_v0",
+        "render_modes": ["rgb_array", "human"],
+        "render_fps": 10,
+        "is_parallelizable": True,
+    }
 
     def __init__(self, config: EnvConfig | None = None, **overrides: Any) -> None:
         self.config: EnvConfig = build_config(config, **overrides)
@@ -103,7 +109,8 @@ class CoopNavEnv(ParallelEnv):  # type: ignore[misc]
         self.possible_agents = [f"robot_{i}" for i in range(n)]
         self.agents: list[str] = []
         self.observation_layout = ObservationLayout.for_config(self.config)
-        self._observation_space = gymnasium.spaces.Box(self.observation_layout.low, self.observation_layout.high, dtype=np.float32)
+        layout = self.observation_layout
+        self._observation_space = gymnasium.spaces.Box(layout.low, layout.high, dtype=np.float32)
         self._action_space = gymnasium.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
         self.observation_spaces = {a: self._observation_space for a in self.possible_agents}
         self.action_spaces = {a: self._action_space for a in self.possible_agents}
@@ -131,7 +138,7 @@ class CoopNavEnv(ParallelEnv):  # type: ignore[misc]
         rng = self.np_random
         start_poses = default_start_poses(config)
         self.world = World(config, start_poses, rng)
-        self.laser = LaserScanner(config, config.n_robots)
+        self.laser = LaserScanner(config, self.world)
         robot = config.robot
         self._speed_scale = 1.0 + robot.speed_bias_std_frac * rng.standard_normal(config.n_robots)
         self._steering_offset = robot.steering_bias_std_rad * rng.standard_normal(config.n_robots)
@@ -156,7 +163,7 @@ class CoopNavEnv(ParallelEnv):  # type: ignore[misc]
 
     def _sense(self, poses: FloatArray) -> None:
         assert self.world is not None
-        self.last_scan = self.laser.scan(self.world, poses, self.np_random)
+        self.last_scan = self.laser.scan(poses, self.np_random)
         self.last_detections: Detections = detect(self.config, self.world, poses, self.np_random)
 
     def _parse_actions(self, actions: dict[str, Any]) -> FloatArray:
@@ -181,7 +188,9 @@ class CoopNavEnv(ParallelEnv):  # type: ignore[misc]
             parsed = np.clip(parsed, -1.0, 1.0)
         return parsed
 
-    def step(self, actions: dict[str, Any]) -> tuple[dict[str, Any], dict[str, float], dict[str, bool], dict[str, bool], dict[str, Any]]:
+    def step(
+        self, actions: dict[str, Any]
+    ) -> tuple[dict[str, Any], dict[str, float], dict[str, bool], dict[str, bool], dict[str, Any]]:
         if not self.agents or self.world is None:
             raise RuntimeError("step() called without reset() or after the episode ended; call reset()")
         parsed = self._parse_actions(actions)
@@ -256,7 +265,7 @@ class CoopNavEnv(ParallelEnv):  # type: ignore[misc]
                 "ess": float(ess[i]),
                 "sees_beacon": bool(visible[i + 1, BEACON]),
                 "seen_by_beacon": bool(visible[BEACON, i + 1]),
-                "sees_teammates": [self.possible_agents[j] for j in range(self.config.n_robots) if j != i and visible[i + 1, j + 1]],
+                "sees_teammates": [a for j, a in enumerate(self.possible_agents) if j != i and visible[i + 1, j + 1]],
                 "beacon_terms": int(localizer.terms_used[i, 0]),
                 "teammate_terms": int(localizer.terms_used[i, 1]),
                 "collisions": int(self._collisions[i]),

@@ -29,7 +29,7 @@ def _arc_step(poses: FloatArray, speed: FloatArray, yaw_rate: FloatArray, dt: fl
     # sin(th + d) - sin(th) = 2 cos(th + d/2) sin(d/2): the sinc form has no 0/0 at d = 0.
     chord = distance * np.sinc(dtheta / (2.0 * np.pi))
     mid = theta + 0.5 * dtheta
-    out = np.empty(np.broadcast_shapes(poses.shape, np.shape(dtheta) + (3,)), dtype=np.float64)
+    out = np.empty(np.broadcast_shapes(poses.shape, (*np.shape(dtheta), 3)), dtype=np.float64)
     out[..., 0] = poses[..., 0] + chord * np.cos(mid)
     out[..., 1] = poses[..., 1] + chord * np.sin(mid)
     out[..., 2] = wrap_angle(theta + dtheta)

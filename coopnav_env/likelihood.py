@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from coopnav_env import kernels
 from coopnav_env.config import FilterConfig
 from coopnav_env.kinematics import FloatArray, wrap_angle
 
@@ -131,3 +132,64 @@ def term_log_likelihood(
     heading_var = np.where(robot_observes, 0.0, anchor_covariance[:, 2, 2])
     bearing_var = position_var / np.maximum(measured_range, 0.1) ** 2 + heading_var
     return model.log_likelihood(range_error, bearing_error, position_var[:, None], bearing_var[:, None])
+
+
+def accumulate_term_log_likelihood(
+    model: MeasurementModel,
+    particles: FloatArray,
+    robot_index: NDArray[np.int64],
+    anchors: FloatArray,
+    robot_observes: NDArray[np.bool_],
+    measured_range: FloatArray,
+    measured_bearing: FloatArray,
+    anchor_covariance: FloatArray | None = None,
+    backend: str = "numpy",
+) -> FloatArray:
+    """Sum of term log likelihoods per filter: ``(B, M)`` for ``particles (B, M, 3)``.
+
+    Term k belongs to filter ``robot_index[k]``; the other arguments are as in
+    :func:`term_log_likelihood`. ``backend="numba"`` runs one fused kernel.
+    """
+    total = np.zeros(particles.shape[:2])
+    if backend != "numba":
+        log_likelihood = term_log_likelihood(
+            model, particles[robot_index], anchors, robot_observes, measured_range, measured_bearing, anchor_covariance
+        )
+        np.add.at(total, robot_index, log_likelihood)
+        return total
+    n_terms = len(robot_index)
+    if anchor_covariance is None:
+        extra_range_var = np.zeros(n_terms)
+        extra_bearing_var = np.zeros(n_terms)
+    else:
+        extra_range_var = 0.5 * (anchor_covariance[:, 0, 0] + anchor_covariance[:, 1, 1])
+        heading_var = np.where(robot_observes, 0.0, anchor_covariance[:, 2, 2])
+        extra_bearing_var = extra_range_var / np.maximum(measured_range, 0.1) ** 2 + heading_var
+    params = np.array(
+        [
+            model.range_sigma_m,
+            model.bearing_sigma_rad,
+            model.outlier_probability,
+            -np.log(model.outlier_range_max_m) - _LOG_2PI,
+            model.kappa_range,
+            model.kappa_bearing,
+            model.eta,
+            model.min_error_range_m,
+            model.min_error_bearing_rad,
+        ]
+    )
+    kind = kernels.KIND_PAPER if model.kind == "paper" else kernels.KIND_GAUSSIAN
+    kernels.accumulate_log_likelihood(
+        particles,
+        np.ascontiguousarray(robot_index, dtype=np.int64),
+        np.ascontiguousarray(anchors, dtype=np.float64),
+        np.ascontiguousarray(robot_observes, dtype=np.bool_),
+        np.ascontiguousarray(measured_range, dtype=np.float64),
+        np.ascontiguousarray(measured_bearing, dtype=np.float64),
+        extra_range_var,
+        extra_bearing_var,
+        params,
+        kind,
+        total,
+    )
+    return total

@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from coopnav_env.config import FUSION_RULES, FilterConfig
 from coopnav_env.kinematics import FloatArray, MotionModel
-from coopnav_env.likelihood import MeasurementModel, term_log_likelihood
+from coopnav_env.likelihood import MeasurementModel, accumulate_term_log_likelihood
 from coopnav_env.particle_filter import ParticleFilter
 from coopnav_env.sensors import BEACON, Detections
 
@@ -88,7 +88,7 @@ class CooperativeLocalizer:
         self.beacon_pose = np.array([beacon_xy[0], beacon_xy[1], 0.0])
         self.motion_model = motion_model
         self.measurement_model = MeasurementModel.from_filter_config(config, outlier_range_max_m)
-        self.filter = ParticleFilter(n_robots, config.n_particles, rng, config.resampler)
+        self.filter = ParticleFilter(n_robots, config.n_particles, rng, config.resampler, config.backend)
         self.fusion_rules: list[str] = [config.fusion] * n_robots
         self.propagators: list[int | None] = [None] * n_robots
         self.estimates: FloatArray = np.zeros((n_robots, 3))
@@ -126,9 +126,6 @@ class CooperativeLocalizer:
         """Predict with odometry ``controls (N, 2)`` over ``dt`` [s], then fuse ``detections``."""
         controls = np.asarray(controls, dtype=np.float64)
         self.filter.predict(self.motion_model, controls, self.control_std(controls), dt)
-        communicated = self.motion_model.step(self.estimates, controls[:, 0], controls[:, 1], dt)
-        anchors_all = np.vstack([self.beacon_pose[None, :], communicated])
-        covariances_all = np.concatenate([np.zeros((1, 3, 3)), self.covariances])
         robots, anchors, observes = [], [], []
         self.terms_used[:] = 0
         for robot in range(self.n_robots):
@@ -142,19 +139,27 @@ class CooperativeLocalizer:
             robot_idx = np.asarray(robots)
             anchor_idx = np.asarray(anchors)
             robot_observes = np.asarray(observes, dtype=bool)
+            anchor_poses = np.tile(self.beacon_pose, (len(anchor_idx), 1))
+            anchor_covariances = np.zeros((len(anchor_idx), 3, 3))
+            teammate = anchor_idx != BEACON
+            if teammate.any():
+                # What a teammate broadcasts: its last estimate advanced by its own odometry.
+                communicated = self.motion_model.step(self.estimates, controls[:, 0], controls[:, 1], dt)
+                anchor_poses[teammate] = communicated[anchor_idx[teammate] - 1]
+                anchor_covariances[teammate] = self.covariances[anchor_idx[teammate] - 1]
             observer = np.where(robot_observes, robot_idx + 1, anchor_idx)
             target = np.where(robot_observes, anchor_idx, robot_idx + 1)
-            log_likelihood = term_log_likelihood(
+            total = accumulate_term_log_likelihood(
                 self.measurement_model,
-                self.filter.particles[robot_idx],
-                anchors_all[anchor_idx],
+                self.filter.particles,
+                robot_idx,
+                anchor_poses,
                 robot_observes,
                 detections.ranges[observer, target],
                 detections.bearings[observer, target],
-                covariances_all[anchor_idx] if self.config.teammate_uncertainty else None,
+                anchor_covariances if self.config.teammate_uncertainty else None,
+                backend=self.filter.backend,
             )
-            total = np.zeros(self.filter.log_weights.shape)
-            np.add.at(total, robot_idx, log_likelihood)
             mask = np.zeros(self.n_robots, dtype=bool)
             mask[robot_idx] = True
             if self.config.update_only_when_moving:

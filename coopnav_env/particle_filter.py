@@ -16,9 +16,22 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from coopnav_env.kinematics import FloatArray, MotionModel, wrap_angle
+from coopnav_env import kernels
+from coopnav_env.config import BACKENDS
+from coopnav_env.kinematics import BicycleModel, FloatArray, MotionModel, UnicycleModel, wrap_angle
 
 IntArray = NDArray[np.int64]
+
+
+def resolve_backend(backend: str) -> str:
+    """``"numba"`` or ``"numpy"`` for a requested backend (``"auto"``: numba when installed)."""
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; valid: {BACKENDS}")
+    if backend == "auto":
+        return "numba" if kernels.AVAILABLE else "numpy"
+    if backend == "numba" and not kernels.AVAILABLE:
+        raise ValueError("backend 'numba' requested but numba is not installed")
+    return backend
 
 
 def _cumulative(weights: FloatArray) -> FloatArray:
@@ -106,7 +119,7 @@ def weighted_pose_mean(
     w = np.where(weights > min_weight, weights, 0.0) if min_weight > 0 else weights
     total = np.sum(w, axis=-1, keepdims=True)
     w = np.where(total > 0, w / np.where(total > 0, total, 1.0), weights)
-    mean = np.empty(particles.shape[:-2] + (3,), dtype=np.float64)
+    mean = np.empty((*particles.shape[:-2], 3), dtype=np.float64)
     mean[..., 0] = np.einsum("bm,bm->b", w, particles[..., 0])
     mean[..., 1] = np.einsum("bm,bm->b", w, particles[..., 1])
     mean[..., 2] = np.arctan2(
@@ -127,18 +140,29 @@ class ParticleFilter:
         n_particles: M, particles per filter.
         rng: the only source of randomness (the env's generator).
         resampler: ``"systematic"``, ``"stratified"`` or ``"multinomial"``.
+        backend: ``"auto"``, ``"numba"`` (fused kernels) or ``"numpy"``; both
+            draw the same random numbers and agree to rounding.
     """
 
-    def __init__(self, n_filters: int, n_particles: int, rng: np.random.Generator, resampler: str = "systematic") -> None:
+    def __init__(
+        self,
+        n_filters: int,
+        n_particles: int,
+        rng: np.random.Generator,
+        resampler: str = "systematic",
+        backend: str = "auto",
+    ) -> None:
         if n_filters < 1 or n_particles < 1:
             raise ValueError(f"need n_filters >= 1 and n_particles >= 1, got {n_filters}, {n_particles}")
         if resampler not in RESAMPLERS:
             raise ValueError(f"unknown resampler {resampler!r}; valid: {sorted(RESAMPLERS)}")
         self.rng = rng
+        self.backend = resolve_backend(backend)
         self.resample_fn = RESAMPLERS[resampler]
         self.particles: FloatArray = np.zeros((n_filters, n_particles, 3))
         self.log_weights: FloatArray = np.full((n_filters, n_particles), -np.log(n_particles))
         self.rejected_updates = np.zeros(n_filters, dtype=np.int64)
+        self._ess: FloatArray | None = None
 
     @property
     def n_filters(self) -> int:
@@ -160,6 +184,7 @@ class ParticleFilter:
         self.particles = mean + std * self.rng.standard_normal(self.particles.shape)
         self.particles[..., 2] = wrap_angle(self.particles[..., 2])
         self.log_weights = np.full(self.log_weights.shape, -np.log(self.n_particles))
+        self._ess = None
 
     def predict(
         self, model: MotionModel, controls: FloatArray, control_std: FloatArray, dt: float
@@ -173,7 +198,15 @@ class ParticleFilter:
             dt: step [s].
         """
         controls = np.asarray(controls, dtype=np.float64)
-        noise = self.rng.standard_normal(self.particles.shape[:2] + (2,)) * np.asarray(control_std)[:, None, :]
+        control_std = np.asarray(control_std, dtype=np.float64)
+        if self.backend == "numba" and isinstance(model, (BicycleModel, UnicycleModel)):
+            if isinstance(model, BicycleModel):
+                mode, wheelbase = kernels.YAW_FROM_STEERING, model.wheelbase_m
+            else:
+                mode, wheelbase = kernels.YAW_FROM_RATE, 1.0
+            kernels.predict(self.particles, controls, control_std, self.rng, mode, wheelbase, dt)
+            return
+        noise = self.rng.standard_normal((*self.particles.shape[:2], 2)) * np.asarray(control_std)[:, None, :]
         u = controls[:, None, :] + noise
         self.particles = model.step(self.particles, u[..., 0], u[..., 1], dt)
 
@@ -192,19 +225,22 @@ class ParticleFilter:
             raise ValueError(f"log_likelihood shape {log_likelihood.shape} != {self.log_weights.shape}")
         if np.isnan(log_likelihood).any():
             raise ValueError("log_likelihood contains NaN")
-        combined = self.log_weights + log_likelihood
-        possible = np.isfinite(np.max(combined, axis=1))
-        if mask is not None:
-            self.rejected_updates += (~possible & mask).astype(np.int64)
-            possible &= mask
+        update_mask = np.ones(self.n_filters, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        if self.backend == "numba":
+            kernels.add_and_normalize(self.log_weights, log_likelihood, update_mask, self.rejected_updates)
         else:
-            self.rejected_updates += (~possible).astype(np.int64)
-        if possible.any():
+            combined = self.log_weights + log_likelihood
+            possible = np.isfinite(np.max(combined, axis=1))
+            self.rejected_updates += (~possible & update_mask).astype(np.int64)
+            possible &= update_mask
             self.log_weights[possible] = normalize_log_weights(combined[possible])
+        self._ess = None
 
     def effective_sample_size(self) -> FloatArray:
         """ESS of each filter ``(B,)`` (eq. 2-3)."""
-        return effective_sample_size(self.weights)
+        if self._ess is None:
+            self._ess = effective_sample_size(self.weights)
+        return self._ess
 
     def resample(self, threshold_fraction: float) -> NDArray[np.bool_]:
         """Resample the filters whose ESS is below ``threshold_fraction * M``.
@@ -215,11 +251,27 @@ class ParticleFilter:
         needed = self.effective_sample_size() < threshold_fraction * self.n_particles
         if needed.any():
             rows = np.flatnonzero(needed)
-            indexes = self.resample_fn(self.weights[rows], self.rng)
-            self.particles[rows] = np.take_along_axis(self.particles[rows], indexes[..., None], axis=1)
+            if self.backend == "numba":
+                if self.resample_fn is systematic_resample:
+                    # Same draws as systematic_resample: one uniform offset per row.
+                    offsets = self.rng.random((len(rows), 1))[:, 0]
+                    indexes = np.empty((len(rows), self.n_particles), dtype=np.int64)
+                    kernels.systematic_resample_rows(self.weights[rows], offsets, indexes)
+                else:
+                    indexes = self.resample_fn(self.weights[rows], self.rng)
+                kernels.gather_rows(self.particles, rows, indexes)
+            else:
+                indexes = self.resample_fn(self.weights[rows], self.rng)
+                self.particles[rows] = np.take_along_axis(self.particles[rows], indexes[..., None], axis=1)
             self.log_weights[rows] = -np.log(self.n_particles)
+            self._ess = None
         return needed
 
     def estimate(self, min_weight: float = 0.0) -> tuple[FloatArray, FloatArray]:
         """Pose estimate ``(B, 3)`` and covariance ``(B, 3, 3)`` (eq. 4)."""
+        if self.backend == "numba":
+            mean = np.empty((self.n_filters, 3))
+            covariance = np.empty((self.n_filters, 3, 3))
+            kernels.weighted_pose_mean(self.particles, self.weights, float(min_weight), mean, covariance)
+            return mean, covariance
         return weighted_pose_mean(self.particles, self.weights, min_weight)

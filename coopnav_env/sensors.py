@@ -43,32 +43,32 @@ def in_field_of_view(bearing: FloatArray, sensors: SensorConfig) -> NDArray[np.b
 
 
 class LaserScanner:
-    """Batched laser scan of every robot against the world in one ray cast."""
+    """Batched laser scan of every robot against one episode's world in one ray cast."""
 
-    def __init__(self, config: EnvConfig, n_robots: int) -> None:
+    def __init__(self, config: EnvConfig, world: World) -> None:
         self.config = config.sensors
+        self.world = world
         self.relative_angles = laser_ray_angles(config.sensors)
-        n_rays = len(self.relative_angles)
+        n_robots, n_rays = world.n_robots, len(self.relative_angles)
         ray_owner = np.repeat(np.arange(n_robots), n_rays)
         box_owner = np.repeat(np.arange(n_robots), 4)
-        self._not_own_box = ray_owner[:, None] != box_owner[None, :]
+        static_mask = np.ones((len(ray_owner), len(world.obstacle_segments)), dtype=bool)
+        self._segment_mask = np.hstack([static_mask, ray_owner[:, None] != box_owner[None, :]])
+        self._circles = np.vstack([world.obstacle_circles, world.beacon_circle])
 
-    def true_ranges(self, world: World, poses: FloatArray) -> FloatArray:
+    def true_ranges(self, poses: FloatArray) -> FloatArray:
         """Noise-free ranges ``(N, n_rays)`` [m] from the robot centres."""
         n_robots, n_rays = len(poses), len(self.relative_angles)
         origins = np.repeat(poses[:, :2], n_rays, axis=0)
         angles = (poses[:, 2:3] + self.relative_angles[None, :]).ravel()
-        box_segments, _ = world.robot_box_segments(poses)
-        segments = np.vstack([world.obstacle_segments, box_segments])
-        static_mask = np.ones((len(origins), len(world.obstacle_segments)), dtype=bool)
-        mask = np.hstack([static_mask, self._not_own_box])
-        circles = np.vstack([world.obstacle_circles, world.beacon_circle])
-        ranges = cast_rays(origins, angles, self.config.range_max_m, segments, circles, mask)
+        box_segments, _ = self.world.robot_box_segments(poses)
+        segments = np.vstack([self.world.obstacle_segments, box_segments])
+        ranges = cast_rays(origins, angles, self.config.range_max_m, segments, self._circles, self._segment_mask)
         return ranges.reshape(n_robots, n_rays)
 
-    def scan(self, world: World, poses: FloatArray, rng: np.random.Generator) -> FloatArray:
+    def scan(self, poses: FloatArray, rng: np.random.Generator) -> FloatArray:
         """Noisy ranges ``(N, n_rays)`` [m], clipped to ``[0, range_max_m]``."""
-        ranges = self.true_ranges(world, poses)
+        ranges = self.true_ranges(poses)
         noise = self.config.range_noise_std_m * rng.standard_normal(ranges.shape)
         return np.clip(ranges + noise, 0.0, self.config.range_max_m)
 

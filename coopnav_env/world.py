@@ -99,7 +99,8 @@ def random_obstacles(
 
 def _count_collision(arbiter: pymunk.Arbiter, space: pymunk.Space, counts: dict[int, int]) -> None:
     for shape in arbiter.shapes:
-        if shape.collision_type == ROBOT_COLLISION_TYPE and shape.body.body_type == pymunk.Body.DYNAMIC:
+        body = shape.body
+        if shape.collision_type == ROBOT_COLLISION_TYPE and body is not None and body.body_type == pymunk.Body.DYNAMIC:
             index = shape.robot_index  # type: ignore[attr-defined]
             counts[index] = counts.get(index, 0) + 1
 
@@ -125,6 +126,7 @@ class World:
         self.collision_counts: dict[int, int] = {}
         self.space.on_collision(ROBOT_COLLISION_TYPE, None, begin=_count_collision, data=self.collision_counts)
         self._add_static_geometry()
+        self.controls: list[pymunk.Body] = []
         self.bodies = [self._add_robot(i, pose) for i, pose in enumerate(start_poses)]
         self._check_start_free(start_poses)
         self._build_static_arrays()
@@ -155,7 +157,20 @@ class World:
         shape.robot_index = index  # type: ignore[attr-defined]
         shape.friction = 0.5
         shape.elasticity = 0.0
-        self.space.add(body, shape)
+        # A kinematic control body drags the robot through force-limited joints (pymunk's
+        # "tank" pattern): contacts, which are not force limited, win, so a robot pushing
+        # an obstacle stops instead of tunnelling through it.
+        control = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
+        control.position = body.position
+        pivot = pymunk.PivotJoint(control, body, (0, 0), (0, 0))
+        pivot.max_bias = 0.0
+        pivot.max_force = 50.0
+        gear = pymunk.GearJoint(control, body, 0.0, 1.0)
+        gear.error_bias = 0.0
+        gear.max_bias = 0.0
+        gear.max_force = 50.0
+        self.space.add(body, shape, control, pivot, gear)
+        self.controls.append(control)
         return body
 
     def _check_start_free(self, start_poses: FloatArray) -> None:
@@ -199,10 +214,10 @@ class World:
         h = dt / substeps
         yaw_rate = speed * np.tan(steering) / self.config.robot.wheelbase_m
         for _ in range(substeps):
-            for body, v, omega in zip(self.bodies, speed, yaw_rate):
+            for body, control, v, omega in zip(self.bodies, self.controls, speed, yaw_rate):
                 angle = body.angle
-                body.velocity = (float(v * math.cos(angle)), float(v * math.sin(angle)))
-                body.angular_velocity = float(omega)
+                control.velocity = (float(v * math.cos(angle)), float(v * math.sin(angle)))
+                control.angular_velocity = float(omega)
             self.space.step(h)
 
     def robot_box_segments(self, poses: FloatArray) -> tuple[FloatArray, NDArray[np.int64]]:
@@ -237,32 +252,35 @@ def cast_rays(
         circles: ``(C, 3)`` as ``x, y, radius`` [m].
         segment_mask: ``(R, S)``, False where a ray must ignore a segment (its own robot).
     """
-    max_range = np.broadcast_to(np.asarray(max_range, dtype=np.float64), angles.shape)
-    best = max_range.copy()
+    best = np.array(np.broadcast_to(np.asarray(max_range, dtype=np.float64), angles.shape))
     dx, dy = np.cos(angles)[:, None], np.sin(angles)[:, None]
     ox, oy = origins[:, 0:1], origins[:, 1:2]
     if len(segments):
-        ex = (segments[:, 2] - segments[:, 0])[None, :]
-        ey = (segments[:, 3] - segments[:, 1])[None, :]
-        ax = segments[None, :, 0] - ox
-        ay = segments[None, :, 1] - oy
+        ex = segments[:, 2] - segments[:, 0]
+        ey = segments[:, 3] - segments[:, 1]
+        ax = segments[:, 0] - ox
+        ay = segments[:, 1] - oy
         denom = dx * ey - dy * ex
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = (ax * ey - ay * ex) / denom
-            u = (ax * dy - ay * dx) / denom
-        hit = (np.abs(denom) > 1e-12) & (t >= 0) & (u >= 0) & (u <= 1)
+        # Compare numerators against |denom| instead of dividing: no 0/0 and one division only.
+        sign = np.sign(denom)
+        t_num = (ax * ey - ay * ex) * sign
+        u_num = (ax * dy - ay * dx) * sign
+        magnitude = denom * sign
+        hit = (magnitude > 1e-12) & (t_num >= 0) & (u_num >= 0) & (u_num <= magnitude)
         if segment_mask is not None:
             hit &= segment_mask
-        best = np.minimum(best, np.min(np.where(hit, t, np.inf), axis=1))
+        t = np.divide(t_num, magnitude, out=np.full(denom.shape, np.inf), where=hit)
+        np.minimum(best, t.min(axis=1), out=best)
     if len(circles):
-        cx = circles[None, :, 0] - ox
-        cy = circles[None, :, 1] - oy
+        cx = circles[:, 0] - ox
+        cy = circles[:, 1] - oy
         along = cx * dx + cy * dy
-        off2 = cx * cx + cy * cy - along * along
-        radius2 = circles[None, :, 2] ** 2
-        inside = cx * cx + cy * cy <= radius2
-        half_chord = np.sqrt(np.maximum(radius2 - off2, 0.0))
-        t = np.where(inside, 0.0, along - half_chord)
-        hit = (off2 <= radius2) & (t >= 0)
-        best = np.minimum(best, np.min(np.where(hit, t, np.inf), axis=1))
+        distance2 = cx * cx + cy * cy
+        radius2 = circles[:, 2] ** 2
+        chord2 = radius2 - (distance2 - along * along)
+        hit = (chord2 >= 0) & ((along >= 0) | (distance2 <= radius2))
+        t = np.full(along.shape, np.inf)
+        np.subtract(along, np.sqrt(np.maximum(chord2, 0.0)), out=t, where=hit)
+        t[distance2 <= radius2] = 0.0  # a ray starting inside a circle hits at once
+        np.minimum(best, t.min(axis=1), out=best)
     return best

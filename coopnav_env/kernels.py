@@ -1,0 +1,215 @@
+"""numba kernels for the particle filter's hot loops, fused over particles.
+
+Each kernel does in one pass what the numpy reference functions in
+``kinematics``, ``likelihood`` and ``particle_filter`` do in several array
+passes; tests check both agree. Random draws use the caller's
+``np.random.Generator`` in the same order as the numpy code (numba's Generator
+reproduces NumPy's stream), so both backends follow one random sequence.
+
+``AVAILABLE`` is False when numba cannot be imported; callers then use numpy.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+try:
+    import numba
+
+    AVAILABLE = True
+except ImportError:  # pragma: no cover - numba is a core dependency; this keeps numpy usable without it
+    AVAILABLE = False
+
+_TWO_PI = 2.0 * math.pi
+_LOG_2PI = math.log(2.0 * math.pi)
+
+YAW_FROM_STEERING = 0  # bicycle: yaw rate = v tan(u1) / l
+YAW_FROM_RATE = 1  # unicycle: yaw rate = u1
+
+KIND_GAUSSIAN = 0
+KIND_PAPER = 1
+
+
+def _wrap(angle: float) -> float:
+    return math.pi - (math.pi - angle) % _TWO_PI
+
+
+def _predict(
+    particles: np.ndarray,
+    controls: np.ndarray,
+    control_std: np.ndarray,
+    rng: np.random.Generator,
+    yaw_mode: int,
+    wheelbase: float,
+    dt: float,
+) -> None:
+    n_filters, n_particles, _ = particles.shape
+    for b in range(n_filters):
+        for m in range(n_particles):
+            speed = controls[b, 0] + control_std[b, 0] * rng.standard_normal()
+            second = controls[b, 1] + control_std[b, 1] * rng.standard_normal()
+            yaw_rate = speed * math.tan(second) / wheelbase if yaw_mode == YAW_FROM_STEERING else second
+            half = 0.5 * yaw_rate * dt
+            h2 = half * half
+            # sin(h)/h: the Taylor series is exact to 1e-12 for |h| < 0.05 and saves a sin call.
+            sinc = 1.0 - h2 / 6.0 * (1.0 - h2 / 20.0) if abs(half) < 0.05 else math.sin(half) / half
+            chord = speed * dt * sinc
+            theta = particles[b, m, 2]
+            particles[b, m, 0] += chord * math.cos(theta + half)
+            particles[b, m, 1] += chord * math.sin(theta + half)
+            particles[b, m, 2] = _wrap(theta + 2.0 * half)
+
+
+def _accumulate_log_likelihood(
+    particles: np.ndarray,
+    robot_index: np.ndarray,
+    anchors: np.ndarray,
+    robot_observes: np.ndarray,
+    measured_range: np.ndarray,
+    measured_bearing: np.ndarray,
+    extra_range_var: np.ndarray,
+    extra_bearing_var: np.ndarray,
+    params: np.ndarray,
+    kind: int,
+    out: np.ndarray,
+) -> None:
+    # params: sigma_r, sigma_b, outlier_p, log_uniform, kappa_r, kappa_b, eta, min_err_r, min_err_b
+    sigma_r, sigma_b, outlier_p, log_uniform = params[0], params[1], params[2], params[3]
+    kappa_r, kappa_b, eta, min_r, min_b = params[4], params[5], params[6], params[7], params[8]
+    n_particles = particles.shape[1]
+    for k in range(robot_index.shape[0]):
+        b = robot_index[k]
+        ax, ay, atheta = anchors[k, 0], anchors[k, 1], anchors[k, 2]
+        var_r = sigma_r * sigma_r + extra_range_var[k]
+        var_b = sigma_b * sigma_b + extra_bearing_var[k]
+        norm = -0.5 * (math.log(var_r) + math.log(var_b)) - _LOG_2PI
+        for m in range(n_particles):
+            dx = ax - particles[b, m, 0]
+            dy = ay - particles[b, m, 1]
+            direction = math.atan2(dy, dx)
+            bearing = direction - particles[b, m, 2] if robot_observes[k] else direction + math.pi - atheta
+            range_error = measured_range[k] - math.sqrt(dx * dx + dy * dy)
+            bearing_error = _wrap(measured_bearing[k] - bearing)
+            if kind == KIND_PAPER:
+                value = (
+                    math.log(eta)
+                    - math.log(kappa_r * max(abs(range_error), min_r))
+                    - math.log(kappa_b * max(abs(bearing_error), min_b))
+                )
+            else:
+                value = norm - 0.5 * (range_error * range_error / var_r + bearing_error * bearing_error / var_b)
+                if outlier_p > 0.0:
+                    inlier = math.log1p(-outlier_p) + value
+                    outlier = math.log(outlier_p) + log_uniform
+                    high = max(inlier, outlier)
+                    value = high + math.log(math.exp(inlier - high) + math.exp(outlier - high))
+            out[b, m] += value
+
+
+def _add_and_normalize(log_weights: np.ndarray, log_likelihood: np.ndarray, mask: np.ndarray, rejected: np.ndarray) -> None:
+    # Rows whose every particle becomes impossible keep their weights and are counted.
+    n_rows, n_particles = log_weights.shape
+    for b in range(n_rows):
+        if not mask[b]:
+            continue
+        peak = -math.inf
+        for m in range(n_particles):
+            value = log_weights[b, m] + log_likelihood[b, m]
+            if value > peak:
+                peak = value
+        if not math.isfinite(peak):
+            rejected[b] += 1
+            continue
+        total = 0.0
+        for m in range(n_particles):
+            total += math.exp(log_weights[b, m] + log_likelihood[b, m] - peak)
+        shift = peak + math.log(total)
+        for m in range(n_particles):
+            log_weights[b, m] = log_weights[b, m] + log_likelihood[b, m] - shift
+
+
+def _weighted_pose_mean(particles: np.ndarray, weights: np.ndarray, min_weight: float, mean: np.ndarray, cov: np.ndarray) -> None:
+    n_filters, n_particles, _ = particles.shape
+    for b in range(n_filters):
+        total = 0.0
+        for m in range(n_particles):
+            if weights[b, m] > min_weight or min_weight <= 0.0:
+                total += weights[b, m]
+        threshold = min_weight if total > 0.0 else -1.0
+        if total <= 0.0:
+            total = 1.0
+        sx = sy = ss = sc = 0.0
+        for m in range(n_particles):
+            w = weights[b, m]
+            if w > threshold or threshold <= 0.0:
+                sx += w * particles[b, m, 0]
+                sy += w * particles[b, m, 1]
+                ss += w * math.sin(particles[b, m, 2])
+                sc += w * math.cos(particles[b, m, 2])
+        mx, my, mtheta = sx / total, sy / total, math.atan2(ss, sc)
+        mean[b, 0], mean[b, 1], mean[b, 2] = mx, my, mtheta
+        for i in range(3):
+            for j in range(3):
+                cov[b, i, j] = 0.0
+        for m in range(n_particles):
+            w = weights[b, m]
+            if w > threshold or threshold <= 0.0:
+                w /= total
+                r0 = particles[b, m, 0] - mx
+                r1 = particles[b, m, 1] - my
+                r2 = _wrap(particles[b, m, 2] - mtheta)
+                cov[b, 0, 0] += w * r0 * r0
+                cov[b, 0, 1] += w * r0 * r1
+                cov[b, 0, 2] += w * r0 * r2
+                cov[b, 1, 1] += w * r1 * r1
+                cov[b, 1, 2] += w * r1 * r2
+                cov[b, 2, 2] += w * r2 * r2
+        cov[b, 1, 0], cov[b, 2, 0], cov[b, 2, 1] = cov[b, 0, 1], cov[b, 0, 2], cov[b, 1, 2]
+
+
+def _systematic_resample_rows(weights: np.ndarray, offsets: np.ndarray, indexes: np.ndarray) -> None:
+    # One merge walk per row over the cumulative weights and the M evenly spaced pointers.
+    n_rows, n_particles = weights.shape
+    for b in range(n_rows):
+        cumulative = weights[b, 0]
+        j = 0
+        for m in range(n_particles):
+            position = (m + offsets[b]) / n_particles
+            while cumulative <= position and j < n_particles - 1:
+                j += 1
+                cumulative += weights[b, j]
+            indexes[b, m] = j
+
+
+def _gather_rows(particles: np.ndarray, rows: np.ndarray, indexes: np.ndarray) -> None:
+    # particles[rows[r]] = particles[rows[r]][indexes[r]], through one row-sized buffer.
+    n_particles = particles.shape[1]
+    buffer = np.empty((n_particles, 3))
+    for r in range(rows.shape[0]):
+        b = rows[r]
+        for m in range(n_particles):
+            source = indexes[r, m]
+            buffer[m, 0] = particles[b, source, 0]
+            buffer[m, 1] = particles[b, source, 1]
+            buffer[m, 2] = particles[b, source, 2]
+        particles[b, :, :] = buffer
+
+
+# The njit dispatchers replace the plain functions; mypy sees the plain signatures.
+if AVAILABLE:
+    _wrap = numba.njit(cache=True, inline="always")(_wrap)
+    predict = numba.njit(cache=True)(_predict)
+    accumulate_log_likelihood = numba.njit(cache=True)(_accumulate_log_likelihood)
+    weighted_pose_mean = numba.njit(cache=True)(_weighted_pose_mean)
+    add_and_normalize = numba.njit(cache=True)(_add_and_normalize)
+    systematic_resample_rows = numba.njit(cache=True)(_systematic_resample_rows)
+    gather_rows = numba.njit(cache=True)(_gather_rows)
+else:  # pragma: no cover
+    systematic_resample_rows = _systematic_resample_rows  # type: ignore[assignment]
+    gather_rows = _gather_rows  # type: ignore[assignment]
+    predict = _predict  # type: ignore[assignment]
+    accumulate_log_likelihood = _accumulate_log_likelihood  # type: ignore[assignment]
+    weighted_pose_mean = _weighted_pose_mean  # type: ignore[assignment]
+    add_and_normalize = _add_and_normalize  # type: ignore[assignment]

@@ -1,0 +1,97 @@
+"""The measurement models and the simulated measurements of eq. 9-14, 22-23 on hand cases."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from coopnav_env.likelihood import (
+    MeasurementModel,
+    accumulate_term_log_likelihood,
+    simulated_range_bearing,
+    term_log_likelihood,
+)
+
+
+def test_robot_observing_an_anchor_uses_the_particle_frame() -> None:
+    # Particle at the origin facing +y; anchor at (3, 4): range 5, bearing atan2(4, 3) - pi/2.
+    particles = np.array([[[0.0, 0.0, np.pi / 2]]])
+    ranges, bearings = simulated_range_bearing(particles, np.array([[3.0, 4.0, 0.0]]), np.array([True]))
+    assert ranges[0, 0] == pytest.approx(5.0)
+    assert bearings[0, 0] == pytest.approx(np.arctan2(4, 3) - np.pi / 2)
+
+
+def test_anchor_observing_the_robot_uses_the_anchor_frame() -> None:
+    # Anchor (teammate estimate) at (3, 4) facing -x sees the particle at the origin straight at -36.87 deg.
+    particles = np.array([[[0.0, 0.0, 1.234]]])
+    anchors = np.array([[3.0, 4.0, np.pi]])
+    ranges, bearings = simulated_range_bearing(particles, anchors, np.array([False]))
+    assert ranges[0, 0] == pytest.approx(5.0)
+    direction_to_particle = np.arctan2(-4.0, -3.0)
+    assert bearings[0, 0] == pytest.approx(direction_to_particle - np.pi + 2 * np.pi)
+
+
+def test_paper_likelihood_on_a_hand_computed_case() -> None:
+    # Eq. 11-13: w = eta / (kappa_rho |d_rho|) / (kappa_phi |d_phi|) = 2 / (0.5 * 0.2) / (4 * 0.05) = 100
+    model = MeasurementModel(kind="paper", kappa_range=0.5, kappa_bearing=4.0, eta=2.0)
+    log_w = model.log_likelihood(np.array([0.2]), np.array([-0.05]))
+    assert np.exp(log_w[0]) == pytest.approx(100.0)
+
+
+def test_paper_likelihood_division_is_guarded() -> None:
+    model = MeasurementModel(kind="paper", min_error_range_m=0.01, min_error_bearing_rad=0.005)
+    log_w = model.log_likelihood(np.array([0.0]), np.array([0.0]))
+    assert np.isfinite(log_w[0])
+    assert np.exp(log_w[0]) == pytest.approx(1 / (0.01 * 0.005))
+
+
+def test_gaussian_likelihood_is_the_normal_density() -> None:
+    model = MeasurementModel(range_sigma_m=0.5, bearing_sigma_rad=0.1)
+    log_w = model.log_likelihood(np.array([0.5]), np.array([0.1]))
+    expected = np.log(np.exp(-0.5) / (np.sqrt(2 * np.pi) * 0.5)) + np.log(np.exp(-0.5) / (np.sqrt(2 * np.pi) * 0.1))
+    assert log_w[0] == pytest.approx(expected)
+
+
+def test_outlier_mixture_bounds_the_penalty_of_a_wild_range() -> None:
+    plain = MeasurementModel(range_sigma_m=0.1)
+    robust = MeasurementModel(range_sigma_m=0.1, outlier_probability=0.05, outlier_range_max_m=10.0)
+    wild = np.array([5.0])
+    assert plain.log_likelihood(wild, np.array([0.0]))[0] < -1000
+    assert robust.log_likelihood(wild, np.array([0.0]))[0] == pytest.approx(np.log(0.05 / (10.0 * 2 * np.pi)), rel=1e-6)
+
+
+def test_bearing_errors_are_wrapped() -> None:
+    # A measured bearing of +179 deg against a simulated -179 deg is a 2 deg error, not 358 deg.
+    particles = np.array([[[0.0, 0.0, 0.0]]])
+    anchors = np.array([[-1.0, -1e-9, 0.0]])  # straight behind: simulated bearing ~ -pi
+    model = MeasurementModel(bearing_sigma_rad=0.1)
+    ll = term_log_likelihood(model, particles, anchors, np.array([True]), np.array([1.0]), np.array([np.pi - 0.0349]))
+    ll_exact = term_log_likelihood(model, particles, anchors, np.array([True]), np.array([1.0]), np.array([np.pi]))
+    assert ll[0, 0] > ll_exact[0, 0] - 0.1
+
+
+@pytest.mark.parametrize("kind", ["gaussian", "paper"])
+@pytest.mark.parametrize("with_covariance", [False, True])
+def test_numba_kernel_matches_numpy_terms(kind: str, with_covariance: bool) -> None:
+    rng = np.random.default_rng(0)
+    particles = rng.normal(0, 3, (3, 100, 3))
+    robot_index = np.array([0, 0, 2, 1, 2])
+    anchors = rng.normal(0, 3, (5, 3))
+    observes = np.array([True, False, True, False, False])
+    measured_range = rng.uniform(0.5, 6, 5)
+    measured_bearing = rng.uniform(-np.pi, np.pi, 5)
+    covariance = np.stack([np.diag(rng.uniform(0.01, 0.2, 3)) for _ in range(5)]) if with_covariance else None
+    model = MeasurementModel(kind=kind, outlier_probability=0.02)
+    args = (model, particles, robot_index, anchors, observes, measured_range, measured_bearing, covariance)
+    np.testing.assert_allclose(
+        accumulate_term_log_likelihood(*args, backend="numba"), accumulate_term_log_likelihood(*args, backend="numpy"), atol=1e-9
+    )
+
+
+def test_teammate_covariance_widens_the_likelihood() -> None:
+    particles = np.array([[[0.0, 0.0, 0.0], [0.5, 0.0, 0.0]]])
+    anchors = np.array([[2.0, 0.0, np.pi]])
+    args = (MeasurementModel(), particles, anchors, np.array([True]), np.array([2.0]), np.array([0.0]))
+    sharp = term_log_likelihood(*args)
+    wide = term_log_likelihood(*args, anchor_covariance=np.diag([1.0, 1.0, 0.1])[None])
+    assert (sharp[0, 0] - sharp[0, 1]) > (wide[0, 0] - wide[0, 1]) > 0

@@ -1,0 +1,169 @@
+"""Properties of the particle filter (hypothesis) and the paper's eq. 2-4 on hand cases."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from coopnav_env import kernels
+from coopnav_env.kinematics import BicycleModel
+from coopnav_env.particle_filter import (
+    ParticleFilter,
+    effective_sample_size,
+    multinomial_resample,
+    normalize_log_weights,
+    stratified_resample,
+    systematic_resample,
+    weighted_pose_mean,
+)
+
+log_likelihoods = arrays(np.float64, (2, 64), elements=st.floats(-1e6, 50.0, allow_nan=False))
+
+
+@settings(max_examples=60, deadline=None)
+@given(log_likelihoods, st.sampled_from(["numpy", "numba"]))
+def test_update_keeps_weights_normalized_and_finite(log_likelihood: np.ndarray, backend: str) -> None:
+    pf = ParticleFilter(2, 64, np.random.default_rng(0), backend=backend)
+    pf.initialize(np.zeros((2, 3)), np.ones(3))
+    for _ in range(3):
+        pf.update(log_likelihood)
+        weights = pf.weights
+        assert np.all(np.isfinite(weights)) and np.all(weights >= 0)
+        np.testing.assert_allclose(weights.sum(axis=1), 1.0, rtol=1e-9)
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_impossible_update_is_rejected_not_zeroed(backend: str) -> None:
+    pf = ParticleFilter(2, 16, np.random.default_rng(0), backend=backend)
+    pf.initialize(np.zeros((2, 3)), np.ones(3))
+    before = pf.log_weights.copy()
+    impossible = np.full((2, 16), -np.inf)
+    impossible[1, 3] = 0.0  # filter 1 keeps one possible particle
+    pf.update(impossible)
+    np.testing.assert_array_equal(pf.log_weights[0], before[0])
+    assert pf.rejected_updates.tolist() == [1, 0]
+    np.testing.assert_allclose(pf.weights[1, 3], 1.0)
+    with pytest.raises(ValueError, match="NaN"):
+        pf.update(np.full((2, 16), np.nan))
+    with pytest.raises(ValueError, match="shape"):
+        pf.update(np.zeros((2, 15)))
+
+
+def test_masked_update_leaves_other_filters_alone() -> None:
+    pf = ParticleFilter(3, 8, np.random.default_rng(0))
+    ll = np.tile(np.arange(8.0), (3, 1))
+    pf.update(ll, mask=np.array([True, False, True]))
+    assert np.allclose(pf.weights[1], 1 / 8)
+    assert pf.weights[0, 7] > pf.weights[0, 0]
+
+
+def test_ess_formula_of_eq_2_3_on_hand_cases() -> None:
+    m = 4
+    assert effective_sample_size(np.full(m, 1 / m)) == pytest.approx(m)
+    assert effective_sample_size(np.array([1.0, 0, 0, 0])) == pytest.approx(1.0)
+    # w = (0.5, 0.5, 0, 0): cv^2 = ((2-1)^2 * 2 + 1 + 1) / 4 = 1, ESS = 4 / 2 = 2
+    assert effective_sample_size(np.array([0.5, 0.5, 0, 0])) == pytest.approx(2.0)
+
+
+@given(arrays(np.float64, 50, elements=st.floats(0.0, 1.0)).filter(lambda w: w.sum() > 1e-6))
+def test_ess_equals_inverse_sum_of_squares_and_is_bounded(raw: np.ndarray) -> None:
+    w = raw / raw.sum()
+    ess = effective_sample_size(w)
+    assert 1.0 - 1e-9 <= ess <= 50 + 1e-9
+    assert ess == pytest.approx(1.0 / np.sum(w**2), rel=1e-9)
+
+
+@pytest.mark.parametrize("resampler", [systematic_resample, stratified_resample, multinomial_resample])
+@settings(max_examples=25, deadline=None)
+@given(arrays(np.float64, (3, 40), elements=st.floats(0.0, 1.0)).filter(lambda w: np.all(w.sum(axis=1) > 1e-3)))
+def test_resamplers_keep_m_and_only_draw_weighted_particles(resampler, raw: np.ndarray) -> None:
+    w = raw / raw.sum(axis=1, keepdims=True)
+    indexes = resampler(w, np.random.default_rng(1))
+    assert indexes.shape == (3, 40)
+    assert indexes.min() >= 0 and indexes.max() < 40
+    assert np.all(np.take_along_axis(w, indexes, axis=1) > 0)
+
+
+@pytest.mark.parametrize("resampler", [systematic_resample, stratified_resample, multinomial_resample])
+def test_resamplers_are_unbiased(resampler) -> None:
+    rng = np.random.default_rng(2)
+    w = rng.dirichlet(np.ones(10), size=1)
+    counts = np.zeros(10)
+    trials = 4000
+    for _ in range(trials):
+        counts += np.bincount(resampler(w, rng)[0], minlength=10)
+    np.testing.assert_allclose(counts / (trials * 10), w[0], atol=0.01)
+
+
+def test_systematic_resample_survives_cumsum_rounding() -> None:
+    # Weights whose float cumsum ends below 1: without the guard the last pointer has no index.
+    w = np.full((1, 10), 0.1 - 1e-17)
+    indexes = systematic_resample(w, np.random.default_rng(0))
+    assert indexes.max() <= 9 and len(np.unique(indexes)) == 10
+
+
+def test_systematic_numba_kernel_matches_numpy() -> None:
+    rng = np.random.default_rng(3)
+    for trial in range(50):
+        w = rng.dirichlet(np.ones(30) * rng.uniform(0.05, 2), size=3)
+        a = systematic_resample(w, np.random.default_rng(trial))
+        offsets = np.random.default_rng(trial).random((3, 1))[:, 0]
+        b = np.empty((3, 30), dtype=np.int64)
+        kernels.systematic_resample_rows(w, offsets, b)
+        np.testing.assert_array_equal(a, b)
+
+
+def test_resample_triggers_below_threshold_only() -> None:
+    pf = ParticleFilter(2, 100, np.random.default_rng(0))
+    pf.initialize(np.zeros((2, 3)), np.ones(3))
+    ll = np.zeros((2, 100))
+    ll[0, :10] = 30.0  # filter 0: ESS ~ 10 < 50, the other 90 particles are negligible
+    pf.update(ll)
+    heavy = pf.particles[0, :10, 0].copy()
+    untouched = pf.particles[1].copy()
+    done = pf.resample(0.5)
+    assert done.tolist() == [True, False]
+    assert np.allclose(pf.weights, 1 / 100)
+    assert np.all(np.isin(pf.particles[0, :, 0], heavy))
+    np.testing.assert_array_equal(pf.particles[1], untouched)
+
+
+def test_estimate_eq_4_on_a_hand_case_with_circular_heading() -> None:
+    particles = np.array([[[0.0, 0.0, np.pi - 0.1], [2.0, 4.0, -np.pi + 0.1], [100.0, 100.0, 0.0]]])
+    weights = np.array([[0.5, 0.4, 0.1]])
+    mean, _ = weighted_pose_mean(particles, weights, min_weight=0.2)  # the third particle is below w_min
+    np.testing.assert_allclose(mean[0, :2], [0.8 / 0.9, 1.6 / 0.9])
+    assert abs(abs(mean[0, 2]) - np.pi) < 0.02  # circular mean near pi, not near 0
+    mean_all, cov = weighted_pose_mean(particles, weights)
+    np.testing.assert_allclose(mean_all[0, :2], [10.8, 11.6])
+    assert np.all(np.linalg.eigvalsh(cov[0]) >= -1e-12)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 10_000), st.floats(0.0, 0.01))
+def test_numba_and_numpy_backends_agree(seed: int, min_weight: float) -> None:
+    filters = {}
+    for backend in ("numpy", "numba"):
+        pf = ParticleFilter(3, 200, np.random.default_rng(seed), backend=backend)
+        pf.initialize(np.array([[0, 0, 0], [1, 2, 3], [5, 5, -3]], dtype=float), np.array([0.3, 0.3, 0.2]))
+        model = BicycleModel(0.5)
+        controls = np.array([[1.0, 0.2], [0.0, -0.4], [-0.5, 0.45]])
+        for _ in range(5):
+            pf.predict(model, controls, np.abs(controls) * 0.1 + 0.01, 0.1)
+            pf.update(-0.5 * np.sum(pf.particles[..., :2] ** 2, axis=-1))
+            pf.resample(0.5)
+        filters[backend] = pf
+    a, b = filters["numpy"], filters["numba"]
+    np.testing.assert_allclose(a.particles, b.particles, atol=1e-9)
+    np.testing.assert_allclose(a.log_weights, b.log_weights, atol=1e-9)
+    for got, want in zip(a.estimate(min_weight), b.estimate(min_weight)):
+        np.testing.assert_allclose(got, want, atol=1e-9)
+
+
+def test_normalize_log_weights_handles_huge_values() -> None:
+    lw = normalize_log_weights(np.array([[1e300, 1e300 - 1.0, -1e300]]))
+    np.testing.assert_allclose(np.exp(lw).sum(), 1.0)
+    assert np.isfinite(lw[0, :2]).all()
