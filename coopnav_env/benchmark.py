@@ -70,7 +70,7 @@ def run(steps: int, sweep_steps: int) -> dict[str, Any]:
         "robots_sweep": {
             str(n): round(env_steps_per_second(sweep_steps, n_robots=n), 1) for n in (1, 2, 3, 4, 8)
         },
-        "numpy_backend_default_config": round(env_steps_per_second(sweep_steps, filter={"backend": "numpy"}), 1),
+        "numpy_backend_default_config": round(env_steps_per_second(sweep_steps, backend="numpy"), 1),
     }
     mpe2 = mpe2_steps_per_second(steps)
     if mpe2 is not None:

@@ -210,7 +210,6 @@ class FilterConfig:
     resample_threshold: float = 0.5
     resampler: str = "systematic"
     estimate_min_weight: float = 0.0  # w_min of eq. 4, on normalized weights
-    backend: str = "auto"  # "numba" fused kernels, "numpy" reference; "auto": numba when installed
 
     def __post_init__(self) -> None:
         _require(
@@ -231,7 +230,6 @@ class FilterConfig:
         _require(self.likelihood in LIKELIHOODS, f"filter.likelihood must be one of {LIKELIHOODS}, got {self.likelihood!r}")
         _require(self.fusion in FUSION_RULES, f"filter.fusion must be one of {FUSION_RULES}, got {self.fusion!r}")
         _require(self.resampler in RESAMPLERS, f"filter.resampler must be one of {RESAMPLERS}, got {self.resampler!r}")
-        _require(self.backend in BACKENDS, f"filter.backend must be one of {BACKENDS}, got {self.backend!r}")
         for name, value, low, high in (
             ("outlier_probability", self.outlier_probability, 0.0, 1.0),
             ("resample_threshold", self.resample_threshold, 0.0, 1.0 + 1e-12),
@@ -255,6 +253,7 @@ class EnvConfig:
     collision_penalty: float = 1.0  # reward -= penalty for each new collision
     render_mode: str | None = None
     render_size_px: int = 800  # width of the rendered image; height follows the arena
+    backend: str = "auto"  # hot loops: "numba" kernels or "numpy" reference; "auto": numba when installed
     robot: RobotConfig = field(default_factory=RobotConfig)
     sensors: SensorConfig = field(default_factory=SensorConfig)
     beacon: BeaconConfig = field(default_factory=BeaconConfig)
@@ -278,6 +277,7 @@ class EnvConfig:
             self.render_mode in (None, "rgb_array", "human"),
             f"render_mode must be None, 'rgb_array' or 'human', got {self.render_mode!r}",
         )
+        _require(self.backend in BACKENDS, f"backend must be one of {BACKENDS}, got {self.backend!r}")
         _require(isinstance(self.render_size_px, int) and self.render_size_px >= 64, "render_size_px must be an int >= 64")
         if self.start_poses is not None:
             _require(

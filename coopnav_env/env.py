@@ -149,6 +149,7 @@ class CoopNavEnv(ParallelEnv):  # type: ignore[misc]
             self.motion_model,
             rng,
             outlier_range_max_m=max(config.sensors.range_max_m, config.beacon.range_m),
+            backend=config.backend,
         )
         self._localizer.reset(start_poses)
         self.agents = list(self.possible_agents)

@@ -73,6 +73,7 @@ class CooperativeLocalizer:
         motion_model: model for particles (odometry inputs).
         rng: the env's generator.
         outlier_range_max_m: support of the uniform outlier density [m].
+        backend: ``"auto"``, ``"numba"`` or ``"numpy"`` (see :class:`ParticleFilter`).
     """
 
     def __init__(
@@ -83,12 +84,13 @@ class CooperativeLocalizer:
         motion_model: MotionModel,
         rng: np.random.Generator,
         outlier_range_max_m: float,
+        backend: str = "auto",
     ) -> None:
         self.config = config
         self.beacon_pose = np.array([beacon_xy[0], beacon_xy[1], 0.0])
         self.motion_model = motion_model
         self.measurement_model = MeasurementModel.from_filter_config(config, outlier_range_max_m)
-        self.filter = ParticleFilter(n_robots, config.n_particles, rng, config.resampler, config.backend)
+        self.filter = ParticleFilter(n_robots, config.n_particles, rng, config.resampler, backend)
         self.fusion_rules: list[str] = [config.fusion] * n_robots
         self.propagators: list[int | None] = [None] * n_robots
         self.estimates: FloatArray = np.zeros((n_robots, 3))

@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 
 from coopnav_env.config import EnvConfig, SensorConfig
 from coopnav_env.kinematics import FloatArray, wrap_angle
+from coopnav_env.particle_filter import resolve_backend
 from coopnav_env.world import World, cast_rays
 
 BEACON = 0
@@ -48,6 +49,7 @@ class LaserScanner:
     def __init__(self, config: EnvConfig, world: World) -> None:
         self.config = config.sensors
         self.world = world
+        self.backend = resolve_backend(config.backend)
         self.relative_angles = laser_ray_angles(config.sensors)
         n_robots, n_rays = world.n_robots, len(self.relative_angles)
         ray_owner = np.repeat(np.arange(n_robots), n_rays)
@@ -63,7 +65,9 @@ class LaserScanner:
         angles = (poses[:, 2:3] + self.relative_angles[None, :]).ravel()
         box_segments, _ = self.world.robot_box_segments(poses)
         segments = np.vstack([self.world.obstacle_segments, box_segments])
-        ranges = cast_rays(origins, angles, self.config.range_max_m, segments, self._circles, self._segment_mask)
+        ranges = cast_rays(
+            origins, angles, self.config.range_max_m, segments, self._circles, self._segment_mask, backend=self.backend
+        )
         return ranges.reshape(n_robots, n_rays)
 
     def scan(self, poses: FloatArray, rng: np.random.Generator) -> FloatArray:

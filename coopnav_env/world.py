@@ -18,6 +18,7 @@ import numpy as np
 import pymunk
 from numpy.typing import NDArray
 
+from coopnav_env import kernels
 from coopnav_env.config import CircleObstacle, EnvConfig, Obstacle, PolygonObstacle, WorldConfig
 from coopnav_env.kinematics import FloatArray
 
@@ -241,8 +242,13 @@ def cast_rays(
     segments: FloatArray,
     circles: FloatArray,
     segment_mask: NDArray[np.bool_] | None = None,
+    backend: str = "numpy",
 ) -> FloatArray:
     """Distance [m] to the first hit of each ray, ``max_range`` where nothing is hit.
+
+    All rays against all segments and circles at once: ``backend="numpy"`` as
+    ``(R, S)`` and ``(R, C)`` arrays, ``"numba"`` in one compiled loop (faster
+    for the scanner's hundreds of rays; both agree to rounding).
 
     Args:
         origins: ``(R, 2)`` ray starts [m].
@@ -251,7 +257,14 @@ def cast_rays(
         segments: ``(S, 4)`` as ``x0, y0, x1, y1`` [m].
         circles: ``(C, 3)`` as ``x, y, radius`` [m].
         segment_mask: ``(R, S)``, False where a ray must ignore a segment (its own robot).
+        backend: ``"numpy"`` or ``"numba"``.
     """
+    if backend == "numba":
+        out = np.empty(len(angles))
+        mask = np.ones((len(angles), len(segments)), dtype=bool) if segment_mask is None else segment_mask
+        ranges = np.ascontiguousarray(np.broadcast_to(np.asarray(max_range, dtype=np.float64), np.shape(angles)))
+        kernels.cast_rays(origins, angles, ranges, segments, circles.reshape(-1, 3), mask, out)
+        return out
     best = np.array(np.broadcast_to(np.asarray(max_range, dtype=np.float64), angles.shape))
     dx, dy = np.cos(angles)[:, None], np.sin(angles)[:, None]
     ox, oy = origins[:, 0:1], origins[:, 1:2]

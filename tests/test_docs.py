@@ -10,7 +10,16 @@ import coopnav_env
 from coopnav_env.config import BeaconConfig, EnvConfig, FilterConfig, RobotConfig, SensorConfig, WorldConfig
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
-CARD_SECTIONS = ["Description", "Action Space", "Observation Space", "Rewards", "Starting State", "Episode End", "Arguments", "Version History"]
+CARD_SECTIONS = [
+    "Description",
+    "Action Space",
+    "Observation Space",
+    "Rewards",
+    "Starting State",
+    "Episode End",
+    "Arguments",
+    "Version History",
+]
 
 
 def test_env_class_carries_the_gymnasium_style_card() -> None:

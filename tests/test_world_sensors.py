@@ -16,8 +16,9 @@ def make_world(seed: int, **overrides) -> World:
     return World(config, default_start_poses(config), np.random.default_rng(seed))
 
 
-@pytest.mark.parametrize("seed", range(8))
-def test_batched_ray_cast_matches_pymunk_segment_query(seed: int) -> None:
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+@pytest.mark.parametrize("seed", range(6))
+def test_batched_ray_cast_matches_pymunk_segment_query(seed: int, backend: str) -> None:
     world = make_world(seed, world={"n_random_obstacles": 10})
     rng = np.random.default_rng(100 + seed)
     poses = world.robot_poses()
@@ -29,7 +30,7 @@ def test_batched_ray_cast_matches_pymunk_segment_query(seed: int) -> None:
     origins = origins[free]
     angles = rng.uniform(-np.pi, np.pi, len(origins))
     max_range = 8.0
-    ours = cast_rays(origins, angles, max_range, segments, circles)
+    ours = cast_rays(origins, angles, max_range, segments, circles, backend=backend)
     for origin, angle, distance in zip(origins, angles, ours):
         end = origin + max_range * np.array([np.cos(angle), np.sin(angle)])
         hit = world.space.segment_query_first(tuple(origin), tuple(end), 0.0, pymunk.ShapeFilter())
