@@ -20,7 +20,20 @@ import coopnav_env
 
 
 def env_steps_per_second(steps: int, seed: int = 0, **config: Any) -> float:
-    """Steps/s of ``parallel_env(**config)`` under uniform random actions (after a warm-up)."""
+    """Steps/s of ``parallel_env(**config)`` under uniform random actions (after a warm-up).
+
+    Timed by this process's CPU time: on a shared machine wall time also counts the
+    time other processes hold the core. ``wall_steps_per_second`` gives wall time.
+    """
+    return _steps_per_second(steps, seed, time.process_time, **config)
+
+
+def wall_steps_per_second(steps: int, seed: int = 0, **config: Any) -> float:
+    """As :func:`env_steps_per_second`, timed by the wall clock."""
+    return _steps_per_second(steps, seed, time.perf_counter, **config)
+
+
+def _steps_per_second(steps: int, seed: int, clock: Any, **config: Any) -> float:
     env = coopnav_env.parallel_env(**config)
     env.reset(seed=seed)
     rng = np.random.default_rng(seed)
@@ -29,12 +42,12 @@ def env_steps_per_second(steps: int, seed: int = 0, **config: Any) -> float:
     for k in range(min(50, steps)):  # warm-up: numba kernels load, caches fill
         env.step({a: actions[k, i] for i, a in enumerate(agents)})
     env.reset(seed=seed)
-    start = time.perf_counter()
+    start = clock()
     for k in range(steps):
         if not env.agents:
             env.reset()
         env.step({a: actions[k, i] for i, a in enumerate(agents)})
-    elapsed = time.perf_counter() - start
+    elapsed = clock() - start
     env.close()
     return steps / elapsed
 
@@ -50,12 +63,12 @@ def mpe2_steps_per_second(steps: int, seed: int = 0) -> float | None:
     rng = np.random.default_rng(seed)
     spaces = {a: env.action_space(a) for a in env.possible_agents}
     actions = [{a: rng.uniform(s.low, s.high).astype(np.float32) for a, s in spaces.items()} for _ in range(steps)]
-    start = time.perf_counter()
+    start = time.process_time()
     for k in range(steps):
         if not env.agents:
             env.reset()
         env.step(actions[k])
-    return steps / (time.perf_counter() - start)
+    return steps / (time.process_time() - start)
 
 
 def run(steps: int, sweep_steps: int) -> dict[str, Any]:
@@ -63,7 +76,14 @@ def run(steps: int, sweep_steps: int) -> dict[str, Any]:
     default = env_steps_per_second(steps)
     result: dict[str, Any] = {
         "machine": {"python": platform.python_version(), "processor": platform.machine()},
-        "default_config": {"n_robots": 3, "n_particles": 1024, "n_rays": 64, "steps_per_s": round(default, 1)},
+        "clock": "process CPU time (wall-clock figure beside it)",
+        "default_config": {
+            "n_robots": 3,
+            "n_particles": 1024,
+            "n_rays": 64,
+            "steps_per_s": round(default, 1),
+            "wall_steps_per_s": round(wall_steps_per_second(steps), 1),
+        },
         "particles_sweep": {
             str(m): round(env_steps_per_second(sweep_steps, filter={"n_particles": m}), 1) for m in (256, 1024, 4096)
         },

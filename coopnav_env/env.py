@@ -251,18 +251,20 @@ class CoopNavEnv(ParallelEnv):  # type: ignore[misc]
         heading_errors = np.abs(wrap_angle(estimates[:, 2] - poses[:, 2]))
         ess = localizer.filter.effective_sample_size()
         visible = self.last_detections.visible
+        residuals = poses - estimates
+        residuals[:, 2] = wrap_angle(residuals[:, 2])
+        # NEES: residual' P^-1 residual; the jitter keeps a collapsed cloud's P invertible.
+        solved = np.linalg.solve(localizer.covariances + 1e-9 * np.eye(3), residuals[..., None])[..., 0]
+        nees = np.einsum("ni,ni->n", residuals, solved)
         infos = {}
         for i, agent in enumerate(self.possible_agents):
-            residual = poses[i] - estimates[i]
-            residual[2] = wrap_angle(residual[2])
-            covariance = localizer.covariances[i] + 1e-9 * np.eye(3)
             infos[agent] = {
                 "true_pose": poses[i].copy(),
                 "estimate": estimates[i].copy(),
                 "covariance": localizer.covariances[i].copy(),
                 "position_error": float(errors[i]),
                 "heading_error": float(heading_errors[i]),
-                "nees": float(residual @ np.linalg.solve(covariance, residual)),
+                "nees": float(nees[i]),
                 "ess": float(ess[i]),
                 "sees_beacon": bool(visible[i + 1, BEACON]),
                 "seen_by_beacon": bool(visible[BEACON, i + 1]),

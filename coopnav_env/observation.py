@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from coopnav_env.config import EnvConfig
-from coopnav_env.kinematics import FloatArray, wrap_angle
+from coopnav_env.kinematics import FloatArray
 from coopnav_env.sensors import BEACON, Detections
 
 Float32Array = NDArray[np.float32]
@@ -91,52 +91,42 @@ def build_observations(
     diagonal = float(np.hypot(width, height))
     range_max = config.sensors.range_max_m
     obs = np.zeros((n, layout.size), dtype=np.float64)
-    s = layout.slices
-    obs[:, s["laser"]] = scan / range_max
-    obs[:, s["belief_position"]] = np.stack([2 * estimates[:, 0] / width - 1, 2 * estimates[:, 1] / height - 1], axis=1)
-    obs[:, s["belief_heading"]] = np.stack([np.cos(estimates[:, 2]), np.sin(estimates[:, 2])], axis=1)
+    s = {name: part.start for name, part in layout.slices.items()}
+    obs[:, layout.slices["laser"]] = scan / range_max
+    obs[:, s["belief_position"]] = 2 * estimates[:, 0] / width - 1
+    obs[:, s["belief_position"] + 1] = 2 * estimates[:, 1] / height - 1
+    obs[:, s["belief_heading"]] = np.cos(estimates[:, 2])
+    obs[:, s["belief_heading"] + 1] = np.sin(estimates[:, 2])
     position_std = np.sqrt(np.maximum(0.5 * (covariances[:, 0, 0] + covariances[:, 1, 1]), 0.0))
-    heading_std = np.sqrt(np.maximum(covariances[:, 2, 2], 0.0))
-    obs[:, s["belief_spread"]] = np.stack([position_std / diagonal, heading_std / np.pi], axis=1)
-    obs[:, s["belief_ess"]] = ess_fraction[:, None]
+    obs[:, s["belief_spread"]] = position_std / diagonal
+    obs[:, s["belief_spread"] + 1] = np.sqrt(np.maximum(covariances[:, 2, 2], 0.0)) / np.pi
+    obs[:, s["belief_ess"]] = ess_fraction
     visible = detections.visible
     robots = np.arange(1, n + 1)
     sees_beacon = visible[robots, BEACON]
-    obs[:, s["beacon_detection"]] = np.stack(
-        [
-            sees_beacon,
-            np.where(sees_beacon, detections.ranges[robots, BEACON] / range_max, 0.0),
-            np.where(sees_beacon, detections.bearings[robots, BEACON] / np.pi, 0.0),
-            visible[BEACON, robots],
-        ],
-        axis=1,
-    )
+    column = s["beacon_detection"]
+    obs[:, column] = sees_beacon
+    obs[:, column + 1] = np.where(sees_beacon, detections.ranges[robots, BEACON] / range_max, 0.0)
+    obs[:, column + 2] = np.where(sees_beacon, detections.bearings[robots, BEACON] / np.pi, 0.0)
+    obs[:, column + 3] = visible[BEACON, robots]
     if n > 1:
         me, other = np.nonzero(~np.eye(n, dtype=bool))  # row-major: teammates in index order, self skipped
         sees = visible[me + 1, other + 1]
-        detections_part = np.stack(
-            [
-                sees,
-                np.where(sees, detections.ranges[me + 1, other + 1] / range_max, 0.0),
-                np.where(sees, detections.bearings[me + 1, other + 1] / np.pi, 0.0),
-                visible[other + 1, me + 1],
-            ],
-            axis=1,
-        )
-        obs[:, s["teammate_detections"]] = detections_part.reshape(n, -1)
+        part = np.empty((n * (n - 1), 4))
+        part[:, 0] = sees
+        part[:, 1] = np.where(sees, detections.ranges[me + 1, other + 1] / range_max, 0.0)
+        part[:, 2] = np.where(sees, detections.bearings[me + 1, other + 1] / np.pi, 0.0)
+        part[:, 3] = visible[other + 1, me + 1]
+        obs[:, layout.slices["teammate_detections"]] = part.reshape(n, -1)
         delta = estimates[other, :2] - estimates[me, :2]
         cos, sin = np.cos(estimates[me, 2]), np.sin(estimates[me, 2])
-        relative_heading = wrap_angle(estimates[other, 2] - estimates[me, 2])
-        estimates_part = np.stack(
-            [
-                (cos * delta[:, 0] + sin * delta[:, 1]) / diagonal,
-                (-sin * delta[:, 0] + cos * delta[:, 1]) / diagonal,
-                np.cos(relative_heading),
-                np.sin(relative_heading),
-                position_std[other] / diagonal,
-            ],
-            axis=1,
-        )
-        obs[:, s["teammate_estimates"]] = estimates_part.reshape(n, -1)
-    obs[:, s["last_command"]] = last_actions
+        relative_heading = estimates[other, 2] - estimates[me, 2]
+        part = np.empty((n * (n - 1), 5))
+        part[:, 0] = (cos * delta[:, 0] + sin * delta[:, 1]) / diagonal
+        part[:, 1] = (-sin * delta[:, 0] + cos * delta[:, 1]) / diagonal
+        part[:, 2] = np.cos(relative_heading)
+        part[:, 3] = np.sin(relative_heading)
+        part[:, 4] = position_std[other] / diagonal
+        obs[:, layout.slices["teammate_estimates"]] = part.reshape(n, -1)
+    obs[:, layout.slices["last_command"]] = last_actions
     return np.clip(obs, layout.low, layout.high).astype(np.float32)
