@@ -107,6 +107,32 @@ def simulated_range_bearing(
     return ranges, bearings
 
 
+def extra_variances(
+    n_terms: int,
+    robot_observes: NDArray[np.bool_],
+    measured_range: FloatArray,
+    anchor_covariance: FloatArray | None = None,
+    extra_range_var: FloatArray | None = None,
+) -> tuple[FloatArray, FloatArray]:
+    """Variance ``(K,)`` added to each term's range [m^2] and bearing [rad^2].
+
+    ``anchor_covariance (K, 3, 3)`` widens the noise by the anchor's own
+    uncertainty: range variance by its mean position variance, bearing variance
+    by that over range^2, plus its heading variance when the anchor is the
+    observer. ``extra_range_var (K,)`` [m^2] adds to the range variance (a sensor
+    whose noise grows with range).
+    """
+    range_var = np.zeros(n_terms)
+    bearing_var = np.zeros(n_terms)
+    if anchor_covariance is not None:
+        range_var = 0.5 * (anchor_covariance[:, 0, 0] + anchor_covariance[:, 1, 1])
+        heading_var = np.where(robot_observes, 0.0, anchor_covariance[:, 2, 2])
+        bearing_var = range_var / np.maximum(measured_range, 0.1) ** 2 + heading_var
+    if extra_range_var is not None:
+        range_var = range_var + extra_range_var
+    return range_var, bearing_var
+
+
 def term_log_likelihood(
     model: MeasurementModel,
     particles: FloatArray,
@@ -115,23 +141,21 @@ def term_log_likelihood(
     measured_range: FloatArray,
     measured_bearing: FloatArray,
     anchor_covariance: FloatArray | None = None,
+    extra_range_var: FloatArray | None = None,
 ) -> FloatArray:
     """Log likelihood ``(K, M)`` of K terms over M particles.
 
-    ``anchor_covariance (K, 3, 3)``, when given, widens the noise by the anchor's
-    own uncertainty: range variance by its mean position variance, bearing
-    variance by that over range^2, plus its heading variance when the anchor is
-    the observer.
+    ``anchor_covariance`` and ``extra_range_var`` widen the noise as in
+    :func:`extra_variances`.
     """
     ranges, bearings = simulated_range_bearing(particles, anchors, robot_observes)
     range_error = measured_range[:, None] - ranges
     bearing_error = wrap_angle(measured_bearing[:, None] - bearings)
-    if anchor_covariance is None:
+    if anchor_covariance is None and extra_range_var is None:
         return model.log_likelihood(range_error, bearing_error)
-    position_var = 0.5 * (anchor_covariance[:, 0, 0] + anchor_covariance[:, 1, 1])
-    heading_var = np.where(robot_observes, 0.0, anchor_covariance[:, 2, 2])
-    bearing_var = position_var / np.maximum(measured_range, 0.1) ** 2 + heading_var
-    return model.log_likelihood(range_error, bearing_error, position_var[:, None], bearing_var[:, None])
+    n_terms = len(measured_range)
+    range_var, bearing_var = extra_variances(n_terms, robot_observes, measured_range, anchor_covariance, extra_range_var)
+    return model.log_likelihood(range_error, bearing_error, range_var[:, None], bearing_var[:, None])
 
 
 def accumulate_term_log_likelihood(
@@ -144,6 +168,7 @@ def accumulate_term_log_likelihood(
     measured_bearing: FloatArray,
     anchor_covariance: FloatArray | None = None,
     backend: str = "numpy",
+    extra_range_var: FloatArray | None = None,
 ) -> FloatArray:
     """Sum of term log likelihoods per filter: ``(B, M)`` for ``particles (B, M, 3)``.
 
@@ -153,18 +178,18 @@ def accumulate_term_log_likelihood(
     total = np.zeros(particles.shape[:2])
     if backend != "numba":
         log_likelihood = term_log_likelihood(
-            model, particles[robot_index], anchors, robot_observes, measured_range, measured_bearing, anchor_covariance
+            model,
+            particles[robot_index],
+            anchors,
+            robot_observes,
+            measured_range,
+            measured_bearing,
+            anchor_covariance,
+            extra_range_var,
         )
         np.add.at(total, robot_index, log_likelihood)
         return total
-    n_terms = len(robot_index)
-    if anchor_covariance is None:
-        extra_range_var = np.zeros(n_terms)
-        extra_bearing_var = np.zeros(n_terms)
-    else:
-        extra_range_var = 0.5 * (anchor_covariance[:, 0, 0] + anchor_covariance[:, 1, 1])
-        heading_var = np.where(robot_observes, 0.0, anchor_covariance[:, 2, 2])
-        extra_bearing_var = extra_range_var / np.maximum(measured_range, 0.1) ** 2 + heading_var
+    range_var, bearing_var = extra_variances(len(robot_index), robot_observes, measured_range, anchor_covariance, extra_range_var)
     params = np.array(
         [
             model.range_sigma_m,
@@ -186,8 +211,8 @@ def accumulate_term_log_likelihood(
         np.ascontiguousarray(robot_observes, dtype=np.bool_),
         np.ascontiguousarray(measured_range, dtype=np.float64),
         np.ascontiguousarray(measured_bearing, dtype=np.float64),
-        extra_range_var,
-        extra_bearing_var,
+        range_var,
+        bearing_var,
         params,
         kind,
         total,

@@ -72,7 +72,8 @@ def test_bearing_errors_are_wrapped() -> None:
 
 @pytest.mark.parametrize("kind", ["gaussian", "paper"])
 @pytest.mark.parametrize("with_covariance", [False, True])
-def test_numba_kernel_matches_numpy_terms(kind: str, with_covariance: bool) -> None:
+@pytest.mark.parametrize("with_extra_range_var", [False, True])
+def test_numba_kernel_matches_numpy_terms(kind: str, with_covariance: bool, with_extra_range_var: bool) -> None:
     rng = np.random.default_rng(0)
     particles = rng.normal(0, 3, (3, 100, 3))
     robot_index = np.array([0, 0, 2, 1, 2])
@@ -82,9 +83,12 @@ def test_numba_kernel_matches_numpy_terms(kind: str, with_covariance: bool) -> N
     measured_bearing = rng.uniform(-np.pi, np.pi, 5)
     covariance = np.stack([np.diag(rng.uniform(0.01, 0.2, 3)) for _ in range(5)]) if with_covariance else None
     model = MeasurementModel(kind=kind, outlier_probability=0.02)
+    extra = rng.uniform(0.0, 0.05, 5) if with_extra_range_var else None
     args = (model, particles, robot_index, anchors, observes, measured_range, measured_bearing, covariance)
     np.testing.assert_allclose(
-        accumulate_term_log_likelihood(*args, backend="numba"), accumulate_term_log_likelihood(*args, backend="numpy"), atol=1e-9
+        accumulate_term_log_likelihood(*args, backend="numba", extra_range_var=extra),
+        accumulate_term_log_likelihood(*args, backend="numpy", extra_range_var=extra),
+        atol=1e-9,
     )
 
 
@@ -94,4 +98,12 @@ def test_teammate_covariance_widens_the_likelihood() -> None:
     args = (MeasurementModel(), particles, anchors, np.array([True]), np.array([2.0]), np.array([0.0]))
     sharp = term_log_likelihood(*args)
     wide = term_log_likelihood(*args, anchor_covariance=np.diag([1.0, 1.0, 0.1])[None])
+    assert (sharp[0, 0] - sharp[0, 1]) > (wide[0, 0] - wide[0, 1]) > 0
+
+
+def test_extra_range_variance_widens_range_only() -> None:
+    particles = np.array([[[0.0, 0.0, 0.0], [0.3, 0.0, 0.0]]])
+    args = (MeasurementModel(), particles, np.array([[2.0, 0.0, np.pi]]), np.array([True]), np.array([2.0]), np.array([0.0]))
+    sharp = term_log_likelihood(*args)
+    wide = term_log_likelihood(*args, extra_range_var=np.array([0.5]))
     assert (sharp[0, 0] - sharp[0, 1]) > (wide[0, 0] - wide[0, 1]) > 0
