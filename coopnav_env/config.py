@@ -210,6 +210,10 @@ class FilterConfig:
     resample_threshold: float = 0.5
     resampler: str = "systematic"
     estimate_min_weight: float = 0.0  # w_min of eq. 4, on normalized weights
+    injection: bool = False  # augmented MCL: inject poses drawn from beacon detections when lost
+    injection_alpha_slow: float = 0.01  # rate of the slow likelihood average
+    injection_alpha_fast: float = 0.2  # rate of the fast likelihood average
+    injection_max_fraction: float = 0.25  # at most this share of particles replaced per step
 
     def __post_init__(self) -> None:
         _require(
@@ -230,6 +234,15 @@ class FilterConfig:
         _require(self.likelihood in LIKELIHOODS, f"filter.likelihood must be one of {LIKELIHOODS}, got {self.likelihood!r}")
         _require(self.fusion in FUSION_RULES, f"filter.fusion must be one of {FUSION_RULES}, got {self.fusion!r}")
         _require(self.resampler in RESAMPLERS, f"filter.resampler must be one of {RESAMPLERS}, got {self.resampler!r}")
+        _require(
+            0 < self.injection_alpha_slow < self.injection_alpha_fast <= 1,
+            "filter.injection_alpha_slow and injection_alpha_fast must satisfy 0 < slow < fast <= 1",
+        )
+        _require(0 <= self.injection_max_fraction <= 1, "filter.injection_max_fraction must be in [0, 1]")
+        _require(
+            not (self.injection and self.likelihood == "paper"),
+            "filter.injection needs likelihood='gaussian': the paper's likelihood is not a density",
+        )
         for name, value, low, high in (
             ("outlier_probability", self.outlier_probability, 0.0, 1.0),
             ("resample_threshold", self.resample_threshold, 0.0, 1.0 + 1e-12),

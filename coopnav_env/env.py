@@ -271,6 +271,7 @@ class CoopNavEnv(ParallelEnv):  # type: ignore[misc]
                 "sees_teammates": [a for j, a in enumerate(self.possible_agents) if j != i and visible[i + 1, j + 1]],
                 "beacon_terms": int(localizer.terms_used[i, 0]),
                 "teammate_terms": int(localizer.terms_used[i, 1]),
+                "injected": int(localizer.injected[i]),
                 "collisions": int(self._collisions[i]),
             }
         return infos

@@ -25,6 +25,7 @@ from coopnav_env.config import FUSION_RULES, FilterConfig
 from coopnav_env.kinematics import FloatArray, MotionModel
 from coopnav_env.likelihood import MeasurementModel, accumulate_term_log_likelihood
 from coopnav_env.particle_filter import ParticleFilter
+from coopnav_env.recovery import LikelihoodMonitor, beacon_poses
 from coopnav_env.sensors import BEACON, Detections
 
 
@@ -96,6 +97,8 @@ class CooperativeLocalizer:
         self.estimates: FloatArray = np.zeros((n_robots, 3))
         self.covariances: FloatArray = np.zeros((n_robots, 3, 3))
         self.terms_used: NDArray[np.int64] = np.zeros((n_robots, 2), dtype=np.int64)
+        self.monitor = LikelihoodMonitor(n_robots, config.injection_alpha_slow, config.injection_alpha_fast)
+        self.injected: NDArray[np.int64] = np.zeros(n_robots, dtype=np.int64)
 
     @property
     def n_robots(self) -> int:
@@ -107,6 +110,8 @@ class CooperativeLocalizer:
         self.filter.initialize(start_poses, std)
         self.estimates, self.covariances = self.filter.estimate(self.config.estimate_min_weight)
         self.terms_used[:] = 0
+        self.monitor = LikelihoodMonitor(self.n_robots, self.config.injection_alpha_slow, self.config.injection_alpha_fast)
+        self.injected[:] = 0
 
     def set_fusion_rule(self, robot: int, rule: str, propagator: int | None = None) -> None:
         """Set robot ``robot``'s fusion rule (``propagator`` is needed for ``"scout"``)."""
@@ -166,6 +171,33 @@ class CooperativeLocalizer:
             mask[robot_idx] = True
             if self.config.update_only_when_moving:
                 mask &= moving
+            if self.config.injection:
+                self._observe_likelihood(total, mask)
             self.filter.update(total, mask)
             self.filter.resample(self.config.resample_threshold)
+            if self.config.injection:
+                self._inject(detections, mask)
         self.estimates, self.covariances = self.filter.estimate(self.config.estimate_min_weight)
+
+    def _observe_likelihood(self, total: FloatArray, mask: NDArray[np.bool_]) -> None:
+        # Per-term geometric mean, so one and two beacon terms give comparable averages.
+        n_terms = np.maximum(self.terms_used.sum(axis=1), 1)
+        peak = np.max(self.filter.log_weights + total, axis=1, keepdims=True)
+        log_mean = (peak[:, 0] + np.log(np.sum(np.exp(self.filter.log_weights + total - peak), axis=1))) / n_terms
+        self.monitor.observe(log_mean, mask & np.isfinite(log_mean))
+
+    def _inject(self, detections: Detections, mask: NDArray[np.bool_]) -> None:
+        fractions = np.minimum(self.monitor.injection_fraction(), self.config.injection_max_fraction)
+        rng = self.filter.rng
+        for robot in np.flatnonzero(mask & (fractions > 0)):
+            count = int(rng.binomial(self.filter.n_particles, fractions[robot]))
+            if count == 0:
+                continue
+            indexes = rng.choice(self.filter.n_particles, size=count, replace=False)
+            headings = self.filter.particles[robot, indexes, 2]
+            poses = beacon_poses(
+                int(robot), detections, self.beacon_pose, headings, self.config.range_sigma_m, self.config.bearing_sigma_rad, rng
+            )
+            if poses is not None:
+                self.filter.replace(int(robot), indexes, poses)
+                self.injected[robot] += count

@@ -236,6 +236,13 @@ class ParticleFilter:
             self.log_weights[possible] = normalize_log_weights(combined[possible])
         self._ess = None
 
+    def replace(self, row: int, indexes: IntArray, poses: FloatArray) -> None:
+        """Replace particles ``indexes`` of filter ``row`` by ``poses``, each given the mean weight 1/M."""
+        self.particles[row, indexes] = poses
+        self.log_weights[row, indexes] = -np.log(self.n_particles)
+        self.log_weights[row] = normalize_log_weights(self.log_weights[row][None, :])[0]
+        self._ess = None
+
     def effective_sample_size(self) -> FloatArray:
         """ESS of each filter ``(B,)`` (eq. 2-3)."""
         if self._ess is None:

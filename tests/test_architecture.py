@@ -18,6 +18,7 @@ ORDER = [
     "world",
     "scenarios",
     "sensors",
+    "recovery",
     "localization",
     "observation",
     "rendering",  # drawn from the env it is given; imports it for type checking only

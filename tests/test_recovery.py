@@ -1,0 +1,72 @@
+"""Augmented MCL recovery: a filter whose belief is lost snaps back from beacon detections."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from coopnav_env.config import ConfigError, FilterConfig, build_config
+from coopnav_env.kinematics import BicycleModel
+from coopnav_env.localization import CooperativeLocalizer
+from coopnav_env.recovery import LikelihoodMonitor, beacon_poses
+from coopnav_env.sensors import Detections
+
+BEACON_XY = np.array([5.0, 10.0])
+
+
+def detections_of(pose: np.ndarray, both: bool = True) -> Detections:
+    visible = np.zeros((2, 2), dtype=bool)
+    ranges = np.zeros((2, 2))
+    bearings = np.zeros((2, 2))
+    delta = pose[:2] - BEACON_XY
+    ranges[0, 1] = ranges[1, 0] = np.hypot(*delta)
+    bearings[0, 1] = np.arctan2(delta[1], delta[0])
+    bearings[1, 0] = np.angle(np.exp(1j * (np.arctan2(-delta[1], -delta[0]) - pose[2])))
+    visible[0, 1] = True
+    visible[1, 0] = both
+    return Detections(visible, ranges, bearings)
+
+
+def test_beacon_poses_invert_both_detections() -> None:
+    truth = np.array([8.0, 12.0, 0.7])
+    beacon = np.array([*BEACON_XY, 0.0])
+    poses = beacon_poses(0, detections_of(truth), beacon, np.zeros(200), 0.01, 0.005, np.random.default_rng(0))
+    assert poses is not None
+    np.testing.assert_allclose(poses.mean(axis=0), truth, atol=0.02)
+    only_beacon = Detections(np.zeros((2, 2), dtype=bool), np.zeros((2, 2)), np.zeros((2, 2)))
+    assert beacon_poses(0, only_beacon, np.array([*BEACON_XY, 0.0]), np.zeros(5), 0.1, 0.1, np.random.default_rng(0)) is None
+
+
+def test_monitor_asks_for_injection_only_when_likelihood_drops() -> None:
+    monitor = LikelihoodMonitor(1, 0.05, 0.5)
+    for _ in range(50):
+        monitor.observe(np.array([0.0]), np.array([True]))
+    assert monitor.injection_fraction()[0] == pytest.approx(0.0)
+    for _ in range(3):
+        monitor.observe(np.array([-20.0]), np.array([True]))
+    assert monitor.injection_fraction()[0] > 0.5
+
+
+def lost_filter_error(injection: bool) -> float:
+    config = FilterConfig(n_particles=500, injection=injection, init_position_std_m=0.05)
+    localizer = CooperativeLocalizer(config, BEACON_XY, 1, BicycleModel(0.5), np.random.default_rng(0), 10.0)
+    truth = np.array([8.0, 12.0, 0.5])
+    localizer.reset(truth[None, :])
+    detections = detections_of(truth)
+    for _ in range(30):  # well localized: the averages settle
+        localizer.step(np.zeros((1, 2)), 0.1, detections)
+    truth = np.array([10.0, 9.0, -0.4])  # kidnapped: the belief stays at the old pose
+    detections = detections_of(truth)
+    for _ in range(15):
+        localizer.step(np.zeros((1, 2)), 0.1, detections)
+    return float(np.linalg.norm(localizer.estimates[0, :2] - truth[:2]))
+
+
+def test_injection_recovers_a_kidnapped_robot_that_plain_filtering_does_not() -> None:
+    assert lost_filter_error(injection=True) < 0.3
+    assert lost_filter_error(injection=False) > 1.0
+
+
+def test_injection_needs_a_density_likelihood() -> None:
+    with pytest.raises(ConfigError, match="injection needs"):
+        build_config(filter={"injection": True, "likelihood": "paper"})
