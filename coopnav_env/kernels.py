@@ -62,6 +62,26 @@ def _predict(
             particles[b, m, 2] = _wrap(theta + 2.0 * half)
 
 
+def _term_value(
+    range_error: float, bearing_error: float, var_r: float, var_b: float, norm: float, params: np.ndarray, kind: int
+) -> float:
+    # params: sigma_r, sigma_b, outlier_p, log_uniform, kappa_r, kappa_b, eta, min_err_r, min_err_b
+    if kind == KIND_PAPER:
+        return (
+            math.log(params[6])
+            - math.log(params[4] * max(abs(range_error), params[7]))
+            - math.log(params[5] * max(abs(bearing_error), params[8]))
+        )
+    value = norm - 0.5 * (range_error * range_error / var_r + bearing_error * bearing_error / var_b)
+    outlier_p = params[2]
+    if outlier_p > 0.0:
+        inlier = math.log1p(-outlier_p) + value
+        outlier = math.log(outlier_p) + params[3]
+        high = max(inlier, outlier)
+        value = high + math.log(math.exp(inlier - high) + math.exp(outlier - high))
+    return value
+
+
 def _accumulate_log_likelihood(
     particles: np.ndarray,
     robot_index: np.ndarray,
@@ -75,37 +95,43 @@ def _accumulate_log_likelihood(
     kind: int,
     out: np.ndarray,
 ) -> None:
-    # params: sigma_r, sigma_b, outlier_p, log_uniform, kappa_r, kappa_b, eta, min_err_r, min_err_b
-    sigma_r, sigma_b, outlier_p, log_uniform = params[0], params[1], params[2], params[3]
-    kappa_r, kappa_b, eta, min_r, min_b = params[4], params[5], params[6], params[7], params[8]
-    n_particles = particles.shape[1]
-    for k in range(robot_index.shape[0]):
+    n_terms, n_particles = robot_index.shape[0], particles.shape[1]
+    sigma_r, sigma_b = params[0], params[1]
+    k = 0
+    while k < n_terms:
         b = robot_index[k]
         ax, ay, atheta = anchors[k, 0], anchors[k, 1], anchors[k, 2]
-        var_r = sigma_r * sigma_r + extra_range_var[k]
-        var_b = sigma_b * sigma_b + extra_bearing_var[k]
-        norm = -0.5 * (math.log(var_r) + math.log(var_b)) - _LOG_2PI
+        # Both directions of one observation (eq. 14) share the geometry: evaluate them in one pass.
+        pair = (
+            k + 1 < n_terms
+            and robot_index[k + 1] == b
+            and anchors[k + 1, 0] == ax
+            and anchors[k + 1, 1] == ay
+            and anchors[k + 1, 2] == atheta
+        )
+        last = k + 1 if pair else k
+        var_r0 = sigma_r * sigma_r + extra_range_var[k]
+        var_b0 = sigma_b * sigma_b + extra_bearing_var[k]
+        var_r1 = sigma_r * sigma_r + extra_range_var[last]
+        var_b1 = sigma_b * sigma_b + extra_bearing_var[last]
+        norm0 = -0.5 * (math.log(var_r0) + math.log(var_b0)) - _LOG_2PI
+        norm1 = -0.5 * (math.log(var_r1) + math.log(var_b1)) - _LOG_2PI
         for m in range(n_particles):
             dx = ax - particles[b, m, 0]
             dy = ay - particles[b, m, 1]
             direction = math.atan2(dy, dx)
+            distance = math.sqrt(dx * dx + dy * dy)
             bearing = direction - particles[b, m, 2] if robot_observes[k] else direction + math.pi - atheta
-            range_error = measured_range[k] - math.sqrt(dx * dx + dy * dy)
-            bearing_error = _wrap(measured_bearing[k] - bearing)
-            if kind == KIND_PAPER:
-                value = (
-                    math.log(eta)
-                    - math.log(kappa_r * max(abs(range_error), min_r))
-                    - math.log(kappa_b * max(abs(bearing_error), min_b))
+            value = _term_value(
+                measured_range[k] - distance, _wrap(measured_bearing[k] - bearing), var_r0, var_b0, norm0, params, kind
+            )
+            if pair:
+                bearing = direction - particles[b, m, 2] if robot_observes[last] else direction + math.pi - atheta
+                value += _term_value(
+                    measured_range[last] - distance, _wrap(measured_bearing[last] - bearing), var_r1, var_b1, norm1, params, kind
                 )
-            else:
-                value = norm - 0.5 * (range_error * range_error / var_r + bearing_error * bearing_error / var_b)
-                if outlier_p > 0.0:
-                    inlier = math.log1p(-outlier_p) + value
-                    outlier = math.log(outlier_p) + log_uniform
-                    high = max(inlier, outlier)
-                    value = high + math.log(math.exp(inlier - high) + math.exp(outlier - high))
             out[b, m] += value
+        k = last + 1
 
 
 def _add_and_normalize(log_weights: np.ndarray, log_likelihood: np.ndarray, mask: np.ndarray, rejected: np.ndarray) -> None:
@@ -249,6 +275,7 @@ def _cast_rays(
 # The njit dispatchers replace the plain functions; mypy sees the plain signatures.
 if AVAILABLE:
     _wrap = numba.njit(cache=True, inline="always")(_wrap)
+    _term_value = numba.njit(cache=True, inline="always")(_term_value)
     predict = numba.njit(cache=True)(_predict)
     accumulate_log_likelihood = numba.njit(cache=True)(_accumulate_log_likelihood)
     weighted_pose_mean = numba.njit(cache=True)(_weighted_pose_mean)

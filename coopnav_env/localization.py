@@ -136,7 +136,9 @@ class CooperativeLocalizer:
         robots, anchors, observes = [], [], []
         self.terms_used[:] = 0
         for robot in range(self.n_robots):
-            for term in select_terms(detections.visible, robot, self.fusion_rules[robot], self.propagators[robot]):
+            terms = select_terms(detections.visible, robot, self.fusion_rules[robot], self.propagators[robot])
+            # Adjacent directions of one observation share their geometry in the kernel.
+            for term in sorted(terms, key=lambda t: (t.anchor, t.robot_observes)):
                 robots.append(robot)
                 anchors.append(term.anchor)
                 observes.append(term.robot_observes)
