@@ -114,20 +114,26 @@ def term_log_likelihood(
     measured_range: FloatArray,
     measured_bearing: FloatArray,
     anchor_covariance: FloatArray | None = None,
+    extra_range_var: FloatArray | None = None,
 ) -> FloatArray:
     """Log likelihood ``(K, M)`` of K terms over M particles.
 
     ``anchor_covariance (K, 3, 3)``, when given, widens the noise by the anchor's
     own uncertainty: range variance by its mean position variance, bearing
     variance by that over range^2, plus its heading variance when the anchor is
-    the observer.
+    the observer. ``extra_range_var (K,)`` [m^2], when given, is added to each
+    term's range variance (e.g. a sensor whose noise grows with range).
     """
     ranges, bearings = simulated_range_bearing(particles, anchors, robot_observes)
     range_error = measured_range[:, None] - ranges
     bearing_error = wrap_angle(measured_bearing[:, None] - bearings)
-    if anchor_covariance is None:
+    if anchor_covariance is None and extra_range_var is None:
         return model.log_likelihood(range_error, bearing_error)
-    position_var = 0.5 * (anchor_covariance[:, 0, 0] + anchor_covariance[:, 1, 1])
-    heading_var = np.where(robot_observes, 0.0, anchor_covariance[:, 2, 2])
-    bearing_var = position_var / np.maximum(measured_range, 0.1) ** 2 + heading_var
-    return model.log_likelihood(range_error, bearing_error, position_var[:, None], bearing_var[:, None])
+    position_var = np.zeros(len(measured_range))
+    bearing_var = np.zeros(len(measured_range))
+    if anchor_covariance is not None:
+        position_var = 0.5 * (anchor_covariance[:, 0, 0] + anchor_covariance[:, 1, 1])
+        heading_var = np.where(robot_observes, 0.0, anchor_covariance[:, 2, 2])
+        bearing_var = position_var / np.maximum(measured_range, 0.1) ** 2 + heading_var
+    range_var = position_var if extra_range_var is None else position_var + extra_range_var
+    return model.log_likelihood(range_error, bearing_error, range_var[:, None], bearing_var[:, None])

@@ -32,30 +32,35 @@ from coopnav_env.sensors import BEACON, Detections
 class Term:
     """One measurement used for a robot: the other entity and who observed whom."""
 
-    anchor: int  # entity index: 0 beacon, n + 1 robot n
+    anchor: int  # entity index: 0 beacon, n + 1 robot n (n + n_beacons with several beacons)
     robot_observes: bool  # True: the robot measured the anchor; False: the anchor measured the robot
 
 
-def select_terms(visible: NDArray[np.bool_], robot: int, rule: str, propagator: int | None = None) -> list[Term]:
+def select_terms(
+    visible: NDArray[np.bool_], robot: int, rule: str, propagator: int | None = None, n_beacons: int = 1
+) -> list[Term]:
     """The terms rule ``rule`` uses for robot ``robot`` given visibility flags ``V`` (K, K).
+
+    Entities ``0 .. n_beacons - 1`` are fixed beacons (landmarks) and entity
+    ``n_beacons + n`` is robot ``n``; ``V[a, b]`` is True when a measured b. With
+    several beacons, "beacon terms" are the terms with any of them.
 
     Raises:
         ValueError: for an unknown rule, or ``"scout"`` without a propagator.
     """
     if rule not in FUSION_RULES:
         raise ValueError(f"unknown fusion rule {rule!r}; valid: {FUSION_RULES}")
-    me = robot + 1
-    beacon_terms = [Term(BEACON, False)] if visible[BEACON, me] else []
-    if visible[me, BEACON]:
-        beacon_terms.append(Term(BEACON, True))
+    me = robot + n_beacons
+    beacon_terms = [Term(int(b), False) for b in np.flatnonzero(visible[:n_beacons, me])]
+    beacon_terms += [Term(int(b), True) for b in np.flatnonzero(visible[me, :n_beacons])]
     if rule in ("beacon_only", "propagator"):
         return beacon_terms
     if rule == "scout":
         if propagator is None:
             raise ValueError("fusion rule 'scout' needs the propagator's robot index")
-        teammates = [propagator + 1] if propagator != robot else []
+        teammates = [propagator + n_beacons] if propagator != robot else []
     else:
-        teammates = [n for n in range(1, visible.shape[0]) if n != me]
+        teammates = [n for n in range(n_beacons, visible.shape[0]) if n != me]
     teammate_terms = [Term(n, False) for n in teammates if visible[n, me]]
     teammate_terms += [Term(n, True) for n in teammates if visible[me, n]]
     if rule == "all":

@@ -1,0 +1,273 @@
+"""Replay the project's particle filter over an MRCLAM dataset (all five robots at once).
+
+One :class:`~coopnav_env.particle_filter.ParticleFilter` with ``B = 5`` rows,
+the unicycle motion model, the 15 landmarks as fixed beacons at their surveyed
+positions and, in the cooperative modes, robot-to-robot detections fused by the
+paper's rules (:func:`~coopnav_env.localization.select_terms`) against the
+teammate's *estimate* (never its ground truth). See ``docs/real-data.md`` for the
+noise argument behind :class:`ReplayConfig`.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from coopnav_env.kinematics import FloatArray, UnicycleModel
+from coopnav_env.likelihood import MeasurementModel, term_log_likelihood
+from coopnav_env.localization import select_terms
+from coopnav_env.mrclam.loader import MrclamDataset
+from coopnav_env.mrclam.schedule import OdometryIntegral, Schedule, build_schedule
+from coopnav_env.particle_filter import ParticleFilter
+
+MODES: dict[str, str] = {"landmarks": "beacon_only", "cooperative": "all", "beacon_first": "beacon_first"}
+"""Replay mode -> fusion rule of :func:`select_terms`."""
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    """Motion and sensor model of the MRCLAM robots (argued in ``docs/real-data.md``).
+
+    Odometry noise follows the classic proportional model: the std of the speed
+    error is ``sqrt((a1 |v|)^2 + (a2 |omega|)^2)``, of the yaw-rate error
+    ``sqrt((a3 |v|)^2 + (a4 |omega|)^2)``, zero when the robot stands still. The
+    errors are correlated over ``noise_correlation_s``: over a step of ``dt`` the
+    integrated input gets a Gaussian error of that std times ``sqrt(tau dt)``, so the
+    drift variance grows with elapsed time, not with the number of steps.
+    """
+
+    n_particles: int = 500
+    odometry_delay_s: float = 0.2  # commanded velocity leads the motion
+    speed_scale: float = 0.93  # actual / commanded speed
+    turn_scale: float = 0.93  # actual / commanded yaw rate: the robots turn less than commanded
+    speed_noise_per_speed: float = 0.1  # a1 [-]
+    speed_noise_per_turn_m: float = 0.02  # a2 [m/rad]
+    turn_noise_per_speed_radpm: float = 0.2  # a3 [rad/m]
+    turn_noise_per_turn: float = 0.15  # a4 [-]
+    noise_correlation_s: float = 1.0  # tau [s]
+    range_sigma_m: float = 0.05  # range noise at zero range [m]
+    range_sigma_per_m: float = 0.04  # range noise growth [m per m of range]
+    bearing_sigma_rad: float = 0.02
+    outlier_probability: float = 0.03
+    outlier_range_max_m: float = 10.0
+    init_position_std_m: float = 0.02
+    init_heading_std_rad: float = 0.02
+    teammate_uncertainty: bool = True  # widen teammate terms by the teammate's belief covariance
+    resample_threshold: float = 0.5
+    resampler: str = "systematic"
+    batch_window_s: float = 0.05
+    estimate_period_s: float = 0.2
+
+    def measurement_model(self) -> MeasurementModel:
+        """Gaussian range-bearing likelihood with a uniform outlier mixture."""
+        return MeasurementModel(
+            kind="gaussian",
+            range_sigma_m=self.range_sigma_m,
+            bearing_sigma_rad=self.bearing_sigma_rad,
+            outlier_probability=self.outlier_probability,
+            outlier_range_max_m=self.outlier_range_max_m,
+        )
+
+
+@dataclass(frozen=True)
+class ReplayResult:
+    """Estimates on the grid, with what is needed to score them.
+
+    Attributes:
+        mode: replay mode.
+        times: ``(T,)`` estimate times [s] (dataset time).
+        estimates: ``(T, B, 3)`` PF pose estimates.
+        covariances: ``(T, B, 3, 3)`` PF belief covariances.
+        dead_reckoning: ``(T, B, 3)`` the same motion model without measurements.
+        terms_used: ``(B, 2)`` terms fused: landmark, teammate.
+        runtime_s: wall time of the filter loop [s].
+    """
+
+    mode: str
+    times: FloatArray
+    estimates: FloatArray
+    covariances: FloatArray
+    dead_reckoning: FloatArray
+    terms_used: np.ndarray
+    runtime_s: float
+
+
+def initial_poses(dataset: MrclamDataset, t: float = 0.0) -> FloatArray:
+    """Ground-truth poses ``(B, 3)`` interpolated at time ``t`` [s] (the known start pose)."""
+    poses = np.empty((len(dataset.robots), 3))
+    for b, log in enumerate(dataset.robots):
+        gt = log.groundtruth
+        poses[b, 0] = np.interp(t, gt[:, 0], gt[:, 1])
+        poses[b, 1] = np.interp(t, gt[:, 0], gt[:, 2])
+        poses[b, 2] = np.interp(t, gt[:, 0], np.unwrap(gt[:, 3]))
+    return poses
+
+
+def control_std(config: ReplayConfig, schedule: Schedule) -> FloatArray:
+    """``(S, B, 2)`` std of the integrated-input error of every step."""
+    dt = np.maximum(schedule.duration, 1e-12)
+    v = np.abs(schedule.displacement[..., 0]) / dt
+    w = np.abs(schedule.displacement[..., 1]) / dt
+    std = np.empty(schedule.displacement.shape)
+    std[..., 0] = np.hypot(config.speed_noise_per_speed * v, config.speed_noise_per_turn_m * w)
+    std[..., 1] = np.hypot(config.turn_noise_per_speed_radpm * v, config.turn_noise_per_turn * w)
+    return std * np.sqrt(config.noise_correlation_s * schedule.duration)[..., None]
+
+
+class _Fuser:
+    """Builds and applies the measurement terms of one step (landmarks first, then robots)."""
+
+    def __init__(self, dataset: MrclamDataset, config: ReplayConfig, rule: str, odometry: OdometryIntegral) -> None:
+        self.dataset = dataset
+        self.config = config
+        self.rule = rule
+        self.odometry = odometry
+        self.model = config.measurement_model()
+        self.n_landmarks = int(dataset.landmark_subjects.size)
+        n_entities = self.n_landmarks + len(dataset.robots)
+        # Entity of each subject number: landmarks first (they are select_terms' beacons), then robots.
+        self.entity = np.full(int(max(dataset.landmark_subjects.max(), len(dataset.robots))) + 1, -1, dtype=np.int64)
+        self.entity[dataset.landmark_subjects] = np.arange(self.n_landmarks)
+        self.entity[1 : len(dataset.robots) + 1] = self.n_landmarks + np.arange(len(dataset.robots))
+        self.landmark_poses = np.column_stack([dataset.landmark_xy, np.zeros(self.n_landmarks)])
+        self.n_entities = n_entities
+        self.terms_used = np.zeros((len(dataset.robots), 2), dtype=np.int64)
+
+    def apply(self, pf: ParticleFilter, groups: np.ndarray, clocks: FloatArray) -> None:
+        """Fuse the groups ``(B,)`` (-1: none) measured at the robots' clocks ``(B,)`` [s]."""
+        n_robots = pf.n_filters
+        visible = np.zeros((self.n_entities, self.n_entities), dtype=bool)
+        ranges = np.zeros_like(visible, dtype=np.float64)
+        bearings = np.zeros_like(ranges)
+        observed_at = np.zeros(self.n_entities)
+        for robot in np.flatnonzero(groups >= 0):
+            log = self.dataset.robots[robot]
+            rows = slice(log.group_start[groups[robot]], log.group_start[groups[robot] + 1])
+            me = self.n_landmarks + robot
+            targets = self.entity[log.meas_subject[rows]]
+            keep = (targets >= 0) & (targets != me)
+            targets = targets[keep]
+            visible[me, targets] = True
+            ranges[me, targets] = log.meas_range[rows][keep]
+            bearings[me, targets] = log.meas_bearing[rows][keep]
+            observed_at[me] = clocks[robot]
+        robot_idx: list[int] = []
+        anchor_idx: list[int] = []
+        observes: list[bool] = []
+        for robot in range(n_robots):
+            for term in select_terms(visible, robot, self.rule, n_beacons=self.n_landmarks):
+                robot_idx.append(robot)
+                anchor_idx.append(term.anchor)
+                observes.append(term.robot_observes)
+        if not robot_idx:
+            return
+        r_idx = np.asarray(robot_idx)
+        a_idx = np.asarray(anchor_idx)
+        robot_observes = np.asarray(observes, dtype=bool)
+        me = self.n_landmarks + r_idx
+        observer = np.where(robot_observes, me, a_idx)
+        target = np.where(robot_observes, a_idx, me)
+        anchors = np.empty((r_idx.size, 3))
+        covariances = np.zeros((r_idx.size, 3, 3))
+        is_landmark = a_idx < self.n_landmarks
+        anchors[is_landmark] = self.landmark_poses[a_idx[is_landmark]]
+        if not is_landmark.all():
+            anchors[~is_landmark], covariances[~is_landmark] = self._communicated(
+                pf, a_idx[~is_landmark] - self.n_landmarks, observed_at[observer[~is_landmark]], clocks
+            )
+        measured_range = ranges[observer, target]
+        log_likelihood = term_log_likelihood(
+            self.model,
+            pf.particles[r_idx],
+            anchors,
+            robot_observes,
+            measured_range,
+            bearings[observer, target],
+            covariances if self.config.teammate_uncertainty else None,
+            extra_range_var=(self.config.range_sigma_per_m * measured_range) ** 2,
+        )
+        total = np.zeros(pf.log_weights.shape)
+        np.add.at(total, r_idx, log_likelihood)
+        mask = np.zeros(n_robots, dtype=bool)
+        mask[r_idx] = True
+        np.add.at(self.terms_used, (r_idx, (~is_landmark).astype(np.int64)), 1)
+        pf.update(total, mask)
+        pf.resample(self.config.resample_threshold)
+
+    def _communicated(
+        self, pf: ParticleFilter, teammates: np.ndarray, at: FloatArray, clocks: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """Teammates' estimates, advanced by their own odometry from their clocks to the times ``at``."""
+        mean, covariance = pf.estimate()
+        moves = np.array(
+            [self.odometry.at(int(n), np.array([t]))[0] - self.odometry.at(int(n), clocks[n : n + 1])[0] for n, t in zip(teammates, at, strict=True)]
+        )
+        advanced = UnicycleModel().step(mean[teammates], moves[:, 0], moves[:, 1], 1.0)
+        return advanced, covariance[teammates]
+
+
+def replay(
+    dataset: MrclamDataset,
+    mode: str,
+    rng: np.random.Generator,
+    config: ReplayConfig | None = None,
+    end_time_s: float | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> ReplayResult:
+    """Run the particle filter over ``dataset`` in ``mode`` (see :data:`MODES`).
+
+    The initial belief is a tight Gaussian around the ground-truth pose at
+    ``t = 0`` (the first odometry record): the paper's robots also start at a
+    known pose. ``end_time_s`` stops early [s]; ``progress(n)`` is called with
+    the number of steps done since the last call.
+
+    Raises:
+        ValueError: for an unknown mode.
+    """
+    if mode not in MODES:
+        raise ValueError(f"unknown mode {mode!r}; valid: {sorted(MODES)}")
+    config = config or ReplayConfig()
+    odometry = OdometryIntegral(dataset, config.odometry_delay_s, config.speed_scale, config.turn_scale)
+    schedule = build_schedule(dataset, odometry, config.batch_window_s, config.estimate_period_s)
+    n_steps = schedule.target.shape[0]
+    if end_time_s is not None:
+        n_steps = int(np.searchsorted(schedule.target[:, 0], end_time_s, side="right"))
+    stds = control_std(config, schedule)
+    model = UnicycleModel()
+    pf = ParticleFilter(len(dataset.robots), config.n_particles, rng, config.resampler)
+    start = initial_poses(dataset)
+    pf.initialize(start, np.array([config.init_position_std_m, config.init_position_std_m, config.init_heading_std_rad]))
+    fuser = _Fuser(dataset, config, MODES[mode], odometry)
+    dead = start.copy()
+    times, means, covs, dead_rows = [], [], [], []
+    started = time.perf_counter()
+    for step in range(n_steps):
+        move = schedule.displacement[step]
+        # Inputs are integrals over the step, so dt = 1 lets each robot cover its own duration.
+        pf.predict(model, move, stds[step], 1.0)
+        dead = model.step(dead, move[:, 0], move[:, 1], 1.0)
+        if schedule.is_estimate[step]:
+            mean, cov = pf.estimate()
+            times.append(schedule.target[step, 0])
+            means.append(mean)
+            covs.append(cov)
+            dead_rows.append(dead)
+        else:
+            fuser.apply(pf, schedule.group[step], schedule.target[step])
+        if progress is not None and step % 1000 == 999:
+            progress(1000)
+    runtime = time.perf_counter() - started
+    if progress is not None:
+        progress(n_steps % 1000)
+    return ReplayResult(
+        mode=mode,
+        times=np.asarray(times),
+        estimates=np.asarray(means),
+        covariances=np.asarray(covs),
+        dead_reckoning=np.asarray(dead_rows),
+        terms_used=fuser.terms_used,
+        runtime_s=runtime,
+    )
