@@ -16,12 +16,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from coopnav_env.kinematics import FloatArray, UnicycleModel
+from coopnav_env.kinematics import FloatArray, UnicycleModel, wrap_angle
 from coopnav_env.likelihood import MeasurementModel, term_log_likelihood
 from coopnav_env.localization import select_terms
+from coopnav_env.mrclam.fast import FastUnicycleModel
 from coopnav_env.mrclam.loader import MrclamDataset
 from coopnav_env.mrclam.schedule import OdometryIntegral, Schedule, build_schedule
-from coopnav_env.particle_filter import ParticleFilter
+from coopnav_env.particle_filter import ParticleFilter, weighted_pose_mean
 
 MODES: dict[str, str] = {"landmarks": "beacon_only", "cooperative": "all", "beacon_first": "beacon_first"}
 """Replay mode -> fusion rule of :func:`select_terms`."""
@@ -56,6 +57,10 @@ class ReplayConfig:
     init_position_std_m: float = 0.02
     init_heading_std_rad: float = 0.02
     teammate_uncertainty: bool = True  # widen teammate terms by the teammate's belief covariance
+    teammate_extra_std_m: float = 0.15  # added to the communicated position std: PF spread underestimates error
+    teammate_extra_heading_std_rad: float = 0.05
+    teammate_covariance_scale: float = 1.0  # the PF spread underestimates the error of a blind robot
+    teammate_min_interval_s: float = 0.0  # use one teammate pair's terms at most this often [s]
     resample_threshold: float = 0.5
     resampler: str = "systematic"
     batch_window_s: float = 0.05
@@ -135,6 +140,7 @@ class _Fuser:
         self.landmark_poses = np.column_stack([dataset.landmark_xy, np.zeros(self.n_landmarks)])
         self.n_entities = n_entities
         self.terms_used = np.zeros((len(dataset.robots), 2), dtype=np.int64)
+        self.last_teammate_use: dict[tuple[int, int], float] = {}
 
     def apply(self, pf: ParticleFilter, groups: np.ndarray, clocks: FloatArray) -> None:
         """Fuse the groups ``(B,)`` (-1: none) measured at the robots' clocks ``(B,)`` [s]."""
@@ -157,8 +163,16 @@ class _Fuser:
         robot_idx: list[int] = []
         anchor_idx: list[int] = []
         observes: list[bool] = []
-        for robot in range(n_robots):
+        involved = visible[self.n_landmarks :].any(axis=1) | visible[:, self.n_landmarks :].any(axis=0)
+        for robot in np.flatnonzero(involved):
             for term in select_terms(visible, robot, self.rule, n_beacons=self.n_landmarks):
+                if term.anchor >= self.n_landmarks:
+                    # A teammate's estimate error persists for many seconds: reusing it at the camera rate
+                    # would count one error many times over.
+                    key = (int(robot), term.anchor)
+                    if clocks[robot] - self.last_teammate_use.get(key, -np.inf) < self.config.teammate_min_interval_s:
+                        continue
+                    self.last_teammate_use[key] = float(clocks[robot])
                 robot_idx.append(robot)
                 anchor_idx.append(term.anchor)
                 observes.append(term.robot_observes)
@@ -201,12 +215,28 @@ class _Fuser:
         self, pf: ParticleFilter, teammates: np.ndarray, at: FloatArray, clocks: FloatArray
     ) -> tuple[FloatArray, FloatArray]:
         """Teammates' estimates, advanced by their own odometry from their clocks to the times ``at``."""
-        mean, covariance = pf.estimate()
+        mean, covariance = weighted_pose_mean(pf.particles[teammates], pf.weights[teammates])
         moves = np.array(
-            [self.odometry.at(int(n), np.array([t]))[0] - self.odometry.at(int(n), clocks[n : n + 1])[0] for n, t in zip(teammates, at, strict=True)]
+            [np.array([1.0, -1.0]) @ self.odometry.at(int(n), np.array([t, clocks[n]])) for n, t in zip(teammates, at, strict=True)]
         )
-        advanced = UnicycleModel().step(mean[teammates], moves[:, 0], moves[:, 1], 1.0)
-        return advanced, covariance[teammates]
+        extra = np.diag([self.config.teammate_extra_std_m**2] * 2 + [self.config.teammate_extra_heading_std_rad**2])
+        return UnicycleModel().step(mean, moves[:, 0], moves[:, 1], 1.0), self.config.teammate_covariance_scale * covariance + extra
+
+
+def dead_reckoning(start: FloatArray, displacement: FloatArray) -> FloatArray:
+    """Poses ``(S, B, 3)`` after each step from ``start (B, 3)``: the filter's motion model, noise free.
+
+    Closed form of chained exact arcs: headings are a cumulative sum, positions a cumulative sum of chords.
+    """
+    dtheta = displacement[..., 1]
+    before = start[:, 2] + np.cumsum(dtheta, axis=0) - dtheta
+    chord = displacement[..., 0] * np.sinc(dtheta / (2.0 * np.pi))
+    mid = before + 0.5 * dtheta
+    poses = np.empty(displacement.shape[:-1] + (3,))
+    poses[..., 0] = start[:, 0] + np.cumsum(chord * np.cos(mid), axis=0)
+    poses[..., 1] = start[:, 1] + np.cumsum(chord * np.sin(mid), axis=0)
+    poses[..., 2] = wrap_angle(before + dtheta)
+    return poses
 
 
 def replay(
@@ -236,25 +266,22 @@ def replay(
     if end_time_s is not None:
         n_steps = int(np.searchsorted(schedule.target[:, 0], end_time_s, side="right"))
     stds = control_std(config, schedule)
-    model = UnicycleModel()
+    model = FastUnicycleModel()
     pf = ParticleFilter(len(dataset.robots), config.n_particles, rng, config.resampler)
     start = initial_poses(dataset)
     pf.initialize(start, np.array([config.init_position_std_m, config.init_position_std_m, config.init_heading_std_rad]))
     fuser = _Fuser(dataset, config, MODES[mode], odometry)
-    dead = start.copy()
-    times, means, covs, dead_rows = [], [], [], []
+    times, means, covs = [], [], []
     started = time.perf_counter()
     for step in range(n_steps):
         move = schedule.displacement[step]
         # Inputs are integrals over the step, so dt = 1 lets each robot cover its own duration.
         pf.predict(model, move, stds[step], 1.0)
-        dead = model.step(dead, move[:, 0], move[:, 1], 1.0)
         if schedule.is_estimate[step]:
             mean, cov = pf.estimate()
             times.append(schedule.target[step, 0])
             means.append(mean)
             covs.append(cov)
-            dead_rows.append(dead)
         else:
             fuser.apply(pf, schedule.group[step], schedule.target[step])
         if progress is not None and step % 1000 == 999:
@@ -267,7 +294,7 @@ def replay(
         times=np.asarray(times),
         estimates=np.asarray(means),
         covariances=np.asarray(covs),
-        dead_reckoning=np.asarray(dead_rows),
+        dead_reckoning=dead_reckoning(start, schedule.displacement[:n_steps])[schedule.is_estimate[:n_steps]],
         terms_used=fuser.terms_used,
         runtime_s=runtime,
     )

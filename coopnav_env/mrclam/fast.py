@@ -1,0 +1,60 @@
+"""A numba-compiled drop-in for :class:`~coopnav_env.kinematics.UnicycleModel`.
+
+Same exact-arc integration and the same angle wrapping, fused into one loop:
+profiling the replay showed the numpy version's temporaries (sinc, wrap, the
+broadcast output) to be the largest single cost. Without numba the plain model
+is used, with identical results.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from coopnav_env.kinematics import FloatArray, MotionModel, UnicycleModel
+
+try:
+    from numba import njit
+except ImportError:  # numba is the optional "fast" extra
+    njit = None
+
+
+def _arc_kernel(poses: FloatArray, speed: FloatArray, yaw_rate: FloatArray, dt: float, out: FloatArray) -> None:
+    for i in range(poses.shape[0]):
+        theta = poses[i, 2]
+        dtheta = yaw_rate[i] * dt
+        half = 0.5 * dtheta
+        chord = speed[i] * dt * (math.sin(half) / half if half != 0.0 else 1.0)
+        mid = theta + half
+        out[i, 0] = poses[i, 0] + chord * math.cos(mid)
+        out[i, 1] = poses[i, 1] + chord * math.sin(mid)
+        # The same formula as kinematics.wrap_angle, so both models agree bit for bit in the range.
+        out[i, 2] = math.pi - np.mod(math.pi - (theta + dtheta), 2.0 * math.pi)
+
+
+_compiled = njit(cache=True, fastmath=False)(_arc_kernel) if njit is not None else None
+
+
+class FastUnicycleModel:
+    """Differential drive, u0 = speed v [m/s], u1 = yaw rate omega [rad/s] (numba when available)."""
+
+    def __init__(self) -> None:
+        self._fallback: MotionModel = UnicycleModel()
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the numba kernel is in use."""
+        return _compiled is not None
+
+    def step(self, poses: FloatArray, u0: FloatArray, u1: FloatArray, dt: float) -> FloatArray:
+        """Advance ``poses (..., 3)`` by ``dt`` [s] under inputs broadcast to ``poses.shape[:-1]``."""
+        if _compiled is None:
+            return self._fallback.step(poses, u0, u1, dt)
+        shape = np.broadcast_shapes(poses.shape[:-1], np.shape(u0), np.shape(u1))
+        flat = np.ascontiguousarray(np.broadcast_to(poses, shape + (3,)), dtype=np.float64).reshape(-1, 3)
+        speed = np.ascontiguousarray(np.broadcast_to(np.asarray(u0, dtype=np.float64), shape)).ravel()
+        yaw_rate = np.ascontiguousarray(np.broadcast_to(np.asarray(u1, dtype=np.float64), shape)).ravel()
+        out = np.empty_like(flat)
+        _compiled(flat, speed, yaw_rate, float(dt), out)
+        return out.reshape(shape + (3,))
