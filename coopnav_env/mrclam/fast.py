@@ -15,9 +15,9 @@ import numpy as np
 from coopnav_env.kinematics import FloatArray, MotionModel, UnicycleModel
 
 try:
-    from numba import njit
+    import numba
 except ImportError:  # numba is the optional "fast" extra
-    njit = None
+    numba = None  # type: ignore[assignment]
 
 
 def _arc_kernel(poses: FloatArray, speed: FloatArray, yaw_rate: FloatArray, dt: float, out: FloatArray) -> None:
@@ -33,7 +33,7 @@ def _arc_kernel(poses: FloatArray, speed: FloatArray, yaw_rate: FloatArray, dt: 
         out[i, 2] = math.pi - np.mod(math.pi - (theta + dtheta), 2.0 * math.pi)
 
 
-_compiled = njit(cache=True, fastmath=False)(_arc_kernel) if njit is not None else None
+_compiled = numba.njit(cache=True)(_arc_kernel) if numba is not None else None
 
 
 class FastUnicycleModel:
@@ -52,9 +52,9 @@ class FastUnicycleModel:
         if _compiled is None:
             return self._fallback.step(poses, u0, u1, dt)
         shape = np.broadcast_shapes(poses.shape[:-1], np.shape(u0), np.shape(u1))
-        flat = np.ascontiguousarray(np.broadcast_to(poses, shape + (3,)), dtype=np.float64).reshape(-1, 3)
+        flat = np.ascontiguousarray(np.broadcast_to(poses, (*shape, 3)), dtype=np.float64).reshape(-1, 3)
         speed = np.ascontiguousarray(np.broadcast_to(np.asarray(u0, dtype=np.float64), shape)).ravel()
         yaw_rate = np.ascontiguousarray(np.broadcast_to(np.asarray(u1, dtype=np.float64), shape)).ravel()
         out = np.empty_like(flat)
         _compiled(flat, speed, yaw_rate, float(dt), out)
-        return out.reshape(shape + (3,))
+        return out.reshape((*shape, 3))

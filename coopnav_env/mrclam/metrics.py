@@ -49,9 +49,8 @@ def groundtruth_at(log: RobotLog, times: FloatArray, max_gap_s: float = 0.5) -> 
     inside = (k > 0) & (k < gt.shape[0])
     k = np.clip(k, 1, gt.shape[0] - 1)
     valid = inside & (gt[k, 0] - gt[k - 1, 0] <= max_gap_s)
-    poses = np.column_stack(
-        [np.interp(times, gt[:, 0], gt[:, 1]), np.interp(times, gt[:, 0], gt[:, 2]), wrap_angle(np.interp(times, gt[:, 0], np.unwrap(gt[:, 3])))]
-    )
+    heading = wrap_angle(np.interp(times, gt[:, 0], np.unwrap(gt[:, 3])))
+    poses = np.column_stack([np.interp(times, gt[:, 0], gt[:, 1]), np.interp(times, gt[:, 0], gt[:, 2]), heading])
     return poses, valid
 
 
@@ -118,7 +117,9 @@ def summarize(scores: list[RobotScore]) -> dict[str, float]:
     return out
 
 
-def score_all(dataset: MrclamDataset, times: FloatArray, estimates: FloatArray, covariances: FloatArray | None) -> list[RobotScore]:
+def score_all(
+    dataset: MrclamDataset, times: FloatArray, estimates: FloatArray, covariances: FloatArray | None
+) -> list[RobotScore]:
     """Scores of every robot from ``(T, B, 3)`` estimates."""
     return [
         score_robot(log, times, estimates[:, b], None if covariances is None else covariances[:, b])

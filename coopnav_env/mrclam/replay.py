@@ -44,14 +44,14 @@ class ReplayConfig:
     odometry_delay_s: float = 0.2  # commanded velocity leads the motion
     speed_scale: float = 0.93  # actual / commanded speed
     turn_scale: float = 0.93  # actual / commanded yaw rate: the robots turn less than commanded
-    speed_noise_per_speed: float = 0.1  # a1 [-]
-    speed_noise_per_turn_m: float = 0.02  # a2 [m/rad]
-    turn_noise_per_speed_radpm: float = 0.2  # a3 [rad/m]
-    turn_noise_per_turn: float = 0.15  # a4 [-]
+    speed_noise_per_speed: float = 0.15  # a1 [-]
+    speed_noise_per_turn_m: float = 0.1  # a2 [m/rad]
+    turn_noise_per_speed_radpm: float = 0.3  # a3 [rad/m]
+    turn_noise_per_turn: float = 0.12  # a4 [-]
     noise_correlation_s: float = 1.0  # tau [s]
     range_sigma_m: float = 0.05  # range noise at zero range [m]
-    range_sigma_per_m: float = 0.04  # range noise growth [m per m of range]
-    bearing_sigma_rad: float = 0.02
+    range_sigma_per_m: float = 0.1  # range noise growth [m per m of range]
+    bearing_sigma_rad: float = 0.03
     outlier_probability: float = 0.03
     outlier_range_max_m: float = 10.0
     init_position_std_m: float = 0.02
@@ -59,8 +59,6 @@ class ReplayConfig:
     teammate_uncertainty: bool = True  # widen teammate terms by the teammate's belief covariance
     teammate_extra_std_m: float = 0.15  # added to the communicated position std: PF spread underestimates error
     teammate_extra_heading_std_rad: float = 0.05
-    teammate_covariance_scale: float = 1.0  # the PF spread underestimates the error of a blind robot
-    teammate_min_interval_s: float = 0.0  # use one teammate pair's terms at most this often [s]
     resample_threshold: float = 0.5
     resampler: str = "systematic"
     batch_window_s: float = 0.05
@@ -140,7 +138,6 @@ class _Fuser:
         self.landmark_poses = np.column_stack([dataset.landmark_xy, np.zeros(self.n_landmarks)])
         self.n_entities = n_entities
         self.terms_used = np.zeros((len(dataset.robots), 2), dtype=np.int64)
-        self.last_teammate_use: dict[tuple[int, int], float] = {}
 
     def apply(self, pf: ParticleFilter, groups: np.ndarray, clocks: FloatArray) -> None:
         """Fuse the groups ``(B,)`` (-1: none) measured at the robots' clocks ``(B,)`` [s]."""
@@ -149,7 +146,7 @@ class _Fuser:
         ranges = np.zeros_like(visible, dtype=np.float64)
         bearings = np.zeros_like(ranges)
         observed_at = np.zeros(self.n_entities)
-        for robot in np.flatnonzero(groups >= 0):
+        for robot in np.flatnonzero(groups >= 0).tolist():
             log = self.dataset.robots[robot]
             rows = slice(log.group_start[groups[robot]], log.group_start[groups[robot] + 1])
             me = self.n_landmarks + robot
@@ -164,15 +161,8 @@ class _Fuser:
         anchor_idx: list[int] = []
         observes: list[bool] = []
         involved = visible[self.n_landmarks :].any(axis=1) | visible[:, self.n_landmarks :].any(axis=0)
-        for robot in np.flatnonzero(involved):
+        for robot in np.flatnonzero(involved).tolist():
             for term in select_terms(visible, robot, self.rule, n_beacons=self.n_landmarks):
-                if term.anchor >= self.n_landmarks:
-                    # A teammate's estimate error persists for many seconds: reusing it at the camera rate
-                    # would count one error many times over.
-                    key = (int(robot), term.anchor)
-                    if clocks[robot] - self.last_teammate_use.get(key, -np.inf) < self.config.teammate_min_interval_s:
-                        continue
-                    self.last_teammate_use[key] = float(clocks[robot])
                 robot_idx.append(robot)
                 anchor_idx.append(term.anchor)
                 observes.append(term.robot_observes)
@@ -181,9 +171,9 @@ class _Fuser:
         r_idx = np.asarray(robot_idx)
         a_idx = np.asarray(anchor_idx)
         robot_observes = np.asarray(observes, dtype=bool)
-        me = self.n_landmarks + r_idx
-        observer = np.where(robot_observes, me, a_idx)
-        target = np.where(robot_observes, a_idx, me)
+        entity = self.n_landmarks + r_idx
+        observer = np.where(robot_observes, entity, a_idx)
+        target = np.where(robot_observes, a_idx, entity)
         anchors = np.empty((r_idx.size, 3))
         covariances = np.zeros((r_idx.size, 3, 3))
         is_landmark = a_idx < self.n_landmarks
@@ -217,10 +207,11 @@ class _Fuser:
         """Teammates' estimates, advanced by their own odometry from their clocks to the times ``at``."""
         mean, covariance = weighted_pose_mean(pf.particles[teammates], pf.weights[teammates])
         moves = np.array(
-            [np.array([1.0, -1.0]) @ self.odometry.at(int(n), np.array([t, clocks[n]])) for n, t in zip(teammates, at, strict=True)]
+            [np.array([1.0, -1.0]) @ self.odometry.at(int(n), np.array([t, clocks[n]]))
+             for n, t in zip(teammates, at, strict=True)]
         )
         extra = np.diag([self.config.teammate_extra_std_m**2] * 2 + [self.config.teammate_extra_heading_std_rad**2])
-        return UnicycleModel().step(mean, moves[:, 0], moves[:, 1], 1.0), self.config.teammate_covariance_scale * covariance + extra
+        return UnicycleModel().step(mean, moves[:, 0], moves[:, 1], 1.0), covariance + extra
 
 
 def dead_reckoning(start: FloatArray, displacement: FloatArray) -> FloatArray:
@@ -232,7 +223,7 @@ def dead_reckoning(start: FloatArray, displacement: FloatArray) -> FloatArray:
     before = start[:, 2] + np.cumsum(dtheta, axis=0) - dtheta
     chord = displacement[..., 0] * np.sinc(dtheta / (2.0 * np.pi))
     mid = before + 0.5 * dtheta
-    poses = np.empty(displacement.shape[:-1] + (3,))
+    poses = np.empty((*displacement.shape[:-1], 3))
     poses[..., 0] = start[:, 0] + np.cumsum(chord * np.cos(mid), axis=0)
     poses[..., 1] = start[:, 1] + np.cumsum(chord * np.sin(mid), axis=0)
     poses[..., 2] = wrap_angle(before + dtheta)
@@ -245,14 +236,14 @@ def replay(
     rng: np.random.Generator,
     config: ReplayConfig | None = None,
     end_time_s: float | None = None,
-    progress: Callable[[int], None] | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> ReplayResult:
     """Run the particle filter over ``dataset`` in ``mode`` (see :data:`MODES`).
 
     The initial belief is a tight Gaussian around the ground-truth pose at
     ``t = 0`` (the first odometry record): the paper's robots also start at a
-    known pose. ``end_time_s`` stops early [s]; ``progress(n)`` is called with
-    the number of steps done since the last call.
+    known pose. ``end_time_s`` stops early [s]; ``progress(done, total)`` is
+    called every 1000 steps and at the end.
 
     Raises:
         ValueError: for an unknown mode.
@@ -285,10 +276,10 @@ def replay(
         else:
             fuser.apply(pf, schedule.group[step], schedule.target[step])
         if progress is not None and step % 1000 == 999:
-            progress(1000)
+            progress(step + 1, n_steps)
     runtime = time.perf_counter() - started
     if progress is not None:
-        progress(n_steps % 1000)
+        progress(n_steps, n_steps)
     return ReplayResult(
         mode=mode,
         times=np.asarray(times),

@@ -134,7 +134,7 @@ def build_schedule(
         estimate_flags.append(False)
     target = np.array(target_rows)
     previous = np.vstack([np.zeros((1, n_robots)), target[:-1]])
-    displacement = np.empty(target.shape + (2,))
+    displacement = np.empty((*target.shape, 2))
     for robot in range(n_robots):
         integral = odometry.at(robot, np.concatenate([[0.0], target[:, robot]]))
         displacement[:, robot] = np.diff(integral, axis=0)

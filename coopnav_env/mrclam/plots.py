@@ -1,0 +1,62 @@
+"""Figures of a replay (matplotlib, headless Agg backend; imported only when plotting)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from coopnav_env.mrclam.loader import MrclamDataset
+from coopnav_env.mrclam.metrics import groundtruth_at
+from coopnav_env.mrclam.replay import ReplayResult
+
+
+def plot_trajectories(dataset: MrclamDataset, result: ReplayResult, path: Path, dpi: int = 70) -> Path:
+    """Ground truth, PF estimate and landmarks, one panel per robot [m]."""
+    n = len(dataset.robots)
+    fig, axes = plt.subplots(1, n, figsize=(3.0 * n, 4.6), sharex=True, sharey=True)
+    for b, (ax, log) in enumerate(zip(np.atleast_1d(axes), dataset.robots, strict=True)):
+        truth, valid = groundtruth_at(log, result.times)
+        ax.plot(truth[valid, 0], truth[valid, 1], color="0.2", lw=0.8, label="ground truth")
+        ax.plot(result.estimates[:, b, 0], result.estimates[:, b, 1], color="tab:blue", lw=0.6, alpha=0.8, label="PF estimate")
+        ax.scatter(dataset.landmark_xy[:, 0], dataset.landmark_xy[:, 1], marker="^", color="tab:red", s=14, label="landmarks")
+        ax.set_title(f"robot {log.subject}")
+        ax.set_aspect("equal")
+        ax.set_xlabel("x [m]")
+    np.atleast_1d(axes)[0].set_ylabel("y [m]")
+    np.atleast_1d(axes)[0].legend(loc="lower left", fontsize=7)
+    fig.suptitle(f"MRCLAM replay, mode {result.mode}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
+def plot_errors(dataset: MrclamDataset, result: ReplayResult, path: Path, dpi: int = 70) -> Path:
+    """Position error [m] against time [s] with the filter's own 2-sigma, one row per robot.
+
+    Ticks along the bottom of each row mark landmark measurements (gaps are blind stretches).
+    """
+    n = len(dataset.robots)
+    fig, axes = plt.subplots(n, 1, figsize=(10, 1.6 * n), sharex=True)
+    for b, (ax, log) in enumerate(zip(np.atleast_1d(axes), dataset.robots, strict=True)):
+        truth, valid = groundtruth_at(log, result.times)
+        error = np.where(valid, np.hypot(*(result.estimates[:, b, :2] - truth[:, :2]).T), np.nan)
+        two_sigma = 2.0 * np.sqrt(result.covariances[:, b, 0, 0] + result.covariances[:, b, 1, 1])
+        ax.fill_between(result.times, 0.0, two_sigma, color="tab:blue", alpha=0.2, lw=0, label="PF 2 sigma")
+        ax.plot(result.times, error, color="tab:blue", lw=0.7, label="PF error")
+        landmark_times = log.meas_time[log.meas_subject >= 6]
+        ax.plot(landmark_times, np.full(landmark_times.shape, -0.03), "|", color="tab:red", ms=3, alpha=0.5)
+        ax.set_ylim(-0.06, 0.8)
+        ax.set_ylabel(f"R{log.subject} [m]")
+    np.atleast_1d(axes)[0].legend(loc="upper right", fontsize=7, ncol=2)
+    np.atleast_1d(axes)[-1].set_xlabel("time [s]")
+    fig.suptitle(f"Position error, mode {result.mode} (red ticks: landmark seen)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
