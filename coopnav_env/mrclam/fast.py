@@ -1,9 +1,9 @@
 """A numba-compiled drop-in for :class:`~coopnav_env.kinematics.UnicycleModel`.
 
-Same exact-arc integration and the same angle wrapping, fused into one loop:
+Same exact-arc integration and angle wrapping (equal to rounding), fused into one loop:
 profiling the replay showed the numpy version's temporaries (sinc, wrap, the
 broadcast output) to be the largest single cost. Without numba the plain model
-is used, with identical results.
+is used.
 """
 
 from __future__ import annotations
@@ -29,8 +29,15 @@ def _arc_kernel(poses: FloatArray, speed: FloatArray, yaw_rate: FloatArray, dt: 
         mid = theta + half
         out[i, 0] = poses[i, 0] + chord * math.cos(mid)
         out[i, 1] = poses[i, 1] + chord * math.sin(mid)
-        # The same formula as kinematics.wrap_angle, so both models agree bit for bit in the range.
-        out[i, 2] = math.pi - np.mod(math.pi - (theta + dtheta), 2.0 * math.pi)
+        heading = theta + dtheta
+        # Poses arrive wrapped and |dtheta| < pi per step, so one shift reaches (-pi, pi]; mod is the fallback.
+        if heading > math.pi:
+            heading -= 2.0 * math.pi
+        elif heading <= -math.pi:
+            heading += 2.0 * math.pi
+        if not -math.pi < heading <= math.pi:
+            heading = math.pi - np.mod(math.pi - heading, 2.0 * math.pi)
+        out[i, 2] = heading
 
 
 _compiled = numba.njit(cache=True)(_arc_kernel) if numba is not None else None

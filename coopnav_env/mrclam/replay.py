@@ -87,6 +87,7 @@ class ReplayResult:
         dead_reckoning: ``(T, B, 3)`` the same motion model without measurements.
         terms_used: ``(B, 2)`` terms fused: landmark, teammate.
         runtime_s: wall time of the filter loop [s].
+        cpu_s: CPU time of this process over the loop [s] (robust to a busy machine).
     """
 
     mode: str
@@ -96,6 +97,7 @@ class ReplayResult:
     dead_reckoning: FloatArray
     terms_used: np.ndarray
     runtime_s: float
+    cpu_s: float
 
 
 def initial_poses(dataset: MrclamDataset, t: float = 0.0) -> FloatArray:
@@ -263,7 +265,7 @@ def replay(
     pf.initialize(start, np.array([config.init_position_std_m, config.init_position_std_m, config.init_heading_std_rad]))
     fuser = _Fuser(dataset, config, MODES[mode], odometry)
     times, means, covs = [], [], []
-    started = time.perf_counter()
+    started, cpu_started = time.perf_counter(), time.process_time()
     for step in range(n_steps):
         move = schedule.displacement[step]
         # Inputs are integrals over the step, so dt = 1 lets each robot cover its own duration.
@@ -277,7 +279,7 @@ def replay(
             fuser.apply(pf, schedule.group[step], schedule.target[step])
         if progress is not None and step % 1000 == 999:
             progress(step + 1, n_steps)
-    runtime = time.perf_counter() - started
+    runtime, cpu = time.perf_counter() - started, time.process_time() - cpu_started
     if progress is not None:
         progress(n_steps, n_steps)
     return ReplayResult(
@@ -288,4 +290,5 @@ def replay(
         dead_reckoning=dead_reckoning(start, schedule.displacement[:n_steps])[schedule.is_estimate[:n_steps]],
         terms_used=fuser.terms_used,
         runtime_s=runtime,
+        cpu_s=cpu,
     )
