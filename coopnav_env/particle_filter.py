@@ -115,7 +115,8 @@ def weighted_pose_mean(
     )
     residual = particles - mean[..., None, :]
     residual[..., 2] = wrap_angle(residual[..., 2])
-    covariance = np.einsum("bm,bmi,bmj->bij", w, residual, residual)
+    # Same sum as einsum("bm,bmi,bmj->bij"), as one batched matmul: several times faster.
+    covariance = np.matmul(np.swapaxes(w[..., None] * residual, -1, -2), residual)
     return mean, covariance
 
 

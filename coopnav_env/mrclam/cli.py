@@ -106,6 +106,7 @@ def aggregate(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
             "max_rmse_m": round(float(per_robot.max()), 4),
             "heading_error_rad": round(float(np.mean([r["mean"]["heading_error_rad"] for r in runs])), 4),
             "nees": round(float(np.mean([r["mean"]["nees"] for r in runs])), 2),
+            "nees_median": round(float(np.mean([r["mean"]["nees_median"] for r in runs])), 2),
             "no_measurement_share": round(float(runs[0]["mean"]["no_measurement_share"]), 3),
             "runtime_s": round(float(np.mean([r["runtime_s"] for r in runs])), 2),
             "cpu_s": round(float(np.mean([r["cpu_s"] for r in runs])), 2),
@@ -117,12 +118,12 @@ def format_table(summary: dict[str, dict[str, Any]]) -> str:
     """A plain-text table: one row per mode."""
     n = len(next(iter(summary.values()))["rmse_m_per_robot"])
     header = f"{'mode':<26}" + "".join(f"{'R' + str(i + 1):>7}" for i in range(n))
-    header += f"{'mean':>8}{'±seed':>7}{'max':>7}{'head':>7}{'NEES':>9}{'wall [s]':>9}{'cpu [s]':>8}"
+    header += f"{'mean':>8}{'±seed':>7}{'max':>7}{'head':>7}{'NEES':>8}{'med':>6}{'wall [s]':>9}{'cpu [s]':>8}"
     lines = [header, "-" * len(header)]
     for mode, s in summary.items():
         line = f"{mode:<26}" + "".join(f"{v:>7.3f}" for v in s["rmse_m_per_robot"])
         line += f"{s['rmse_m']:>8.3f}{s['rmse_m_seed_std']:>7.3f}{s['max_rmse_m']:>7.3f}{s['heading_error_rad']:>7.3f}"
-        line += f"{s['nees']:>9.1f}{s['runtime_s']:>9.2f}{s['cpu_s']:>8.2f}"
+        line += f"{s['nees']:>8.1f}{s['nees_median']:>6.1f}{s['runtime_s']:>9.2f}{s['cpu_s']:>8.2f}"
         lines.append(line)
     return "\n".join(lines)
 

@@ -24,6 +24,7 @@ class RobotScore:
         rmse_m: position RMSE [m].
         heading_error_rad: mean absolute heading error [rad].
         nees: mean normalized estimation error squared of (x, y, theta) (3 for a consistent filter).
+        nees_median: its median (the mean is dominated by the worst moments).
         scored_s: time with ground truth [s].
         no_measurement_share: share of 1 s bins with no measurement (landmark or robot) by the robot.
         no_landmark_share: share of 1 s bins in which the robot saw no landmark.
@@ -33,6 +34,7 @@ class RobotScore:
     rmse_m: float
     heading_error_rad: float
     nees: float
+    nees_median: float
     scored_s: float
     no_measurement_share: float
     no_landmark_share: float
@@ -74,17 +76,19 @@ def score_robot(
     error = estimates[valid] - truth[valid]
     error[:, 2] = wrap_angle(error[:, 2])
     rmse = float(np.sqrt(np.mean(np.sum(error[:, :2] ** 2, axis=1))))
-    nees = float("nan")
+    nees = nees_median = float("nan")
     if covariances is not None:
         # A tiny floor keeps a collapsed cloud (singular covariance) invertible.
         cov = covariances[valid] + 1e-9 * np.eye(3)
-        nees = float(np.mean(np.einsum("ti,ti->t", error, np.linalg.solve(cov, error[..., None])[..., 0])))
+        values = np.einsum("ti,ti->t", error, np.linalg.solve(cov, error[..., None])[..., 0])
+        nees, nees_median = float(np.mean(values)), float(np.median(values))
     period = float(np.median(np.diff(times))) if times.size > 1 else 0.0
     no_meas, no_landmark, blind = _blind_figures(log, float(times[0]), float(times[-1]))
     return RobotScore(
         rmse_m=rmse,
         heading_error_rad=float(np.mean(np.abs(error[:, 2]))),
         nees=nees,
+        nees_median=nees_median,
         scored_s=float(valid.sum()) * period,
         no_measurement_share=no_meas,
         no_landmark_share=no_landmark,
