@@ -133,8 +133,10 @@ class _Fuser:
         self.model = config.measurement_model()
         self.n_landmarks = int(dataset.landmark_subjects.size)
         n_entities = self.n_landmarks + len(dataset.robots)
-        # Entity of each subject number: landmarks first (they are select_terms' beacons), then robots.
-        self.entity = np.full(int(max(dataset.landmark_subjects.max(), len(dataset.robots))) + 1, -1, dtype=np.int64)
+        # Entity of each subject number: landmarks first (they are select_terms' beacons), then robots;
+        # -1 for a subject with a barcode but no surveyed position (ignored).
+        n_subjects = max([*dataset.barcode_to_subject.values(), *dataset.landmark_subjects.tolist(), len(dataset.robots)]) + 1
+        self.entity = np.full(n_subjects, -1, dtype=np.int64)
         self.entity[dataset.landmark_subjects] = np.arange(self.n_landmarks)
         self.entity[1 : len(dataset.robots) + 1] = self.n_landmarks + np.arange(len(dataset.robots))
         self.landmark_poses = np.column_stack([dataset.landmark_xy, np.zeros(self.n_landmarks)])
