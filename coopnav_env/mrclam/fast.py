@@ -58,10 +58,17 @@ class FastUnicycleModel:
         """Advance ``poses (..., 3)`` by ``dt`` [s] under inputs broadcast to ``poses.shape[:-1]``."""
         if _compiled is None:
             return self._fallback.step(poses, u0, u1, dt)
-        shape = np.broadcast_shapes(poses.shape[:-1], np.shape(u0), np.shape(u1))
-        flat = np.ascontiguousarray(np.broadcast_to(poses, (*shape, 3)), dtype=np.float64).reshape(-1, 3)
-        speed = np.ascontiguousarray(np.broadcast_to(np.asarray(u0, dtype=np.float64), shape)).ravel()
-        yaw_rate = np.ascontiguousarray(np.broadcast_to(np.asarray(u1, dtype=np.float64), shape)).ravel()
-        out = np.empty_like(flat)
-        _compiled(flat, speed, yaw_rate, float(dt), out)
+        poses = np.asarray(poses, dtype=np.float64)
+        speed = np.asarray(u0, dtype=np.float64)
+        yaw_rate = np.asarray(u1, dtype=np.float64)
+        shape = poses.shape[:-1]
+        # Broadcasting costs more than the kernel for 2500 particles, so only when shapes differ.
+        if speed.shape != shape or yaw_rate.shape != shape:
+            shape = np.broadcast_shapes(shape, speed.shape, yaw_rate.shape)
+            poses = np.broadcast_to(poses, (*shape, 3))
+            speed = np.broadcast_to(speed, shape)
+            yaw_rate = np.broadcast_to(yaw_rate, shape)
+        flat = poses.reshape(-1, 3)
+        out = np.empty((flat.shape[0], 3))
+        _compiled(flat, speed.reshape(-1), yaw_rate.reshape(-1), float(dt), out)
         return out.reshape((*shape, 3))

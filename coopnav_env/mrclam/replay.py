@@ -267,6 +267,7 @@ def replay(
     pf.initialize(start, np.array([config.init_position_std_m, config.init_position_std_m, config.init_heading_std_rad]))
     fuser = _Fuser(dataset, config, MODES[mode], odometry)
     times, means, covs = [], [], []
+    model.step(start, np.zeros(len(start)), np.zeros(len(start)), 0.0)  # compile numba outside the timing
     started, cpu_started = time.perf_counter(), time.process_time()
     for step in range(n_steps):
         move = schedule.displacement[step]
