@@ -48,7 +48,7 @@ def project_imports(path: Path) -> set[str]:
 
 
 def test_every_module_is_placed_in_the_order() -> None:
-    modules = {p.stem for p in PACKAGE.glob("*.py")}
+    modules = {p.stem for p in PACKAGE.glob("*.py")}  # subpackages (mrclam) sit on top of the core
     assert modules <= set(ORDER), f"place {sorted(modules - set(ORDER))} in ORDER and docs/architecture.md"
 
 
@@ -58,3 +58,9 @@ def test_imports_point_one_way() -> None:
         for name in project_imports(path):
             if name in ORDER:
                 assert ORDER.index(name) < rank or path.stem in ("__init__",), f"{path.stem} imports {name}"
+
+
+def test_real_data_replay_sits_on_the_filter_not_on_the_env() -> None:
+    allowed = set(ORDER[: ORDER.index("localization") + 1]) | {"mrclam"}
+    for path in (PACKAGE / "mrclam").glob("*.py"):
+        assert project_imports(path) <= allowed, f"mrclam/{path.name} imports {project_imports(path) - allowed}"

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from coopnav_env import kernels
-from coopnav_env.kinematics import BicycleModel
+from coopnav_env.kinematics import BicycleModel, UnicycleModel
 from coopnav_env.particle_filter import (
     ParticleFilter,
     effective_sample_size,
@@ -143,13 +143,13 @@ def test_estimate_eq_4_on_a_hand_case_with_circular_heading() -> None:
 
 
 @settings(max_examples=30, deadline=None)
-@given(st.integers(0, 10_000), st.floats(0.0, 0.01))
-def test_numba_and_numpy_backends_agree(seed: int, min_weight: float) -> None:
+@given(st.integers(0, 10_000), st.floats(0.0, 0.01), st.booleans())
+def test_numba_and_numpy_backends_agree(seed: int, min_weight: float, bicycle: bool) -> None:
     filters = {}
     for backend in ("numpy", "numba"):
         pf = ParticleFilter(3, 200, np.random.default_rng(seed), backend=backend)
         pf.initialize(np.array([[0, 0, 0], [1, 2, 3], [5, 5, -3]], dtype=float), np.array([0.3, 0.3, 0.2]))
-        model = BicycleModel(0.5)
+        model = BicycleModel(0.5) if bicycle else UnicycleModel()
         controls = np.array([[1.0, 0.2], [0.0, -0.4], [-0.5, 0.45]])
         for _ in range(5):
             pf.predict(model, controls, np.abs(controls) * 0.1 + 0.01, 0.1)
