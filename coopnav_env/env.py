@@ -174,14 +174,19 @@ class CoopNavEnv(ParallelEnv):  # type: ignore[misc]
         missing = [a for a in self.agents if a not in actions]
         if missing:
             raise ValueError(f"missing actions for agents {missing}")
-        parsed = np.zeros((self.config.n_robots, 2))
-        for index, agent in enumerate(self.possible_agents):
-            action = np.asarray(actions[agent], dtype=np.float64)
-            if action.shape != (2,):
-                raise ValueError(f"action of {agent} must have shape (2,), got {action.shape}")
-            if not np.all(np.isfinite(action)):
-                raise ValueError(f"action of {agent} is not finite: {action.tolist()}")
-            parsed[index] = action
+        try:
+            parsed = np.array([actions[agent] for agent in self.possible_agents], dtype=np.float64)
+        except ValueError:  # ragged: some action has another shape
+            parsed = np.zeros((0,))
+        if parsed.shape != (self.config.n_robots, 2):
+            for agent in self.possible_agents:
+                shape = np.shape(actions[agent])
+                if shape != (2,):
+                    raise ValueError(f"action of {agent} must have shape (2,), got {shape}")
+        finite = np.isfinite(parsed).all(axis=1)
+        if not finite.all():
+            agent = self.possible_agents[int(np.argmin(finite))]
+            raise ValueError(f"action of {agent} is not finite: {parsed[int(np.argmin(finite))].tolist()}")
         if np.any(np.abs(parsed) > 1.0):
             if not self._warned_clip:
                 warnings.warn("actions outside [-1, 1] are clipped (warned once per env)", stacklevel=3)

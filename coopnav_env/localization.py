@@ -8,6 +8,7 @@ Fusion rules (which measurement terms reweight robot j's particles):
 - ``"scout"`` (eq. 26): beacon terms when available, else only the terms with
   the propagator robot.
 - ``"all"``: every available term.
+- ``"none"``: no term (pure dead reckoning, a reference).
 
 Teammate terms use the teammate's *communicated estimate* (its last estimate
 advanced by its own odometry), never its true pose. Both directions of every
@@ -38,7 +39,7 @@ class Term:
 
 
 def select_terms(
-    visible: NDArray[np.bool_], robot: int, rule: str, propagator: int | None = None, n_beacons: int = 1
+    visible: NDArray[np.bool_] | list[list[bool]], robot: int, rule: str, propagator: int | None = None, n_beacons: int = 1
 ) -> list[Term]:
     """The terms rule ``rule`` uses for robot ``robot`` given visibility flags ``V`` (K, K).
 
@@ -51,9 +52,13 @@ def select_terms(
     """
     if rule not in FUSION_RULES:
         raise ValueError(f"unknown fusion rule {rule!r}; valid: {FUSION_RULES}")
+    if rule == "none":
+        return []
+    # Python lists: this runs per robot and step on a handful of flags, where numpy indexing costs most.
+    flags = visible.tolist() if isinstance(visible, np.ndarray) else visible
     me = robot + n_beacons
-    beacon_terms = [Term(int(b), False) for b in np.flatnonzero(visible[:n_beacons, me])]
-    beacon_terms += [Term(int(b), True) for b in np.flatnonzero(visible[me, :n_beacons])]
+    beacon_terms = [Term(b, False) for b in range(n_beacons) if flags[b][me]]
+    beacon_terms += [Term(b, True) for b in range(n_beacons) if flags[me][b]]
     if rule in ("beacon_only", "propagator"):
         return beacon_terms
     if rule == "scout":
@@ -61,9 +66,9 @@ def select_terms(
             raise ValueError("fusion rule 'scout' needs the propagator's robot index")
         teammates = [propagator + n_beacons] if propagator != robot else []
     else:
-        teammates = [n for n in range(n_beacons, visible.shape[0]) if n != me]
-    teammate_terms = [Term(n, False) for n in teammates if visible[n, me]]
-    teammate_terms += [Term(n, True) for n in teammates if visible[me, n]]
+        teammates = [n for n in range(n_beacons, len(flags)) if n != me]
+    teammate_terms = [Term(n, False) for n in teammates if flags[n][me]]
+    teammate_terms += [Term(n, True) for n in teammates if flags[me][n]]
     if rule == "all":
         return beacon_terms + teammate_terms
     return beacon_terms if beacon_terms else teammate_terms
@@ -140,8 +145,9 @@ class CooperativeLocalizer:
         self.filter.predict(self.motion_model, controls, self.control_std(controls), dt)
         robots, anchors, observes = [], [], []
         self.terms_used[:] = 0
+        flags = detections.visible.tolist()
         for robot in range(self.n_robots):
-            terms = select_terms(detections.visible, robot, self.fusion_rules[robot], self.propagators[robot])
+            terms = select_terms(flags, robot, self.fusion_rules[robot], self.propagators[robot])
             # Adjacent directions of one observation share their geometry in the kernel.
             for term in sorted(terms, key=lambda t: (t.anchor, t.robot_observes)):
                 robots.append(robot)
@@ -153,7 +159,7 @@ class CooperativeLocalizer:
             robot_idx = np.asarray(robots)
             anchor_idx = np.asarray(anchors)
             robot_observes = np.asarray(observes, dtype=bool)
-            anchor_poses = np.tile(self.beacon_pose, (len(anchor_idx), 1))
+            anchor_poses = np.repeat(self.beacon_pose[None, :], len(anchor_idx), axis=0)
             anchor_covariances = np.zeros((len(anchor_idx), 3, 3))
             teammate = anchor_idx != BEACON
             if teammate.any():

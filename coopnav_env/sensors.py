@@ -119,7 +119,14 @@ def detect(config: EnvConfig, world: World, poses: FloatArray, rng: np.random.Ge
     if len(observer):
         angles = np.arctan2(dy[observer, target], dx[observer, target])
         distance = true_range[observer, target]
-        clear = cast_rays(positions[observer], angles, distance, world.obstacle_segments, world.obstacle_circles)
+        clear = cast_rays(
+            positions[observer],
+            angles,
+            distance,
+            world.obstacle_segments,
+            world.obstacle_circles,
+            backend=resolve_backend(config.backend),
+        )
         candidate[observer, target] = clear >= distance - 1e-9
     range_std = np.full((n_entities, 1), config.sensors.detection_range_noise_std_m)
     bearing_std = np.full((n_entities, 1), config.sensors.detection_bearing_noise_std_rad)

@@ -196,6 +196,11 @@ class World:
         self.obstacle_segments: FloatArray = np.vstack(segments)
         self.obstacle_circles: FloatArray = np.asarray(circles, dtype=np.float64).reshape(-1, 3)
         self.beacon_circle: FloatArray = np.array([[*self.beacon_xy, self.config.beacon.radius_m]])
+        robot = self.config.robot
+        self._box_corners = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]], dtype=np.float64) * [
+            robot.length_m / 2,
+            robot.width_m / 2,
+        ]
 
     @property
     def n_robots(self) -> int:
@@ -223,16 +228,13 @@ class World:
 
     def robot_box_segments(self, poses: FloatArray) -> tuple[FloatArray, NDArray[np.int64]]:
         """Edges ``(4N, 4)`` of the robot boxes at ``poses`` and the owning robot of each edge."""
-        robot = self.config.robot
-        half = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]], dtype=np.float64) * [robot.length_m / 2, robot.width_m / 2]
-        cos, sin = np.cos(poses[:, 2]), np.sin(poses[:, 2])
-        x = poses[:, None, 0] + cos[:, None] * half[None, :, 0] - sin[:, None] * half[None, :, 1]
-        y = poses[:, None, 1] + sin[:, None] * half[None, :, 0] + cos[:, None] * half[None, :, 1]
-        start = np.stack([x, y], axis=-1)
-        end = np.roll(start, -1, axis=1)
-        segments = np.concatenate([start, end], axis=-1).reshape(-1, 4)
-        owners = np.repeat(np.arange(len(poses)), 4)
-        return segments, owners
+        half = self._box_corners
+        cos, sin = np.cos(poses[:, 2:3]), np.sin(poses[:, 2:3])
+        segments = np.empty((len(poses), 4, 4))
+        segments[..., 0] = poses[:, 0:1] + cos * half[:, 0] - sin * half[:, 1]
+        segments[..., 1] = poses[:, 1:2] + sin * half[:, 0] + cos * half[:, 1]
+        segments[..., 2:] = segments[:, [1, 2, 3, 0], :2]  # each edge ends where the next begins
+        return segments.reshape(-1, 4), np.repeat(np.arange(len(poses)), 4)
 
 
 def cast_rays(
