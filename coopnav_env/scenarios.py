@@ -1,0 +1,195 @@
+"""Named scenarios of the paper's experiments (section 5): world, beacon, obstacles, paths.
+
+A :class:`Scenario` holds the arena, the fixed beacon, obstacles placed on or
+near the reference paths, and the paths themselves (anti-clockwise as defined,
+reversed when ``clockwise=True``). Random obstacles are drawn from the seed and
+kept out of a corridor around every path, the beacon and the start poses, so
+every layout stays feasible. :meth:`Scenario.env_kwargs` gives the keyword
+arguments of ``coopnav_env.parallel_env``.
+
+Bundled (``get_scenario(name, clockwise=...)``):
+
+- ``big_loop``: a ~100 m loop that leaves the beacon range and returns to it.
+- ``short_loop``: a ~40 m loop, mostly out of beacon range.
+- ``daisy``: three petals (~105 m in all) that come back near the beacon three times.
+- ``far_loop``: ~50 m loops that never enter beacon range (east ``loop``,
+  west ``scout_west``), and a ``propagator`` ellipse around the beacon whose
+  ends come within laser range of the loops' tips (Figs. 16-17).
+
+A user-defined scenario in a few lines::
+
+    from coopnav_env.paths import catmull_rom_closed
+    from coopnav_env.scenarios import Scenario
+    loop = catmull_rom_closed([(8, 10), (15, 5), (25, 8), (24, 15), (14, 16)])
+    mine = Scenario("mine", width_m=30, height_m=20, beacon_xy=(6, 10), paths={"loop": loop})
+    kwargs = mine.env_kwargs(seed=0, start_poses=[mine.start_pose("loop")])
+    env = coopnav_env.parallel_env(**kwargs)
+"""
+
+from __future__ import annotations
+
+import math
+import zlib
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from coopnav_env.config import CircleObstacle, Obstacle
+from coopnav_env.paths import Path, catmull_rom_closed, ellipse
+from coopnav_env.world import obstacle_bounding_circle
+
+# Odometry bias per episode makes dead reckoning drift the way a real car's does
+# (a slightly wrong wheel radius and steering trim); the filter does not know it.
+DEFAULT_ROBOT: dict[str, Any] = {"speed_bias_std_frac": 0.03, "steering_bias_std_rad": 0.002}
+DEFAULT_FILTER: dict[str, Any] = {"n_particles": 256}
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A world with a beacon, obstacles and reference paths.
+
+    Args:
+        name: identifier (also seeds the random obstacle layout with the run seed).
+        width_m, height_m: arena [m].
+        beacon_xy: fixed beacon position [m].
+        paths: role -> closed path, anti-clockwise as given (``"loop"`` is the main one).
+        beacon_range_m: detection range of the beacon [m].
+        obstacles: fixed obstacles (on or near the paths).
+        n_random_obstacles: extra obstacles drawn from the seed, outside the corridor.
+        corridor_m: half-width [m] of the band around every path kept free of random obstacles.
+        clockwise: traverse every path clockwise instead.
+        robot, filter, sensors: env config sections merged over the defaults.
+    """
+
+    name: str
+    width_m: float
+    height_m: float
+    beacon_xy: tuple[float, float]
+    paths: Mapping[str, Path]
+    beacon_range_m: float = 8.0
+    obstacles: tuple[Obstacle, ...] = ()
+    n_random_obstacles: int = 0
+    corridor_m: float = 3.0
+    clockwise: bool = False
+    robot: Mapping[str, Any] = field(default_factory=lambda: dict(DEFAULT_ROBOT))
+    filter: Mapping[str, Any] = field(default_factory=lambda: dict(DEFAULT_FILTER))
+    sensors: Mapping[str, Any] = field(default_factory=dict)
+
+    def path(self, role: str = "loop") -> Path:
+        """The reference path of ``role`` in this scenario's direction."""
+        if role not in self.paths:
+            raise KeyError(f"scenario {self.name!r} has no path {role!r}; roles: {sorted(self.paths)}")
+        path = self.paths[role]
+        return path.reversed() if self.clockwise else path
+
+    def start_pose(self, role: str = "loop", s_m: float = 0.0, reverse: bool = False) -> tuple[float, float, float]:
+        """Pose on the path of ``role`` at arc length ``s_m`` [m], facing along it (or against it)."""
+        path = self.path(role)
+        s = path.advance(0.0, s_m)
+        x, y = path.point(s)
+        heading = float(path.heading(s)) + (math.pi if reverse else 0.0)
+        return float(x), float(y), math.atan2(math.sin(heading), math.cos(heading))
+
+    def random_obstacles(self, seed: int, keep_free: Sequence[Sequence[float]] = ()) -> tuple[Obstacle, ...]:
+        """Circles drawn from ``seed``, clear of the path corridors, beacon, ``keep_free`` points."""
+        rng = np.random.default_rng([seed, zlib.crc32(self.name.encode())])
+        free = np.asarray([self.beacon_xy, *keep_free], dtype=np.float64).reshape(-1, 2)
+        placed = [obstacle_bounding_circle(o) for o in self.obstacles]
+        out: list[Obstacle] = []
+        for _ in range(self.n_random_obstacles):
+            for _attempt in range(500):
+                r = float(rng.uniform(0.5, 1.5))
+                c = np.array([rng.uniform(r + 1, self.width_m - r - 1), rng.uniform(r + 1, self.height_m - r - 1)])
+                if min(float(p.distance_to(c)[0]) for p in self.paths.values()) < self.corridor_m + r:
+                    continue
+                if np.any(np.linalg.norm(free - c, axis=1) < 3.0 + r):
+                    continue
+                if any(np.linalg.norm(pc - c) < pr + r + 1.0 for pc, pr in placed):
+                    continue
+                out.append(CircleObstacle((float(c[0]), float(c[1])), r))
+                placed.append((c, r))
+                break
+        return tuple(out)
+
+    def env_kwargs(self, seed: int, start_poses: Sequence[Sequence[float]], **overrides: Any) -> dict[str, Any]:
+        """Keyword arguments of ``coopnav_env.parallel_env`` for a team at ``start_poses``."""
+        obstacles = self.obstacles + self.random_obstacles(seed, [p[:2] for p in start_poses])
+        kwargs: dict[str, Any] = {
+            "n_robots": len(start_poses),
+            "start_poses": tuple(tuple(float(v) for v in p) for p in start_poses),
+            "world": {"width_m": self.width_m, "height_m": self.height_m, "obstacles": obstacles, "n_random_obstacles": 0},
+            "beacon": {"position_m": self.beacon_xy, "range_m": self.beacon_range_m},
+            "robot": dict(self.robot),
+            "filter": dict(self.filter),
+            "sensors": dict(self.sensors),
+        }
+        for key, value in overrides.items():
+            if isinstance(value, Mapping) and isinstance(kwargs.get(key), dict):
+                kwargs[key] = {**kwargs[key], **value}
+            else:
+                kwargs[key] = value
+        return kwargs
+
+
+def obstacle_near_path(path: Path, fraction: float, offset_m: float, radius_m: float) -> CircleObstacle:
+    """A circle at ``fraction`` of the path's length, ``offset_m`` [m] to its left (negative: right)."""
+    s = fraction * path.length
+    x, y = path.point(s)
+    h = float(path.heading(s))
+    return CircleObstacle((float(x - offset_m * math.sin(h)), float(y + offset_m * math.cos(h))), radius_m)
+
+
+def _daisy(center: tuple[float, float]) -> Path:
+    cx, cy = center
+    pts = []
+    for k in range(3):
+        a = math.radians(120 * k)
+        for r, da in ((6.5, -75), (6.5, -45), (10, -28), (15, -12), (16.5, 0), (15, 12), (10, 28)):
+            pts.append((cx + r * math.cos(a + math.radians(da)), cy + r * math.sin(a + math.radians(da))))
+    return catmull_rom_closed(pts)
+
+
+def big_loop(clockwise: bool = False) -> Scenario:
+    loop = catmull_rom_closed([(23, 18), (32, 12), (44, 8), (54, 14), (55, 26), (45, 33), (33, 30), (24, 23)])
+    obstacles = (obstacle_near_path(loop, 0.3, 0.3, 0.7), obstacle_near_path(loop, 0.62, -0.3, 0.8))
+    return Scenario("big_loop", 60, 40, (20, 20), {"loop": loop}, obstacles=obstacles, n_random_obstacles=6, clockwise=clockwise)
+
+
+def short_loop(clockwise: bool = False) -> Scenario:
+    loop = catmull_rom_closed([(23, 18), (29, 13), (36, 15), (37, 23), (30, 27), (24, 23)])
+    obstacles = (obstacle_near_path(loop, 0.45, 0.3, 0.7),)
+    return Scenario("short_loop", 60, 40, (20, 20), {"loop": loop}, obstacles=obstacles, n_random_obstacles=6, clockwise=clockwise)
+
+
+def daisy(clockwise: bool = False) -> Scenario:
+    loop = _daisy((20, 20))
+    obstacles = tuple(obstacle_near_path(loop, f, 0.3 * (-1) ** i, 0.7) for i, f in enumerate((0.22, 0.55, 0.88)))
+    return Scenario("daisy", 60, 40, (20, 20), {"loop": loop}, obstacles=obstacles, n_random_obstacles=6, clockwise=clockwise)
+
+
+def far_loop(clockwise: bool = False) -> Scenario:
+    east = catmull_rom_closed([(39.5, 20), (42, 16), (50, 11), (57, 14), (57, 26), (50, 29), (42, 24)])
+    west = catmull_rom_closed([(20.5, 20), (18, 24), (10, 29), (3, 26), (3, 14), (10, 11), (18, 16)])
+    propagator = ellipse((30, 20), 5.0, 2.5, start_angle_rad=-math.pi / 2)
+    obstacles = (obstacle_near_path(east, 0.4, 0.3, 0.7), obstacle_near_path(west, 0.6, -0.3, 0.7))
+    return Scenario(
+        "far_loop", 60, 40, (30, 20), {"loop": east, "scout_west": west, "propagator": propagator},
+        obstacles=obstacles, n_random_obstacles=6, clockwise=clockwise,
+    )
+
+
+SCENARIOS: dict[str, Callable[[bool], Scenario]] = {
+    "big_loop": big_loop,
+    "short_loop": short_loop,
+    "daisy": daisy,
+    "far_loop": far_loop,
+}
+
+
+def get_scenario(name: str, clockwise: bool = False) -> Scenario:
+    """A bundled scenario by name (see the module docstring)."""
+    if name not in SCENARIOS:
+        raise KeyError(f"unknown scenario {name!r}; bundled: {sorted(SCENARIOS)}")
+    return SCENARIOS[name](clockwise)
