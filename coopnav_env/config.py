@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
 LIKELIHOODS = ("gaussian", "paper")
-FUSION_RULES = ("beacon_first", "all", "beacon_only", "propagator", "scout")
+FUSION_RULES = ("beacon_first", "all", "beacon_only", "propagator", "scout", "none")
 RESAMPLERS = ("systematic", "stratified", "multinomial")
 
 

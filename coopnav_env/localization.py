@@ -8,6 +8,7 @@ Fusion rules (which measurement terms reweight robot j's particles):
 - ``"scout"`` (eq. 26): beacon terms when available, else only the terms with
   the propagator robot.
 - ``"all"``: every available term.
+- ``"none"``: no term (pure dead reckoning, a reference).
 
 Teammate terms use the teammate's *communicated estimate* (its last estimate
 advanced by its own odometry), never its true pose. Both directions of every
@@ -44,6 +45,8 @@ def select_terms(visible: NDArray[np.bool_], robot: int, rule: str, propagator: 
     """
     if rule not in FUSION_RULES:
         raise ValueError(f"unknown fusion rule {rule!r}; valid: {FUSION_RULES}")
+    if rule == "none":
+        return []
     me = robot + 1
     beacon_terms = [Term(BEACON, False)] if visible[BEACON, me] else []
     if visible[me, BEACON]:
