@@ -42,8 +42,10 @@ from coopnav_env.world import obstacle_bounding_circle
 
 # Odometry bias per episode makes dead reckoning drift the way a real car's does
 # (a slightly wrong wheel radius and steering trim); the filter does not know it.
-DEFAULT_ROBOT: dict[str, Any] = {"speed_bias_std_frac": 0.03, "steering_bias_std_rad": 0.002}
+DEFAULT_ROBOT: dict[str, Any] = {"speed_bias_std_frac": 0.02, "steering_bias_std_rad": 0.001, "steering_noise_std_rad": 0.02}
 DEFAULT_FILTER: dict[str, Any] = {"n_particles": 256}
+# An 8 m laser (the default is 6 m) lets scouts with metres of drift still find the propagator.
+DEFAULT_SENSORS: dict[str, Any] = {"range_max_m": 8.0}
 
 
 @dataclass(frozen=True)
@@ -75,7 +77,7 @@ class Scenario:
     clockwise: bool = False
     robot: Mapping[str, Any] = field(default_factory=lambda: dict(DEFAULT_ROBOT))
     filter: Mapping[str, Any] = field(default_factory=lambda: dict(DEFAULT_FILTER))
-    sensors: Mapping[str, Any] = field(default_factory=dict)
+    sensors: Mapping[str, Any] = field(default_factory=lambda: dict(DEFAULT_SENSORS))
 
     def path(self, role: str = "loop") -> Path:
         """The reference path of ``role`` in this scenario's direction."""
@@ -160,7 +162,9 @@ def big_loop(clockwise: bool = False) -> Scenario:
 def short_loop(clockwise: bool = False) -> Scenario:
     loop = catmull_rom_closed([(23, 18), (29, 13), (36, 15), (37, 23), (30, 27), (24, 23)])
     obstacles = (obstacle_near_path(loop, 0.45, 0.3, 0.7),)
-    return Scenario("short_loop", 60, 40, (20, 20), {"loop": loop}, obstacles=obstacles, n_random_obstacles=6, clockwise=clockwise)
+    return Scenario(
+        "short_loop", 60, 40, (20, 20), {"loop": loop}, obstacles=obstacles, n_random_obstacles=6, clockwise=clockwise
+    )
 
 
 def daisy(clockwise: bool = False) -> Scenario:
@@ -170,9 +174,9 @@ def daisy(clockwise: bool = False) -> Scenario:
 
 
 def far_loop(clockwise: bool = False) -> Scenario:
-    east = catmull_rom_closed([(39.5, 20), (42, 16), (50, 11), (57, 14), (57, 26), (50, 29), (42, 24)])
-    west = catmull_rom_closed([(20.5, 20), (18, 24), (10, 29), (3, 26), (3, 14), (10, 11), (18, 16)])
-    propagator = ellipse((30, 20), 5.0, 2.5, start_angle_rad=-math.pi / 2)
+    east = catmull_rom_closed([(39.5, 20), (42, 16), (49, 11), (55, 14), (55, 26), (49, 29), (42, 24)])
+    west = catmull_rom_closed([(20.5, 20), (18, 24), (11, 29), (5, 26), (5, 14), (11, 11), (18, 16)])
+    propagator = ellipse((30, 20), 6.0, 3.0, start_angle_rad=-math.pi / 2)
     obstacles = (obstacle_near_path(east, 0.4, 0.3, 0.7), obstacle_near_path(west, 0.6, -0.3, 0.7))
     return Scenario(
         "far_loop", 60, 40, (30, 20), {"loop": east, "scout_west": west, "propagator": propagator},

@@ -1,0 +1,89 @@
+"""Figures in the paper's style from the experiment traces (matplotlib, Agg).
+
+Trajectories: reference dotted, true solid, estimated dashed, particle clouds
+every 15 s, beacon as an open circle with its range dashed. Error vs time:
+position error of the tracked robots (seed 0), one curve per strategy.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path as FsPath
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from baselines import make_policy
+from coopnav_env.scenarios import get_scenario
+
+COLORS = ("tab:blue", "tab:red", "tab:green")
+
+
+def trajectory_figure(trace: Any, setting: Any, path_out: FsPath) -> None:
+    """One setting's seed-0 run: paths, particle clouds, obstacles, beacon."""
+    scenario = get_scenario(setting.scenario, clockwise=False)
+    policy = make_policy(setting.policy, scenario, **setting.options)
+    fig, ax = plt.subplots(figsize=(7.5, 5))
+    for o in trace["obstacles"]:
+        ax.add_patch(plt.Circle(o[:2], o[2], color="0.3"))
+    bx, by = scenario.beacon_xy
+    ax.add_patch(plt.Circle((bx, by), scenario.beacon_range_m, fill=False, ls="--", color="0.5", lw=0.8))
+    ax.plot(bx, by, "o", mfc="white", mec="k", ms=9)
+    for i, path in enumerate(policy.reference_paths()):
+        ax.plot(*np.vstack([path.points, path.points[:1]]).T, ":", color="k", lw=1)
+    tracked = set(trace["tracked"].tolist())
+    for k, particles in enumerate(trace["particles"]):
+        if k % 1 == 0:
+            for i in range(particles.shape[0]):
+                ax.scatter(particles[i, :, 0], particles[i, :, 1], s=1, color=COLORS[i % 3], alpha=0.25, lw=0)
+    for i in range(trace["true"].shape[1]):
+        lw = 1.6 if i in tracked else 0.8
+        ax.plot(trace["true"][:, i, 0], trace["true"][:, i, 1], "-", color=COLORS[i % 3], lw=lw, label=f"robot {i} true")
+        ax.plot(trace["est"][:, i, 0], trace["est"][:, i, 1], "--", color=COLORS[i % 3], lw=lw * 0.8, label=f"robot {i} estimated")
+    ax.set_xlim(0, scenario.width_m)
+    ax.set_ylim(0, scenario.height_m)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(f"{setting.scenario}: {setting.label} (seed 0)")
+    ax.legend(fontsize=6, loc="upper right", ncol=2)
+    fig.tight_layout()
+    fig.savefig(path_out, dpi=80)
+    plt.close(fig)
+
+
+def error_figure(traces: dict[str, Any], title: str, path_out: FsPath) -> None:
+    """Position error vs time of the tracked robots (mean over them), one curve per strategy."""
+    fig, ax = plt.subplots(figsize=(6.5, 3.6))
+    for label, trace in traces.items():
+        err = trace["err"][:, trace["tracked"]].mean(axis=1)
+        ax.plot(np.arange(1, len(err) + 1) * float(trace["dt"]), err, lw=1.2, label=label)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("position error [m]")
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path_out, dpi=80)
+    plt.close(fig)
+
+
+def make_figures(out: FsPath, settings: list[Any]) -> None:
+    """Every figure from the seed-0 traces under ``out/runs``."""
+    figs = FsPath(out) / "figures"
+    figs.mkdir(parents=True, exist_ok=True)
+    groups: dict[str, dict[str, Any]] = {}
+    for setting in settings:
+        file = FsPath(out) / "runs" / f"{setting.key}__seed0_trace.npz"
+        if not file.exists():
+            continue
+        trace = dict(np.load(file))
+        trajectory_figure(trace, setting, figs / f"traj_{setting.key}.png")
+        groups.setdefault(setting.figure, {})[f"{setting.scenario}: {setting.label}"] = trace
+    titles = {"fig13": "big loop (Fig. 13)", "fig15": "second strategy, 3 robots (Fig. 15)", "fig17": "far path (Fig. 17)",
+              "reference": "references on the big loop"}
+    for figure, traces in groups.items():
+        error_figure(traces, titles.get(figure, figure), figs / f"error_{figure}.png")
