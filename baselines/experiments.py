@@ -85,7 +85,9 @@ def true_progress(path: Path, xy: np.ndarray) -> np.ndarray:
     return out
 
 
-def run_metrics(setting: Setting, seed: int, trace: Trace, paths: list[Path], tracked: list[int], measure_loop: int) -> dict[str, Any]:
+def run_metrics(
+    setting: Setting, seed: int, trace: Trace, paths: list[Path], tracked: list[int], measure_loop: int
+) -> dict[str, Any]:
     """Metrics of one run (ground truth from the trace; metrics only)."""
     true = np.asarray(trace.true_poses)
     errors = np.asarray(trace.errors)
@@ -150,7 +152,9 @@ def _job(args: tuple[Setting, int, str, bool]) -> dict[str, Any]:
     return result
 
 
-_T975 = {1: 12.71, 2: 4.30, 3: 3.18, 4: 2.78, 5: 2.57, 6: 2.45, 7: 2.36, 8: 2.31, 9: 2.26, 10: 2.23, 12: 2.18, 15: 2.13, 19: 2.09, 24: 2.06, 29: 2.05}
+# Student-t 0.975 quantiles by degrees of freedom (a lookup keeps scipy out of the dependencies).
+_T975 = {1: 12.71, 2: 4.30, 3: 3.18, 4: 2.78, 5: 2.57, 6: 2.45, 7: 2.36, 8: 2.31, 9: 2.26, 10: 2.23,
+         12: 2.18, 15: 2.13, 19: 2.09, 24: 2.06, 29: 2.05}
 
 
 def ci95(values: list[float]) -> tuple[float, float, float]:
@@ -185,7 +189,8 @@ def _fmt(ci: tuple[float, float, float]) -> str:
 
 def markdown_table(summary: dict[str, dict[str, Any]]) -> str:
     """The results table (mean [95% CI]) as markdown."""
-    head = "| scenario | strategy | n | closed | mean error [m] | max error [m] | error at closure [m] | loop time [s] | loops | collisions |"
+    head = ("| scenario | strategy | n | closed | mean error [m] | max error [m] | error at closure [m] "
+            "| loop time [s] | loops | collisions |")
     lines = [head, "|" + "---|" * 10]
     for s in summary.values():
         cells = [s["scenario"], s["policy"], str(s["n"]), f"{100 * s['closure_rate']:.0f}%"] + [_fmt(s[m]) for m in METRICS]
@@ -206,7 +211,8 @@ def check_findings(summary: dict[str, dict[str, Any]]) -> list[tuple[str, bool]]
     ms3 = "master_slaves_3"
     return [
         ("1a big loop error: single > first > second(2) > second(3)",
-         _less(summary, b + "opposite_directions", b + "single_robot") and _less(summary, b + "master_slaves_2", b + "opposite_directions")
+         _less(summary, b + "opposite_directions", b + "single_robot")
+         and _less(summary, b + "master_slaves_2", b + "opposite_directions")
          and _less(summary, b + ms3, b + "master_slaves_2")),
         ("1b big loop time grows with team size under the second strategy (2 < 3 robots)",
          _less(summary, b + "master_slaves_2", b + ms3, "loop_time_s")),

@@ -32,17 +32,17 @@ def trajectory_figure(trace: Any, setting: Any, path_out: FsPath) -> None:
     bx, by = scenario.beacon_xy
     ax.add_patch(plt.Circle((bx, by), scenario.beacon_range_m, fill=False, ls="--", color="0.5", lw=0.8))
     ax.plot(bx, by, "o", mfc="white", mec="k", ms=9)
-    for i, path in enumerate(policy.reference_paths()):
+    for path in policy.reference_paths():
         ax.plot(*np.vstack([path.points, path.points[:1]]).T, ":", color="k", lw=1)
     tracked = set(trace["tracked"].tolist())
-    for k, particles in enumerate(trace["particles"]):
-        if k % 1 == 0:
-            for i in range(particles.shape[0]):
-                ax.scatter(particles[i, :, 0], particles[i, :, 1], s=1, color=COLORS[i % 3], alpha=0.25, lw=0)
+    for particles in trace["particles"]:
+        for i in range(particles.shape[0]):
+            ax.scatter(particles[i, :, 0], particles[i, :, 1], s=1, color=COLORS[i % 3], alpha=0.25, lw=0)
     for i in range(trace["true"].shape[1]):
         lw = 1.6 if i in tracked else 0.8
         ax.plot(trace["true"][:, i, 0], trace["true"][:, i, 1], "-", color=COLORS[i % 3], lw=lw, label=f"robot {i} true")
-        ax.plot(trace["est"][:, i, 0], trace["est"][:, i, 1], "--", color=COLORS[i % 3], lw=lw * 0.8, label=f"robot {i} estimated")
+        est = trace["est"][:, i]
+        ax.plot(est[:, 0], est[:, 1], "--", color=COLORS[i % 3], lw=lw * 0.8, label=f"robot {i} estimated")
     ax.set_xlim(0, scenario.width_m)
     ax.set_ylim(0, scenario.height_m)
     ax.set_aspect("equal")

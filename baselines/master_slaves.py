@@ -118,7 +118,8 @@ class MasterSlaves(ScriptedPolicy):
         path = self._plan(self.pose(observations, agent), goal, master, side)
         assert self.config is not None
         gains = NavigationGains(**{**self.gains.__dict__, "lookahead_m": 1.2, "speed_frac": 0.8})
-        self.slave_follower = PathFollower(path, self.config.robot, laser_ray_angles(self.config.sensors), self.config.sensors.range_max_m, gains)
+        angles = laser_ray_angles(self.config.sensors)
+        self.slave_follower = PathFollower(path, self.config.robot, angles, self.config.sensors.range_max_m, gains)
         self.slave_follower.reset(self.pose(observations, agent))
         self.slave_goal = goal
         self.slave_steps = 0

@@ -104,7 +104,7 @@ class ScriptedPolicy(ABC):
         """``coopnav_env.parallel_env`` kwargs: the scenario with this team."""
         filter_section = {**self.filter_overrides(), **overrides.pop("filter", {})}
         kwargs = self.scenario.env_kwargs(seed, self.start_poses(), filter=filter_section, **overrides)
-        kwargs.setdefault("max_cycles", int(math.ceil(self.time_budget_s() / kwargs.get("dt_s", 0.1))))
+        kwargs.setdefault("max_cycles", math.ceil(self.time_budget_s() / kwargs.get("dt_s", 0.1)))
         return kwargs
 
     # -- episode -----------------------------------------------------------

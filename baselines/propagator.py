@@ -37,7 +37,9 @@ class CertaintyPropagator(ScriptedPolicy):
 
     name = "propagator"
 
-    def __init__(self, scenario: Scenario, max_wait_s: float = 60.0, linger_s: float = 3.0, gains: NavigationGains | None = None) -> None:
+    def __init__(
+        self, scenario: Scenario, max_wait_s: float = 60.0, linger_s: float = 3.0, gains: NavigationGains | None = None
+    ) -> None:
         for role in ROLES:
             scenario.path(role)  # raises KeyError naming the missing path
         super().__init__(scenario, gains)
@@ -97,7 +99,8 @@ class CertaintyPropagator(ScriptedPolicy):
             self.wait_steps += 1
             self.seen_steps += self.detects(observations, prop, self.target)
             passed = self._eta_m(observations, self.target) > 0.5 * self.followers[self.target].path.length
-            if self.seen_steps * dt >= self.linger_s or self.wait_steps * dt >= self.max_wait_s or (passed and self.wait_steps * dt > 5):
+            waited = self.wait_steps * dt
+            if self.seen_steps * dt >= self.linger_s or waited >= self.max_wait_s or (passed and waited > 5):
                 self.meetings += self.seen_steps > 0
                 self.target = None
             actions[prop] = STOP.copy()

@@ -1,0 +1,151 @@
+"""Scripted baselines: each strategy completes a short scenario; none reads ground truth."""
+
+from __future__ import annotations
+
+import inspect
+from typing import Any
+
+import numpy as np
+import pytest
+
+import coopnav_env
+from baselines import POLICIES, make_policy
+from baselines.experiments import Setting, check_findings, ci95, run_metrics, summarize
+from baselines.policy import ScriptedPolicy
+from baselines.runner import run_episode
+from coopnav_env.paths import catmull_rom_closed, ellipse
+from coopnav_env.scenarios import SCENARIOS, Scenario, get_scenario
+
+FAST = {"filter": {"n_particles": 64}}
+
+
+def tiny_scenario(clockwise: bool = False) -> Scenario:
+    """A ~30 m loop and a propagator path: short enough for CI."""
+    loop = catmull_rom_closed([(23, 18), (28, 15), (32, 18), (31, 23), (26, 24)])
+    west = catmull_rom_closed([(17, 18), (12, 15), (8, 18), (9, 23), (14, 24)])
+    return Scenario(
+        "tiny", 40, 40, (20, 20), {"loop": loop, "scout_west": west, "propagator": ellipse((20, 20), 3.0, 2.0)},
+        n_random_obstacles=2, clockwise=clockwise,
+    )
+
+
+@pytest.mark.parametrize("name,options", [
+    ("single_robot", {}), ("opposite_directions", {}), ("master_slaves", {"n_robots": 2}),
+    ("master_slaves", {"n_robots": 3}), ("propagator", {}), ("dead_reckoning", {}),
+])
+def test_strategy_closes_short_loop(name: str, options: dict[str, Any]) -> None:
+    policy = make_policy(name, tiny_scenario(), **options)
+    trace = run_episode(policy, seed=3, **FAST)
+    metrics = run_metrics(Setting("t", "tiny", name, options), 3, trace, policy.reference_paths(), policy.tracked, 1)
+    assert trace.policy_done_step is not None, "the policy never believed it closed its loop"
+    assert metrics["closed"], metrics
+    assert metrics["loops_completed"] >= 1
+    assert metrics["collisions"] <= 2
+
+
+def test_master_stops_and_slaves_leapfrog() -> None:
+    policy = make_policy("master_slaves", tiny_scenario(), n_robots=3)
+    trace = run_episode(policy, seed=1, **FAST)
+    assert policy.stops >= 2  # the master stopped, slaves moved, the master resumed, more than once
+    true = np.asarray(trace.true_poses)
+    moving = np.linalg.norm(np.diff(true[:, :, :2], axis=0), axis=2) > 1e-3
+    assert np.mean(moving.sum(axis=1) > 1) < 0.05  # one robot at a time (collision nudges aside)
+    assert moving[:, 1].any() and moving[:, 2].any()
+
+
+def test_fusion_rules_are_set_per_role() -> None:
+    policy = make_policy("propagator", tiny_scenario())
+    env = coopnav_env.parallel_env(**policy.env_kwargs(0, **FAST))
+    env.reset(seed=0)
+    policy.configure(env)
+    assert env.localizer.fusion_rules == ["propagator", "scout", "scout"]
+    assert env.localizer.propagators[1:] == [0, 0]
+    assert make_policy("master_slaves", tiny_scenario()).env_kwargs(0)["filter"]["update_only_when_moving"] is True
+
+
+class _GuardedEnv:
+    """Exposes only what ``configure`` may use; any other attribute (world, infos) raises."""
+
+    def __init__(self, env: Any) -> None:
+        self._env = env
+        self.calls: list[tuple[Any, ...]] = []
+
+    def __getattr__(self, name: str) -> Any:
+        if name in ("config", "observation_layout", "possible_agents"):
+            return getattr(self._env, name)
+        if name == "localizer":
+            guard = self
+
+            class _Fusion:
+                def set_fusion_rule(self, *args: Any) -> None:
+                    guard.calls.append(args)
+                    guard._env.localizer.set_fusion_rule(*args)
+
+            return _Fusion()
+        raise AssertionError(f"policy touched env.{name}")
+
+
+def _actions(policy: ScriptedPolicy, seed: int, corrupt: bool, steps: int = 300) -> list[np.ndarray]:
+    env = coopnav_env.parallel_env(**policy.env_kwargs(seed, **FAST))
+    observations, _ = env.reset(seed=seed)
+    if corrupt:
+        rng = np.random.default_rng(99)
+        original = env._infos
+
+        def corrupted(poses: np.ndarray) -> dict[str, Any]:
+            infos = original(poses)
+            for info in infos.values():
+                info["true_pose"] = rng.normal(size=3) * 100
+                info["position_error"] = -1.0
+            return infos
+
+        env._infos = corrupted  # type: ignore[method-assign]
+    policy.configure(_GuardedEnv(env))
+    policy.reset(observations)
+    out = []
+    for _ in range(steps):
+        actions = policy.act(observations)
+        out.append(np.concatenate([actions[a] for a in env.possible_agents]))
+        observations, *_ = env.step(actions)
+    return out
+
+
+@pytest.mark.parametrize("name", ["single_robot", "opposite_directions", "master_slaves", "propagator", "random"])
+def test_baselines_never_read_ground_truth(name: str) -> None:
+    for method in ("act", "reset"):
+        assert list(inspect.signature(getattr(POLICIES[name], method)).parameters) == ["self", "observations"]
+    clean = _actions(make_policy(name, tiny_scenario(), seed=5), 5, corrupt=False)
+    corrupted = _actions(make_policy(name, tiny_scenario(), seed=5), 5, corrupt=True)
+    assert np.array_equal(np.asarray(clean), np.asarray(corrupted))
+    assert np.abs(np.asarray(clean)).max() > 0.1  # the robots did move
+
+
+def test_bundled_scenarios_are_feasible_and_directed() -> None:
+    kmax = np.tan(0.5) / 0.5
+    for name in SCENARIOS:
+        ccw, cw = get_scenario(name), get_scenario(name, clockwise=True)
+        assert ccw.path().signed_area() > 0 > cw.path().signed_area()
+        for path in ccw.paths.values():
+            assert np.abs(path.curvature()).max() < 0.8 * kmax
+        for seed in range(3):
+            kwargs = ccw.env_kwargs(seed, [ccw.start_pose()])
+            random = kwargs["world"]["obstacles"][len(ccw.obstacles):]
+            for obstacle in random:
+                for path in ccw.paths.values():
+                    assert path.distance_to(np.asarray(obstacle.center_m))[0] >= ccw.corridor_m + obstacle.radius_m
+            coopnav_env.parallel_env(**kwargs).reset(seed=seed)  # start poses are free
+
+
+def test_ci_and_findings_logic() -> None:
+    mean, low, high = ci95([1.0, 2.0, 3.0])
+    assert mean == 2.0 and low < 1.0 and high > 3.0
+    rows = []
+    for key, value in [("big_loop__single_robot", 5.0), ("big_loop__opposite_directions", 3.0),
+                       ("big_loop__master_slaves_2", 2.0), ("big_loop__master_slaves_3", 1.0)]:
+        for seed in range(5):
+            rows.append({"setting": key, "scenario": "big_loop", "policy": key.split("__")[1], "closed": True,
+                         "mean_error_m": value + 0.01 * seed, "max_error_m": value, "closure_error_m": value,
+                         "loop_time_s": 10.0 * value, "loops_completed": 1, "collisions": 0})
+    findings = dict(check_findings(summarize(rows)))
+    assert findings["1a big loop error: single > first > second(2) > second(3)"]
+    assert not findings["1b big loop time grows with team size under the second strategy (2 < 3 robots)"]
