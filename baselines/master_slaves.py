@@ -37,6 +37,9 @@ class MasterSlaves(ScriptedPolicy):
         apex_offset_m: lateral offset of P3 from the master's axis [m].
         min_hop_m: the master drives at least this far before it may stop again [m].
         arrive_tol_m: a slave has arrived within this distance of its goal [m].
+        goal_clearance_m: goals keep this distance from the master's laser hits [m].
+        stuck_s: a master that gained under 1 m of progress in this time [s] stops and
+            re-forms the team (slaves blocking its way then move ahead).
     """
 
     name = "master_slaves"
@@ -49,6 +52,8 @@ class MasterSlaves(ScriptedPolicy):
         apex_offset_m: float = 2.0,
         min_hop_m: float = 5.5,
         arrive_tol_m: float = 0.4,
+        goal_clearance_m: float = 1.3,
+        stuck_s: float = 15.0,
         gains: NavigationGains | None = None,
     ) -> None:
         if n_robots not in (2, 3):
@@ -60,6 +65,8 @@ class MasterSlaves(ScriptedPolicy):
         self.apex_offset_m = apex_offset_m
         self.min_hop_m = min_hop_m
         self.arrive_tol_m = arrive_tol_m
+        self.goal_clearance_m = goal_clearance_m
+        self.stuck_s = stuck_s
         self.inside_sign = -1.0 if scenario.clockwise else 1.0  # the loop's inside is on the left when anti-clockwise
 
     def start_poses(self) -> list[tuple[float, float, float]]:
@@ -83,19 +90,42 @@ class MasterSlaves(ScriptedPolicy):
         self.slave_steps = 0
         self.goals: list[FloatArray] = []
         self.stops = 0
+        self.progress_log: list[float] = []
 
     def _goals(self, observations: Observations) -> list[FloatArray]:
-        """P2 and P3 from the master's estimate, shortened where its laser sees an obstacle."""
+        """P2 and P3 from the master's estimate, moved where its laser shows an obstacle near them.
+
+        P2 slides back along the axis (down to 2.5 m) and P3 tries the other side or a
+        narrower apex until each keeps ``goal_clearance_m`` from every laser hit.
+        """
+        assert self.config is not None
         master = self.agents[0]
         m = self.pose(observations, master)
         ranges = self.ranges(observations, master)
-        angles = laser_ray_angles(self.config.sensors) if self.config else np.zeros(0)
-        ahead = float(np.min(ranges[np.abs(angles) < 0.15])) if len(angles) else self.goal_ahead_m
-        d = float(np.clip(min(self.goal_ahead_m, ahead - 1.5), 2.5, self.goal_ahead_m))
+        angles = laser_ray_angles(self.config.sensors)
+        hit = ranges < self.config.sensors.range_max_m - 0.05
+        world_angles = m[2] + angles[hit]
+        hits = np.stack([m[0] + ranges[hit] * np.cos(world_angles), m[1] + ranges[hit] * np.sin(world_angles)], axis=1)
+
+        def clear(p: FloatArray) -> bool:
+            return len(hits) == 0 or float(np.min(np.hypot(hits[:, 0] - p[0], hits[:, 1] - p[1]))) >= self.goal_clearance_m
+
         c, s = math.cos(m[2]), math.sin(m[2])
-        p2 = np.array([m[0] + d * c, m[1] + d * s, m[2]])
-        h = self.inside_sign * self.apex_offset_m
-        p3 = np.array([m[0] + 0.5 * d * c - h * s, m[1] + 0.5 * d * s + h * c, m[2]])
+        p2 = None
+        for d in np.linspace(self.goal_ahead_m, 2.5, 4):
+            p2 = np.array([m[0] + d * c, m[1] + d * s, m[2]])
+            if clear(p2):
+                break
+        assert p2 is not None
+        d = math.hypot(p2[0] - m[0], p2[1] - m[1])
+        apexes = (self.apex_offset_m, 0.75 * self.apex_offset_m)
+        candidates = [(side, h) for side in (self.inside_sign, -self.inside_sign) for h in apexes]
+        p3 = None
+        for side, h in candidates:
+            p3 = np.array([m[0] + 0.5 * d * c - side * h * s, m[1] + 0.5 * d * s + side * h * c, m[2]])
+            if clear(p3):
+                break
+        assert p3 is not None
         return [p2, p3][: self.n_robots - 1]
 
     def _plan(self, start: FloatArray, goal: FloatArray, master: FloatArray, side: float) -> Path:
@@ -131,7 +161,11 @@ class MasterSlaves(ScriptedPolicy):
             follower = self.followers[master]
             hopped = follower.travelled_m - self.hop_start_m
             sees_slave = any(self.detects(observations, master, a, either=False) for a in self.agents[1:])
-            if hopped >= self.min_hop_m and not sees_slave and not self.done:
+            self.progress_log.append(follower.travelled_m)
+            window = int(self.stuck_s / (self.config.dt_s if self.config else 0.1))
+            stuck = len(self.progress_log) > window and self.progress_log[-1] - self.progress_log[-window] < 1.0
+            if ((hopped >= self.min_hop_m and not sees_slave) or stuck) and not self.done:
+                self.progress_log.clear()
                 self.stops += 1
                 self.goals = self._goals(observations)
                 self.phase = 1
@@ -157,6 +191,7 @@ class MasterSlaves(ScriptedPolicy):
             else:
                 self.phase = 0
                 self.hop_start_m = self.followers[master].travelled_m
+                self.progress_log.clear()
                 self.followers[master].update_progress(self.pose(observations, master))
                 actions[master] = self.follow(observations, master)
                 return actions
