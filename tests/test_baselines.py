@@ -149,3 +149,14 @@ def test_ci_and_findings_logic() -> None:
     findings = dict(check_findings(summarize(rows)))
     assert findings["1a big loop error: single > first > second(2) > second(3)"]
     assert not findings["1b big loop time grows with team size under the second strategy (2 < 3 robots)"]
+
+
+@pytest.mark.slow
+def test_experiment_cli_writes_results_table_and_figures(tmp_path: Any) -> None:
+    from baselines.experiments import main
+
+    assert main(["--quick", "--seeds", "1", "--jobs", "1", "--only", "far_loop__single_robot", "--out", str(tmp_path)]) == 0
+    table = (tmp_path / "tables.md").read_text()
+    assert "far_loop | single_robot | 1 | 100%" in table
+    assert (tmp_path / "results.csv").read_text().count("\n") == 2
+    assert (tmp_path / "figures" / "traj_far_loop__single_robot.png").stat().st_size > 10_000
