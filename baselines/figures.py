@@ -37,7 +37,7 @@ def trajectory_figure(trace: Any, setting: Any, path_out: FsPath) -> None:
     tracked = set(trace["tracked"].tolist())
     for particles in trace["particles"]:
         for i in range(particles.shape[0]):
-            ax.scatter(particles[i, :, 0], particles[i, :, 1], s=1, color=COLORS[i % 3], alpha=0.25, lw=0)
+            ax.scatter(particles[i, :, 0], particles[i, :, 1], s=2, color=COLORS[i % 3], alpha=0.35, lw=0)
     for i in range(trace["true"].shape[1]):
         lw = 1.6 if i in tracked else 0.8
         ax.plot(trace["true"][:, i, 0], trace["true"][:, i, 1], "-", color=COLORS[i % 3], lw=lw, label=f"robot {i} true")
