@@ -46,11 +46,13 @@ class Setting:
     scenario: str
     policy: str
     options: dict[str, Any] = field(default_factory=dict)
+    env_overrides: dict[str, Any] = field(default_factory=dict)  # env config sections merged over the scenario's
+    suffix: str = ""
 
     @property
     def label(self) -> str:
         n = self.options.get("n_robots")
-        return f"{self.policy}_{n}" if n else self.policy
+        return (f"{self.policy}_{n}" if n else self.policy) + self.suffix
 
     @property
     def key(self) -> str:
@@ -70,6 +72,13 @@ SETTINGS = (
     Setting("fig17", "far_loop", "opposite_directions"),
     Setting("fig17", "far_loop", "propagator"),
     Setting("fig17", "far_loop", "master_slaves", {"n_robots": 3}),
+)
+
+# Beyond the paper: the first strategy with the teammate's belief spread in the likelihood (DESIGN 3).
+_SPREAD: dict[str, Any] = {"filter": {"teammate_uncertainty": True}}
+EXTENSIONS = (
+    Setting("extension", "big_loop", "opposite_directions", env_overrides=_SPREAD, suffix="+spread"),
+    Setting("extension", "far_loop", "opposite_directions", env_overrides=_SPREAD, suffix="+spread"),
 )
 
 
@@ -136,7 +145,7 @@ def _job(args: tuple[Setting, int, str, bool]) -> dict[str, Any]:
     scenario = get_scenario(setting.scenario, clockwise=bool(seed % 2))
     policy = make_policy(setting.policy, scenario, seed=seed, **setting.options)
     t0 = time.perf_counter()
-    trace = run_episode(policy, seed, snapshot_every=150 if keep_trace else 0)
+    trace = run_episode(policy, seed, snapshot_every=150 if keep_trace else 0, **setting.env_overrides)
     result = run_metrics(setting, seed, trace, policy.reference_paths(), policy.tracked, policy.measure_loop)
     result["wall_s"] = time.perf_counter() - t0
     runs = FsPath(out) / "runs"
@@ -234,9 +243,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--out", default="out/experiments")
     parser.add_argument("--quick", action="store_true", help="2 seeds, the short settings only (a CI-time check)")
+    parser.add_argument("--extensions", action="store_true", help="also run the settings beyond the paper")
     parser.add_argument("--only", default="", help="comma-separated setting keys or figure names to run")
     args = parser.parse_args(argv)
-    settings = list(SETTINGS)
+    settings = list(SETTINGS) + (list(EXTENSIONS) if args.extensions else [])
     seeds = args.seeds
     if args.quick:
         seeds = min(seeds, 2)
@@ -262,7 +272,7 @@ def main(argv: list[str] | None = None) -> int:
         writer.writeheader()
         writer.writerows(results)
     summary = summarize(results)
-    order = {s.key: i for i, s in enumerate(SETTINGS)}
+    order = {s.key: i for i, s in enumerate(SETTINGS + EXTENSIONS)}
     summary = dict(sorted(summary.items(), key=lambda kv: order.get(kv[0], 99)))
     findings = check_findings(summary)
     text = [f"# Paper experiments\n\n{seeds} seeds per setting, {elapsed:.0f} s wall time with {args.jobs} jobs.\n",
