@@ -50,6 +50,7 @@ class NavigationGains:
     deadlock_rad: float = 0.15  # |phi_D| below this: obstacle dead ahead, break the tie
     stuck_range_m: float = 0.55  # front clearance that triggers a reversing manoeuvre
     reverse_steps: int = 15
+    commit_steps: int = 40  # after reversing, path following may not pull back toward the obstacle
     search_window_m: float = 6.0  # progress is searched this far around the last progress
 
 
@@ -131,7 +132,10 @@ class PathFollower:
         self.progress_s: float | None = None
         self.travelled_m = 0.0
         self._reverse_left = 0
+        self._commit_left = 0
         self._reverse_steer = 0.0
+        self._commit_left = 0
+        self._commit_sign = 0.0
         self.last_blend = 1.0
 
     def reset(self, pose: FloatArray | None = None) -> None:
@@ -139,6 +143,7 @@ class PathFollower:
         self.progress_s = None if pose is None else self.path.nearest(pose[:2])
         self.travelled_m = 0.0
         self._reverse_left = 0
+        self._commit_left = 0
 
     def update_progress(self, pose: FloatArray) -> float:
         """Advance the estimated progress to the nearest point around the last one [m]."""
@@ -168,8 +173,16 @@ class PathFollower:
             return np.array([-0.5, self._reverse_steer / robot.max_steering_rad], dtype=np.float32)
         target = self.path.point(self.path.advance(s, g.lookahead_m))
         phi_pf = pure_pursuit_steering(pose, target, robot.wheelbase_m, g.min_lookahead_m)
+        if self._commit_left > 0:
+            # A target behind the obstacle would steer straight back into it: the robot stays
+            # on the side it chose while backing off until it is past (no local-minimum cycling).
+            self._commit_left -= 1
+            if phi_pf * self._commit_sign < 0:
+                phi_pf = 0.0
         phi_d, clearance = perception_vector(ranges_m, self.angles, self.range_max_m, self._forward_weights)
-        if clearance < self.range_max_m and abs(phi_d) < g.deadlock_rad:
+        if self._commit_left > 0 and clearance < self.range_max_m and abs(phi_d) < g.deadlock_rad:
+            phi_d = -self._commit_sign * g.deadlock_rad
+        elif clearance < self.range_max_m and abs(phi_d) < g.deadlock_rad:
             # An obstacle dead ahead repels with f_r ~ 0: pretend it lies opposite the path's side.
             phi_d = -math.copysign(g.deadlock_rad, phi_pf if abs(phi_pf) > 1e-3 else 1.0)
         phi_r = reactive_steering(phi_d, robot.max_steering_rad, g.k1, g.k2)
@@ -180,6 +193,8 @@ class PathFollower:
             # Too close to turn away: back off steering the other way (a car reverses like that).
             self._reverse_left = g.reverse_steps
             self._reverse_steer = -phi if abs(phi) > 0.05 else -math.copysign(robot.max_steering_rad, phi_r or 1.0)
+            self._commit_sign = -math.copysign(1.0, self._reverse_steer)
+            self._commit_left = g.commit_steps
             return np.array([-0.5, self._reverse_steer / robot.max_steering_rad], dtype=np.float32)
         speed = cruise * (g.slow_frac + (1.0 - g.slow_frac) * blend)
         return np.array([speed, phi / robot.max_steering_rad], dtype=np.float32)
