@@ -154,7 +154,7 @@ class MasterSlaves(ScriptedPolicy):
         self.slave_goal = goal
         self.slave_steps = 0
 
-    def act(self, observations: Observations) -> Actions:
+    def decide(self, observations: Observations) -> Actions:
         actions = {agent: STOP.copy() for agent in self.agents}
         master = self.agents[0]
         if self.phase == 0:

@@ -67,6 +67,8 @@ class ScriptedPolicy(ABC):
         self.slices: dict[str, slice] = {}
         self.agents: list[str] = []
         self.followers: dict[str, PathFollower] = {}
+        self.last_observations: Observations = {}
+        self.finished: set[str] = set()
 
     # -- team layout -------------------------------------------------------
     @abstractmethod
@@ -123,14 +125,24 @@ class ScriptedPolicy(ABC):
         config = self.config
         angles = laser_ray_angles(config.sensors)
         self.followers = {}
+        self.finished = set()
         for agent, path in zip(self.agents, self.reference_paths(), strict=True):
             follower = PathFollower(path, config.robot, angles, config.sensors.range_max_m, self.gains)
             follower.reset(self.pose(observations, agent))
             self.followers[agent] = follower
 
-    @abstractmethod
     def act(self, observations: Observations) -> Actions:
         """Normalized ``[speed, steering]`` per agent from this step's observations only."""
+        self.last_observations = observations
+        for index in self.tracked:  # latched: teammates rarely reach home at the same moment
+            agent = self.agents[index]
+            if agent in self.followers and self.estimated_loops(agent) >= self.measure_loop and self.at_home(agent):
+                self.finished.add(agent)
+        return self.decide(observations)
+
+    @abstractmethod
+    def decide(self, observations: Observations) -> Actions:
+        """The strategy's actions for this step's observations (called by :meth:`act`)."""
 
     # -- helpers -----------------------------------------------------------
     def pose(self, observations: Observations, agent: str) -> FloatArray:
@@ -170,7 +182,25 @@ class ScriptedPolicy(ABC):
         """Loops the agent believes it has completed on its reference path."""
         return self.followers[agent].loops
 
+    def at_home(self, agent: str) -> bool:
+        """Whether the agent is back where its loop started, as far as it can tell.
+
+        On loops that start in beacon range the mission ends back with the beacon
+        (paper 3.3: return to where robot and beacon detect each other): the agent
+        must detect the beacon or be detected by it. A drifted estimate that
+        claims the loop is closed short of home keeps the robot on its path.
+        Loops out of beacon range (far_loop's scouts) end on the estimate alone.
+        """
+        start = np.asarray(self.start_poses()[self.agents.index(agent)][:2])
+        if np.linalg.norm(start - np.asarray(self.scenario.beacon_xy)) > self.scenario.beacon_range_m:
+            return True
+        observation = self.last_observations.get(agent)
+        if observation is None:
+            return False
+        detection = observation[self.slices["beacon_detection"]]
+        return bool(detection[0] > 0.5 or detection[3] > 0.5)
+
     @property
     def done(self) -> bool:
-        """Every tracked robot believes it completed ``measure_loop`` loops."""
-        return all(self.estimated_loops(self.agents[i]) >= self.measure_loop for i in self.tracked)
+        """Every tracked robot has believed it completed ``measure_loop`` loops while back home."""
+        return all(self.agents[i] in self.finished for i in self.tracked)

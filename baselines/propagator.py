@@ -81,7 +81,7 @@ class CertaintyPropagator(ScriptedPolicy):
         s = path.nearest(self.teammate_estimate(observations, self.agents[0], scout))
         return (self.tip_s[scout] - s) % path.length
 
-    def act(self, observations: Observations) -> Actions:
+    def decide(self, observations: Observations) -> Actions:
         assert self.config is not None
         dt = self.config.dt_s
         actions = {a: self.follow(observations, a) for a in self.agents[1:]}

@@ -25,7 +25,7 @@ class SingleRobot(ScriptedPolicy):
     def fusion_rules(self) -> list[tuple[str, int | None]]:
         return [(self.rule, None)]
 
-    def act(self, observations: Observations) -> Actions:
+    def decide(self, observations: Observations) -> Actions:
         return {agent: self.follow(observations, agent) for agent in self.agents}
 
 
@@ -51,7 +51,7 @@ class RandomPolicy(SingleRobot):
         super().__init__(scenario, gains)
         self.rng = rng if rng is not None else np.random.default_rng(0)
 
-    def act(self, observations: Observations) -> Actions:
+    def decide(self, observations: Observations) -> Actions:
         for agent in self.agents:
             self.followers[agent].update_progress(self.pose(observations, agent))
         return {agent: self.rng.uniform(-1.0, 1.0, 2).astype(np.float32) for agent in self.agents}
@@ -80,5 +80,5 @@ class OppositeDirections(ScriptedPolicy):
     def tracked(self) -> list[int]:
         return [0, 1]
 
-    def act(self, observations: Observations) -> Actions:
+    def decide(self, observations: Observations) -> Actions:
         return {agent: self.follow(observations, agent) for agent in self.agents}

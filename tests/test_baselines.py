@@ -160,3 +160,18 @@ def test_experiment_cli_writes_results_table_and_figures(tmp_path: Any) -> None:
     assert "far_loop | single_robot | 1 | 100%" in table
     assert (tmp_path / "results.csv").read_text().count("\n") == 2
     assert (tmp_path / "figures" / "traj_far_loop__single_robot.png").stat().st_size > 10_000
+
+
+def test_loop_ends_only_back_home_with_the_beacon(monkeypatch) -> None:
+    policy = make_policy("single_robot", tiny_scenario())
+    env = coopnav_env.parallel_env(**policy.env_kwargs(0, **FAST))
+    observations, _ = env.reset(seed=0)
+    policy.configure(env)
+    policy.reset(observations)
+    monkeypatch.setattr(policy, "estimated_loops", lambda agent: 1.0)  # it believes the loop is closed
+    blind = {a: o.copy() for a, o in observations.items()}
+    blind["robot_0"][policy.slices["beacon_detection"]] = 0.0
+    policy.act(blind)
+    assert not policy.done  # short of home: no beacon in sight, keep driving
+    policy.act(observations)
+    assert observations["robot_0"][policy.slices["beacon_detection"]][0] > 0.5 and policy.done
