@@ -119,6 +119,8 @@ class CoopNavEnv(ParallelEnv):  # type: ignore[misc]
         self._warned_clip = False
         self._renderer: Any = None
         self.world: World | None = None
+        # Optional (K, 2) reference path [m] per robot, drawn dotted by render(); the env never reads it.
+        self.reference_paths: list[FloatArray] = []
 
     def observation_space(self, agent: str) -> gymnasium.spaces.Box:
         return self.observation_spaces[agent]

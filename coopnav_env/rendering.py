@@ -1,8 +1,9 @@
 """pygame-ce rendering, imported only when an env renders.
 
 Draws walls, obstacles, the beacon and its range, robots as cars with heading,
-their laser sectors, each robot's particle cloud in its colour, the true path
-(solid) and the estimated path (dashed), as in the paper's figures. Works
+their laser sectors, each robot's particle cloud in its colour, the reference
+path (dotted, when ``env.reference_paths`` is set), the true path (solid) and
+the estimated path (dashed), as in the paper's figures. Works
 headless: ``rgb_array`` needs no display (SDL's dummy video driver is selected
 when no display is set).
 """
@@ -82,6 +83,10 @@ class Renderer:
         particles = env.localizer.filter.particles
         true_paths = np.asarray(env.true_paths)
         estimated_paths = np.asarray(env.estimated_paths)
+        for i, path in enumerate(env.reference_paths):
+            colour = ROBOT_COLOURS[i % len(ROBOT_COLOURS)]
+            for point in np.asarray(path)[:: max(1, len(path) // 300)]:
+                self.pygame.draw.circle(self.surface, colour, self.to_px(point), 1)
         for i, pose in enumerate(poses):
             colour = ROBOT_COLOURS[i % len(ROBOT_COLOURS)]
             self._draw_sectors(pose, colour)

@@ -3,6 +3,6 @@
 # localization error and writes a rendered PNG.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-bash scripts/setup.sh "render"
+bash scripts/setup.sh "render,plots"
 export SDL_VIDEODRIVER=dummy
-.venv/bin/python -m coopnav_env.demo "$@"
+.venv/bin/python -m baselines.demo "$@"

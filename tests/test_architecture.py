@@ -24,7 +24,6 @@ ORDER = [
     "rendering",  # drawn from the env it is given; imports it for type checking only
     "env",
     "__init__",
-    "demo",
     "benchmark",
 ]
 

@@ -175,3 +175,13 @@ def test_loop_ends_only_back_home_with_the_beacon(monkeypatch) -> None:
     assert not policy.done  # short of home: no beacon in sight, keep driving
     policy.act(observations)
     assert observations["robot_0"][policy.slices["beacon_detection"]][0] > 0.5 and policy.done
+
+
+def test_demo_prints_per_robot_errors_and_writes_a_png(tmp_path, capsys) -> None:
+    from baselines.demo import main
+
+    out = tmp_path / "demo.png"
+    main(["--scenario", "short_loop", "--strategy", "single_robot", "--steps", "150", "--out", str(out)])
+    printed = capsys.readouterr().out
+    assert "robot_0" in printed and "mean error [m]" in printed and "not back home" in printed
+    assert out.stat().st_size > 5000 and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
