@@ -1,0 +1,179 @@
+"""The competition task: env + scenario routes + action mode + the competition reward.
+
+Competition reward (the same for scripted and learned policies), per robot i
+and step t:
+
+    r_i = - error_weight * e_i(t)                  # localization error [m] (ground truth, metrics only)
+          + progress_weight * ds_i(t)              # signed progress along its own route [m], true pose
+          + loop_bonus * [robot i closes its route this step]
+          - collision_penalty * new collisions
+
+Progress is paid only up to ``laps_required`` laps, so circling forever earns
+nothing extra. The episode *terminates* when every robot with a route has
+closed it and is *truncated* at the env's ``max_cycles``. A team that stands
+still near the beacon keeps its error small but forgoes the progress and loop
+terms (``progress_weight * route length + loop_bonus`` per robot), which
+outweighs the error it saved: the route is charged implicitly.
+Robots without a route (a propagator) are scored on error and collisions only.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium
+import numpy as np
+
+import coopnav_env
+from coopnav_env.env import CoopNavEnv
+from training.guided import GuidedController, decode_pose
+from training.routes import ProgressTracker
+from training.scenarios import Scenario
+
+StepResult = tuple[dict[str, np.ndarray], dict[str, float], dict[str, bool], dict[str, bool], dict[str, Any]]
+ACTION_MODES = ("direct", "guided")
+N_TASK_FEATURES = 5  # time fraction, position along route, cos/sin of bearing to route target, cross-track distance
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Weights of the competition reward (see the module docstring)."""
+
+    error_weight_per_m: float = 0.1  # per step and metre of position error
+    progress_weight_per_m: float = 1.0  # per metre of route progress
+    loop_bonus: float = 20.0  # once per robot, when it closes its route
+    collision_penalty: float = 1.0  # per new collision
+    laps_required: int = 1
+
+
+class CoopNavTask:
+    """PettingZoo-style parallel task around :class:`CoopNavEnv` for one scenario.
+
+    ``step`` takes actions in ``action_mode`` ("direct": env actions; "guided":
+    see :mod:`training.guided`) and returns the *raw* env observations, so
+    scripted baselines see exactly the env; :meth:`features` appends the
+    learned policies' extras (agent role one-hot and route features, all from
+    estimates).
+    """
+
+    def __init__(self, scenario: Scenario, action_mode: str = "direct", reward: RewardConfig | None = None) -> None:
+        if action_mode not in ACTION_MODES:
+            raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}")
+        self.scenario = scenario
+        self.action_mode = action_mode
+        self.reward = reward or RewardConfig()
+        self.env: CoopNavEnv = coopnav_env.parallel_env(**scenario.env_config)
+        if self.env.config.n_robots != scenario.n_robots:
+            raise ValueError(f"scenario {scenario.name} has {scenario.n_robots} routes for {self.env.config.n_robots} robots")
+        self.possible_agents = list(self.env.possible_agents)
+        self.agents: list[str] = []
+        self.n_agents = len(self.possible_agents)
+        self.action_space = gymnasium.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
+        raw = self.env.observation_layout
+        extra = self.n_agents + N_TASK_FEATURES
+        low = np.concatenate([raw.low, -np.ones(extra, dtype=np.float32)])
+        high = np.concatenate([raw.high, np.ones(extra, dtype=np.float32)])
+        self.feature_space = gymnasium.spaces.Box(low, high, dtype=np.float32)
+        config = self.env.config
+        max_step = 2.0 * config.robot.max_speed_mps * config.dt_s
+        self._trackers = [None if r is None else ProgressTracker(r, max_step_m=max_step) for r in scenario.routes]
+        self._guides = [None if r is None else GuidedController(r, config) for r in scenario.routes]
+
+    @property
+    def max_cycles(self) -> int:
+        return self.env.config.max_cycles
+
+    def reset(self, seed: int | None = None) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
+        obs, infos = self.env.reset(seed=seed)
+        self.agents = list(self.possible_agents)
+        self.t = 0
+        self.loop_time_s = np.full(self.n_agents, np.nan)
+        self._collisions = np.zeros(self.n_agents, dtype=np.int64)
+        for i, agent in enumerate(self.possible_agents):
+            tracker, guide = self._trackers[i], self._guides[i]
+            if tracker is not None and guide is not None:
+                tracker.reset(infos[agent]["true_pose"][:2])
+                guide.reset(self._estimate(obs[agent]))
+        self._last_obs = obs
+        return obs, self._task_infos(infos)
+
+    def _estimate(self, observation: np.ndarray) -> np.ndarray:
+        return decode_pose(observation, self.env.observation_layout, self.env.config)
+
+    def to_env_actions(self, actions: dict[str, Any]) -> dict[str, np.ndarray]:
+        """Env (direct) actions for ``actions`` given in this task's action mode."""
+        if self.action_mode == "direct":
+            return {a: np.asarray(actions[a], dtype=np.float64) for a in self.agents}
+        layout, range_max = self.env.observation_layout, self.env.config.sensors.range_max_m
+        out = {}
+        for i, agent in enumerate(self.possible_agents):
+            guide = self._guides[i]
+            action = np.clip(np.asarray(actions[agent], dtype=np.float64), -1.0, 1.0)
+            if guide is None:  # no route: the policy may only stop (speed 0) or creep straight
+                out[agent] = np.array([(action[0] + 1) / 2, 0.0])
+                continue
+            obs = self._last_obs[agent]
+            out[agent] = guide.command(self._estimate(obs), obs[layout.slices["laser"]] * range_max, action)
+        return out
+
+    def step(self, actions: dict[str, Any]) -> StepResult:
+        if not self.agents:
+            raise RuntimeError("step() without reset() or after the episode ended")
+        obs, _, _, env_truncations, infos = self.env.step(self.to_env_actions(actions))
+        self.t += 1
+        w = self.reward
+        rewards: dict[str, float] = {}
+        for i, agent in enumerate(self.possible_agents):
+            info = infos[agent]
+            r = -w.error_weight_per_m * info["position_error"]
+            new_collisions = info["collisions"] - self._collisions[i]
+            self._collisions[i] = info["collisions"]
+            r -= w.collision_penalty * new_collisions
+            tracker = self._trackers[i]
+            if tracker is not None:
+                cap = w.laps_required * tracker.route.length_m
+                before = min(tracker.total_m, cap)
+                tracker.step(info["true_pose"][:2])
+                r += w.progress_weight_per_m * (min(tracker.total_m, cap) - before)
+                if math.isnan(self.loop_time_s[i]) and tracker.laps >= w.laps_required:
+                    self.loop_time_s[i] = self.t * self.env.config.dt_s
+                    r += w.loop_bonus
+            rewards[agent] = float(r)
+        done = all(t is None or not math.isnan(self.loop_time_s[i]) for i, t in enumerate(self._trackers))
+        truncated = any(env_truncations.values()) and not done
+        terminations = dict.fromkeys(self.agents, done)
+        truncations = dict.fromkeys(self.agents, truncated)
+        if done or truncated:
+            self.agents = []
+        self._last_obs = obs
+        return obs, rewards, terminations, truncations, self._task_infos(infos)
+
+    def _task_infos(self, infos: dict[str, Any]) -> dict[str, Any]:
+        for i, agent in enumerate(self.possible_agents):
+            tracker = self._trackers[i]
+            infos[agent]["route_laps"] = float("nan") if tracker is None else tracker.laps
+            infos[agent]["loop_time_s"] = float(self.loop_time_s[i])
+        return infos
+
+    def features(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Observations for learned policies: raw obs + role one-hot + route features (estimates only)."""
+        out = {}
+        for i, agent in enumerate(self.possible_agents):
+            role = np.zeros(self.n_agents, dtype=np.float32)
+            role[i] = 1.0
+            extra = np.zeros(N_TASK_FEATURES, dtype=np.float32)
+            extra[0] = 2.0 * self.t / self.max_cycles - 1.0
+            guide = self._guides[i]
+            if guide is not None:
+                pose = self._estimate(observations[agent])
+                guide.track(pose)
+                where = guide.s_m / guide.route.length_m  # estimated position along the route, in [0, 1)
+                target = guide.target(0.0) - pose[:2]
+                bearing = math.atan2(target[1], target[0]) - pose[2]
+                _, cross = guide.route.project(pose[:2], near_s=guide.s_m)
+                extra[1:] = [2 * where - 1, math.cos(bearing), math.sin(bearing), min(cross / 3.0, 1.0)]
+            space = self.feature_space
+            out[agent] = np.clip(np.concatenate([observations[agent], role, extra]), space.low, space.high)
+        return out
