@@ -14,7 +14,7 @@ closed it and is *truncated* at the env's ``max_cycles``. A team that stands
 still near the beacon keeps its error small but forgoes the progress and loop
 terms (``progress_weight * route length + loop_bonus`` per robot), which
 outweighs the error it saved: the route is charged implicitly.
-Robots without a route (a propagator) are scored on error and collisions only.
+Robots whose route is not required (a propagator) are scored on error and collisions only.
 """
 
 from __future__ import annotations
@@ -29,10 +29,11 @@ import numpy as np
 import coopnav_env
 from coopnav_env.env import CoopNavEnv
 from training.guided import GuidedController, decode_pose
-from training.routes import ProgressTracker
+from training.routes import LAP_FRACTION, ProgressTracker
 from training.scenarios import Scenario
 
 StepResult = tuple[dict[str, np.ndarray], dict[str, float], dict[str, bool], dict[str, bool], dict[str, Any]]
+DERIVED_SEEDS = (2**30, 2**31)  # episode seeds drawn after an explicit reset seed
 ACTION_MODES = ("direct", "guided")
 N_TASK_FEATURES = 5  # time fraction, position along route, cos/sin of bearing to route target, cross-track distance
 
@@ -64,9 +65,9 @@ class CoopNavTask:
         self.scenario = scenario
         self.action_mode = action_mode
         self.reward = reward or RewardConfig()
-        self.env: CoopNavEnv = coopnav_env.parallel_env(**scenario.env_config)
-        if self.env.config.n_robots != scenario.n_robots:
-            raise ValueError(f"scenario {scenario.name} has {scenario.n_robots} routes for {self.env.config.n_robots} robots")
+        self._rng = np.random.default_rng()
+        self._build(DERIVED_SEEDS[0])  # spaces and agents are the same for every layout
+        self.render_mode = self.env.render_mode
         self.possible_agents = list(self.env.possible_agents)
         self.agents: list[str] = []
         self.n_agents = len(self.possible_agents)
@@ -76,26 +77,39 @@ class CoopNavTask:
         low = np.concatenate([raw.low, -np.ones(extra, dtype=np.float32)])
         high = np.concatenate([raw.high, np.ones(extra, dtype=np.float32)])
         self.feature_space = gymnasium.spaces.Box(low, high, dtype=np.float32)
+
+    def _build(self, seed: int) -> None:
+        self.env: CoopNavEnv = coopnav_env.parallel_env(**self.scenario.env_kwargs(seed))
         config = self.env.config
+        if config.n_robots != self.scenario.n_robots:
+            raise ValueError(f"scenario {self.scenario.name} has {self.scenario.n_robots} paths for {config.n_robots} robots")
         max_step = 2.0 * config.robot.max_speed_mps * config.dt_s
-        self._trackers = [None if r is None else ProgressTracker(r, max_step_m=max_step) for r in scenario.routes]
-        self._guides = [None if r is None else GuidedController(r, config) for r in scenario.routes]
+        self._trackers = [ProgressTracker(p, max_step_m=max_step) for p in self.scenario.paths]
+        self._guides = [GuidedController(p, config) for p in self.scenario.paths]
 
     @property
     def max_cycles(self) -> int:
         return self.env.config.max_cycles
 
     def reset(self, seed: int | None = None) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
-        obs, infos = self.env.reset(seed=seed)
+        """Reset; ``seed`` fixes the obstacle layout and every RNG. Without it, the episode seed
+        is drawn from the stream of the last explicit seed, in ``DERIVED_SEEDS`` (disjoint from the
+        small explicit seeds used for training and evaluation)."""
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+            episode_seed = seed
+        else:
+            episode_seed = int(self._rng.integers(*DERIVED_SEEDS))
+        self.episode_seed = episode_seed
+        self._build(episode_seed)
+        obs, infos = self.env.reset(seed=episode_seed)
         self.agents = list(self.possible_agents)
         self.t = 0
         self.loop_time_s = np.full(self.n_agents, np.nan)
         self._collisions = np.zeros(self.n_agents, dtype=np.int64)
         for i, agent in enumerate(self.possible_agents):
-            tracker, guide = self._trackers[i], self._guides[i]
-            if tracker is not None and guide is not None:
-                tracker.reset(infos[agent]["true_pose"][:2])
-                guide.reset(self._estimate(obs[agent]))
+            self._trackers[i].reset(infos[agent]["true_pose"][:2])
+            self._guides[i].reset(self._estimate(obs[agent]))
         self._last_obs = obs
         return obs, self._task_infos(infos)
 
@@ -109,13 +123,9 @@ class CoopNavTask:
         layout, range_max = self.env.observation_layout, self.env.config.sensors.range_max_m
         out = {}
         for i, agent in enumerate(self.possible_agents):
-            guide = self._guides[i]
             action = np.clip(np.asarray(actions[agent], dtype=np.float64), -1.0, 1.0)
-            if guide is None:  # no route: the policy may only stop (speed 0) or creep straight
-                out[agent] = np.array([(action[0] + 1) / 2, 0.0])
-                continue
             obs = self._last_obs[agent]
-            out[agent] = guide.command(self._estimate(obs), obs[layout.slices["laser"]] * range_max, action)
+            out[agent] = self._guides[i].command(self._estimate(obs), obs[layout.slices["laser"]] * range_max, action)
         return out
 
     def step(self, actions: dict[str, Any]) -> StepResult:
@@ -132,8 +142,8 @@ class CoopNavTask:
             self._collisions[i] = info["collisions"]
             r -= w.collision_penalty * new_collisions
             tracker = self._trackers[i]
-            if tracker is not None:
-                cap = w.laps_required * tracker.route.length_m
+            if self.scenario.required[i]:
+                cap = w.laps_required * LAP_FRACTION * tracker.path.length
                 before = min(tracker.total_m, cap)
                 tracker.step(info["true_pose"][:2])
                 r += w.progress_weight_per_m * (min(tracker.total_m, cap) - before)
@@ -141,7 +151,7 @@ class CoopNavTask:
                     self.loop_time_s[i] = self.t * self.env.config.dt_s
                     r += w.loop_bonus
             rewards[agent] = float(r)
-        done = all(t is None or not math.isnan(self.loop_time_s[i]) for i, t in enumerate(self._trackers))
+        done = all(not req or not math.isnan(self.loop_time_s[i]) for i, req in enumerate(self.scenario.required))
         truncated = any(env_truncations.values()) and not done
         terminations = dict.fromkeys(self.agents, done)
         truncations = dict.fromkeys(self.agents, truncated)
@@ -152,8 +162,7 @@ class CoopNavTask:
 
     def _task_infos(self, infos: dict[str, Any]) -> dict[str, Any]:
         for i, agent in enumerate(self.possible_agents):
-            tracker = self._trackers[i]
-            infos[agent]["route_laps"] = float("nan") if tracker is None else tracker.laps
+            infos[agent]["route_laps"] = self._trackers[i].laps
             infos[agent]["loop_time_s"] = float(self.loop_time_s[i])
         return infos
 
@@ -166,14 +175,14 @@ class CoopNavTask:
             extra = np.zeros(N_TASK_FEATURES, dtype=np.float32)
             extra[0] = 2.0 * self.t / self.max_cycles - 1.0
             guide = self._guides[i]
-            if guide is not None:
-                pose = self._estimate(observations[agent])
-                guide.track(pose)
-                where = guide.s_m / guide.route.length_m  # estimated position along the route, in [0, 1)
-                target = guide.target(0.0) - pose[:2]
-                bearing = math.atan2(target[1], target[0]) - pose[2]
-                _, cross = guide.route.project(pose[:2], near_s=guide.s_m)
-                extra[1:] = [2 * where - 1, math.cos(bearing), math.sin(bearing), min(cross / 3.0, 1.0)]
+            pose = self._estimate(observations[agent])
+            # Idempotent for the same pose; in the direct mode this is what keeps the estimated progress current.
+            guide.follower.update_progress(pose)
+            path, s = guide.path, guide.s_m
+            target = path.point(path.advance(s, guide.follower.gains.lookahead_m)) - pose[:2]
+            bearing = math.atan2(target[1], target[0]) - pose[2]
+            cross = float(np.linalg.norm(path.point(s) - pose[:2]))
+            extra[1:] = [2 * s / path.length - 1, math.cos(bearing), math.sin(bearing), min(cross / 3.0, 1.0)]
             space = self.feature_space
             out[agent] = np.clip(np.concatenate([observations[agent], role, extra]), space.low, space.high)
         return out

@@ -1,0 +1,113 @@
+"""PPO training with parameter sharing over all robots.
+
+    python -m training.train --scenario tiny_loop --action-mode guided --timesteps 50000 \\
+        --n-envs 2 --seed 0 --out runs/tiny
+
+Writes ``DIR/model.zip`` (final weights), ``DIR/model.json`` (scenario, mode,
+seeds: what the arena needs to rebuild the task and keep its seeds held out),
+``DIR/checkpoints/`` and tensorboard logs under ``DIR/tb/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import CheckpointCallback
+from stable_baselines3.common.vec_env import VecMonitor
+
+from training.scenarios import get_scenario
+from training.task import RewardConfig
+from training.vec_env import MultiAgentVecEnv
+
+# Small MLP, short rollouts: the env costs ~1 ms per team step, so PPO updates should stay cheap.
+PPO_DEFAULTS: dict[str, Any] = {
+    "n_steps": 256,
+    "batch_size": 256,
+    "n_epochs": 5,
+    "learning_rate": 3e-4,
+    "gamma": 0.99,
+    "gae_lambda": 0.95,
+    "ent_coef": 0.0,
+    "clip_range": 0.2,
+    "policy_kwargs": {"net_arch": [64, 64]},
+}
+
+
+def make_model(
+    scenario_name: str,
+    action_mode: str,
+    n_envs: int,
+    seed: int,
+    n_robots: int | None = None,
+    team: str | None = None,
+    subprocess: bool = False,
+    tensorboard_log: str | None = None,
+    **ppo_overrides: Any,
+) -> PPO:
+    """A seeded PPO model on a fresh :class:`MultiAgentVecEnv` (env seeds ``seed .. seed + n_envs - 1``)."""
+    torch.set_num_threads(1)
+    scenario = get_scenario(scenario_name, n_robots=n_robots, team=team)
+    venv = VecMonitor(MultiAgentVecEnv(scenario, action_mode, n_copies=n_envs, subprocess=subprocess))
+    kwargs = {**PPO_DEFAULTS, **ppo_overrides}
+    return PPO("MlpPolicy", venv, seed=seed, verbose=0, device="cpu", tensorboard_log=tensorboard_log, **kwargs)
+
+
+def metadata(args: argparse.Namespace, model: PPO, seconds: float) -> dict[str, Any]:
+    venv = model.get_env()
+    assert venv is not None
+    return {
+        "scenario": args.scenario,
+        "n_robots": venv.get_attr("n_agents")[0],
+        "team": venv.get_attr("scenario")[0].team,
+        "action_mode": args.action_mode,
+        "seed": args.seed,
+        "n_envs": args.n_envs,
+        "train_reset_seeds": [args.seed, args.seed + args.n_envs - 1],  # later episodes continue these RNG streams
+        "timesteps": int(model.num_timesteps),
+        "wall_time_s": round(seconds, 1),
+        "reward": dataclasses.asdict(RewardConfig()),
+        "ppo": {k: v for k, v in PPO_DEFAULTS.items() if k != "policy_kwargs"},
+    }
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--scenario", default="tiny_loop")
+    parser.add_argument("--n-robots", type=int, default=None, help="team size (default: the scenario's)")
+    parser.add_argument("--team", default=None, help="single, convoy or propagator (see training.scenarios)")
+    parser.add_argument("--action-mode", choices=("guided", "direct"), default="guided")
+    parser.add_argument("--timesteps", type=int, default=50_000, help="agent-steps (all slots) to train")
+    parser.add_argument("--n-envs", type=int, default=2, help="task copies")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=Path("runs/ppo"))
+    parser.add_argument("--subprocess", action="store_true", help="run task copies in subprocesses")
+    parser.add_argument("--checkpoint-every", type=int, default=50_000, help="agent-steps between checkpoints")
+    parser.add_argument("--no-progress-bar", action="store_true")
+    args = parser.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    tb = str(args.out / "tb")
+    model = make_model(args.scenario, args.action_mode, args.n_envs, args.seed, args.n_robots, args.team, args.subprocess, tb)
+    venv = model.get_env()
+    assert venv is not None
+    every = max(args.checkpoint_every // venv.num_envs, 1)
+    checkpoint = CheckpointCallback(every, str(args.out / "checkpoints"), name_prefix="ppo")
+    start = time.perf_counter()
+    model.learn(args.timesteps, callback=checkpoint, progress_bar=not args.no_progress_bar, tb_log_name="ppo")
+    seconds = time.perf_counter() - start
+    model.save(args.out / "model.zip")
+    meta = metadata(args, model, seconds)
+    (args.out / "model.json").write_text(json.dumps(meta, indent=2))
+    venv.close()
+    rate = round(meta["timesteps"] / seconds, 1)
+    print(json.dumps({"out": str(args.out), "timesteps": meta["timesteps"], "agent_steps_per_s": rate}))
+
+
+if __name__ == "__main__":
+    main()

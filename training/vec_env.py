@@ -1,0 +1,182 @@
+"""SB3 ``VecEnv`` over the multi-agent task: one slot per agent, parameters shared.
+
+``num_envs = n_copies * n_agents``; slot ``k * n_agents + i`` is agent i of
+copy k, and its observation carries the agent's role (one-hot), so one shared
+policy can act differently per robot. All agents of a copy end together (the
+task ends for the whole team), and the copy is reset automatically:
+
+- ``dones[slot]`` is True at termination *or* truncation;
+- ``infos[slot]["TimeLimit.truncated"]`` is True only for truncation at
+  ``max_cycles`` (SB3 then bootstraps the value), never for termination;
+- ``infos[slot]["terminal_observation"]`` is the last observation before the reset.
+
+``seed(s)`` (called by SB3) seeds copy k with ``s + k`` at the next ``reset``.
+Copies run in-process, or in subprocesses with ``subprocess=True``.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium
+import numpy as np
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
+
+from training.scenarios import Scenario
+from training.task import CoopNavTask, RewardConfig
+
+INFO_KEYS = ("position_error", "collisions", "route_laps", "loop_time_s")
+
+
+class TaskRunner:
+    """One task copy as arrays: ``(n_agents, D)`` observations, auto-reset on episode end."""
+
+    def __init__(self, scenario: Scenario, action_mode: str, reward: RewardConfig | None = None) -> None:
+        self.task = CoopNavTask(scenario, action_mode, reward)
+        self.agents = self.task.possible_agents
+
+    def reset(self, seed: int | None) -> np.ndarray:
+        obs, _ = self.task.reset(seed=seed)
+        return self._stack(obs)
+
+    def _stack(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        features = self.task.features(obs)
+        return np.stack([features[a] for a in self.agents])
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
+        obs, rewards, terminations, truncations, infos = self.task.step({a: actions[i] for i, a in enumerate(self.agents)})
+        stacked = self._stack(obs)
+        done = bool(any(terminations.values()) or any(truncations.values()))
+        truncated = bool(any(truncations.values()))
+        slot_infos: list[dict[str, Any]] = []
+        for i, agent in enumerate(self.agents):
+            info = {key: infos[agent][key] for key in INFO_KEYS}
+            if done:
+                info["TimeLimit.truncated"] = truncated
+                info["terminal_observation"] = stacked[i]
+            slot_infos.append(info)
+        if done:
+            stacked = self.reset(None)  # continues the copy's own RNG stream: reproducible from the first seed
+        reward = np.array([rewards[a] for a in self.agents], dtype=np.float32)
+        return stacked, reward, np.full(len(self.agents), done), slot_infos
+
+
+def _worker(remote: Any, args: tuple[Scenario, str, RewardConfig | None]) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    runner = TaskRunner(*args)
+    while True:
+        command, data = remote.recv()
+        if command == "reset":
+            remote.send(runner.reset(data))
+        elif command == "step":
+            remote.send(runner.step(data))
+        elif command == "getattr":
+            remote.send(getattr(runner.task, data))
+        elif command == "close":
+            remote.close()
+            return
+
+
+class MultiAgentVecEnv(VecEnv):
+    """Parameter-sharing VecEnv: ``n_copies`` task copies x ``n_agents`` slots."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        action_mode: str = "guided",
+        n_copies: int = 1,
+        reward: RewardConfig | None = None,
+        subprocess: bool = False,
+    ) -> None:
+        self.n_copies = n_copies
+        self.subprocess = subprocess
+        args = (scenario, action_mode, reward)
+        if subprocess:
+            ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
+            self._remotes, self._processes = [], []
+            for _ in range(n_copies):
+                parent, child = ctx.Pipe()
+                process = ctx.Process(target=_worker, args=(child, args), daemon=True)
+                process.start()
+                child.close()
+                self._remotes.append(parent)
+                self._processes.append(process)
+            self._runners: list[TaskRunner] = []
+        else:
+            self._runners = [TaskRunner(*args) for _ in range(n_copies)]
+        probe = self._runners[0].task if self._runners else CoopNavTask(*args)
+        self.n_agents = probe.n_agents
+        self.scenario = scenario
+        self.action_mode = action_mode
+        self.max_cycles = probe.max_cycles
+        space = probe.feature_space
+        super().__init__(n_copies * self.n_agents, space, probe.action_space)
+        self._copy_seeds: list[int | None] = [None] * n_copies
+        self._actions: np.ndarray | None = None
+
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        """Copy k is reset with ``seed + k`` at the next :meth:`reset`; returns the seed per slot."""
+        self._copy_seeds = [None if seed is None else seed + k for k in range(self.n_copies)]
+        return [s for s in self._copy_seeds for _ in range(self.n_agents)]
+
+    def reset(self) -> np.ndarray:
+        seeds, self._copy_seeds = self._copy_seeds, [None] * self.n_copies
+        if self.subprocess:
+            for remote, seed in zip(self._remotes, seeds, strict=True):
+                remote.send(("reset", seed))
+            parts = [remote.recv() for remote in self._remotes]
+        else:
+            parts = [runner.reset(seed) for runner, seed in zip(self._runners, seeds, strict=True)]
+        self._reset_seeds()
+        return np.concatenate(parts).astype(np.float32)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions, dtype=np.float64).reshape(self.n_copies, self.n_agents, -1)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        assert self._actions is not None, "step_wait without step_async"
+        if self.subprocess:
+            for remote, action in zip(self._remotes, self._actions, strict=True):
+                remote.send(("step", action))
+            results = [remote.recv() for remote in self._remotes]
+        else:
+            results = [runner.step(action) for runner, action in zip(self._runners, self._actions, strict=True)]
+        obs = np.concatenate([r[0] for r in results]).astype(np.float32)
+        rewards = np.concatenate([r[1] for r in results])
+        dones = np.concatenate([r[2] for r in results])
+        infos = [info for r in results for info in r[3]]
+        return obs, rewards, dones, infos
+
+    def close(self) -> None:
+        if self.subprocess:
+            for remote in self._remotes:
+                remote.send(("close", None))
+            for process in self._processes:
+                process.join(timeout=5)
+
+    def _copy_of(self, indices: VecEnvIndices) -> list[int]:
+        return [i // self.n_agents for i in self._get_indices(indices)]
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        if self.subprocess:
+            out = []
+            for k in self._copy_of(indices):
+                self._remotes[k].send(("getattr", attr_name))
+                out.append(self._remotes[k].recv())
+            return out
+        return [getattr(self._runners[k].task, attr_name) for k in self._copy_of(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        raise NotImplementedError("MultiAgentVecEnv does not set attributes on its tasks")
+
+    def env_method(self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any) -> list[Any]:
+        if self.subprocess:
+            raise NotImplementedError("env_method is only available in-process")
+        return [getattr(self._runners[k].task, method_name)(*method_args, **method_kwargs) for k in self._copy_of(indices)]
+
+    def env_is_wrapped(self, wrapper_class: type[gymnasium.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
