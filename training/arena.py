@@ -48,7 +48,7 @@ def run_episode(task: CoopNavTask, controller: Controller, seed: int) -> dict[st
         obs, rewards, _, _, infos = task.step(controller.act(task, obs))
         returns += [rewards[a] for a in task.possible_agents]
         errors.append([infos[a]["position_error"] for a in task.possible_agents])
-    routed = [i for i, r in enumerate(task.scenario.routes) if r is not None]
+    routed = [i for i, required in enumerate(task.scenario.required) if required]
     loop_times = task.loop_time_s[routed]
     completed = ~np.isnan(loop_times)
     return {

@@ -7,13 +7,17 @@ and step t:
           + progress_weight * ds_i(t)              # signed progress along its own route [m], true pose
           + loop_bonus * [robot i closes its route this step]
           - collision_penalty * new collisions
+          - unfinished_weight * (metres of its route left undone)   # only at truncation
 
-Progress is paid only up to ``laps_required`` laps, so circling forever earns
-nothing extra. The episode *terminates* when every robot with a route has
-closed it and is *truncated* at the env's ``max_cycles``. A team that stands
-still near the beacon keeps its error small but forgoes the progress and loop
-terms (``progress_weight * route length + loop_bonus`` per robot), which
-outweighs the error it saved: the route is charged implicitly.
+Progress is paid only up to ``laps_required`` laps (credited only inside a
+corridor around the route, see :mod:`training.routes`), so circling forever or
+cutting across earns nothing. The episode *terminates* when every robot with a
+required route has closed it and is *truncated* at the env's ``max_cycles``. A
+team that stands still near the beacon keeps its error small but forgoes
+``(progress_weight + unfinished_weight) * route length + loop_bonus`` per robot,
+far more than the error it saves on any bundled scenario. ``max_cycles`` leaves
+4x the full-speed loop time (:mod:`training.scenarios`), so stop-and-go
+strategies can finish.
 Robots whose route is not required (a propagator) are scored on error and collisions only.
 """
 
@@ -45,6 +49,7 @@ class RewardConfig:
     error_weight_per_m: float = 0.1  # per step and metre of position error
     progress_weight_per_m: float = 1.0  # per metre of route progress
     loop_bonus: float = 20.0  # once per robot, when it closes its route
+    unfinished_weight_per_m: float = 5.0  # at truncation, per metre of required route left undone
     collision_penalty: float = 1.0  # per new collision
     laps_required: int = 1
 
@@ -120,13 +125,15 @@ class CoopNavTask:
         """Env (direct) actions for ``actions`` given in this task's action mode."""
         if self.action_mode == "direct":
             return {a: np.asarray(actions[a], dtype=np.float64) for a in self.agents}
-        layout, range_max = self.env.observation_layout, self.env.config.sensors.range_max_m
-        out = {}
-        for i, agent in enumerate(self.possible_agents):
-            action = np.clip(np.asarray(actions[agent], dtype=np.float64), -1.0, 1.0)
-            obs = self._last_obs[agent]
-            out[agent] = self._guides[i].command(self._estimate(obs), obs[layout.slices["laser"]] * range_max, action)
-        return out
+        return {a: self.guided_to_direct(i, actions[a]) for i, a in enumerate(self.possible_agents)}
+
+    def guided_to_direct(self, index: int, action: Any) -> np.ndarray:
+        """The direct action of robot ``index`` for a guided ``action`` (from its latest observation)."""
+        agent = self.possible_agents[index]
+        obs = self._last_obs[agent]
+        ranges = obs[self.env.observation_layout.slices["laser"]] * self.env.config.sensors.range_max_m
+        clipped = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        return self._guides[index].command(self._estimate(obs), ranges, clipped)
 
     def step(self, actions: dict[str, Any]) -> StepResult:
         if not self.agents:
@@ -135,6 +142,7 @@ class CoopNavTask:
         self.t += 1
         w = self.reward
         rewards: dict[str, float] = {}
+        caps = [w.laps_required * LAP_FRACTION * tracker.path.length for tracker in self._trackers]
         for i, agent in enumerate(self.possible_agents):
             info = infos[agent]
             r = -w.error_weight_per_m * info["position_error"]
@@ -142,17 +150,21 @@ class CoopNavTask:
             self._collisions[i] = info["collisions"]
             r -= w.collision_penalty * new_collisions
             tracker = self._trackers[i]
+            before = min(tracker.total_m, caps[i])
+            tracker.step(info["true_pose"][:2])
             if self.scenario.required[i]:
-                cap = w.laps_required * LAP_FRACTION * tracker.path.length
-                before = min(tracker.total_m, cap)
-                tracker.step(info["true_pose"][:2])
-                r += w.progress_weight_per_m * (min(tracker.total_m, cap) - before)
+                r += w.progress_weight_per_m * (min(tracker.total_m, caps[i]) - before)
                 if math.isnan(self.loop_time_s[i]) and tracker.laps >= w.laps_required:
                     self.loop_time_s[i] = self.t * self.env.config.dt_s
                     r += w.loop_bonus
             rewards[agent] = float(r)
         done = all(not req or not math.isnan(self.loop_time_s[i]) for i, req in enumerate(self.scenario.required))
         truncated = any(env_truncations.values()) and not done
+        if truncated:  # charge the part of every required route left undone
+            for i, agent in enumerate(self.possible_agents):
+                if self.scenario.required[i]:
+                    remaining = max(caps[i] - self._trackers[i].total_m, 0.0)
+                    rewards[agent] -= w.unfinished_weight_per_m * remaining
         terminations = dict.fromkeys(self.agents, done)
         truncations = dict.fromkeys(self.agents, truncated)
         if done or truncated:
@@ -163,7 +175,8 @@ class CoopNavTask:
     def _task_infos(self, infos: dict[str, Any]) -> dict[str, Any]:
         for i, agent in enumerate(self.possible_agents):
             infos[agent]["route_laps"] = self._trackers[i].laps
-            infos[agent]["loop_time_s"] = float(self.loop_time_s[i])
+            closed = not math.isnan(self.loop_time_s[i])  # None, not NaN: NaN != NaN breaks determinism checks
+            infos[agent]["loop_time_s"] = float(self.loop_time_s[i]) if closed else None
         return infos
 
     def features(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
