@@ -32,7 +32,7 @@ PPO_DEFAULTS: dict[str, Any] = {
     "batch_size": 256,
     "n_epochs": 5,
     "learning_rate": 3e-4,
-    "gamma": 0.99,
+    "gamma": 0.995,  # loops take 400-1000 steps: a longer horizon values stopping for a teammate
     "gae_lambda": 0.95,
     "ent_coef": 0.0,
     "clip_range": 0.2,

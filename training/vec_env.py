@@ -10,7 +10,8 @@ task ends for the whole team), and the copy is reset automatically:
   ``max_cycles`` (SB3 then bootstraps the value), never for termination;
 - ``infos[slot]["terminal_observation"]`` is the last observation before the reset.
 
-``seed(s)`` (called by SB3) seeds copy k with ``s + k`` at the next ``reset``.
+With ``team_reward`` (default) every slot of a copy gets the team's mean
+reward: the task is cooperative. ``seed(s)`` (called by SB3) seeds copy k with ``s + k`` at the next ``reset``.
 Copies run in-process, or in subprocesses with ``subprocess=True``.
 """
 
@@ -33,8 +34,11 @@ INFO_KEYS = ("position_error", "collisions", "route_laps", "loop_time_s")
 class TaskRunner:
     """One task copy as arrays: ``(n_agents, D)`` observations, auto-reset on episode end."""
 
-    def __init__(self, scenario: Scenario, action_mode: str, reward: RewardConfig | None = None) -> None:
+    def __init__(
+        self, scenario: Scenario, action_mode: str, reward: RewardConfig | None = None, team_reward: bool = True
+    ) -> None:
         self.task = CoopNavTask(scenario, action_mode, reward)
+        self.team_reward = team_reward
         self.agents = self.task.possible_agents
 
     def reset(self, seed: int | None) -> np.ndarray:
@@ -60,10 +64,12 @@ class TaskRunner:
         if done:
             stacked = self.reset(None)  # continues the copy's own RNG stream: reproducible from the first seed
         reward = np.array([rewards[a] for a in self.agents], dtype=np.float32)
+        if self.team_reward:  # cooperative: a robot that stops to serve as a beacon shares the others' gain
+            reward[:] = reward.mean()
         return stacked, reward, np.full(len(self.agents), done), slot_infos
 
 
-def _worker(remote: Any, args: tuple[Scenario, str, RewardConfig | None]) -> None:
+def _worker(remote: Any, args: tuple[Scenario, str, RewardConfig | None, bool]) -> None:
     import torch
 
     torch.set_num_threads(1)
@@ -91,10 +97,11 @@ class MultiAgentVecEnv(VecEnv):
         n_copies: int = 1,
         reward: RewardConfig | None = None,
         subprocess: bool = False,
+        team_reward: bool = True,
     ) -> None:
         self.n_copies = n_copies
         self.subprocess = subprocess
-        args = (scenario, action_mode, reward)
+        args = (scenario, action_mode, reward, team_reward)
         if subprocess:
             ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
             self._remotes, self._processes = [], []
@@ -108,7 +115,7 @@ class MultiAgentVecEnv(VecEnv):
             self._runners: list[TaskRunner] = []
         else:
             self._runners = [TaskRunner(*args) for _ in range(n_copies)]
-        probe = self._runners[0].task if self._runners else CoopNavTask(*args)
+        probe = self._runners[0].task if self._runners else CoopNavTask(scenario, action_mode, reward)
         self.n_agents = probe.n_agents
         self.scenario = scenario
         self.action_mode = action_mode

@@ -1,0 +1,73 @@
+"""End-to-end PPO throughput as JSON.
+
+    python -m training.benchmark --scenario short_loop --n-robots 2 --timesteps 8192
+
+``agent_steps_per_s`` counts every robot's step (PPO samples), including
+rollout collection, the guided controller and the PPO updates;
+``task_agent_steps_per_s`` is the task alone with a constant guided action.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+
+import numpy as np
+import torch
+
+from training.scenarios import get_scenario
+from training.task import CoopNavTask
+from training.train import make_model
+
+
+def task_throughput(scenario_name: str, n_robots: int, action_mode: str, steps: int) -> float:
+    """Agent-steps/s of the task alone (no learning), constant action."""
+    task = CoopNavTask(get_scenario(scenario_name, n_robots=n_robots), action_mode)
+    task.reset(seed=0)
+    start, done = time.perf_counter(), 0
+    while done < steps:
+        if not task.agents:
+            task.reset()
+        task.features(task.step({a: np.array([0.5, 0.0]) for a in task.agents})[0])
+        done += 1
+    return steps * task.n_agents / (time.perf_counter() - start)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--scenario", default="short_loop")
+    parser.add_argument("--n-robots", type=int, default=2)
+    parser.add_argument("--action-mode", choices=("guided", "direct"), default="guided")
+    parser.add_argument("--timesteps", type=int, default=8192, help="agent-steps of PPO to time")
+    parser.add_argument("--n-envs", type=int, default=2)
+    parser.add_argument("--subprocess", action="store_true")
+    args = parser.parse_args(argv)
+    model = make_model(args.scenario, args.action_mode, args.n_envs, seed=0, n_robots=args.n_robots, subprocess=args.subprocess)
+    start = time.perf_counter()
+    model.learn(args.timesteps)
+    seconds = time.perf_counter() - start
+    env = model.get_env()
+    assert env is not None
+    env.close()
+    result = {
+        "scenario": args.scenario,
+        "n_robots": args.n_robots,
+        "action_mode": args.action_mode,
+        "n_envs": args.n_envs,
+        "subprocess": args.subprocess,
+        "timesteps": int(model.num_timesteps),
+        "seconds": round(seconds, 2),
+        "agent_steps_per_s": round(model.num_timesteps / seconds, 1),
+        "task_agent_steps_per_s": round(task_throughput(args.scenario, args.n_robots, args.action_mode, 1000), 1),
+        "torch_threads": torch.get_num_threads(),
+        "cpus": os.cpu_count(),
+        "python": platform.python_version(),
+    }
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()
