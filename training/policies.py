@@ -8,6 +8,8 @@ direct mode and are wrapped by :class:`ScriptedController`.
 
 from __future__ import annotations
 
+import functools
+import importlib
 import json
 from pathlib import Path
 from typing import Any, Protocol
@@ -95,17 +97,34 @@ class SB3Controller:
         return {a: actions[i] for i, a in enumerate(task.agents)}
 
 
+def _team_scenario(scenario_name: str, team: str, n_robots: int | None) -> Any:
+    from training.scenarios import get_scenario
+
+    return get_scenario(scenario_name, n_robots=n_robots, team=team)
+
+
 def scripted_factories() -> dict[str, Any]:
-    """Scripted strategies available in this checkout, name -> ``factory(task)``."""
+    """Scripted strategies available in this checkout, name -> ``factory(task)`` (empty without ``baselines``)."""
     try:
-        from training import _paper_scenarios
+        adapter = importlib.import_module("training.scripted")
     except ImportError:
         return {}
-    return _paper_scenarios.scripted_factories()
+    return dict(adapter.FACTORIES)
 
 
 def make_controller(spec: str) -> Controller:
-    """``random``, ``still``, ``route_follower``, ``scripted:<strategy>`` or a path to ``model.zip``."""
+    """``random``, ``still``, ``route_follower``, ``scripted:<strategy>`` or a path to ``model.zip``.
+
+    A suffix ``@<team>:<n>`` (e.g. ``route_follower@convoy:2``) picks the team it plays in
+    (see :func:`training.scenarios.get_scenario`); the default is the strategy's own team or ``single``.
+    """
+    if "@" in spec and not spec.endswith(".zip"):
+        base, team_spec = spec.split("@", 1)
+        team, _, n = team_spec.partition(":")
+        controller = make_controller(base)
+        controller.name = spec
+        controller.team = functools.partial(_team_scenario, team=team, n_robots=int(n) if n else None)  # type: ignore[attr-defined]
+        return controller
     if spec == "random":
         return RandomController()
     if spec == "still":

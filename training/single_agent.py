@@ -10,7 +10,7 @@ may speak different action modes.
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import Any
 
 import gymnasium
 import numpy as np
@@ -23,7 +23,7 @@ from training.task import CoopNavTask, RewardConfig
 class SingleAgentEnv(gymnasium.Env):  # type: ignore[misc]
     """One learning robot in a scripted team (see the module docstring)."""
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
+    metadata = {"render_modes": []}  # noqa: RUF012 (gymnasium declares it as an instance attribute)
 
     def __init__(
         self,

@@ -103,7 +103,7 @@ class MultiAgentVecEnv(VecEnv):
         self.subprocess = subprocess
         args = (scenario, action_mode, reward, team_reward)
         if subprocess:
-            ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
+            ctx: Any = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
             self._remotes, self._processes = [], []
             for _ in range(n_copies):
                 parent, child = ctx.Pipe()
