@@ -38,7 +38,7 @@ class _Deterministic:
     def __init__(self, model) -> None:
         self.model = model
 
-    def reset(self, task, seed) -> None:
+    def reset(self, task, seed, observations) -> None:
         pass
 
     def act(self, task, observations):

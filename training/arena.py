@@ -41,7 +41,7 @@ def t95(dof: int) -> float:
 def run_episode(task: CoopNavTask, controller: Controller, seed: int) -> dict[str, float]:
     """One episode; returns the metrics of :data:`METRICS` (return is the mean per robot)."""
     obs, infos = task.reset(seed=seed)
-    controller.reset(task, seed)
+    controller.reset(task, seed, obs)
     returns = np.zeros(task.n_agents)
     errors: list[list[float]] = []
     while task.agents:
@@ -88,9 +88,10 @@ def scenario_for(controller: Controller, scenario_name: str) -> Scenario | None:
             return None
         return get_scenario(scenario_name, n_robots=meta.get("n_robots"), team=meta.get("team"))
     team = getattr(controller, "team", None)
-    if team is not None:
-        return team(scenario_name)
-    return get_scenario(scenario_name)
+    try:
+        return team(scenario_name) if team is not None else get_scenario(scenario_name)
+    except KeyError:  # e.g. the propagator strategy on a world without its paths
+        return None
 
 
 def check_held_out(controller: Controller, seeds: list[int]) -> None:

@@ -23,7 +23,7 @@ class Controller(Protocol):
     name: str
     action_mode: str
 
-    def reset(self, task: CoopNavTask, seed: int) -> None: ...
+    def reset(self, task: CoopNavTask, seed: int, observations: dict[str, np.ndarray]) -> None: ...
 
     def act(self, task: CoopNavTask, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]: ...
 
@@ -35,7 +35,7 @@ class ConstantController:
         self.name, self.action_mode = name, action_mode
         self._action = np.asarray(action, dtype=np.float64)
 
-    def reset(self, task: CoopNavTask, seed: int) -> None:
+    def reset(self, task: CoopNavTask, seed: int, observations: dict[str, np.ndarray]) -> None:
         pass
 
     def act(self, task: CoopNavTask, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -48,7 +48,7 @@ class RandomController:
     name = "random"
     action_mode = "direct"
 
-    def reset(self, task: CoopNavTask, seed: int) -> None:
+    def reset(self, task: CoopNavTask, seed: int, observations: dict[str, np.ndarray]) -> None:
         self._rng = np.random.default_rng(seed)
 
     def act(self, task: CoopNavTask, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -56,7 +56,12 @@ class RandomController:
 
 
 class ScriptedController:
-    """A baseline policy with ``reset()`` and ``act(observations)``, built per task by ``factory(task)``."""
+    """A scripted baseline (``baselines``): it brings its own team, fusion rules and time budget.
+
+    ``team(scenario_name)`` builds the baseline for that world and the task
+    scenario from it (its reference paths; its ``tracked`` robots must close
+    their loops); ``reset`` runs the baseline's ``configure(env)`` and ``reset``.
+    """
 
     action_mode = "direct"
 
@@ -64,9 +69,15 @@ class ScriptedController:
         self.name, self._factory = name, factory
         self._policy: Any = None
 
-    def reset(self, task: CoopNavTask, seed: int) -> None:
-        self._policy = self._factory(task)
-        self._policy.reset()
+    def team(self, scenario_name: str) -> Any:
+        from training.scripted import scenario_from_policy
+
+        self._policy = self._factory(scenario_name)
+        return scenario_from_policy(scenario_name, self._policy)
+
+    def reset(self, task: CoopNavTask, seed: int, observations: dict[str, np.ndarray]) -> None:
+        self._policy.configure(task.env)
+        self._policy.reset(observations)
 
     def act(self, task: CoopNavTask, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         actions = self._policy.act(observations)
@@ -87,7 +98,7 @@ class SB3Controller:
         self.name = name or f"ppo:{path.parent.name or path.stem}"
         self.deterministic = deterministic
 
-    def reset(self, task: CoopNavTask, seed: int) -> None:
+    def reset(self, task: CoopNavTask, seed: int, observations: dict[str, np.ndarray]) -> None:
         pass
 
     def act(self, task: CoopNavTask, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

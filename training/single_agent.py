@@ -47,7 +47,7 @@ class SingleAgentEnv(gymnasium.Env):  # type: ignore[misc]
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         self._obs, infos = self.task.reset(seed=seed)
-        self.teammates.reset(self.task, self.task.episode_seed)
+        self.teammates.reset(self.task, self.task.episode_seed, self._obs)
         return self.task.features(self._obs)[self.learner], infos[self.learner]
 
     def _direct(self, index: int, action: Any, mode: str) -> np.ndarray:
