@@ -10,7 +10,7 @@ import pytest
 pytest.importorskip("torch")
 pytest.importorskip("stable_baselines3")
 
-from training.arena import run_episode
+from training.arena import run_episode, scenario_for
 from training.policies import ConstantController, make_controller
 from training.routes import ProgressTracker
 from training.scenarios import FixedLayout, get_scenario
@@ -109,17 +109,14 @@ def test_progress_is_not_credited_outside_the_corridor() -> None:
 
 
 def test_never_moving_scores_worse_than_single_robot_baseline() -> None:
-    scenario = get_scenario("short_loop", team="single")
-    still = CoopNavTask(scenario, "direct")
-    follower_spec = "scripted:single_robot"
-    try:
-        baseline = make_controller(follower_spec)
-    except KeyError:  # baselines not merged: the same behaviour through the guided mode
-        baseline = ConstantController("route_follower", (0.6, 0.0), "guided")
-    moving = CoopNavTask(scenario, baseline.action_mode)
+    baseline = make_controller("scripted:single_robot")
+    team = scenario_for(baseline, "short_loop")
+    assert team is not None
+    moving = CoopNavTask(team, baseline.action_mode)
+    still = CoopNavTask(team, "direct")  # the same robot, start and obstacles
     for seed in (100_000, 100_001):
         stopped = run_episode(still, ConstantController("still", (0.0, 0.0), "direct"), seed)
         driven = run_episode(moving, baseline, seed)
         assert stopped["mean_error_m"] < driven["mean_error_m"]  # standing still *is* better localized ...
-        assert stopped["return"] < driven["return"] - 10  # ... but the unfinished route costs more
+        assert stopped["return"] < driven["return"] - 50  # ... but the unfinished route costs more
         assert stopped["route_completion"] == 0.0 and driven["route_completion"] == 1.0

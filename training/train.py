@@ -49,13 +49,23 @@ def make_model(
     team: str | None = None,
     subprocess: bool = False,
     tensorboard_log: str | None = None,
+    reward: RewardConfig | None = None,
+    init_from: str | Path | None = None,
     **ppo_overrides: Any,
 ) -> PPO:
-    """A seeded PPO model on a fresh :class:`MultiAgentVecEnv` (env seeds ``seed .. seed + n_envs - 1``)."""
+    """A seeded PPO model on a fresh :class:`MultiAgentVecEnv` (env seeds ``seed .. seed + n_envs - 1``).
+
+    ``reward`` shapes the *training* reward only (the arena always scores with the default
+    :class:`RewardConfig`); ``init_from`` continues from saved weights.
+    """
     torch.set_num_threads(1)
     scenario = get_scenario(scenario_name, n_robots=n_robots, team=team)
-    venv = VecMonitor(MultiAgentVecEnv(scenario, action_mode, n_copies=n_envs, subprocess=subprocess))
+    venv = VecMonitor(MultiAgentVecEnv(scenario, action_mode, n_copies=n_envs, reward=reward, subprocess=subprocess))
     kwargs = {**PPO_DEFAULTS, **ppo_overrides}
+    if init_from is not None:
+        model = PPO.load(init_from, env=venv, device="cpu", tensorboard_log=tensorboard_log, seed=seed)
+        model.set_random_seed(seed)
+        return model
     return PPO("MlpPolicy", venv, seed=seed, verbose=0, device="cpu", tensorboard_log=tensorboard_log, **kwargs)
 
 
@@ -72,7 +82,8 @@ def metadata(args: argparse.Namespace, model: PPO, seconds: float) -> dict[str, 
         "train_reset_seeds": [args.seed, args.seed + args.n_envs - 1],  # later episodes continue these RNG streams
         "timesteps": int(model.num_timesteps),
         "wall_time_s": round(seconds, 1),
-        "reward": dataclasses.asdict(RewardConfig()),
+        "training_reward": dataclasses.asdict(RewardConfig(error_weight_per_m=args.error_weight)),
+        "init_from": None if args.init_from is None else str(args.init_from),
         "ppo": {k: v for k, v in PPO_DEFAULTS.items() if k != "policy_kwargs"},
     }
 
@@ -90,10 +101,17 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--subprocess", action="store_true", help="run task copies in subprocesses")
     parser.add_argument("--checkpoint-every", type=int, default=50_000, help="agent-steps between checkpoints")
     parser.add_argument("--no-progress-bar", action="store_true")
+    default_weight = RewardConfig.error_weight_per_m
+    parser.add_argument("--error-weight", type=float, default=default_weight, help="training reward only [1/m/step]")
+    parser.add_argument("--init-from", type=Path, default=None, help="continue from this model.zip")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     tb = str(args.out / "tb")
-    model = make_model(args.scenario, args.action_mode, args.n_envs, args.seed, args.n_robots, args.team, args.subprocess, tb)
+    reward = RewardConfig(error_weight_per_m=args.error_weight)
+    model = make_model(
+        args.scenario, args.action_mode, args.n_envs, args.seed, args.n_robots, args.team, args.subprocess,
+        tb, reward, args.init_from
+    )
     venv = model.get_env()
     assert venv is not None
     every = max(args.checkpoint_every // venv.num_envs, 1)
