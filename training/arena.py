@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import math
 import time
 from dataclasses import dataclass
@@ -147,7 +148,15 @@ def write_leaderboard(entries: list[Entry], out: Path) -> str:
         lines.append(f"| {r['scenario']} | {r['policy']} | {r['team']} | " + " | ".join(cells) + " |")
     markdown = "\n".join(lines) + "\n"
     (out / "leaderboard.md").write_text(markdown)
+    raw = [{"scenario": e.scenario, "policy": e.policy, "team": e.team, "seconds": e.seconds, "episodes": e.episodes} for e in entries]
+    (out / "episodes.json").write_text(json.dumps(raw))
     return markdown
+
+
+def load_entries(directory: Path) -> list[Entry]:
+    """Entries saved by an earlier run (``episodes.json``), to merge into one leaderboard."""
+    raw = json.loads((directory / "episodes.json").read_text())
+    return [Entry(r["scenario"], r["policy"], r["team"], r["episodes"], r["seconds"]) for r in raw]
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -158,6 +167,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--first-seed", type=int, default=100_000)
     parser.add_argument("--out", type=Path, default=Path("runs/arena"))
+    parser.add_argument("--include", type=Path, nargs="*", default=[], help="merge rows of earlier runs (their --out dirs)")
     args = parser.parse_args(argv)
     specs: list[str] = []
     for spec in args.policies:
@@ -171,6 +181,9 @@ def main(argv: list[str] | None = None) -> None:
     seeds = list(range(args.first_seed, args.first_seed + args.episodes))
     start = time.perf_counter()
     entries = evaluate(controllers, args.scenario, seeds)
+    done = {(e.scenario, e.policy) for e in entries}
+    for directory in args.include:
+        entries += [e for e in load_entries(directory) if (e.scenario, e.policy) not in done]
     print(write_leaderboard(entries, args.out))
     print(f"{len(entries)} rows x {len(seeds)} episodes in {time.perf_counter() - start:.1f} s -> {args.out}")
 
