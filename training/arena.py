@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import math
 import time
@@ -148,7 +149,7 @@ def write_leaderboard(entries: list[Entry], out: Path) -> str:
         lines.append(f"| {r['scenario']} | {r['policy']} | {r['team']} | " + " | ".join(cells) + " |")
     markdown = "\n".join(lines) + "\n"
     (out / "leaderboard.md").write_text(markdown)
-    raw = [{"scenario": e.scenario, "policy": e.policy, "team": e.team, "seconds": e.seconds, "episodes": e.episodes} for e in entries]
+    raw = [dataclasses.asdict(e) for e in entries]
     (out / "episodes.json").write_text(json.dumps(raw))
     return markdown
 
