@@ -1,16 +1,20 @@
-"""Learning curve from a run's tensorboard logs.
+"""Learning curve of one or more consecutive runs (a run may continue another's checkpoint).
 
-    python -m training.plot_curve runs/short_loop_convoy2 docs/figures/learning_curve_short_loop.png
+    python -m training.plot_curve docs/figures/learning_curve_short_loop.png \\
+        runs/short_loop_convoy3:0 runs/short_loop_convoy3_err1:300000 --eval-episodes 3
 
-Plots ``rollout/ep_rew_mean`` (mean episode return per robot slot over the last
-100 episodes, as logged by SB3's VecMonitor) and ``rollout/ep_len_mean`` against
-agent-steps, and prints a JSON summary.
+Each ``RUN:OFFSET`` adds ``OFFSET`` agent-steps to that run's x axis. Panels:
+the training return ``rollout/ep_rew_mean`` (VecMonitor, last 100 episodes;
+runs with a shaped training reward are on their own scale), the episode length,
+and, with ``--eval-episodes``, every checkpoint scored in the arena with the
+competition reward on held-out seeds (team mean error and return). Prints a
+JSON summary.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
-import sys
 from pathlib import Path
 
 import matplotlib
@@ -18,6 +22,9 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+from training.arena import evaluate, summarize
+from training.policies import SB3Controller
 
 
 def load_scalars(run_dir: Path, tag: str) -> tuple[list[int], list[float]]:
@@ -32,34 +39,68 @@ def load_scalars(run_dir: Path, tag: str) -> tuple[list[int], list[float]]:
     return steps, [points[s] for s in steps]
 
 
+def checkpoint_scores(run_dir: Path, offset: int, meta: dict, episodes: int, first_seed: int) -> list[tuple[int, float, float]]:
+    """(agent-steps, mean error [m], return) of each checkpoint on held-out seeds."""
+    out = []
+    for path in sorted((run_dir / "checkpoints").glob("ppo_*_steps.zip"), key=lambda p: int(p.stem.split("_")[1])):
+        controller = SB3Controller(path, name=path.stem)
+        controller.meta, controller.action_mode = meta, meta["action_mode"]
+        entry = evaluate([controller], [meta["scenario"]], list(range(first_seed, first_seed + episodes)))[0]
+        error = summarize([e["mean_error_m"] for e in entry.episodes])[0]
+        ret = summarize([e["return"] for e in entry.episodes])[0]
+        out.append((offset + int(path.stem.split("_")[1]), error, ret))
+    return out
+
+
 def main(argv: list[str] | None = None) -> None:
-    args = sys.argv[1:] if argv is None else argv
-    run_dir, out = Path(args[0]), Path(args[1])
-    steps, returns = load_scalars(run_dir, "rollout/ep_rew_mean")
-    len_steps, lengths = load_scalars(run_dir, "rollout/ep_len_mean")
-    if not steps:
-        raise SystemExit(f"no rollout/ep_rew_mean scalars under {run_dir}")
-    fig, (ax_r, ax_l) = plt.subplots(1, 2, figsize=(10, 3.6))
-    ax_r.plot(steps, returns)
-    ax_r.set(xlabel="agent-steps", ylabel="episode return per robot", title=f"PPO: {run_dir.name}")
-    ax_l.plot(len_steps, lengths, color="tab:orange")
-    ax_l.set(xlabel="agent-steps", ylabel="episode length [steps]", title="episode length (loop closed earlier = shorter)")
-    for ax in (ax_r, ax_l):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("out", type=Path)
+    parser.add_argument("runs", nargs="+", help="RUN_DIR[:OFFSET]")
+    parser.add_argument("--eval-episodes", type=int, default=0)
+    parser.add_argument("--first-seed", type=int, default=100_000)
+    parser.add_argument("--meta", type=Path, default=None, help="model.json giving scenario/team/mode (default: the last run's)")
+    args = parser.parse_args(argv)
+    panels = 3 if args.eval_episodes else 2
+    fig, axes = plt.subplots(1, panels, figsize=(5 * panels, 3.6))
+    summary: dict[str, object] = {}
+    scores: list[tuple[int, float, float]] = []
+    meta_path = args.meta
+    for spec in args.runs:
+        run, _, offset_text = spec.partition(":")
+        run_dir, offset = Path(run), int(offset_text or 0)
+        steps, returns = load_scalars(run_dir, "rollout/ep_rew_mean")
+        len_steps, lengths = load_scalars(run_dir, "rollout/ep_len_mean")
+        axes[0].plot([s + offset for s in steps], returns, label=run_dir.name)
+        axes[1].plot([s + offset for s in len_steps], lengths, label=run_dir.name)
+        k = max(len(returns) // 10, 1)
+        summary[run_dir.name] = {
+            "steps": [offset + steps[0], offset + steps[-1]] if steps else None,
+            "train_return_first_10pct": sum(returns[:k]) / k if returns else None,
+            "train_return_last_10pct": sum(returns[-k:]) / k if returns else None,
+            "ep_len_first_last": [lengths[0], lengths[-1]] if lengths else None,
+        }
+        if (run_dir / "model.json").exists():
+            meta_path = meta_path or run_dir / "model.json"
+        if args.eval_episodes:
+            meta_file = args.meta or (run_dir / "model.json" if (run_dir / "model.json").exists() else meta_path)
+            if meta_file is None:
+                raise SystemExit(f"no model.json for {run_dir}; pass --meta")
+            meta = json.loads(Path(meta_file).read_text())
+            scores += checkpoint_scores(run_dir, offset, meta, args.eval_episodes, args.first_seed)
+    axes[0].set(xlabel="agent-steps", ylabel="training return per robot", title="training return (own reward scale per run)")
+    axes[1].set(xlabel="agent-steps", ylabel="episode length [steps]", title="episode length")
+    if scores:
+        scores.sort()
+        ax = axes[2]
+        ax.plot([s[0] for s in scores], [s[1] for s in scores], "o-", color="tab:red")
+        ax.set(xlabel="agent-steps", ylabel="team mean error [m]", title=f"checkpoints, {args.eval_episodes} held-out seeds")
+        summary["checkpoints"] = [{"steps": s, "mean_error_m": round(e, 4), "return": round(r, 2)} for s, e, r in scores]
+    for ax in axes:
         ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
     fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    k = max(len(returns) // 10, 1)
-    summary = {
-        "points": len(steps),
-        "first_steps": steps[0],
-        "last_steps": steps[-1],
-        "return_first_10pct": sum(returns[:k]) / k,
-        "return_last_10pct": sum(returns[-k:]) / k,
-        "return_best": max(returns),
-        "ep_len_first": lengths[0] if lengths else None,
-        "ep_len_last": lengths[-1] if lengths else None,
-    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(args.out, dpi=110)
     print(json.dumps(summary))
 
 

@@ -116,6 +116,8 @@ def main(argv: list[str] | None = None) -> None:
     assert venv is not None
     every = max(args.checkpoint_every // venv.num_envs, 1)
     checkpoint = CheckpointCallback(every, str(args.out / "checkpoints"), name_prefix="ppo")
+    # Written before learning too, so checkpoints of an interrupted run can still be evaluated.
+    (args.out / "model.json").write_text(json.dumps(metadata(args, model, 0.0), indent=2))
     start = time.perf_counter()
     model.learn(args.timesteps, callback=checkpoint, progress_bar=not args.no_progress_bar, tb_log_name="ppo")
     seconds = time.perf_counter() - start
