@@ -120,3 +120,14 @@ def test_never_moving_scores_worse_than_single_robot_baseline() -> None:
         assert stopped["mean_error_m"] < driven["mean_error_m"]  # standing still *is* better localized ...
         assert stopped["return"] < driven["return"] - 50  # ... but the unfinished route costs more
         assert stopped["route_completion"] == 0.0 and driven["route_completion"] == 1.0
+
+
+def test_scripted_teams_come_from_the_baselines() -> None:
+    propagator = make_controller("scripted:propagator")
+    assert scenario_for(propagator, "short_loop") is None  # needs far_loop's three paths: skipped
+    team = scenario_for(propagator, "far_loop")
+    assert team is not None and team.required == (False, True, True)  # the propagator need not close a loop
+    masters = scenario_for(make_controller("scripted:master_slaves_3"), "short_loop")
+    assert masters is not None and masters.n_robots == 3
+    kwargs = masters.env_kwargs(100_000)
+    assert kwargs["filter"]["update_only_when_moving"] is True  # the strategy's own filter options reach the env
