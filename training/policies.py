@@ -88,14 +88,17 @@ class SB3Controller:
     """A saved PPO model (``model.zip`` + ``model.json``), acting deterministically on task features."""
 
     def __init__(self, path: str | Path, name: str | None = None, deterministic: bool = True) -> None:
+        import torch
         from stable_baselines3 import PPO
 
+        torch.set_num_threads(1)  # tiny MLP: extra threads only spin against the env on a shared machine
         path = Path(path)
         self.model = PPO.load(path, device="cpu")
         meta_path = path.with_suffix(".json")
         self.meta: dict[str, Any] = json.loads(meta_path.read_text()) if meta_path.exists() else {}
         self.action_mode = self.meta.get("action_mode", "guided")
-        self.name = name or f"ppo:{path.parent.name or path.stem}"
+        run = path.parent.parent.name if path.parent.name == "checkpoints" else path.parent.name
+        self.name = name or (f"ppo:{run}" if path.stem == "model" else f"ppo:{run}/{path.stem}")
         self.deterministic = deterministic
 
     def reset(self, task: CoopNavTask, seed: int, observations: dict[str, np.ndarray]) -> None:
