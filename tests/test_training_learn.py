@@ -55,12 +55,12 @@ def _mean_return(model) -> float:
 
 @pytest.mark.slow
 def test_short_training_beats_untrained_policy() -> None:
-    start = time.perf_counter()
+    start = time.process_time()  # CPU time: wall time on a shared 2-core machine depends on the neighbours
     model = make_model("tiny_loop", "guided", n_envs=2, seed=0)
     untrained = _mean_return(model)
     model.learn(16_384)
     trained = _mean_return(model)
-    assert time.perf_counter() - start < 120
+    assert time.process_time() - start < 120
     # Untrained: mean action 0 = half speed, the loop is not closed in 30 s (charged); trained: closes it.
     print(f"untrained {untrained:.1f} trained {trained:.1f}")
     assert trained > untrained + 20, (untrained, trained)
