@@ -1,7 +1,7 @@
 """Guided action mode: the policy picks speed and a lateral offset, navigation steers.
 
 A guided action ``a = [a_speed, a_offset]`` in ``[-1, 1]^2`` means speed
-fraction ``(a_speed + 1) / 2`` in [0, 1] (below ``STOP_FRACTION``: stop and
+fraction ``(a_speed + 1) / 2`` in [0, 1] (mode ``guided_stop``: ``clip(a_speed, 0, 1)``) (below ``STOP_FRACTION``: stop and
 serve as a beacon for the others) and lateral offset ``a_offset * max_offset_m``
 [m] from the reference path (positive: left of the direction of travel).
 Steering is the paper's navigation, :class:`coopnav_env.navigation.PathFollower`
@@ -57,9 +57,13 @@ class GuidedController:
         shifted[:2] -= offset_m * normal
         return shifted
 
-    def command(self, estimate: np.ndarray, ranges_m: np.ndarray, action: np.ndarray) -> np.ndarray:
-        """Direct action ``[speed, steering]`` in [-1, 1] from a guided ``action``."""
-        speed = float(np.clip((action[0] + 1.0) / 2.0, 0.0, 1.0))
+    def command(self, estimate: np.ndarray, ranges_m: np.ndarray, action: np.ndarray, stop_half: bool = False) -> np.ndarray:
+        """Direct action ``[speed, steering]`` in [-1, 1] from a guided ``action``.
+
+        ``stop_half`` (mode ``guided_stop``): speed fraction ``clip(a_speed, 0, 1)``, so half of the
+        action range stops the robot and an exploring policy tries being a beacon often.
+        """
+        speed = float(np.clip(action[0], 0.0, 1.0) if stop_half else np.clip((action[0] + 1.0) / 2.0, 0.0, 1.0))
         offset = float(np.clip(action[1], -1.0, 1.0)) * self.max_offset_m
         direct = self.follower.command(self._shifted(estimate, offset), ranges_m, speed_frac=speed)
         if speed < STOP_FRACTION:

@@ -51,7 +51,9 @@ class SingleAgentEnv(gymnasium.Env):  # type: ignore[misc]
         return self.task.features(self._obs)[self.learner], infos[self.learner]
 
     def _direct(self, index: int, action: Any, mode: str) -> np.ndarray:
-        return self.task.guided_to_direct(index, action) if mode == "guided" else np.asarray(action, dtype=np.float64)
+        if mode == "direct":
+            return np.asarray(action, dtype=np.float64)
+        return self.task.guided_to_direct(index, action, mode)
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         team = self.teammates.act(self.task, self._obs) if self.task.n_agents > 1 else {}

@@ -38,7 +38,7 @@ from training.scenarios import Scenario
 
 StepResult = tuple[dict[str, np.ndarray], dict[str, float], dict[str, bool], dict[str, bool], dict[str, Any]]
 DERIVED_SEEDS = (2**30, 2**31)  # episode seeds drawn after an explicit reset seed
-ACTION_MODES = ("direct", "guided")
+ACTION_MODES = ("direct", "guided", "guided_stop")
 N_TASK_FEATURES = 5  # time fraction, position along route, cos/sin of bearing to route target, cross-track distance
 
 
@@ -127,13 +127,14 @@ class CoopNavTask:
             return {a: np.asarray(actions[a], dtype=np.float64) for a in self.agents}
         return {a: self.guided_to_direct(i, actions[a]) for i, a in enumerate(self.possible_agents)}
 
-    def guided_to_direct(self, index: int, action: Any) -> np.ndarray:
-        """The direct action of robot ``index`` for a guided ``action`` (from its latest observation)."""
+    def guided_to_direct(self, index: int, action: Any, mode: str | None = None) -> np.ndarray:
+        """The direct action of robot ``index`` for an action in guided ``mode`` (default: the task's)."""
+        stop_half = (mode or self.action_mode) == "guided_stop"
         agent = self.possible_agents[index]
         obs = self._last_obs[agent]
         ranges = obs[self.env.observation_layout.slices["laser"]] * self.env.config.sensors.range_max_m
         clipped = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
-        return self._guides[index].command(self._estimate(obs), ranges, clipped)
+        return self._guides[index].command(self._estimate(obs), ranges, clipped, stop_half=stop_half)
 
     def step(self, actions: dict[str, Any]) -> StepResult:
         if not self.agents:

@@ -23,7 +23,7 @@ from stable_baselines3.common.callbacks import CheckpointCallback
 from stable_baselines3.common.vec_env import VecMonitor
 
 from training.scenarios import get_scenario
-from training.task import RewardConfig
+from training.task import ACTION_MODES, RewardConfig
 from training.vec_env import MultiAgentVecEnv
 
 # Small MLP, short rollouts: the env costs ~1 ms per team step, so PPO updates should stay cheap.
@@ -93,7 +93,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--scenario", default="tiny_loop")
     parser.add_argument("--n-robots", type=int, default=None, help="team size (default: the scenario's)")
     parser.add_argument("--team", default=None, help="single, convoy or propagator (see training.scenarios)")
-    parser.add_argument("--action-mode", choices=("guided", "direct"), default="guided")
+    parser.add_argument("--action-mode", choices=ACTION_MODES, default="guided")
     parser.add_argument("--timesteps", type=int, default=50_000, help="agent-steps (all slots) to train")
     parser.add_argument("--n-envs", type=int, default=2, help="task copies")
     parser.add_argument("--seed", type=int, default=0)
