@@ -93,7 +93,8 @@ def main(argv: list[str] | None = None) -> None:
         scores.sort()
         ax = axes[2]
         ax.plot([s[0] for s in scores], [s[1] for s in scores], "o-", color="tab:red")
-        ax.set(xlabel="agent-steps", ylabel="team mean error [m]", title=f"checkpoints, {args.eval_episodes} held-out seeds")
+        title = f"checkpoints: {args.eval_episodes} validation seeds from {args.first_seed}"
+        ax.set(xlabel="agent-steps", ylabel="team mean error [m]", title=title)
         summary["checkpoints"] = [{"steps": s, "mean_error_m": round(e, 4), "return": round(r, 2)} for s, e, r in scores]
     for ax in axes:
         ax.grid(alpha=0.3)
