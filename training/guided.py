@@ -1,0 +1,71 @@
+"""Guided action mode: the policy picks speed and a lateral offset, navigation steers.
+
+A guided action ``a = [a_speed, a_offset]`` in ``[-1, 1]^2`` means speed
+fraction ``(a_speed + 1) / 2`` in [0, 1] (mode ``guided_stop``: ``clip(a_speed, 0, 1)``) (below ``STOP_FRACTION``: stop and
+serve as a beacon for the others) and lateral offset ``a_offset * max_offset_m``
+[m] from the reference path (positive: left of the direction of travel).
+Steering is the paper's navigation, :class:`coopnav_env.navigation.PathFollower`
+(pure pursuit blended with laser avoidance), run on the robot's *estimated*
+pose decoded from its observation and on its measured laser ranges, never on
+ground truth.
+
+The offset is applied by handing the follower the estimated pose shifted by
+``-offset`` along the path normal: pure pursuit then converges to the path
+displaced by ``+offset``, and the follower's progress stays on the path.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from coopnav_env.config import EnvConfig
+from coopnav_env.navigation import NavigationGains, PathFollower, estimated_pose
+from coopnav_env.observation import ObservationLayout
+from coopnav_env.paths import Path
+from coopnav_env.sensors import laser_ray_angles
+
+STOP_FRACTION = 0.05  # speed fractions below this stop the robot outright (no reversing manoeuvres)
+
+
+def decode_pose(observation: np.ndarray, layout: ObservationLayout, config: EnvConfig) -> np.ndarray:
+    """Estimated pose ``(x [m], y [m], theta [rad])`` from one observation."""
+    return estimated_pose(observation, layout.slices, config)
+
+
+class GuidedController:
+    """Turns a guided action into a direct ``[speed, steering]`` action for one robot."""
+
+    def __init__(self, path: Path, config: EnvConfig, max_offset_m: float = 1.0, gains: NavigationGains | None = None) -> None:
+        self.path = path
+        self.max_offset_m = max_offset_m
+        self.follower = PathFollower(path, config.robot, laser_ray_angles(config.sensors), config.sensors.range_max_m, gains)
+
+    def reset(self, estimate: np.ndarray) -> None:
+        self.follower.reset(estimate)
+
+    @property
+    def s_m(self) -> float:
+        """Estimated arc length along the path [m]."""
+        return float(self.follower.progress_s or 0.0)
+
+    def _shifted(self, estimate: np.ndarray, offset_m: float) -> np.ndarray:
+        heading = float(self.path.heading(self.s_m))
+        normal = np.array([-math.sin(heading), math.cos(heading)])
+        shifted = estimate.copy()
+        shifted[:2] -= offset_m * normal
+        return shifted
+
+    def command(self, estimate: np.ndarray, ranges_m: np.ndarray, action: np.ndarray, stop_half: bool = False) -> np.ndarray:
+        """Direct action ``[speed, steering]`` in [-1, 1] from a guided ``action``.
+
+        ``stop_half`` (mode ``guided_stop``): speed fraction ``clip(a_speed, 0, 1)``, so half of the
+        action range stops the robot and an exploring policy tries being a beacon often.
+        """
+        speed = float(np.clip(action[0], 0.0, 1.0) if stop_half else np.clip((action[0] + 1.0) / 2.0, 0.0, 1.0))
+        offset = float(np.clip(action[1], -1.0, 1.0)) * self.max_offset_m
+        direct = self.follower.command(self._shifted(estimate, offset), ranges_m, speed_frac=speed)
+        if speed < STOP_FRACTION:
+            return np.array([0.0, float(direct[1])])
+        return np.asarray(direct, dtype=np.float64)
