@@ -35,6 +35,7 @@ from coopnav_env.sensors import laser_ray_angles
 Observations = dict[str, np.ndarray]
 Actions = dict[str, np.ndarray]
 STOP = np.zeros(2, dtype=np.float32)
+HOME_SETTLE_S = 2.0  # a loop ends after the beacon has been in touch this long [s]
 
 
 class ConfigurableEnv(Protocol):
@@ -69,6 +70,7 @@ class ScriptedPolicy(ABC):
         self.followers: dict[str, PathFollower] = {}
         self.last_observations: Observations = {}
         self.finished: set[str] = set()
+        self.home_steps: dict[str, int] = {}
 
     # -- team layout -------------------------------------------------------
     @abstractmethod
@@ -126,6 +128,7 @@ class ScriptedPolicy(ABC):
         angles = laser_ray_angles(config.sensors)
         self.followers = {}
         self.finished = set()
+        self.home_steps = {}
         for agent, path in zip(self.agents, self.reference_paths(), strict=True):
             follower = PathFollower(path, config.robot, angles, config.sensors.range_max_m, self.gains)
             follower.reset(self.pose(observations, agent))
@@ -134,9 +137,14 @@ class ScriptedPolicy(ABC):
     def act(self, observations: Observations) -> Actions:
         """Normalized ``[speed, steering]`` per agent from this step's observations only."""
         self.last_observations = observations
+        assert self.config is not None
+        settle_steps = round(HOME_SETTLE_S / self.config.dt_s)
         for index in self.tracked:  # latched: teammates rarely reach home at the same moment
             agent = self.agents[index]
-            if agent in self.followers and self.estimated_loops(agent) >= self.measure_loop and self.at_home(agent):
+            self.home_steps[agent] = self.home_steps.get(agent, 0) + 1 if self.at_home(agent) else 0
+            # The filter needs a moment with the beacon to correct a drifted estimate, and with it the progress.
+            settled = self.home_steps[agent] >= settle_steps
+            if agent in self.followers and self.estimated_loops(agent) >= self.measure_loop and settled:
                 self.finished.add(agent)
         return self.decide(observations)
 
@@ -187,8 +195,9 @@ class ScriptedPolicy(ABC):
 
         On loops that start in beacon range the mission ends back with the beacon
         (paper 3.3: return to where robot and beacon detect each other): the agent
-        must detect the beacon or be detected by it. A drifted estimate that
-        claims the loop is closed short of home keeps the robot on its path.
+        must detect the beacon or be detected by it (for ``HOME_SETTLE_S`` before the
+        loop counts as closed). A drifted estimate that claims the loop is closed
+        short of home keeps the robot on its path.
         Loops out of beacon range (far_loop's scouts) end on the estimate alone.
         """
         start = np.asarray(self.start_poses()[self.agents.index(agent)][:2])

@@ -173,8 +173,12 @@ def test_loop_ends_only_back_home_with_the_beacon(monkeypatch) -> None:
     blind["robot_0"][policy.slices["beacon_detection"]] = 0.0
     policy.act(blind)
     assert not policy.done  # short of home: no beacon in sight, keep driving
+    assert observations["robot_0"][policy.slices["beacon_detection"]][0] > 0.5
+    for _ in range(19):  # 1.9 s with the beacon: the filter is still settling
+        policy.act(observations)
+    assert not policy.done
     policy.act(observations)
-    assert observations["robot_0"][policy.slices["beacon_detection"]][0] > 0.5 and policy.done
+    assert policy.done
 
 
 def test_demo_prints_per_robot_errors_and_writes_a_png(tmp_path, capsys) -> None:
