@@ -141,6 +141,8 @@ class ScriptedPolicy(ABC):
         settle_steps = round(HOME_SETTLE_S / self.config.dt_s)
         for index in self.tracked:  # latched: teammates rarely reach home at the same moment
             agent = self.agents[index]
+            if agent in self.followers:  # a waiting robot's progress follows its estimate too (it may correct)
+                self.followers[agent].update_progress(self.pose(observations, agent))
             self.home_steps[agent] = self.home_steps.get(agent, 0) + 1 if self.at_home(agent) else 0
             # The filter needs a moment with the beacon to correct a drifted estimate, and with it the progress.
             settled = self.home_steps[agent] >= settle_steps
