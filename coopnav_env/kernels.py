@@ -161,15 +161,16 @@ def _weighted_pose_mean(particles: np.ndarray, weights: np.ndarray, min_weight: 
     for b in range(n_filters):
         total = 0.0
         for m in range(n_particles):
-            if weights[b, m] > min_weight or min_weight <= 0.0:
+            if weights[b, m] > min_weight:
                 total += weights[b, m]
+        # Eq. 4 keeps the weights above w_min; when none is above, every particle counts (weights sum to 1).
         threshold = min_weight if total > 0.0 else -1.0
         if total <= 0.0:
             total = 1.0
         sx = sy = ss = sc = 0.0
         for m in range(n_particles):
             w = weights[b, m]
-            if w > threshold or threshold <= 0.0:
+            if w > threshold:
                 sx += w * particles[b, m, 0]
                 sy += w * particles[b, m, 1]
                 ss += w * math.sin(particles[b, m, 2])
@@ -181,7 +182,7 @@ def _weighted_pose_mean(particles: np.ndarray, weights: np.ndarray, min_weight: 
                 cov[b, i, j] = 0.0
         for m in range(n_particles):
             w = weights[b, m]
-            if w > threshold or threshold <= 0.0:
+            if w > threshold:
                 w /= total
                 r0 = particles[b, m, 0] - mx
                 r1 = particles[b, m, 1] - my

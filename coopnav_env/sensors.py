@@ -63,7 +63,7 @@ class LaserScanner:
         n_robots, n_rays = len(poses), len(self.relative_angles)
         origins = np.repeat(poses[:, :2], n_rays, axis=0)
         angles = (poses[:, 2:3] + self.relative_angles[None, :]).ravel()
-        box_segments, _ = self.world.robot_box_segments(poses)
+        box_segments = self.world.robot_box_segments(poses)
         segments = np.vstack([self.world.obstacle_segments, box_segments])
         ranges = cast_rays(
             origins, angles, self.config.range_max_m, segments, self._circles, self._segment_mask, backend=self.backend

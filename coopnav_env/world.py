@@ -226,15 +226,15 @@ class World:
                 control.angular_velocity = float(omega)
             self.space.step(h)
 
-    def robot_box_segments(self, poses: FloatArray) -> tuple[FloatArray, NDArray[np.int64]]:
-        """Edges ``(4N, 4)`` of the robot boxes at ``poses`` and the owning robot of each edge."""
+    def robot_box_segments(self, poses: FloatArray) -> FloatArray:
+        """Edges ``(4N, 4)`` of the robot boxes at ``poses``, robot by robot (edges 4i..4i+3 are robot i's)."""
         half = self._box_corners
         cos, sin = np.cos(poses[:, 2:3]), np.sin(poses[:, 2:3])
         segments = np.empty((len(poses), 4, 4))
         segments[..., 0] = poses[:, 0:1] + cos * half[:, 0] - sin * half[:, 1]
         segments[..., 1] = poses[:, 1:2] + sin * half[:, 0] + cos * half[:, 1]
         segments[..., 2:] = segments[:, [1, 2, 3, 0], :2]  # each edge ends where the next begins
-        return segments.reshape(-1, 4), np.repeat(np.arange(len(poses)), 4)
+        return segments.reshape(-1, 4)
 
 
 def cast_rays(
