@@ -17,7 +17,7 @@ import numpy as np
 
 import coopnav_env
 from baselines import POLICIES, make_policy
-from coopnav_env.scenarios import SCENARIOS, get_scenario
+from coopnav_env.tasks.scenarios import SCENARIOS, get_scenario
 
 
 def main(argv: list[str] | None = None) -> None:

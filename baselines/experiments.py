@@ -31,8 +31,8 @@ import numpy as np
 
 from baselines import make_policy
 from baselines.runner import Trace, run_episode
-from coopnav_env.paths import Path
-from coopnav_env.scenarios import get_scenario
+from coopnav_env.nav.paths import Path
+from coopnav_env.tasks.scenarios import get_scenario
 
 CLOSE_TOL_M = 1.0
 METRICS = ("mean_error_m", "max_error_m", "closure_error_m", "loop_time_s", "loops_completed", "collisions")

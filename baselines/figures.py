@@ -17,7 +17,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from baselines import make_policy
-from coopnav_env.scenarios import get_scenario
+from coopnav_env.tasks.scenarios import get_scenario
 
 COLORS = ("tab:blue", "tab:red", "tab:green")
 

@@ -19,12 +19,12 @@ from typing import Any
 import numpy as np
 
 from baselines.policy import STOP, Actions, Observations, ScriptedPolicy
-from coopnav_env.kinematics import FloatArray, wrap_angle
-from coopnav_env.navigation import NavigationGains, PathFollower
-from coopnav_env.paths import Path, resample
-from coopnav_env.scenarios import Scenario
-from coopnav_env.sensors import laser_ray_angles
-from coopnav_env.splines import plan_to_pose
+from coopnav_env.filter.kinematics import FloatArray, wrap_angle
+from coopnav_env.nav.navigation import NavigationGains, PathFollower
+from coopnav_env.nav.paths import Path, resample
+from coopnav_env.nav.splines import plan_to_pose
+from coopnav_env.sim.sensors import laser_ray_angles
+from coopnav_env.tasks.scenarios import Scenario
 
 
 class MasterSlaves(ScriptedPolicy):

@@ -26,11 +26,11 @@ from typing import Any, Protocol
 import numpy as np
 
 from coopnav_env.config import EnvConfig
-from coopnav_env.kinematics import FloatArray
-from coopnav_env.navigation import NavigationGains, PathFollower, estimated_pose
-from coopnav_env.paths import Path
-from coopnav_env.scenarios import Scenario
-from coopnav_env.sensors import laser_ray_angles
+from coopnav_env.filter.kinematics import FloatArray
+from coopnav_env.nav.navigation import NavigationGains, PathFollower, estimated_pose
+from coopnav_env.nav.paths import Path
+from coopnav_env.sim.sensors import laser_ray_angles
+from coopnav_env.tasks.scenarios import Scenario
 
 Observations = dict[str, np.ndarray]
 Actions = dict[str, np.ndarray]

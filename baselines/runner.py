@@ -13,7 +13,7 @@ import numpy as np
 
 import coopnav_env
 from baselines.policy import ScriptedPolicy
-from coopnav_env.kinematics import FloatArray
+from coopnav_env.filter.kinematics import FloatArray
 
 
 @dataclass

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from baselines.policy import Actions, Observations, ScriptedPolicy
-from coopnav_env.navigation import NavigationGains
-from coopnav_env.paths import Path
-from coopnav_env.scenarios import Scenario
+from coopnav_env.nav.navigation import NavigationGains
+from coopnav_env.nav.paths import Path
+from coopnav_env.tasks.scenarios import Scenario
 
 
 class SingleRobot(ScriptedPolicy):

@@ -13,7 +13,7 @@ from pettingzoo.utils import parallel_to_aec, wrappers
 from pettingzoo.utils.env import AECEnv
 
 from coopnav_env.config import ConfigError, EnvConfig, build_config
-from coopnav_env.env import CoopNavEnv
+from coopnav_env.sim.env import CoopNavEnv
 
 __all__ = ["ConfigError", "CoopNavEnv", "EnvConfig", "build_config", "env", "parallel_env", "raw_env"]
 __version__ = "0.1.0"

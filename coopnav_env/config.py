@@ -253,7 +253,7 @@ class FilterConfig:
 
 @dataclass(frozen=True)
 class EnvConfig:
-    """Top-level configuration of :class:`coopnav_env.env.CoopNavEnv`."""
+    """Top-level configuration of :class:`coopnav_env.sim.env.CoopNavEnv`."""
 
     n_robots: int = 3
     dt_s: float = 0.1  # control period; the world runs world.physics_substeps per period

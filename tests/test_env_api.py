@@ -14,7 +14,7 @@ from pettingzoo.test import api_test, max_cycles_test, parallel_api_test, parall
 from pettingzoo.utils import parallel_to_aec
 
 import coopnav_env
-from coopnav_env.observation import build_observations
+from coopnav_env.sim.observation import build_observations
 
 
 def random_actions(env, rng: np.random.Generator) -> dict:

@@ -7,7 +7,7 @@ import itertools
 import numpy as np
 import pytest
 
-from coopnav_env.localization import Term, select_terms
+from coopnav_env.filter.localization import Term, select_terms
 
 B, ROBOT, MATE, OTHER = 0, 1, 2, 3  # entity indexes: beacon, robot 0 (under test), robot 1, robot 2
 

@@ -4,7 +4,7 @@ import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
 
-from coopnav_env.kinematics import BicycleModel, UnicycleModel, wrap_angle
+from coopnav_env.filter.kinematics import BicycleModel, UnicycleModel, wrap_angle
 
 
 @given(st.floats(-1e4, 1e4, allow_nan=False))

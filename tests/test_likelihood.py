@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from coopnav_env.likelihood import (
+from coopnav_env.filter.likelihood import (
     MeasurementModel,
     accumulate_term_log_likelihood,
     simulated_range_bearing,

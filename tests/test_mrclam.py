@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from coopnav_env.localization import Term, select_terms
+from coopnav_env.filter.localization import Term, select_terms
 from coopnav_env.mrclam import MrclamFormatError, ReplayConfig, default_data_dir, load_dataset, replay, score_all
 from coopnav_env.mrclam.cli import main
 from coopnav_env.mrclam.loader import read_table, resolve_dataset_dir

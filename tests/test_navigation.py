@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from coopnav_env.config import RobotConfig
-from coopnav_env.kinematics import BicycleModel
-from coopnav_env.navigation import (
+from coopnav_env.filter.kinematics import BicycleModel
+from coopnav_env.nav.navigation import (
     NavigationGains,
     PathFollower,
     blend_weight,
@@ -17,8 +17,8 @@ from coopnav_env.navigation import (
     pure_pursuit_steering,
     reactive_steering,
 )
-from coopnav_env.paths import Path, catmull_rom_closed, circle, resample
-from coopnav_env.splines import plan_to_pose
+from coopnav_env.nav.paths import Path, catmull_rom_closed, circle, resample
+from coopnav_env.nav.splines import plan_to_pose
 
 ROBOT = RobotConfig()
 ANGLES = np.concatenate([np.linspace(-1.0, 1.0, 32), np.linspace(-1.0, 1.0, 32) + math.pi])

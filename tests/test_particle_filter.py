@@ -8,9 +8,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from coopnav_env import kernels
-from coopnav_env.kinematics import BicycleModel, UnicycleModel
-from coopnav_env.particle_filter import (
+from coopnav_env.filter import kernels
+from coopnav_env.filter.kinematics import BicycleModel, UnicycleModel
+from coopnav_env.filter.particle_filter import (
     ParticleFilter,
     effective_sample_size,
     multinomial_resample,

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from coopnav_env.config import ConfigError, FilterConfig, build_config
-from coopnav_env.kinematics import BicycleModel
-from coopnav_env.localization import CooperativeLocalizer
-from coopnav_env.recovery import LikelihoodMonitor, beacon_poses
-from coopnav_env.sensors import Detections
+from coopnav_env.filter.kinematics import BicycleModel
+from coopnav_env.filter.localization import CooperativeLocalizer
+from coopnav_env.filter.measurements import Detections
+from coopnav_env.filter.recovery import LikelihoodMonitor, beacon_poses
 
 BEACON_XY = np.array([5.0, 10.0])
 

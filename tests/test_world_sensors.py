@@ -7,8 +7,10 @@ import pymunk
 import pytest
 
 from coopnav_env.config import CircleObstacle, PolygonObstacle, build_config
-from coopnav_env.sensors import BEACON, LaserScanner, detect, in_field_of_view, laser_ray_angles
-from coopnav_env.world import World, cast_rays, default_start_poses
+from coopnav_env.filter.measurements import BEACON
+from coopnav_env.sim.raycast import cast_rays
+from coopnav_env.sim.sensors import LaserScanner, detect, in_field_of_view, laser_ray_angles
+from coopnav_env.sim.world import World, default_start_poses
 
 
 def make_world(seed: int, **overrides) -> World:
@@ -114,7 +116,7 @@ def test_overcrowded_arena_and_blocked_start_raise() -> None:
 
 
 def test_free_driving_world_follows_the_bicycle_model() -> None:
-    from coopnav_env.kinematics import BicycleModel
+    from coopnav_env.filter.kinematics import BicycleModel
 
     config = build_config(n_robots=1, start_poses=((10.0, 10.0, 0.0),), world={"n_random_obstacles": 0})
     world = World(config, default_start_poses(config), np.random.default_rng(0))

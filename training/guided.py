@@ -4,7 +4,7 @@ A guided action ``a = [a_speed, a_offset]`` in ``[-1, 1]^2`` means speed
 fraction ``(a_speed + 1) / 2`` in [0, 1] (mode ``guided_stop``: ``clip(a_speed, 0, 1)``) (below ``STOP_FRACTION``: stop and
 serve as a beacon for the others) and lateral offset ``a_offset * max_offset_m``
 [m] from the reference path (positive: left of the direction of travel).
-Steering is the paper's navigation, :class:`coopnav_env.navigation.PathFollower`
+Steering is the paper's navigation, :class:`coopnav_env.nav.navigation.PathFollower`
 (pure pursuit blended with laser avoidance), run on the robot's *estimated*
 pose decoded from its observation and on its measured laser ranges, never on
 ground truth.
@@ -21,10 +21,10 @@ import math
 import numpy as np
 
 from coopnav_env.config import EnvConfig
-from coopnav_env.navigation import NavigationGains, PathFollower, estimated_pose
-from coopnav_env.observation import ObservationLayout
-from coopnav_env.paths import Path
-from coopnav_env.sensors import laser_ray_angles
+from coopnav_env.nav.navigation import NavigationGains, PathFollower, estimated_pose
+from coopnav_env.nav.paths import Path
+from coopnav_env.sim.observation import ObservationLayout
+from coopnav_env.sim.sensors import laser_ray_angles
 
 STOP_FRACTION = 0.05  # speed fractions below this stop the robot outright (no reversing manoeuvres)
 

@@ -1,6 +1,6 @@
 """True route progress of one robot along its reference path (for reward and metrics).
 
-Progress is the signed arc length [m] along the robot's :class:`coopnav_env.paths.Path`,
+Progress is the signed arc length [m] along the robot's :class:`coopnav_env.nav.paths.Path`,
 from its *true* position (ground truth is allowed in rewards, never in
 observations). The projection is searched near the last one, so a
 self-approaching path (Daisy) cannot be short-cut by a jump to another petal.
@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from coopnav_env.paths import Path
+from coopnav_env.nav.paths import Path
 
 LAP_FRACTION = 0.95  # credited progress that closes a lap: leaves room for detours around obstacles
 

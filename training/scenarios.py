@@ -1,7 +1,7 @@
 """Teams on scenarios: per-episode env config plus each robot's reference path.
 
 The paper's worlds (big_loop, short_loop, daisy, far_loop) come from
-:mod:`coopnav_env.scenarios`; their random obstacles depend on the episode
+:mod:`coopnav_env.tasks.scenarios`; their random obstacles depend on the episode
 seed, so a :class:`Scenario` here maps an episode seed to env kwargs.
 ``tiny_loop`` is built in so CI can train in seconds.
 
@@ -19,8 +19,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from coopnav_env import scenarios as paper
-from coopnav_env.paths import Path, circle
+from coopnav_env.nav.paths import Path, circle
+from coopnav_env.tasks import scenarios as paper
 
 CONVOY_GAP_M = 2.5  # arc length between consecutive convoy robots at the start [m]
 TIME_LIMIT_FACTOR = 4.0  # max_cycles = factor * route length / max speed / dt: room for stop-and-go strategies
@@ -116,7 +116,7 @@ def paper_team(name: str, team: str = "convoy", n_robots: int = 2, clockwise: bo
 
 
 def get_scenario(name: str, n_robots: int | None = None, team: str | None = None) -> Scenario:
-    """The scenario ``name`` with a team: ``tiny_loop`` or a paper world from :mod:`coopnav_env.scenarios`."""
+    """The scenario ``name`` with a team: ``tiny_loop`` or a paper world from :mod:`coopnav_env.tasks.scenarios`."""
     if name == "tiny_loop":
         return tiny_loop(n_robots or 1)
     if name not in paper.SCENARIOS:

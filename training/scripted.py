@@ -14,7 +14,7 @@ from typing import Any
 
 from baselines import make_policy
 from baselines.policy import ScriptedPolicy
-from coopnav_env import scenarios as paper
+from coopnav_env.tasks import scenarios as paper
 from training.scenarios import Scenario
 
 

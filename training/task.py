@@ -31,7 +31,7 @@ import gymnasium
 import numpy as np
 
 import coopnav_env
-from coopnav_env.env import CoopNavEnv
+from coopnav_env.sim.env import CoopNavEnv
 from training.guided import GuidedController, decode_pose
 from training.routes import LAP_FRACTION, ProgressTracker
 from training.scenarios import Scenario

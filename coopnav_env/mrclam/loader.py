@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from coopnav_env.kinematics import FloatArray
+from coopnav_env.filter.kinematics import FloatArray
 
 IntArray = NDArray[np.int64]
 N_ROBOTS = 5

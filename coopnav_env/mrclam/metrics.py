@@ -12,7 +12,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from coopnav_env.kinematics import FloatArray, wrap_angle
+from coopnav_env.filter.kinematics import FloatArray, wrap_angle
 from coopnav_env.mrclam.loader import MrclamDataset, RobotLog
 
 

@@ -1,9 +1,9 @@
 """Replay the project's particle filter over an MRCLAM dataset (all five robots at once).
 
-One :class:`~coopnav_env.particle_filter.ParticleFilter` with ``B = 5`` rows,
+One :class:`~coopnav_env.filter.particle_filter.ParticleFilter` with ``B = 5`` rows,
 the unicycle motion model, the 15 landmarks as fixed beacons at their surveyed
 positions and, in the cooperative modes, robot-to-robot detections fused by the
-paper's rules (:func:`~coopnav_env.localization.select_terms`) against the
+paper's rules (:func:`~coopnav_env.filter.localization.select_terms`) against the
 teammate's *estimate* (never its ground truth). See ``docs/real-data.md`` for the
 noise argument behind :class:`ReplayConfig`.
 """
@@ -16,12 +16,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from coopnav_env.kinematics import FloatArray, UnicycleModel, wrap_angle
-from coopnav_env.likelihood import MeasurementModel, accumulate_term_log_likelihood
-from coopnav_env.localization import select_terms
+from coopnav_env.filter.kinematics import FloatArray, UnicycleModel, wrap_angle
+from coopnav_env.filter.likelihood import MeasurementModel, accumulate_term_log_likelihood
+from coopnav_env.filter.localization import select_terms
+from coopnav_env.filter.particle_filter import ParticleFilter, weighted_pose_mean
 from coopnav_env.mrclam.loader import MrclamDataset
 from coopnav_env.mrclam.schedule import OdometryIntegral, Schedule, build_schedule
-from coopnav_env.particle_filter import ParticleFilter, weighted_pose_mean
 
 MODES: dict[str, str] = {"landmarks": "beacon_only", "cooperative": "all", "beacon_first": "beacon_first"}
 """Replay mode -> fusion rule of :func:`select_terms`."""

@@ -1,6 +1,6 @@
 """The replay's event schedule: when each robot's particles are advanced and updated.
 
-All five filters live in one batched :class:`~coopnav_env.particle_filter.ParticleFilter`,
+All five filters live in one batched :class:`~coopnav_env.filter.particle_filter.ParticleFilter`,
 so one ``predict`` call advances every robot. Each robot keeps its own clock:
 a step moves robot ``b`` from its clock to ``target[s, b]`` (a zero move leaves it
 in place), so a measurement is always applied exactly at its own timestamp.
@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from coopnav_env.kinematics import FloatArray
+from coopnav_env.filter.kinematics import FloatArray
 from coopnav_env.mrclam.loader import IntArray, MrclamDataset
 
 

@@ -14,9 +14,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from coopnav_env import kernels
 from coopnav_env.config import FilterConfig
-from coopnav_env.kinematics import FloatArray, wrap_angle
+from coopnav_env.filter import kernels
+from coopnav_env.filter.kinematics import FloatArray, wrap_angle
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
 

@@ -16,22 +16,11 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from coopnav_env import kernels
-from coopnav_env.config import BACKENDS
-from coopnav_env.kinematics import BicycleModel, FloatArray, MotionModel, UnicycleModel, wrap_angle
+from coopnav_env.backend import resolve_backend
+from coopnav_env.filter import kernels
+from coopnav_env.filter.kinematics import BicycleModel, FloatArray, MotionModel, UnicycleModel, wrap_angle
 
 IntArray = NDArray[np.int64]
-
-
-def resolve_backend(backend: str) -> str:
-    """``"numba"`` or ``"numpy"`` for a requested backend (``"auto"``: numba when installed)."""
-    if backend not in BACKENDS:
-        raise ValueError(f"unknown backend {backend!r}; valid: {BACKENDS}")
-    if backend == "auto":
-        return "numba" if kernels.AVAILABLE else "numpy"
-    if backend == "numba" and not kernels.AVAILABLE:
-        raise ValueError("backend 'numba' requested but numba is not installed")
-    return backend
 
 
 def _cumulative(weights: FloatArray) -> FloatArray:

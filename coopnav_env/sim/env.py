@@ -11,11 +11,12 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
 from coopnav_env.config import EnvConfig, build_config
-from coopnav_env.kinematics import BicycleModel, FloatArray, wrap_angle
-from coopnav_env.localization import CooperativeLocalizer
-from coopnav_env.observation import ObservationLayout, build_observations
-from coopnav_env.sensors import BEACON, Detections, LaserScanner, detect
-from coopnav_env.world import World, default_start_poses
+from coopnav_env.filter.kinematics import BicycleModel, FloatArray, wrap_angle
+from coopnav_env.filter.localization import CooperativeLocalizer
+from coopnav_env.filter.measurements import BEACON, Detections
+from coopnav_env.sim.observation import ObservationLayout, build_observations
+from coopnav_env.sim.sensors import LaserScanner, detect
+from coopnav_env.sim.world import World, default_start_poses
 
 
 class CoopNavEnv(ParallelEnv):  # type: ignore[misc]
@@ -291,7 +292,7 @@ class CoopNavEnv(ParallelEnv):  # type: ignore[misc]
         if self.world is None:
             raise RuntimeError("render() before reset()")
         if self._renderer is None:
-            from coopnav_env.rendering import Renderer
+            from coopnav_env.sim.rendering import Renderer
 
             self._renderer = Renderer(self.config, self.render_mode)
         return self._renderer.draw(self)

@@ -14,8 +14,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from coopnav_env.kinematics import FloatArray, wrap_angle
-from coopnav_env.sensors import BEACON, Detections
+from coopnav_env.filter.kinematics import FloatArray, wrap_angle
+from coopnav_env.filter.measurements import BEACON, Detections
 
 
 class LikelihoodMonitor:

@@ -17,10 +17,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from coopnav_env.config import CircleObstacle, EnvConfig
-from coopnav_env.kinematics import FloatArray
+from coopnav_env.filter.kinematics import FloatArray
 
 if TYPE_CHECKING:
-    from coopnav_env.env import CoopNavEnv
+    from coopnav_env.sim.env import CoopNavEnv
 
 ROBOT_COLOURS = [
     (31, 119, 180),

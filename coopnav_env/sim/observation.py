@@ -14,8 +14,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from coopnav_env.config import EnvConfig
-from coopnav_env.kinematics import FloatArray
-from coopnav_env.sensors import BEACON, Detections
+from coopnav_env.filter.kinematics import FloatArray
+from coopnav_env.filter.measurements import BEACON, Detections
 
 Float32Array = NDArray[np.float32]
 

@@ -13,8 +13,8 @@ import math
 
 import numpy as np
 
-from coopnav_env.kinematics import FloatArray
-from coopnav_env.paths import Path, resample
+from coopnav_env.filter.kinematics import FloatArray
+from coopnav_env.nav.paths import Path, resample
 
 
 def bezier(start: FloatArray, goal: FloatArray, handle_m: float, n: int = 200) -> FloatArray:

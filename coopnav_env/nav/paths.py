@@ -14,7 +14,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from coopnav_env.kinematics import FloatArray, wrap_angle
+from coopnav_env.filter.kinematics import FloatArray, wrap_angle
 
 SAMPLE_SPACING_M = 0.05
 

@@ -23,11 +23,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from coopnav_env.config import FUSION_RULES, FilterConfig
-from coopnav_env.kinematics import FloatArray, MotionModel
-from coopnav_env.likelihood import MeasurementModel, accumulate_term_log_likelihood
-from coopnav_env.particle_filter import ParticleFilter
-from coopnav_env.recovery import LikelihoodMonitor, beacon_poses
-from coopnav_env.sensors import BEACON, Detections
+from coopnav_env.filter.kinematics import FloatArray, MotionModel
+from coopnav_env.filter.likelihood import MeasurementModel, accumulate_term_log_likelihood
+from coopnav_env.filter.measurements import BEACON, Detections
+from coopnav_env.filter.particle_filter import ParticleFilter
+from coopnav_env.filter.recovery import LikelihoodMonitor, beacon_poses
 
 
 @dataclass(frozen=True)

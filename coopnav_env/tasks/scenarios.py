@@ -18,8 +18,8 @@ Bundled (``get_scenario(name, clockwise=...)``):
 
 A user-defined scenario in a few lines::
 
-    from coopnav_env.paths import catmull_rom_closed
-    from coopnav_env.scenarios import Scenario
+    from coopnav_env.nav.paths import catmull_rom_closed
+    from coopnav_env.tasks.scenarios import Scenario
     loop = catmull_rom_closed([(8, 10), (15, 5), (25, 8), (24, 15), (14, 16)])
     mine = Scenario("mine", width_m=30, height_m=20, beacon_xy=(6, 10), paths={"loop": loop})
     kwargs = mine.env_kwargs(seed=0, start_poses=[mine.start_pose("loop")])
@@ -37,8 +37,8 @@ from typing import Any
 import numpy as np
 
 from coopnav_env.config import CircleObstacle, Obstacle
-from coopnav_env.paths import Path, catmull_rom_closed, ellipse
-from coopnav_env.world import obstacle_bounding_circle
+from coopnav_env.nav.paths import Path, catmull_rom_closed, ellipse
+from coopnav_env.sim.world import obstacle_bounding_circle
 
 # Odometry bias per episode makes dead reckoning drift the way a real car's does
 # (a slightly wrong wheel radius and steering trim); the filter does not know it.

@@ -25,8 +25,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from coopnav_env.config import EnvConfig, RobotConfig
-from coopnav_env.kinematics import FloatArray, wrap_angle
-from coopnav_env.paths import Path
+from coopnav_env.filter.kinematics import FloatArray, wrap_angle
+from coopnav_env.nav.paths import Path
 
 
 @dataclass(frozen=True)

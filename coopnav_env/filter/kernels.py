@@ -224,55 +224,6 @@ def _gather_rows(particles: np.ndarray, rows: np.ndarray, indexes: np.ndarray) -
         particles[b, :, :] = buffer
 
 
-def _cast_rays(
-    origins: np.ndarray,
-    angles: np.ndarray,
-    max_range: np.ndarray,
-    segments: np.ndarray,
-    circles: np.ndarray,
-    segment_mask: np.ndarray,
-    out: np.ndarray,
-) -> None:
-    # Same geometry as world.cast_rays: first hit along each ray, or its max range.
-    for r in range(origins.shape[0]):
-        ox, oy = origins[r, 0], origins[r, 1]
-        dx, dy = math.cos(angles[r]), math.sin(angles[r])
-        best = max_range[r]
-        for k in range(segments.shape[0]):
-            if not segment_mask[r, k]:
-                continue
-            ex = segments[k, 2] - segments[k, 0]
-            ey = segments[k, 3] - segments[k, 1]
-            ax = segments[k, 0] - ox
-            ay = segments[k, 1] - oy
-            denom = dx * ey - dy * ex
-            sign = 1.0 if denom > 0 else -1.0
-            magnitude = denom * sign
-            if magnitude <= 1e-12:
-                continue
-            t_num = (ax * ey - ay * ex) * sign
-            u_num = (ax * dy - ay * dx) * sign
-            if t_num >= 0 and 0 <= u_num <= magnitude:
-                t = t_num / magnitude
-                if t < best:
-                    best = t
-        for k in range(circles.shape[0]):
-            cx = circles[k, 0] - ox
-            cy = circles[k, 1] - oy
-            along = cx * dx + cy * dy
-            distance2 = cx * cx + cy * cy
-            radius2 = circles[k, 2] * circles[k, 2]
-            if distance2 <= radius2:
-                best = 0.0
-                continue
-            chord2 = radius2 - (distance2 - along * along)
-            if chord2 >= 0 and along >= 0:
-                t = along - math.sqrt(chord2)
-                if t < best:
-                    best = t
-        out[r] = best
-
-
 # The njit dispatchers replace the plain functions; mypy sees the plain signatures.
 if AVAILABLE:
     _wrap = numba.njit(cache=True, inline="always")(_wrap)
@@ -283,11 +234,9 @@ if AVAILABLE:
     add_and_normalize = numba.njit(cache=True)(_add_and_normalize)
     systematic_resample_rows = numba.njit(cache=True)(_systematic_resample_rows)
     gather_rows = numba.njit(cache=True)(_gather_rows)
-    cast_rays = numba.njit(cache=True)(_cast_rays)
 else:  # pragma: no cover
     systematic_resample_rows = _systematic_resample_rows  # type: ignore[assignment]
     gather_rows = _gather_rows  # type: ignore[assignment]
-    cast_rays = _cast_rays  # type: ignore[assignment]
     predict = _predict  # type: ignore[assignment]
     accumulate_log_likelihood = _accumulate_log_likelihood  # type: ignore[assignment]
     weighted_pose_mean = _weighted_pose_mean  # type: ignore[assignment]

@@ -9,17 +9,15 @@ counter-clockwise positive] carry Gaussian noise.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 from numpy.typing import NDArray
 
+from coopnav_env.backend import resolve_backend
 from coopnav_env.config import EnvConfig, SensorConfig
-from coopnav_env.kinematics import FloatArray, wrap_angle
-from coopnav_env.particle_filter import resolve_backend
-from coopnav_env.world import World, cast_rays
-
-BEACON = 0
+from coopnav_env.filter.kinematics import FloatArray, wrap_angle
+from coopnav_env.filter.measurements import BEACON, Detections
+from coopnav_env.sim.raycast import cast_rays
+from coopnav_env.sim.world import World
 
 
 def laser_ray_angles(sensors: SensorConfig) -> FloatArray:
@@ -75,25 +73,6 @@ class LaserScanner:
         ranges = self.true_ranges(poses)
         noise = self.config.range_noise_std_m * rng.standard_normal(ranges.shape)
         return np.clip(ranges + noise, 0.0, self.config.range_max_m)
-
-
-@dataclass(frozen=True)
-class Detections:
-    """Range-bearing detections among the beacon (index 0) and the robots (1..N).
-
-    Attributes:
-        visible: ``(K, K)`` bool, ``visible[a, b]`` = observer a detects b (V_ab).
-        ranges: ``(K, K)`` measured range [m] (meaningful where visible).
-        bearings: ``(K, K)`` measured bearing [rad] in a's frame (where visible).
-    """
-
-    visible: NDArray[np.bool_]
-    ranges: FloatArray
-    bearings: FloatArray
-
-    @property
-    def n_robots(self) -> int:
-        return int(self.visible.shape[0]) - 1
 
 
 def detect(config: EnvConfig, world: World, poses: FloatArray, rng: np.random.Generator) -> Detections:

@@ -1,0 +1,28 @@
+"""The package's layers, bottom first: each module may import only modules listed before it.
+
+``tests/test_architecture.py`` enforces this order and ``docs/architecture.md``
+is checked against it, so this list is the one place the architecture is stated.
+"""
+
+from __future__ import annotations
+
+LAYERS: dict[str, tuple[str, ...]] = {
+    "ground": ("config", "backend", "layers"),
+    "filter": ("kinematics", "kernels", "measurements", "particle_filter", "likelihood", "recovery", "localization"),
+    "sim": ("raycast", "world", "sensors", "observation", "rendering", "env"),
+    "nav": ("paths", "splines", "navigation"),
+    "tasks": ("scenarios",),
+    "api": ("__init__", "benchmark"),
+}
+"""Layer name -> its modules in import order. ``ground`` and ``api`` modules sit at the package top."""
+
+REPLAY_LAYERS: tuple[str, ...] = ("ground", "filter")
+"""What the real-data replay (``coopnav_env/mrclam``) may import: the filter and what it stands on."""
+
+
+def module_order() -> list[str]:
+    """Every module as ``layer.module`` (``module`` alone at the top level), bottom first."""
+    order: list[str] = []
+    for layer, modules in LAYERS.items():
+        order.extend(m if layer in ("ground", "api") else f"{layer}.{m}" for m in modules)
+    return order
