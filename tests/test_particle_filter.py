@@ -15,6 +15,7 @@ from coopnav_env.filter.particle_filter import (
     effective_sample_size,
     multinomial_resample,
     normalize_log_weights,
+    regularization_bandwidth,
     stratified_resample,
     systematic_resample,
     weighted_pose_mean,
@@ -167,3 +168,30 @@ def test_normalize_log_weights_handles_huge_values() -> None:
     lw = normalize_log_weights(np.array([[1e300, 1e300 - 1.0, -1e300]]))
     np.testing.assert_allclose(np.exp(lw).sum(), 1.0)
     assert np.isfinite(lw[0, :2]).all()
+
+
+def test_roughening_restores_diversity_of_a_collapsed_cloud() -> None:
+    rng = np.random.default_rng(3)
+    pf = ParticleFilter(2, 400, rng, backend="numpy")
+    pf.particles[:] = np.array([1.0, 2.0, 0.5])  # every particle on one pose
+    pf.roughen(np.array([True, False]), scale=1.0, min_std=np.array([0.05, 0.05, 0.01]))
+    spread = pf.particles[0].std(axis=0)
+    h = regularization_bandwidth(400)
+    np.testing.assert_allclose(spread, h * np.array([0.05, 0.05, 0.01]), rtol=0.15)
+    np.testing.assert_allclose(pf.particles[0].mean(axis=0), [1.0, 2.0, 0.5], atol=0.01)
+    assert np.all(pf.particles[1] == np.array([1.0, 2.0, 0.5])), "rows not selected stay untouched"
+
+
+def test_roughening_follows_the_cloud_shape() -> None:
+    rng = np.random.default_rng(4)
+    pf = ParticleFilter(1, 4000, rng, backend="numpy")
+    pf.initialize(np.zeros((1, 3)), np.array([2.0, 0.1, 0.01]))
+    before = pf.particles.copy()
+    pf.roughen(np.array([True]), scale=1.0, min_std=np.zeros(3))
+    jitter = pf.particles - before
+    ratio = jitter[0].std(axis=0) / before[0].std(axis=0)
+    np.testing.assert_allclose(ratio, regularization_bandwidth(4000), rtol=0.1)
+
+
+def test_regularization_bandwidth_matches_the_formula() -> None:
+    assert regularization_bandwidth(1000, 3) == pytest.approx((4 / 5) ** (1 / 7) * 1000 ** (-1 / 7))

@@ -122,6 +122,39 @@ def weighted_pose_mean(
     return mean, covariance
 
 
+def regularization_bandwidth(n_particles: int, dimension: int = 3) -> float:
+    """Optimal Gaussian-kernel bandwidth factor of the regularized PF (Musso, Oudjane and Le Gland, 2001).
+
+    ``h = (4 / (d + 2)) ** (1 / (d + 4)) * M ** (-1 / (d + 4))``: the kernel that
+    minimizes the mean integrated squared error for a Gaussian posterior.
+    """
+    return float((4.0 / (dimension + 2)) ** (1.0 / (dimension + 4)) * n_particles ** (-1.0 / (dimension + 4)))
+
+
+def roughening_jitter(
+    particles: FloatArray, scale: float, min_std: FloatArray, rng: np.random.Generator
+) -> FloatArray:
+    """Gaussian jitter ``(B, M, 3)`` shaped like each cloud's spread, for roughening after resampling.
+
+    Each row gets ``scale * h * L z`` with ``L`` the Cholesky factor of the cloud's
+    covariance (heading residuals wrapped) plus ``diag(min_std**2)``, so a cloud
+    that collapsed to one point still regains diversity of at least ``min_std``.
+
+    Args:
+        particles: ``(B, M, 3)`` resampled, equally weighted poses.
+        scale: multiplies the optimal bandwidth ``h`` (1 = Musso et al.'s choice).
+        min_std: ``(3,)`` floor of the kernel's std per axis ([m], [m], [rad]).
+        rng: the filter's generator.
+    """
+    n_rows, n_particles = particles.shape[:2]
+    weights = np.full((n_rows, n_particles), 1.0 / n_particles)
+    _, covariance = weighted_pose_mean(particles, weights, 0.0)
+    covariance = covariance + np.diag(np.asarray(min_std, dtype=np.float64) ** 2)[None]
+    factor = np.linalg.cholesky(covariance)
+    draws = rng.standard_normal((n_rows, n_particles, 3))
+    return scale * regularization_bandwidth(n_particles) * np.einsum("bij,bmj->bmi", factor, draws)
+
+
 class ParticleFilter:
     """``B`` particle filters over poses ``(x, y, theta)``, updated in one call each.
 
@@ -263,6 +296,19 @@ class ParticleFilter:
             self.log_weights[rows] = -np.log(self.n_particles)
             self._ess = None
         return needed
+
+    def roughen(self, rows: NDArray[np.bool_], scale: float, min_std: FloatArray) -> None:
+        """Regularize the filters in ``rows`` (just resampled): jitter every particle by the cloud's kernel.
+
+        See :func:`roughening_jitter`; a no-op when ``scale`` is 0 or no row is selected.
+        """
+        selected = np.flatnonzero(rows)
+        if scale <= 0 or len(selected) == 0:
+            return
+        jitter = roughening_jitter(self.particles[selected], scale, min_std, self.rng)
+        moved = self.particles[selected] + jitter
+        moved[..., 2] = wrap_angle(moved[..., 2])
+        self.particles[selected] = moved
 
     def estimate(self, min_weight: float = 0.0) -> tuple[FloatArray, FloatArray]:
         """Pose estimate ``(B, 3)`` and covariance ``(B, 3, 3)`` (eq. 4)."""
