@@ -9,7 +9,7 @@ from __future__ import annotations
 LAYERS: dict[str, tuple[str, ...]] = {
     "ground": ("config", "backend", "layers"),
     "filter": ("kinematics", "kernels", "measurements", "particle_filter", "likelihood", "recovery", "localization"),
-    "sim": ("raycast", "world", "sensors", "observation", "rendering", "env"),
+    "sim": ("raycast", "world", "sensors", "observation", "rendering", "recording", "env"),
     "nav": ("paths", "splines", "navigation"),
     "tasks": ("scenarios",),
     "api": ("__init__", "benchmark"),
