@@ -14,7 +14,10 @@ import pytest
 import coopnav_env
 from coopnav_env.layers import module_order
 
-yaml = pytest.importorskip("yaml", reason="the docs extra (pip install -e '.[dev]') brings pyyaml")
+if os.environ.get("CI"):  # CI installs the dev extra, so a missing docs toolchain is a failure there, not a skip
+    import yaml
+else:
+    yaml = pytest.importorskip("yaml", reason="the docs extra (pip install -e '.[dev]') brings pyyaml")
 ROOT = Path(__file__).resolve().parents[1]
 API = ROOT / "docs" / "api"
 
@@ -44,7 +47,8 @@ def test_every_api_page_is_in_the_nav() -> None:
 
 
 def test_mkdocs_strict_build_passes(tmp_path: Path) -> None:
-    pytest.importorskip("mkdocstrings_handlers.python", reason="the docs extra is not installed")
+    if not os.environ.get("CI"):
+        pytest.importorskip("mkdocstrings_handlers.python", reason="the docs extra is not installed")
     env = {**os.environ, "NO_MKDOCS_2_WARNING": "1"}
     result = subprocess.run(
         [sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(tmp_path / "site")],

@@ -192,6 +192,8 @@ def test_record_runs_to_the_episode_end_and_stops_when_the_policy_is_done(small_
             self.done = self.calls >= 2
             return still(observations)
 
+    assert record_episode(env, still, tmp_path / "lapse.gif", every=2) == 3  # steps 0, 2, 4
+
     setups: list[int] = []
     count = record_episode(env, Done(), tmp_path / "done.gif", on_reset=lambda e, obs: setups.append(len(obs)))
     assert count == 3 and setups == [env.config.n_robots]
@@ -206,6 +208,8 @@ def test_record_rejects_bad_input(small_config, tmp_path) -> None:
         record_episode(env, 3, tmp_path / "episode.gif", max_steps=1)
     with pytest.raises(ValueError, match="fps must be > 0"):
         record_episode(env, still, tmp_path / "episode.gif", max_steps=1, fps=0)
+    with pytest.raises(ValueError, match="every must be >= 1"):
+        record_episode(env, still, tmp_path / "episode.gif", max_steps=1, every=0)
     with pytest.raises(ValueError, match="max_steps"):
         record_episode(env, still, tmp_path / "episode.gif", max_steps=-1)
     with pytest.raises(ValueError, match="render_mode='rgb_array'"):

@@ -42,9 +42,15 @@ def policy_function(policy: Any) -> Policy:
 
 
 def episode_frames(
-    env: Any, policy: Any, *, seed: int | None = None, max_steps: int | None = None, on_reset: OnReset | None = None
+    env: Any,
+    policy: Any,
+    *,
+    seed: int | None = None,
+    max_steps: int | None = None,
+    on_reset: OnReset | None = None,
+    every: int = 1,
 ) -> Iterator[np.ndarray]:
-    """Frames ``(H, W, 3)`` uint8 of one episode: after the reset, then after each step.
+    """Frames ``(H, W, 3)`` uint8 of one episode: after the reset, then after every ``every``-th step.
 
     Args:
         env: parallel (or AEC) env with ``render_mode="rgb_array"``.
@@ -52,6 +58,7 @@ def episode_frames(
         seed: reset seed.
         max_steps: stop after this many steps (``None``: when the env ends the episode).
         on_reset: called as ``on_reset(parallel_env, observations)`` after the reset, before the first action.
+        every: keep one frame in this many steps (a time-lapse; the env still renders only the kept frames).
     """
     env = as_parallel(env)
     mode = getattr(env, "render_mode", None)
@@ -59,6 +66,8 @@ def episode_frames(
         raise ValueError(f"record_episode needs an env built with render_mode='rgb_array', got {mode!r}")
     if max_steps is not None and max_steps < 0:
         raise ValueError(f"max_steps must be >= 0 or None, got {max_steps}")
+    if every < 1:
+        raise ValueError(f"every must be >= 1, got {every}")
     act = policy_function(policy)
     observations, _ = env.reset(seed=seed)
     if on_reset is not None:
@@ -68,7 +77,8 @@ def episode_frames(
     while env.agents and (max_steps is None or steps < max_steps) and not getattr(policy, "done", False):
         observations, *_ = env.step(act(observations))
         steps += 1
-        yield _frame(env)
+        if steps % every == 0:
+            yield _frame(env)
 
 
 def _frame(env: Any) -> np.ndarray:
@@ -130,6 +140,7 @@ def record_episode(
     max_steps: int | None = None,
     fps: float | None = None,
     on_reset: OnReset | None = None,
+    every: int = 1,
 ) -> int:
     """Run one episode of ``policy`` on ``env`` and write it to ``path``; return the number of frames.
 
@@ -139,11 +150,12 @@ def record_episode(
             ends when the policy's ``done`` attribute (if any) turns true, as the scripted baselines' does.
         path: ``.mp4`` or ``.gif`` file; parent folders are created.
         seed: reset seed (``None``: the env's own).
-        max_steps: at most this many steps; the file has ``steps + 1`` frames (``None``: to the episode's end).
+        max_steps: at most this many steps; the file has ``steps // every + 1`` frames (``None``: to the episode's end).
         fps: frames per second [1/s]; ``None`` takes ``env.metadata["render_fps"]`` (real time).
         on_reset: called as ``on_reset(env, observations)`` after the reset, before the first action; a scripted
             baseline is set up with ``lambda env, obs: (policy.configure(env), policy.reset(obs))``.
+        every: keep one frame in this many steps; at the default fps the video then plays ``every`` times faster.
     """
     if fps is None:
         fps = float(as_parallel(env).metadata["render_fps"])
-    return write_video(episode_frames(env, policy, seed=seed, max_steps=max_steps, on_reset=on_reset), path, fps)
+    return write_video(episode_frames(env, policy, seed=seed, max_steps=max_steps, on_reset=on_reset, every=every), path, fps)
