@@ -107,6 +107,9 @@ def test_any_polyline_style_from_a_custom_hook(env) -> None:
     assert counts["solid"] > counts["dashed"] > 0
     assert counts["dotted"] > 0
     assert int(np.all(base == (255, 0, 255), axis=2).sum()) == 0
+    top = env._renderer.arena_height_px
+    assert np.all(frame[top:] == (255, 0, 255), axis=2).any()  # the hook's "goal" label has a legend symbol
+    assert not np.all(base[top:] == (255, 0, 255), axis=2).any()
 
 
 def test_detections_are_drawn_along_the_measured_range_and_bearing(env) -> None:

@@ -48,6 +48,7 @@ INK: Colour = (40, 40, 40)
 _MARGIN_PX = 10
 _DASH_PX = 8  # dash and gap length of a dashed line [px]
 _DOT_PX = 6  # spacing of the dots of a dotted line [px]
+_HOOK_LEGEND_PX = 160  # room kept on the legend's last row for labels of extra_render geometry
 _NICE_LENGTHS_M = (0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0)
 Style = Literal["solid", "dashed", "dotted"]
 LEGEND: tuple[tuple[str, str], ...] = (
@@ -71,7 +72,8 @@ class Polyline:
         colour: RGB.
         style: ``"solid"``, ``"dashed"`` or ``"dotted"``.
         width_px: line width (dot radius when dotted) [px].
-        label: legend entry, or ``None`` for none.
+        label: legend entry, or ``None`` for none; drawn in the room kept at the end of the legend (the
+            strip's height is fixed for a whole video, so labels beyond that room are left out).
     """
 
     points_m: FloatArray
@@ -156,7 +158,7 @@ class Renderer:
         self.row_px = max(self.font.get_linesize(), self.font.get_height()) + 6
         self.time_px = self.font.size("t = 00000.0 s")[0]  # fixed, so nothing beside the time moves as it grows
         self.legend = self._layout_legend(width_px)
-        strip_px = (1 + max(row for row, _, _, _ in self.legend)) * self.row_px + self.row_px + _MARGIN_PX
+        strip_px = (1 + self.hook_legend_at[0]) * self.row_px + self.row_px + _MARGIN_PX
         height_px = self.arena_height_px + strip_px
         self.size = (width_px, height_px + (-height_px) % 16)  # video encoders want sizes in 16 px blocks
         self.window = pygame.display.set_mode(self.size) if mode == "human" else None
@@ -201,7 +203,8 @@ class Renderer:
         self.overlay.fill((0, 0, 0, 0))
         beacon_px = self.to_px(world.beacon_xy)
         pg.draw.circle(self.surface, (0, 0, 0), beacon_px, max(3, int(self.config.beacon.radius_m * self.scale)), width=2)
-        for line in extra_geometry(env):
+        extras = extra_geometry(env)
+        for line in extras:
             self.polyline(line.points_m, line.colour, line.style, line.width_px)
         true_paths = np.asarray(env.true_paths)
         estimated_paths = np.asarray(env.estimated_paths)
@@ -219,7 +222,7 @@ class Renderer:
             for point in self.to_px_array(particles[i, ::step, :2]):
                 self.overlay.set_at(point, (*robot_colour(i), 160))
         self.surface.blit(self.overlay, (0, 0))
-        self._draw_strip(env.num_cycles * self.config.dt_s, len(poses))
+        self._draw_strip(env.num_cycles * self.config.dt_s, len(poses), extras)
         if self.mode == "human":
             assert self.window is not None and self.clock is not None
             self.window.blit(self.surface, (0, 0))
@@ -281,16 +284,26 @@ class Renderer:
             self.pygame.draw.polygon(self.overlay, (*colour, 25), [self.to_px(pose[:2]), *self.to_px_array(arc)])
 
     # -- the strip below the arena ---------------------------------------------
+    def _entry_px(self, label: str) -> int:
+        """Width of a legend entry: symbol, label and gap [px]."""
+        return 30 + self.font.size(label)[0] + 14
+
     def _layout_legend(self, width_px: int) -> list[tuple[int, int, str, str]]:
-        """``(row, x, label, symbol)`` per entry, wrapped to the frame width."""
+        """``(row, x, label, symbol)`` per entry, wrapped to the frame width; sets where the last row ends."""
         placed, row, x = [], 0, _MARGIN_PX
         for label, symbol in LEGEND:
-            needed = 30 + self.font.size(label)[0] + 14
-            if x + needed > width_px - _MARGIN_PX and x > _MARGIN_PX:
+            if x + self._entry_px(label) > width_px - _MARGIN_PX and x > _MARGIN_PX:
                 row, x = row + 1, _MARGIN_PX
             placed.append((row, x, label, symbol))
-            x += needed
+            x += self._entry_px(label)
+        if x + _HOOK_LEGEND_PX > width_px - _MARGIN_PX:  # keep room for the hook's own entries
+            row, x = row + 1, _MARGIN_PX
+        self.hook_legend_at = (row, x)
         return placed
+
+    def _row_y(self, legend_row: int) -> int:
+        """Centre line of a legend row [px] (row -1 is the time and scale bar row)."""
+        return self.arena_height_px + (legend_row + 1) * self.row_px + self.row_px // 2 + 2
 
     def _text(self, text: str, x: int, y: int) -> int:
         """Draw ``text`` with its left end at ``x``, centred on row line ``y``; return its right end."""
@@ -298,11 +311,11 @@ class Renderer:
         self.surface.blit(image, (x, y - image.get_height() // 2))
         return x + image.get_width()
 
-    def _draw_strip(self, time_s: float, n_robots: int) -> None:
+    def _draw_strip(self, time_s: float, n_robots: int, extras: Sequence[Polyline]) -> None:
         pg = self.pygame
         top = self.arena_height_px
         pg.draw.rect(self.surface, (255, 255, 255), (0, top, self.size[0], self.size[1] - top))
-        y = top + self.row_px // 2 + 2
+        y = self._row_y(-1)
         self._text(f"t = {time_s:.1f} s", _MARGIN_PX, y)
         x = _MARGIN_PX + self.time_px + 10
         length_m = scale_bar_length_m(self.config.world.width_m)
@@ -317,14 +330,25 @@ class Renderer:
             pg.draw.rect(self.surface, robot_colour(i), (x, y - 5, 10, 10))
             x = self._text(f"robot_{i}", x + 14, y) + 12
         for row, x, label, symbol in self.legend:
-            ly = top + (row + 1) * self.row_px + self.row_px // 2 + 2
-            self._draw_symbol(symbol, x, ly)
-            self._text(label, x + 30, ly)
+            self._draw_symbol(symbol, x, self._row_y(row))
+            self._text(label, x + 30, self._row_y(row))
+        labels, (row, x) = {label for label, _ in LEGEND}, self.hook_legend_at
+        y = self._row_y(row)
+        for line in extras:  # the hook's own entries, in the room left on the last row
+            if line.label is None or line.label in labels or x + self._entry_px(line.label) > self.size[0] - _MARGIN_PX:
+                continue
+            labels.add(line.label)
+            self._draw_symbol(line.style, x, y, line.colour)
+            self._text(line.label, x + 30, y)
+            x += self._entry_px(line.label)
 
-    def _draw_symbol(self, symbol: str, x: int, y: int) -> None:
-        pg, grey = self.pygame, (90, 90, 90)
+    def _draw_symbol(self, symbol: str, x: int, y: int, colour: Colour = (90, 90, 90)) -> None:
+        pg, grey = self.pygame, colour
         if symbol == "solid":
             pg.draw.line(self.surface, grey, (x, y), (x + 24, y), width=2)
+        elif symbol == "dashed":
+            for start in (x, x + 10, x + 20):
+                pg.draw.line(self.surface, grey, (start, y), (start + 5, y), width=1)
         elif symbol == "estimate":
             for start in (x, x + 10):
                 pg.draw.line(self.surface, grey, (start, y), (start + 5, y), width=1)
