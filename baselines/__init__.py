@@ -14,7 +14,7 @@ from baselines.master_slaves import MasterSlaves
 from baselines.policy import ScriptedPolicy
 from baselines.propagator import CertaintyPropagator
 from baselines.strategies import DeadReckoning, OppositeDirections, RandomPolicy, SingleRobot
-from coopnav_env.tasks.scenarios import Scenario
+from coopnav_env import Scenario
 
 POLICIES: dict[str, type[ScriptedPolicy]] = {
     "single_robot": SingleRobot,

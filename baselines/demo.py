@@ -17,7 +17,7 @@ import numpy as np
 
 import coopnav_env
 from baselines import POLICIES, make_policy
-from coopnav_env.tasks.scenarios import SCENARIOS, get_scenario
+from coopnav_env import SCENARIOS, get_scenario
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -35,7 +35,7 @@ def main(argv: list[str] | None = None) -> None:
     env = coopnav_env.parallel_env(**policy.env_kwargs(args.seed, max_cycles=args.steps, render_mode="rgb_array"))
     observations, infos = env.reset(seed=args.seed)
     env.reference_paths = [path.points for path in policy.reference_paths()]
-    policy.configure(env)
+    policy.bind(env)
     policy.reset(observations)
     errors: list[list[float]] = []
     while env.agents and not policy.done:

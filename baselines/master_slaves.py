@@ -14,17 +14,11 @@ beacons for it, and the filters update only while their robot moves (paper
 from __future__ import annotations
 
 import math
-from typing import Any
-
 import numpy as np
 
 from baselines.policy import STOP, Actions, Observations, ScriptedPolicy
-from coopnav_env.filter.kinematics import FloatArray, wrap_angle
-from coopnav_env.nav.navigation import NavigationGains, PathFollower
-from coopnav_env.nav.paths import Path, resample
-from coopnav_env.nav.splines import plan_to_pose
-from coopnav_env.sim.sensors import laser_ray_angles
-from coopnav_env.tasks.scenarios import Scenario
+from coopnav_env import FloatArray, NavigationGains, Path, PathFollower, Scenario, laser_ray_angles, plan_to_pose, resample
+from coopnav_env import wrap_angle
 
 
 class MasterSlaves(ScriptedPolicy):
@@ -68,18 +62,6 @@ class MasterSlaves(ScriptedPolicy):
         self.goal_clearance_m = goal_clearance_m
         self.stuck_s = stuck_s
         self.inside_sign = -1.0 if scenario.clockwise else 1.0  # the loop's inside is on the left when anti-clockwise
-
-    def start_poses(self) -> list[tuple[float, float, float]]:
-        return [self.scenario.start_pose("loop", -1.6 * i) for i in range(self.n_robots)]
-
-    def reference_paths(self) -> list[Path]:
-        return [self.scenario.path("loop")] * self.n_robots
-
-    def filter_overrides(self) -> dict[str, Any]:
-        return {"update_only_when_moving": True}
-
-    def time_budget_s(self) -> float:
-        return (2.5 + 2.5 * (self.n_robots - 1)) * super().time_budget_s() / 3.0 * 1.6
 
     def reset(self, observations: Observations) -> None:
         super().reset(observations)

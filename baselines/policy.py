@@ -3,34 +3,33 @@
 Usage (one episode)::
 
     policy = make_policy("master_slaves", get_scenario("big_loop"), n_robots=3)
-    env = coopnav_env.parallel_env(**policy.env_kwargs(seed))
+    env = coopnav_env.parallel_env(**policy.env_kwargs(seed))   # the team, its fusion roles in the config
     observations, _ = env.reset(seed=seed)
-    policy.configure(env)      # setup hook: fusion rules per role; call after every reset
+    policy.bind(env)           # reads the static config and observation layout; writes nothing
     policy.reset(observations)
     while env.agents and not policy.done:
         observations, *_ = env.step(policy.act(observations))
 
+The team (start poses, paths, required loops, fusion roles, filter options, time
+budget) is a :class:`coopnav_env.tasks.teams.Team`, so the same team runs on the
+plain env and on the task envs (``coopnav_env.tasks.<scenario>_v0``, ``team=<strategy>``).
 A policy sees only what its robots could know: the scenario (map-free: paths,
 beacon position, team layout), static sensor geometry, and each step's
 observations (own laser scan, own belief, detections, communicated teammate
-estimates). ``act`` never receives ``info``; ``configure`` reads only the
-env's config and observation layout and writes fusion rules.
+estimates), decoded by the env's :class:`ObservationLayout`. ``act`` never receives ``info``.
 """
 
 from __future__ import annotations
 
-import math
 from abc import ABC, abstractmethod
+from functools import cached_property
 from typing import Any, Protocol
 
 import numpy as np
 
-from coopnav_env.config import EnvConfig
+from coopnav_env import EnvConfig, ObservationLayout, ObservationView, Path, PathFollower, Scenario, Team, make_team
+from coopnav_env import NavigationGains, laser_ray_angles
 from coopnav_env.filter.kinematics import FloatArray
-from coopnav_env.nav.navigation import NavigationGains, PathFollower, estimated_pose
-from coopnav_env.nav.paths import Path
-from coopnav_env.sim.sensors import laser_ray_angles
-from coopnav_env.tasks.scenarios import Scenario
 
 Observations = dict[str, np.ndarray]
 Actions = dict[str, np.ndarray]
@@ -38,21 +37,18 @@ STOP = np.zeros(2, dtype=np.float32)
 HOME_SETTLE_S = 2.0  # a loop ends after the beacon has been in touch this long [s]
 
 
-class ConfigurableEnv(Protocol):
-    """What :meth:`ScriptedPolicy.configure` may touch: config, layout, fusion rules."""
+class BindableEnv(Protocol):
+    """What :meth:`ScriptedPolicy.bind` reads: the static config, the layout and the agents."""
 
     config: EnvConfig
     possible_agents: list[str]
 
     @property
-    def observation_layout(self) -> Any: ...
-
-    @property
-    def localizer(self) -> Any: ...
+    def observation_layout(self) -> ObservationLayout: ...
 
 
 class ScriptedPolicy(ABC):
-    """Base of the scripted baselines: a team layout, fusion rules and a controller.
+    """Base of the scripted baselines: a team (:meth:`build_team`) and a controller.
 
     Args:
         scenario: world, beacon and reference paths.
@@ -65,7 +61,7 @@ class ScriptedPolicy(ABC):
         self.scenario = scenario
         self.gains = gains or NavigationGains()
         self.config: EnvConfig | None = None
-        self.slices: dict[str, slice] = {}
+        self.layout: ObservationLayout | None = None
         self.agents: list[str] = []
         self.followers: dict[str, PathFollower] = {}
         self.last_observations: Observations = {}
@@ -73,57 +69,51 @@ class ScriptedPolicy(ABC):
         self.home_steps: dict[str, int] = {}
 
     # -- team layout -------------------------------------------------------
-    @abstractmethod
+    def build_team(self) -> Team:
+        """The strategy's team (``coopnav_env.tasks.teams``, by this policy's name)."""
+        return make_team(self.name, self.scenario, cruise_frac=self.gains.speed_frac)
+
+    @cached_property
+    def team(self) -> Team:
+        return self.build_team()
+
     def start_poses(self) -> list[tuple[float, float, float]]:
         """Start pose of each robot [m, rad] (known to the robots: the filters start there)."""
+        return list(self.team.start_poses)
 
-    @abstractmethod
     def reference_paths(self) -> list[Path]:
         """The closed reference path of each robot."""
+        return list(self.team.paths)
 
     @property
     def tracked(self) -> list[int]:
-        """Robots whose localization error the strategy is judged on (paper's figures)."""
-        return [0]
+        """Robots whose localization error the strategy is judged on (the team's required loops)."""
+        return [i for i, required in enumerate(self.team.required) if required]
 
     @property
     def measure_loop(self) -> int:
         """Which loop the metrics cover (1 = the first; far_loop uses the second, see docs)."""
-        return 2 if self.scenario.name == "far_loop" else 1
-
-    def fusion_rules(self) -> list[tuple[str, int | None]]:
-        """Fusion rule (and propagator index for ``"scout"``) per robot."""
-        return [("beacon_first", None)] * len(self.start_poses())
-
-    def filter_overrides(self) -> dict[str, Any]:
-        """Filter config entries the strategy needs (e.g. ``update_only_when_moving``)."""
-        return {}
+        return self.team.measure_loop
 
     def time_budget_s(self) -> float:
         """Simulated time after which the experiment gives up [s]."""
-        speed = self.gains.speed_frac * 1.0
-        return 3.0 * (self.measure_loop + 0.5) * max(p.length for p in self.reference_paths()) / speed
+        return self.team.time_budget_s
 
     def env_kwargs(self, seed: int, **overrides: Any) -> dict[str, Any]:
-        """``coopnav_env.parallel_env`` kwargs: the scenario with this team."""
-        filter_section = {**self.filter_overrides(), **overrides.pop("filter", {})}
-        kwargs = self.scenario.env_kwargs(seed, self.start_poses(), filter=filter_section, **overrides)
-        kwargs.setdefault("max_cycles", math.ceil(self.time_budget_s() / kwargs.get("dt_s", 0.1)))
-        return kwargs
+        """``coopnav_env.parallel_env`` kwargs: the scenario with this team (see :meth:`Team.env_kwargs`)."""
+        return self.team.env_kwargs(seed, **overrides)
 
     # -- episode -----------------------------------------------------------
-    def configure(self, env: ConfigurableEnv) -> None:
-        """Setup hook, after every ``env.reset``: read static config, set each robot's fusion rule."""
+    def bind(self, env: BindableEnv) -> None:
+        """Read the env's static config, observation layout and agents (after ``env.reset``)."""
         self.config = env.config
-        self.slices = dict(env.observation_layout.slices)
+        self.layout = env.observation_layout
         self.agents = list(env.possible_agents)
-        for robot, (rule, propagator) in enumerate(self.fusion_rules()):
-            env.localizer.set_fusion_rule(robot, rule, propagator)
 
     def reset(self, observations: Observations) -> None:
         """Start an episode from the first observations."""
         if self.config is None:
-            raise RuntimeError("call policy.configure(env) after env.reset() and before policy.reset()")
+            raise RuntimeError("call policy.bind(env) after env.reset() and before policy.reset()")
         config = self.config
         angles = laser_ray_angles(config.sensors)
         self.followers = {}
@@ -155,34 +145,29 @@ class ScriptedPolicy(ABC):
         """The strategy's actions for this step's observations (called by :meth:`act`)."""
 
     # -- helpers -----------------------------------------------------------
+    def view(self, observations: Observations, agent: str) -> ObservationView:
+        """The agent's observation, decoded."""
+        assert self.layout is not None
+        return self.layout.decode(observations[agent])
+
     def pose(self, observations: Observations, agent: str) -> FloatArray:
         """The agent's estimated pose [m, rad] from its observation."""
-        assert self.config is not None
-        return estimated_pose(observations[agent], self.slices, self.config)
+        return self.view(observations, agent).pose
 
     def ranges(self, observations: Observations, agent: str) -> FloatArray:
         """The agent's laser ranges [m]."""
-        assert self.config is not None
-        return np.asarray(observations[agent][self.slices["laser"]], dtype=np.float64) * self.config.sensors.range_max_m
+        return self.view(observations, agent).ranges_m
+
+    def _teammate_index(self, agent: str, other: str) -> int:
+        return [a for a in self.agents if a != agent].index(other)
 
     def detects(self, observations: Observations, agent: str, other: str, either: bool = True) -> bool:
         """Whether ``agent`` detects ``other`` (``either``: or is detected by it), from its observation."""
-        others = [a for a in self.agents if a != agent]
-        k = others.index(other)
-        part = observations[agent][self.slices["teammate_detections"]][4 * k : 4 * k + 4]
-        return bool(part[0] > 0.5 or (either and part[3] > 0.5))
+        return self.view(observations, agent).detects(self._teammate_index(agent, other), either)
 
     def teammate_estimate(self, observations: Observations, agent: str, other: str) -> FloatArray:
         """Position [m] ``other`` communicates, as decoded from ``agent``'s observation."""
-        assert self.config is not None
-        others = [a for a in self.agents if a != agent]
-        k = others.index(other)
-        part = observations[agent][self.slices["teammate_estimates"]][5 * k : 5 * k + 2]
-        diagonal = math.hypot(self.config.world.width_m, self.config.world.height_m)
-        me = self.pose(observations, agent)
-        c, s = math.cos(me[2]), math.sin(me[2])
-        dx, dy = float(part[0]) * diagonal, float(part[1]) * diagonal
-        return np.array([me[0] + c * dx - s * dy, me[1] + s * dx + c * dy])
+        return self.view(observations, agent).teammate_position_m(self._teammate_index(agent, other))
 
     def follow(self, observations: Observations, agent: str) -> np.ndarray:
         """Path following with collision avoidance on the estimated pose."""
@@ -208,8 +193,9 @@ class ScriptedPolicy(ABC):
         observation = self.last_observations.get(agent)
         if observation is None:
             return False
-        detection = observation[self.slices["beacon_detection"]]
-        return bool(detection[0] > 0.5 or detection[3] > 0.5)
+        assert self.layout is not None
+        view = self.layout.decode(observation)
+        return view.sees_beacon or view.seen_by_beacon
 
     @property
     def done(self) -> bool:

@@ -19,11 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from baselines.policy import STOP, Actions, Observations, ScriptedPolicy
-from coopnav_env.nav.navigation import NavigationGains
-from coopnav_env.nav.paths import Path
-from coopnav_env.tasks.scenarios import Scenario
-
-ROLES = ("propagator", "loop", "scout_west")
+from coopnav_env import PROPAGATOR_ROLES, NavigationGains, Scenario
 
 
 class CertaintyPropagator(ScriptedPolicy):
@@ -40,24 +36,11 @@ class CertaintyPropagator(ScriptedPolicy):
     def __init__(
         self, scenario: Scenario, max_wait_s: float = 60.0, linger_s: float = 3.0, gains: NavigationGains | None = None
     ) -> None:
-        for role in ROLES:
+        for role in PROPAGATOR_ROLES:
             scenario.path(role)  # raises KeyError naming the missing path
         super().__init__(scenario, gains)
         self.max_wait_s = max_wait_s
         self.linger_s = linger_s
-
-    def start_poses(self) -> list[tuple[float, float, float]]:
-        return [self.scenario.start_pose(r) for r in ROLES]
-
-    def reference_paths(self) -> list[Path]:
-        return [self.scenario.path(r) for r in ROLES]
-
-    @property
-    def tracked(self) -> list[int]:
-        return [1, 2]
-
-    def fusion_rules(self) -> list[tuple[str, int | None]]:
-        return [("propagator", None), ("scout", 0), ("scout", 0)]
 
     def reset(self, observations: Observations) -> None:
         super().reset(observations)

@@ -1,33 +1,41 @@
-"""Run one episode of a scripted policy and record what the metrics need.
+"""Run one episode of a scripted policy: the shared runner (:func:`coopnav_env.run_episode`) on its team.
 
 The policy gets observations only; ground truth from ``info`` goes into the
-:class:`Trace` for metrics and figures, never back to the policy.
+:class:`~coopnav_env.Trace` for metrics and figures, never back to the policy.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 import coopnav_env
 from baselines.policy import ScriptedPolicy
-from coopnav_env.filter.kinematics import FloatArray
+from coopnav_env import Trace
+
+__all__ = ["PolicyController", "Trace", "run_episode"]
 
 
-@dataclass
-class Trace:
-    """Per-step records of one episode (T steps, N robots)."""
+class PolicyController:
+    """A scripted policy as a :class:`coopnav_env.Controller` (direct actions), for any env or task env."""
 
-    dt_s: float
-    true_poses: list[FloatArray] = field(default_factory=list)  # (N, 3) each
-    estimates: list[FloatArray] = field(default_factory=list)  # (N, 3) each
-    errors: list[FloatArray] = field(default_factory=list)  # (N,) position error [m]
-    particles: list[tuple[int, FloatArray]] = field(default_factory=list)  # (step, (N, K, 2)) snapshots
-    collisions: FloatArray | None = None
-    obstacles: tuple[Any, ...] = ()
-    policy_done_step: int | None = None
+    action_mode = "direct"
+
+    def __init__(self, policy: ScriptedPolicy) -> None:
+        self.policy = policy
+        self.name = policy.name
+
+    def reset(self, env: Any, seed: int, observations: dict[str, np.ndarray]) -> None:
+        self.policy.bind(env)
+        self.policy.reset(observations)
+
+    def act(self, env: Any, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        return self.policy.act(observations)
+
+    @property
+    def done(self) -> bool:
+        return self.policy.done
 
 
 def run_episode(
@@ -38,36 +46,15 @@ def run_episode(
     max_steps: int | None = None,
     **env_overrides: Any,
 ) -> Trace:
-    """Run ``policy`` on its scenario with ``seed`` until it reports done (+ ``extra_s``) or time runs out.
+    """Run ``policy`` on its team's plain env with ``seed`` until it reports done (+ ``extra_s``) or time runs out.
 
     Args:
         snapshot_every: keep 60 particles per robot every this many steps (0: none).
         max_steps: cap on steps (default: the env's ``max_cycles``).
+        env_overrides: env config entries over the team's (sections merge).
     """
     env = coopnav_env.parallel_env(**policy.env_kwargs(seed, **env_overrides))
-    observations, infos = env.reset(seed=seed)
-    policy.configure(env)
-    policy.reset(observations)
-    trace = Trace(dt_s=env.config.dt_s, obstacles=env.world.obstacles if env.world else ())
-    agents = list(env.possible_agents)
-    limit = max_steps if max_steps is not None else env.config.max_cycles
-    extra_steps = int(extra_s / env.config.dt_s)
-    step = 0
-    done_at: int | None = None
-    while env.agents and step < limit:
-        observations, _, _, _, infos = env.step(policy.act(observations))
-        step += 1
-        trace.true_poses.append(np.array([infos[a]["true_pose"] for a in agents]))
-        trace.estimates.append(np.array([infos[a]["estimate"] for a in agents]))
-        trace.errors.append(np.array([infos[a]["position_error"] for a in agents]))
-        if snapshot_every and step % snapshot_every == 0:
-            particles = env.localizer.filter.particles[:, :: max(env.config.filter.n_particles // 60, 1), :2]
-            trace.particles.append((step, particles.copy()))
-        if done_at is None and policy.done:
-            done_at = step
-            trace.policy_done_step = step
-        if done_at is not None and step - done_at >= extra_steps:
-            break
-    trace.collisions = np.array([infos[a]["collisions"] for a in agents])
-    env.close()
-    return trace
+    try:
+        return coopnav_env.run_episode(env, PolicyController(policy), seed, extra_s, snapshot_every, max_steps)
+    finally:
+        env.close()

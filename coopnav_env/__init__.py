@@ -1,8 +1,13 @@
-"""coopnav_env: PettingZoo environment for cooperative localization of car-like robots.
+"""coopnav_env: PettingZoo environments for cooperative localization of car-like robots.
 
-``parallel_env(**config)`` builds the parallel environment, ``env(**config)`` its
-AEC form. Both register with PettingZoo's registry where the installed version
-has one (``pettingzoo.make("parallel", "coopnav/CoopNav-v0")``).
+- ``coopnav_env.parallel_env(**config)``: the plain env (sensors, filters, reward ``-error``), and
+  ``env(**config)`` its AEC form.
+- ``from coopnav_env.tasks import short_loop_v0``: the competition tasks (routes, competition
+  reward, termination at loop closure, guided actions, ``state()``), one module per scenario.
+
+Importing the package registers the plain env (``pettingzoo.make("parallel", "coopnav/coopnav_v0")``)
+and every task with PettingZoo and Gymnasium (see :mod:`coopnav_env.tasks.registry`).
+``baselines/`` and ``training/`` use only the names re-exported here.
 """
 
 from __future__ import annotations
@@ -12,15 +17,37 @@ from typing import Any
 from pettingzoo.utils import parallel_to_aec, wrappers
 from pettingzoo.utils.env import AECEnv
 
-from coopnav_env.config import ConfigError, EnvConfig, build_config
-from coopnav_env.sim.env import CoopNavEnv
+from coopnav_env import stats
+from coopnav_env.config import CircleObstacle, ConfigError, EnvConfig, PolygonObstacle, build_config
+from coopnav_env.filter.kinematics import FloatArray, wrap_angle
+from coopnav_env.nav.navigation import NavigationGains, PathFollower
+from coopnav_env.nav.paths import Path, catmull_rom_closed, circle, ellipse, resample
+from coopnav_env.nav.progress import ProgressTracker
+from coopnav_env.nav.splines import plan_to_pose
+from coopnav_env.sim.env import INFO_KEYS, CoopNavEnv
+from coopnav_env.sim.observation import ObservationLayout, ObservationView
+from coopnav_env.sim.sensors import laser_ray_angles
+from coopnav_env.tasks import registry as _task_registry
+from coopnav_env.tasks.episode import Controller, Trace, load_obstacles, run_episode
+from coopnav_env.tasks.scenarios import SCENARIOS, Scenario, get_scenario
+from coopnav_env.tasks.single_agent import ConstantController, SingleAgentTaskEnv, route_follower, still
+from coopnav_env.tasks.task_env import ACTION_MODES, TASK_INFO_KEYS, CoopNavTaskEnv, RewardConfig
+from coopnav_env.tasks.teams import PROPAGATOR_ROLES, TEAMS, Team, make_team
 
-__all__ = ["ConfigError", "CoopNavEnv", "EnvConfig", "build_config", "env", "parallel_env", "raw_env"]
+__all__ = [
+    "ACTION_MODES", "INFO_KEYS", "CircleObstacle", "PolygonObstacle", "PROPAGATOR_ROLES", "SCENARIOS", "TASK_INFO_KEYS", "TEAMS", "ConfigError",
+    "ConstantController", "Controller", "CoopNavEnv", "CoopNavTaskEnv", "EnvConfig", "FloatArray", "NavigationGains",
+    "ObservationLayout", "ObservationView", "Path", "PathFollower", "ProgressTracker", "RewardConfig", "Scenario",
+    "SingleAgentTaskEnv", "Team", "Trace", "build_config", "catmull_rom_closed", "circle", "ellipse", "env",
+    "get_scenario", "laser_ray_angles", "load_obstacles", "make_task_env", "make_team", "parallel_env",
+    "plan_to_pose", "raw_env", "resample", "route_follower", "run_episode", "stats", "still", "wrap_angle",
+]
 __version__ = "0.1.0"
+PLAIN_ENV_ID = "coopnav/coopnav_v0"  # equals CoopNavEnv.metadata["name"] after the namespace
 
 
 def parallel_env(**config: Any) -> CoopNavEnv:
-    """The parallel environment; keyword arguments as in :class:`EnvConfig`."""
+    """The plain parallel environment; keyword arguments as in :class:`EnvConfig`."""
     return CoopNavEnv(**config)
 
 
@@ -34,14 +61,19 @@ def env(**config: Any) -> AECEnv:
     return wrappers.OrderEnforcingWrapper(raw_env(**config))
 
 
+def make_task_env(scenario: str, **kwargs: Any) -> CoopNavTaskEnv:
+    """The task env of ``scenario`` (as ``coopnav_env.tasks.<scenario>_v0.parallel_env(**kwargs)``)."""
+    if scenario not in _task_registry.TASKS:
+        raise KeyError(f"no task for scenario {scenario!r}; tasks: {list(_task_registry.TASKS)}")
+    return CoopNavTaskEnv(scenario, name=f"{scenario}_v0", **kwargs)
+
+
 def _register() -> None:
-    try:
-        from pettingzoo.env_registry import registration
-    except ImportError:  # pettingzoo without a registry
-        return
-    if "coopnav/CoopNav-v0" not in registration.parallel_registry:
-        registration.register("parallel", "coopnav/CoopNav-v0", entry_point="coopnav_env:parallel_env")
-        registration.register("aec", "coopnav/CoopNav-v0", entry_point="coopnav_env:env")
+    from pettingzoo.env_registry import registration
+
+    if PLAIN_ENV_ID not in registration.parallel_registry:
+        registration.register("parallel", PLAIN_ENV_ID, entry_point="coopnav_env:parallel_env")
+        registration.register("aec", PLAIN_ENV_ID, entry_point="coopnav_env:env")
 
 
 _register()

@@ -30,12 +30,21 @@ def _require(condition: bool, message: str) -> None:
         raise ConfigError(message)
 
 
+def _is_number(value: Any) -> bool:
+    """A real number, not a bool (``True`` is an int to Python, never a count or a length here)."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
 def _positive(name: str, value: float) -> None:
-    _require(math.isfinite(value) and value > 0, f"{name} must be a finite number > 0, got {value!r}")
+    _require(_is_number(value) and math.isfinite(value) and value > 0, f"{name} must be a finite number > 0, got {value!r}")
 
 
 def _non_negative(name: str, value: float) -> None:
-    _require(math.isfinite(value) and value >= 0, f"{name} must be a finite number >= 0, got {value!r}")
+    _require(_is_number(value) and math.isfinite(value) and value >= 0, f"{name} must be a finite number >= 0, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -81,7 +90,7 @@ class SensorConfig:
     detection_bearing_noise_std_rad: float = 0.02
 
     def __post_init__(self) -> None:
-        _require(isinstance(self.n_rays, int) and self.n_rays >= 2, f"sensors.n_rays must be an int >= 2, got {self.n_rays!r}")
+        _require(_is_int(self.n_rays) and self.n_rays >= 2, f"sensors.n_rays must be an int >= 2, got {self.n_rays!r}")
         _require(
             self.full_circle or self.n_rays % 2 == 0,
             f"sensors.n_rays must be even with front and rear sectors, got {self.n_rays}",
@@ -163,7 +172,7 @@ class WorldConfig:
         _positive("world.width_m", self.width_m)
         _positive("world.height_m", self.height_m)
         _require(
-            isinstance(self.n_random_obstacles, int) and self.n_random_obstacles >= 0,
+            _is_int(self.n_random_obstacles) and self.n_random_obstacles >= 0,
             f"world.n_random_obstacles must be an int >= 0, got {self.n_random_obstacles!r}",
         )
         low, high = self.random_obstacle_size_m
@@ -173,7 +182,7 @@ class WorldConfig:
         )
         _non_negative("world.start_clearance_m", self.start_clearance_m)
         _require(
-            isinstance(self.physics_substeps, int) and self.physics_substeps >= 1,
+            _is_int(self.physics_substeps) and self.physics_substeps >= 1,
             f"world.physics_substeps must be an int >= 1, got {self.physics_substeps!r}",
         )
         for obstacle in self.obstacles:
@@ -267,6 +276,10 @@ class EnvConfig:
     render_mode: str | None = None
     render_size_px: int = 800  # width of the rendered image; height follows the arena
     backend: str = "auto"  # hot loops: "numba" kernels or "numpy" reference; "auto": numba when installed
+    # Per robot (rule, propagator index or None), e.g. (("propagator", None), ("scout", 0)); None: filter.fusion
+    # for every robot. Applied at every reset, so roles survive resets; a bare rule name stands for (rule, None).
+    fusion_roles: tuple[tuple[str, int | None], ...] | None = None
+    render_trail_steps: int = 2000  # true and estimated trails kept for render() [steps]; older points are dropped
     robot: RobotConfig = field(default_factory=RobotConfig)
     sensors: SensorConfig = field(default_factory=SensorConfig)
     beacon: BeaconConfig = field(default_factory=BeaconConfig)
@@ -275,12 +288,12 @@ class EnvConfig:
 
     def __post_init__(self) -> None:
         _require(
-            isinstance(self.n_robots, int) and 1 <= self.n_robots <= 16,
+            _is_int(self.n_robots) and 1 <= self.n_robots <= 16,
             f"n_robots must be an int in [1, 16], got {self.n_robots!r}",
         )
         _positive("dt_s", self.dt_s)
         _require(
-            isinstance(self.max_cycles, int) and self.max_cycles >= 1, f"max_cycles must be an int >= 1, got {self.max_cycles!r}"
+            _is_int(self.max_cycles) and self.max_cycles >= 1, f"max_cycles must be an int >= 1, got {self.max_cycles!r}"
         )
         _positive("start_offset_m", self.start_offset_m)
         _positive("start_spacing_m", self.start_spacing_m)
@@ -291,7 +304,7 @@ class EnvConfig:
             f"render_mode must be None, 'rgb_array' or 'human', got {self.render_mode!r}",
         )
         _require(self.backend in BACKENDS, f"backend must be one of {BACKENDS}, got {self.backend!r}")
-        _require(isinstance(self.render_size_px, int) and self.render_size_px >= 64, "render_size_px must be an int >= 64")
+        _require(_is_int(self.render_size_px) and self.render_size_px >= 64, "render_size_px must be an int >= 64")
         if self.start_poses is not None:
             _require(
                 len(self.start_poses) == self.n_robots,
@@ -309,6 +322,12 @@ class EnvConfig:
             )
         bx, by = self.beacon.position_m
         self._require_inside(bx, by, "beacon.position_m")
+        _require(
+            _is_int(self.render_trail_steps) and self.render_trail_steps >= 2,
+            f"render_trail_steps must be an int >= 2, got {self.render_trail_steps!r}",
+        )
+        if self.fusion_roles is not None:
+            object.__setattr__(self, "fusion_roles", _fusion_roles(self.fusion_roles, self.n_robots))
 
     def _require_inside(self, x: float, y: float, what: str) -> None:
         margin = self.robot.length_m / 2
@@ -316,6 +335,32 @@ class EnvConfig:
             margin <= x <= self.world.width_m - margin and margin <= y <= self.world.height_m - margin,
             f"{what} lies outside the arena [0, {self.world.width_m}] x [0, {self.world.height_m}] [m]",
         )
+
+
+def _fusion_roles(roles: Any, n_robots: int) -> tuple[tuple[str, int | None], ...]:
+    """``roles`` as one validated ``(rule, propagator)`` pair per robot."""
+    _require(
+        isinstance(roles, (tuple, list)) and len(roles) == n_robots,
+        f"fusion_roles needs one entry per robot ({n_robots}), got {roles!r}",
+    )
+    out: list[tuple[str, int | None]] = []
+    for robot, entry in enumerate(roles):
+        pair = (entry, None) if isinstance(entry, str) else entry
+        _require(
+            isinstance(pair, (tuple, list)) and len(pair) == 2,
+            f"fusion_roles[{robot}] must be a rule name or (rule, propagator), got {entry!r}",
+        )
+        rule, propagator = pair
+        _require(rule in FUSION_RULES, f"fusion_roles[{robot}]: rule must be one of {FUSION_RULES}, got {rule!r}")
+        if rule == "scout":
+            _require(
+                _is_int(propagator) and 0 <= propagator < n_robots and propagator != robot,
+                f"fusion_roles[{robot}]: 'scout' needs another robot's index as propagator, got {propagator!r}",
+            )
+        else:
+            _require(propagator is None, f"fusion_roles[{robot}]: only 'scout' takes a propagator, got {propagator!r}")
+        out.append((rule, propagator))
+    return tuple(out)
 
 
 ConfigT = TypeVar("ConfigT")
@@ -335,7 +380,11 @@ def _from_mapping(cls: type[ConfigT], values: Mapping[str, Any], path: str) -> C
             kwargs[name] = _from_mapping(section_cls, value, f"{path}.{name}" if path else name)
         else:
             kwargs[name] = _freeze(value)
-    return cls(**kwargs)
+    try:
+        return cls(**kwargs)
+    except TypeError as error:  # a value of the wrong type deep in a check (e.g. None where a number belongs)
+        where = f"section {path!r}" if path else "config"
+        raise ConfigError(f"invalid value in {where}: {error}") from error
 
 
 def _freeze(value: Any) -> Any:

@@ -10,8 +10,11 @@ LAYERS: dict[str, tuple[str, ...]] = {
     "ground": ("config", "backend", "stats", "layers"),
     "filter": ("kinematics", "kernels", "measurements", "particle_filter", "likelihood", "recovery", "localization"),
     "sim": ("raycast", "world", "sensors", "observation", "rendering", "env"),
-    "nav": ("paths", "splines", "navigation"),
-    "tasks": ("scenarios",),
+    "nav": ("paths", "splines", "progress", "navigation"),
+    "tasks": (
+        "scenarios", "teams", "guided", "episode", "task_env", "single_agent", "registry",
+        "big_loop_v0", "short_loop_v0", "daisy_v0", "far_loop_v0", "tiny_loop_v0",
+    ),
     "api": ("__init__", "benchmark"),
 }
 """Layer name -> its modules in import order. ``ground`` and ``api`` modules sit at the package top."""

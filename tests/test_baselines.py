@@ -53,35 +53,34 @@ def test_master_stops_and_slaves_leapfrog() -> None:
     assert moving[:, 1].any() and moving[:, 2].any()
 
 
-def test_fusion_rules_are_set_per_role() -> None:
+def test_fusion_rules_come_from_the_config_and_survive_resets() -> None:
     policy = make_policy("propagator", tiny_scenario())
     env = coopnav_env.parallel_env(**policy.env_kwargs(0, **FAST))
-    env.reset(seed=0)
-    policy.configure(env)
-    assert env.localizer.fusion_rules == ["propagator", "scout", "scout"]
-    assert env.localizer.propagators[1:] == [0, 0]
+    for seed in (0, 1):  # a second reset rebuilds the localizer: the roles must come back
+        env.reset(seed=seed)
+        assert env.localizer.fusion_rules == ["propagator", "scout", "scout"]
+        assert env.localizer.propagators == [None, 0, 0]
     assert make_policy("master_slaves", tiny_scenario()).env_kwargs(0)["filter"]["update_only_when_moving"] is True
 
 
+def test_reset_options_set_roles_that_persist() -> None:
+    env = coopnav_env.parallel_env(n_robots=2, **FAST)
+    env.reset(seed=0, options={"fusion_roles": ["propagator", ("scout", 0)]})
+    env.reset(seed=1)
+    assert env.localizer.fusion_rules == ["propagator", "scout"] and env.localizer.propagators == [None, 0]
+    with pytest.raises(ValueError, match="unknown reset option"):
+        env.reset(options={"roles": []})
+
+
 class _GuardedEnv:
-    """Exposes only what ``configure`` may use; any other attribute (world, infos) raises."""
+    """Exposes only what ``bind`` may read; any other attribute (world, infos, localizer) raises."""
 
     def __init__(self, env: Any) -> None:
         self._env = env
-        self.calls: list[tuple[Any, ...]] = []
 
     def __getattr__(self, name: str) -> Any:
         if name in ("config", "observation_layout", "possible_agents"):
             return getattr(self._env, name)
-        if name == "localizer":
-            guard = self
-
-            class _Fusion:
-                def set_fusion_rule(self, *args: Any) -> None:
-                    guard.calls.append(args)
-                    guard._env.localizer.set_fusion_rule(*args)
-
-            return _Fusion()
         raise AssertionError(f"policy touched env.{name}")
 
 
@@ -100,7 +99,7 @@ def _actions(policy: ScriptedPolicy, seed: int, corrupt: bool, steps: int = 300)
             return infos
 
         env._infos = corrupted  # type: ignore[method-assign]
-    policy.configure(_GuardedEnv(env))
+    policy.bind(_GuardedEnv(env))
     policy.reset(observations)
     out = []
     for _ in range(steps):
@@ -166,14 +165,14 @@ def test_loop_ends_only_back_home_with_the_beacon(monkeypatch) -> None:
     policy = make_policy("single_robot", tiny_scenario())
     env = coopnav_env.parallel_env(**policy.env_kwargs(0, **FAST))
     observations, _ = env.reset(seed=0)
-    policy.configure(env)
+    policy.bind(env)
     policy.reset(observations)
     monkeypatch.setattr(policy, "estimated_loops", lambda agent: 1.0)  # it believes the loop is closed
     blind = {a: o.copy() for a, o in observations.items()}
-    blind["robot_0"][policy.slices["beacon_detection"]] = 0.0
+    blind["robot_0"][env.observation_layout.slices["beacon_detection"]] = 0.0
     policy.act(blind)
     assert not policy.done  # short of home: no beacon in sight, keep driving
-    assert observations["robot_0"][policy.slices["beacon_detection"]][0] > 0.5
+    assert env.observation_layout.decode(observations["robot_0"]).sees_beacon
     for _ in range(19):  # 1.9 s with the beacon: the filter is still settling
         policy.act(observations)
     assert not policy.done

@@ -109,6 +109,8 @@ class CooperativeLocalizer:
         self.terms_used: NDArray[np.int64] = np.zeros((n_robots, 2), dtype=np.int64)
         self.monitor = LikelihoodMonitor(n_robots, config.injection_alpha_slow, config.injection_alpha_fast)
         self.injected: NDArray[np.int64] = np.zeros(n_robots, dtype=np.int64)
+        # Robots whose weights the last step's terms actually changed (after ``update_only_when_moving``).
+        self.updated: NDArray[np.bool_] = np.zeros(n_robots, dtype=bool)
 
     @property
     def n_robots(self) -> int:
@@ -155,6 +157,7 @@ class CooperativeLocalizer:
                 observes.append(term.robot_observes)
                 self.terms_used[robot, 0 if term.anchor == BEACON else 1] += 1
         moving = np.abs(controls[:, 0]) > 1e-9
+        self.updated = np.zeros(self.n_robots, dtype=bool)
         if robots:
             robot_idx = np.asarray(robots)
             anchor_idx = np.asarray(anchors)
@@ -184,6 +187,7 @@ class CooperativeLocalizer:
             mask[robot_idx] = True
             if self.config.update_only_when_moving:
                 mask &= moving
+            self.updated = mask
             if self.config.injection:
                 self._observe_likelihood(total, mask)
             self.filter.update(total, mask)

@@ -13,8 +13,8 @@ collision avoidance and their blending, run on the robot's *estimated* pose.
 - Blending (eq. 20-21): ``phi = phi_pf g + phi_r (1 - g)``,
   ``g = 1/2 + atan(k3 (|D| - k4)) / pi``.
 
-Nothing here reads ground truth: :func:`estimated_pose` decodes the pose from
-the observation's belief slices.
+Nothing here reads ground truth: callers pass the estimated pose, decoded from
+the observation by :meth:`coopnav_env.sim.observation.ObservationLayout.decode`.
 """
 
 from __future__ import annotations
@@ -24,9 +24,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from coopnav_env.config import EnvConfig, RobotConfig
+from coopnav_env.config import RobotConfig
 from coopnav_env.filter.kinematics import FloatArray, wrap_angle
 from coopnav_env.nav.paths import Path
+from coopnav_env.nav.progress import ProgressTracker
 
 
 @dataclass(frozen=True)
@@ -96,14 +97,6 @@ def blend_weight(clearance_m: float, k3: float, k4: float) -> float:
     return 0.5 + math.atan(k3 * (clearance_m - k4)) / math.pi
 
 
-def estimated_pose(observation: FloatArray, slices: dict[str, slice], config: EnvConfig) -> FloatArray:
-    """The robot's belief mean ``(x [m], y [m], theta [rad])`` decoded from its observation."""
-    bx, by = observation[slices["belief_position"]]
-    c, s = observation[slices["belief_heading"]]
-    w, h = config.world.width_m, config.world.height_m
-    return np.array([(bx + 1.0) * w / 2.0, (by + 1.0) * h / 2.0, math.atan2(s, c)])
-
-
 class PathFollower:
     """Pure pursuit along a path, blended with laser collision avoidance.
 
@@ -129,8 +122,7 @@ class PathFollower:
         front = np.abs(wrap_angle(self.angles)) <= math.pi / 2
         self._forward_weights = np.where(front, 1.0, self.gains.rear_weight)
         self._reverse_weights = np.where(front, self.gains.rear_weight, 1.0)
-        self.progress_s: float | None = None
-        self.travelled_m = 0.0
+        self.progress = ProgressTracker(path, window_m=self.gains.search_window_m)
         self._reverse_left = 0
         self._commit_left = 0
         self._reverse_steer = 0.0
@@ -140,26 +132,30 @@ class PathFollower:
 
     def reset(self, pose: FloatArray | None = None) -> None:
         """Forget progress; with ``pose`` (estimated), start from its nearest path point."""
-        self.progress_s = None if pose is None else self.path.nearest(pose[:2])
-        self.travelled_m = 0.0
+        self.progress.reset(None if pose is None else pose[:2])
         self._reverse_left = 0
         self._commit_left = 0
 
+    @property
+    def progress_s(self) -> float | None:
+        """Estimated arc length along the path [m] (None before the first pose)."""
+        return self.progress.s_m
+
+    @property
+    def travelled_m(self) -> float:
+        """Estimated progress since reset, unwrapped across laps [m]."""
+        return self.progress.total_m
+
     def update_progress(self, pose: FloatArray) -> float:
         """Advance the estimated progress to the nearest point around the last one [m]."""
-        if self.progress_s is None:
-            self.progress_s = self.path.nearest(pose[:2])
-            return self.progress_s
-        new = self.path.nearest(pose[:2], self.progress_s, self.gains.search_window_m)
-        delta = self.path.progress_delta(self.progress_s, new)
-        self.travelled_m += delta
-        self.progress_s = new
-        return new
+        self.progress.step(pose[:2])
+        assert self.progress.s_m is not None
+        return self.progress.s_m
 
     @property
     def loops(self) -> float:
         """Estimated loops completed (closed path) or fraction travelled (open path)."""
-        return self.travelled_m / self.path.length
+        return self.progress.loops
 
     def command(self, pose: FloatArray, ranges_m: FloatArray, speed_frac: float | None = None) -> np.ndarray:
         """Normalized action ``[speed, steering]`` for estimated ``pose`` and laser ``ranges_m``."""

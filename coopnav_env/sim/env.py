@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import warnings
+from collections import deque
 from typing import Any, ClassVar
 
 import gymnasium
@@ -17,6 +18,12 @@ from coopnav_env.filter.measurements import BEACON, Detections
 from coopnav_env.sim.observation import ObservationLayout, build_observations
 from coopnav_env.sim.sensors import LaserScanner, detect
 from coopnav_env.sim.world import World, default_start_poses
+
+# Every key of each agent's info dict (documented in docs/env.md, checked by tests/test_docs.py).
+INFO_KEYS = (
+    "true_pose", "estimate", "covariance", "position_error", "heading_error", "nees", "ess", "sees_beacon",
+    "seen_by_beacon", "sees_teammates", "beacon_terms", "teammate_terms", "injected", "collisions",
+)
 
 
 class CoopNavEnv(ParallelEnv):  # type: ignore[misc]
@@ -131,12 +138,20 @@ class CoopNavEnv(ParallelEnv):  # type: ignore[misc]
 
     @property
     def localizer(self) -> CooperativeLocalizer:
-        """The team's particle filters (available after ``reset``)."""
-        return self._localizer
+        """The team's particle filters (built by ``reset``).
+
+        Raises:
+            RuntimeError: before the first ``reset``.
+        """
+        localizer: CooperativeLocalizer | None = self.__dict__.get("_localizer")
+        if localizer is None:
+            raise RuntimeError("env.localizer exists after reset(); call env.reset() first")
+        return localizer
 
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
         if seed is not None:
             self.np_random, self.np_random_seed = seeding.np_random(seed)
+        self._apply_options(options or {})
         config = self.config
         rng = self.np_random
         start_poses = default_start_poses(config)
@@ -154,6 +169,8 @@ class CoopNavEnv(ParallelEnv):  # type: ignore[misc]
             outlier_range_max_m=max(config.sensors.range_max_m, config.beacon.range_m),
             backend=config.backend,
         )
+        for robot, (rule, propagator) in enumerate(config.fusion_roles or ()):
+            self._localizer.set_fusion_rule(robot, rule, propagator)
         self._localizer.reset(start_poses)
         self.agents = list(self.possible_agents)
         self.num_cycles = 0
@@ -161,9 +178,20 @@ class CoopNavEnv(ParallelEnv):  # type: ignore[misc]
         self._collisions = np.zeros(config.n_robots, dtype=np.int64)
         poses = self.world.robot_poses()
         self._sense(poses)
-        self.true_paths: list[FloatArray] = [poses[:, :2].copy()]
-        self.estimated_paths: list[FloatArray] = [self._localizer.estimates[:, :2].copy()]
+        # Trails for render() only, bounded so a long (continuing) episode keeps constant memory.
+        self.true_paths: deque[FloatArray] = deque([poses[:, :2].copy()], maxlen=config.render_trail_steps)
+        self.estimated_paths: deque[FloatArray] = deque(
+            [self._localizer.estimates[:, :2].copy()], maxlen=config.render_trail_steps
+        )
         return self._observations(), self._infos(poses)
+
+    def _apply_options(self, options: dict[str, Any]) -> None:
+        """``reset(options=...)``: ``fusion_roles`` replaces the config's (kept for later resets too)."""
+        unknown = sorted(set(options) - {"fusion_roles"})
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {unknown}; valid: ['fusion_roles']")
+        if "fusion_roles" in options:
+            self.config = build_config(self.config, fusion_roles=options["fusion_roles"])
 
     def _sense(self, poses: FloatArray) -> None:
         assert self.world is not None
@@ -264,6 +292,8 @@ class CoopNavEnv(ParallelEnv):  # type: ignore[misc]
         # NEES: residual' P^-1 residual; the jitter keeps a collapsed cloud's P invertible.
         solved = np.linalg.solve(localizer.covariances + 1e-9 * np.eye(3), residuals[..., None])[..., 0]
         nees = np.einsum("ni,ni->n", residuals, solved)
+        # Terms that reweighted the particles: none for a robot the filter did not update (e.g. stopped).
+        applied = localizer.terms_used * localizer.updated[:, None]
         infos = {}
         for i, agent in enumerate(self.possible_agents):
             infos[agent] = {
@@ -277,8 +307,8 @@ class CoopNavEnv(ParallelEnv):  # type: ignore[misc]
                 "sees_beacon": bool(visible[i + 1, BEACON]),
                 "seen_by_beacon": bool(visible[BEACON, i + 1]),
                 "sees_teammates": [a for j, a in enumerate(self.possible_agents) if j != i and visible[i + 1, j + 1]],
-                "beacon_terms": int(localizer.terms_used[i, 0]),
-                "teammate_terms": int(localizer.terms_used[i, 1]),
+                "beacon_terms": int(applied[i, 0]),
+                "teammate_terms": int(applied[i, 1]),
                 "injected": int(localizer.injected[i]),
                 "collisions": int(self._collisions[i]),
             }

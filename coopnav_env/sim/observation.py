@@ -8,6 +8,7 @@ poses, which is what keeps ground truth out of every observation.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,16 +25,65 @@ POSITION_BOUND = 2.0
 
 
 @dataclass(frozen=True)
+class ObservationView:
+    """One observation decoded into named quantities with units (:meth:`ObservationLayout.decode`).
+
+    The inverse of :func:`build_observations` up to float32 rounding and the clipping
+    to bounds. Teammates (T = N - 1) are in agent order with the observer skipped.
+    """
+
+    ranges_m: FloatArray  # (n_rays,) laser ranges [m], front sector then rear
+    pose: FloatArray  # (3,) belief mean x [m], y [m], heading [rad]
+    position_std_m: float  # belief position std [m]
+    heading_std_rad: float  # belief heading std [rad]
+    ess_fraction: float  # effective sample size / M
+    sees_beacon: bool
+    beacon_range_m: float  # 0 when not seen
+    beacon_bearing_rad: float  # in the robot frame; 0 when not seen
+    seen_by_beacon: bool
+    sees_teammate: NDArray[np.bool_]  # (T,)
+    teammate_ranges_m: FloatArray  # (T,) 0 where not seen
+    teammate_bearings_rad: FloatArray  # (T,) 0 where not seen
+    seen_by_teammate: NDArray[np.bool_]  # (T,)
+    teammate_offsets_m: FloatArray  # (T, 2) communicated position in my estimated frame [m]
+    teammate_relative_headings_rad: FloatArray  # (T,)
+    teammate_position_std_m: FloatArray  # (T,)
+    last_command: FloatArray  # (2,) last clipped action
+    extras: dict[str, Float32Array]  # parts appended by a task (e.g. route features), raw
+
+    def detects(self, k: int, either: bool = True) -> bool:
+        """Whether I detect teammate ``k`` (``either``: or it detects me)."""
+        return bool(self.sees_teammate[k] or (either and self.seen_by_teammate[k]))
+
+    def teammate_position_m(self, k: int) -> FloatArray:
+        """World position [m] teammate ``k`` communicates, seen through my estimated pose."""
+        c, s = math.cos(self.pose[2]), math.sin(self.pose[2])
+        dx, dy = float(self.teammate_offsets_m[k, 0]), float(self.teammate_offsets_m[k, 1])
+        return np.array([self.pose[0] + c * dx - s * dy, self.pose[1] + s * dx + c * dy])
+
+
+@dataclass(frozen=True)
 class ObservationLayout:
-    """Named slices of the flat observation vector and their bounds."""
+    """Named slices of the flat observation vector, their bounds and the scales that decode them.
+
+    ``width_m``, ``height_m`` (arena) and ``range_max_m`` (laser) are what
+    :func:`build_observations` normalizes by; :meth:`decode` multiplies them back.
+    """
 
     slices: dict[str, slice]
     low: Float32Array
     high: Float32Array
+    width_m: float = 1.0
+    height_m: float = 1.0
+    range_max_m: float = 1.0
 
     @property
     def size(self) -> int:
         return int(self.low.shape[0])
+
+    @property
+    def diagonal_m(self) -> float:
+        return float(np.hypot(self.width_m, self.height_m))
 
     @classmethod
     def for_config(cls, config: EnvConfig) -> ObservationLayout:
@@ -50,20 +100,71 @@ class ObservationLayout:
             ("teammate_estimates", 5 * n_teammates, -1.0, 1.0),
             ("last_command", 2, -1.0, 1.0),
         ]
-        slices: dict[str, slice] = {}
-        lows: list[float] = []
-        highs: list[float] = []
-        start = 0
+        empty = cls({}, np.zeros(0, np.float32), np.zeros(0, np.float32), config.world.width_m, config.world.height_m,
+                    config.sensors.range_max_m)
+        return empty.extended(parts)
+
+    def extended(self, parts: list[tuple[str, int, float, float]]) -> ObservationLayout:
+        """This layout with ``(name, width, low, high)`` parts appended (a task's extra features)."""
+        slices = dict(self.slices)
+        lows, highs = [self.low], [self.high]
+        start = self.size
         for name, width, low, high in parts:
+            if name in slices:
+                raise ValueError(f"observation part {name!r} exists already")
             slices[name] = slice(start, start + width)
-            lows += [low] * width
-            highs += [high] * width
+            lows.append(np.full(width, low, dtype=np.float32))
+            highs.append(np.full(width, high, dtype=np.float32))
             start += width
-        return cls(slices=slices, low=np.asarray(lows, dtype=np.float32), high=np.asarray(highs, dtype=np.float32))
+        return ObservationLayout(slices, np.concatenate(lows), np.concatenate(highs), self.width_m, self.height_m,
+                                 self.range_max_m)
 
     def split(self, observation: Float32Array) -> dict[str, Float32Array]:
         """The named parts of one observation."""
         return {name: observation[part] for name, part in self.slices.items()}
+
+    def decode(self, observation: Float32Array) -> ObservationView:
+        """The typed view of one observation (inverse of :func:`build_observations`).
+
+        Raises:
+            ValueError: if ``observation`` does not have this layout's size.
+        """
+        if np.shape(observation) != (self.size,):
+            raise ValueError(f"observation must have shape ({self.size},), got {np.shape(observation)}")
+        part = self.split(observation)
+        # Scalar float32 arithmetic, as the scripted baselines always decoded poses (bit-identical runs).
+        bx, by = part["belief_position"]
+        c, s = part["belief_heading"]
+        pose = np.array([(bx + 1.0) * self.width_m / 2.0, (by + 1.0) * self.height_m / 2.0, math.atan2(s, c)])
+        diagonal = self.diagonal_m
+        beacon = part["beacon_detection"]
+        detections = part["teammate_detections"].reshape(-1, 4).astype(np.float64)
+        estimates = part["teammate_estimates"].reshape(-1, 5).astype(np.float64)
+        return ObservationView(
+            ranges_m=np.asarray(part["laser"], dtype=np.float64) * self.range_max_m,
+            pose=pose,
+            position_std_m=float(part["belief_spread"][0]) * diagonal,
+            heading_std_rad=float(part["belief_spread"][1]) * math.pi,
+            ess_fraction=float(part["belief_ess"][0]),
+            sees_beacon=bool(beacon[0] > 0.5),
+            beacon_range_m=float(beacon[1]) * self.range_max_m,
+            beacon_bearing_rad=float(beacon[2]) * math.pi,
+            seen_by_beacon=bool(beacon[3] > 0.5),
+            sees_teammate=detections[:, 0] > 0.5,
+            teammate_ranges_m=detections[:, 1] * self.range_max_m,
+            teammate_bearings_rad=detections[:, 2] * math.pi,
+            seen_by_teammate=detections[:, 3] > 0.5,
+            teammate_offsets_m=estimates[:, :2] * diagonal,
+            teammate_relative_headings_rad=np.arctan2(estimates[:, 3], estimates[:, 2]),
+            teammate_position_std_m=estimates[:, 4] * diagonal,
+            last_command=np.asarray(part["last_command"], dtype=np.float64),
+            extras={name: value for name, value in part.items() if name not in BASE_PARTS},
+        )
+
+
+# The env's own parts; a task's extras come after them.
+BASE_PARTS = ("laser", "belief_position", "belief_heading", "belief_spread", "belief_ess", "beacon_detection",
+              "teammate_detections", "teammate_estimates", "last_command")
 
 
 def build_observations(

@@ -13,6 +13,7 @@ and circles (walls, obstacle edges, robot boxes, obstacle and beacon circles).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import pymunk
@@ -55,12 +56,18 @@ def obstacle_bounding_circle(obstacle: Obstacle) -> tuple[FloatArray, float]:
 
 
 def random_obstacles(
-    world: WorldConfig, keep_free: FloatArray, rng: np.random.Generator
+    world: WorldConfig,
+    keep_free: FloatArray,
+    rng: np.random.Generator,
+    keep_out: Callable[[FloatArray, float], bool] | None = None,
+    circles_only: bool = False,
 ) -> tuple[Obstacle, ...]:
     """Draw ``world.n_random_obstacles`` circles and regular polygons from ``rng``.
 
     Each keeps ``world.start_clearance_m`` from every point in ``keep_free (K, 2)``,
-    a robot-length gap from the walls and from every other obstacle.
+    a robot-length gap from the walls and from every other obstacle. ``keep_out(center,
+    radius)`` rejects more candidates (a scenario's path corridors); ``circles_only``
+    draws circles only (and no shape or rotation numbers from ``rng``).
 
     Raises:
         ValueError: when the obstacles cannot be placed (arena too crowded).
@@ -75,8 +82,10 @@ def random_obstacles(
             if 2 * margin >= min(world.width_m, world.height_m):
                 raise ValueError(f"random obstacles of radius {radius:.2f} m do not fit the arena")
             center = np.array([rng.uniform(margin, world.width_m - margin), rng.uniform(margin, world.height_m - margin)])
-            kind = int(rng.integers(0, 4))  # 0: circle, 1-3: polygon with 3 + kind sides
-            rotation = float(rng.uniform(0, 2 * np.pi))
+            kind = 0 if circles_only else int(rng.integers(0, 4))  # 0: circle, 1-3: polygon with 3 + kind sides
+            rotation = 0.0 if circles_only else float(rng.uniform(0, 2 * np.pi))
+            if keep_out is not None and keep_out(center, radius):
+                continue
             if np.any(np.linalg.norm(keep_free - center, axis=1) < world.start_clearance_m + radius):
                 continue
             if any(np.linalg.norm(c - center) < r + radius + 1.0 for c, r in placed):

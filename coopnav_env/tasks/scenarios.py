@@ -36,9 +36,9 @@ from typing import Any
 
 import numpy as np
 
-from coopnav_env.config import CircleObstacle, Obstacle
-from coopnav_env.nav.paths import Path, catmull_rom_closed, ellipse
-from coopnav_env.sim.world import obstacle_bounding_circle
+from coopnav_env.config import CircleObstacle, Obstacle, WorldConfig
+from coopnav_env.nav.paths import Path, catmull_rom_closed, circle, ellipse
+from coopnav_env.sim.world import random_obstacles
 
 # Odometry bias per episode makes dead reckoning drift the way a real car's does
 # (a slightly wrong wheel radius and steering trim); the filter does not know it.
@@ -95,25 +95,24 @@ class Scenario:
         return float(x), float(y), math.atan2(math.sin(heading), math.cos(heading))
 
     def random_obstacles(self, seed: int, keep_free: Sequence[Sequence[float]] = ()) -> tuple[Obstacle, ...]:
-        """Circles drawn from ``seed``, clear of the path corridors, beacon, ``keep_free`` points."""
+        """Circles drawn from ``seed``, clear of the path corridors, beacon, ``keep_free`` points.
+
+        Placed by the world's placer (:func:`coopnav_env.sim.world.random_obstacles`).
+
+        Raises:
+            ValueError: when the obstacles do not fit (never silently fewer).
+        """
         rng = np.random.default_rng([seed, zlib.crc32(self.name.encode())])
         free = np.asarray([self.beacon_xy, *keep_free], dtype=np.float64).reshape(-1, 2)
-        placed = [obstacle_bounding_circle(o) for o in self.obstacles]
-        out: list[Obstacle] = []
-        for _ in range(self.n_random_obstacles):
-            for _attempt in range(500):
-                r = float(rng.uniform(0.5, 1.5))
-                c = np.array([rng.uniform(r + 1, self.width_m - r - 1), rng.uniform(r + 1, self.height_m - r - 1)])
-                if min(float(p.distance_to(c)[0]) for p in self.paths.values()) < self.corridor_m + r:
-                    continue
-                if np.any(np.linalg.norm(free - c, axis=1) < 3.0 + r):
-                    continue
-                if any(np.linalg.norm(pc - c) < pr + r + 1.0 for pc, pr in placed):
-                    continue
-                out.append(CircleObstacle((float(c[0]), float(c[1])), r))
-                placed.append((c, r))
-                break
-        return tuple(out)
+        world = WorldConfig(
+            width_m=self.width_m, height_m=self.height_m, obstacles=self.obstacles, n_random_obstacles=self.n_random_obstacles,
+            random_obstacle_size_m=(0.5, 1.5), start_clearance_m=3.0,
+        )
+
+        def in_corridor(center: np.ndarray, radius: float) -> bool:
+            return min(float(p.distance_to(center)[0]) for p in self.paths.values()) < self.corridor_m + radius
+
+        return random_obstacles(world, free, rng, keep_out=in_corridor, circles_only=True)
 
     def env_kwargs(self, seed: int, start_poses: Sequence[Sequence[float]], **overrides: Any) -> dict[str, Any]:
         """Keyword arguments of ``coopnav_env.parallel_env`` for a team at ``start_poses``."""
@@ -197,3 +196,15 @@ def get_scenario(name: str, clockwise: bool = False) -> Scenario:
     if name not in SCENARIOS:
         raise KeyError(f"unknown scenario {name!r}; bundled: {sorted(SCENARIOS)}")
     return SCENARIOS[name](clockwise)
+
+
+def tiny_loop(clockwise: bool = False) -> Scenario:
+    """A 3 m circle around the beacon in an empty 12 x 12 m arena: trains in seconds (CI)."""
+    loop = circle((6.0, 6.0), 3.0, start_angle_rad=math.pi)
+    return Scenario(
+        "tiny_loop", 12, 12, (6.0, 6.0), {"loop": loop}, beacon_range_m=2.5, clockwise=clockwise,
+        robot={}, filter={"n_particles": 64}, sensors={"n_rays": 16},
+    )
+
+
+SCENARIOS["tiny_loop"] = tiny_loop
