@@ -10,9 +10,8 @@ import pytest
 pytest.importorskip("torch")
 pytest.importorskip("stable_baselines3")
 
-from training.arena import run_episode
-from training.scenarios import get_scenario
-from training.task import CoopNavTask
+from coopnav_env import CoopNavTaskEnv
+from training.arena import episode_metrics
 from training.train import make_model
 
 EVAL_SEEDS = (100_000, 100_001, 100_002)  # held out: training resets use seeds 0, 1 and the derived stream
@@ -38,19 +37,18 @@ class _Deterministic:
     def __init__(self, model) -> None:
         self.model = model
 
-    def reset(self, task, seed, observations) -> None:
+    def reset(self, env, seed, observations) -> None:
         pass
 
-    def act(self, task, observations):
-        features = task.features(observations)
-        batch = np.stack([features[a] for a in task.agents])
+    def act(self, env, observations):
+        batch = np.stack([observations[a] for a in env.agents])
         actions, _ = self.model.predict(batch, deterministic=True)
-        return {a: actions[i] for i, a in enumerate(task.agents)}
+        return {a: actions[i] for i, a in enumerate(env.agents)}
 
 
 def _mean_return(model) -> float:
-    task = CoopNavTask(get_scenario("tiny_loop"), "guided")
-    return float(np.mean([run_episode(task, _Deterministic(model), seed)["return"] for seed in EVAL_SEEDS]))
+    task = CoopNavTaskEnv("tiny_loop", team="single", action_mode="guided")
+    return float(np.mean([episode_metrics(task, _Deterministic(model), seed)["return"] for seed in EVAL_SEEDS]))
 
 
 @pytest.mark.slow

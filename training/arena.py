@@ -6,7 +6,9 @@
 Writes ``leaderboard.md`` and ``leaderboard.csv``: per (scenario, policy) the
 mean return, mean and max localization error [m], loop time [s], route
 completion (fraction of routed robots that closed their loop), collisions, each
-with a 95% confidence interval over episodes (Student t). Evaluation seeds
+with the mean, its 95% Student-t interval (``coopnav_env.stats``, scipy quantiles) and the median
+over episodes. Every episode runs through the shared runner (``coopnav_env.run_episode``) on the
+task env (``coopnav_env.CoopNavTaskEnv``) with the controller's team. Evaluation seeds
 start at ``--first-seed`` (default 100000) and must not overlap a model's
 training reset seeds (checked).
 """
@@ -25,52 +27,28 @@ from typing import Any
 
 import numpy as np
 
+from coopnav_env import CoopNavTaskEnv, Team, get_scenario, make_team, run_episode, stats
 from training.policies import Controller, SB3Controller, make_controller
-from training.scenarios import Scenario, get_scenario
-from training.task import CoopNavTask
 
 METRICS = ("return", "mean_error_m", "max_error_m", "loop_time_s", "route_completion", "collisions")
-# Two-sided 95% Student t quantiles by degrees of freedom; 1.96 beyond the table.
-_T95 = {1: 12.71, 2: 4.30, 3: 3.18, 4: 2.78, 5: 2.57, 6: 2.45, 7: 2.36, 8: 2.31, 9: 2.26, 10: 2.23}
-_T95.update({12: 2.18, 15: 2.13, 20: 2.09, 30: 2.04})
 
 
-def t95(dof: int) -> float:
-    keys = [k for k in sorted(_T95) if k <= dof]
-    return _T95[keys[-1]] if keys and dof <= 30 else 1.96
-
-
-def run_episode(task: CoopNavTask, controller: Controller, seed: int) -> dict[str, float]:
-    """One episode; returns the metrics of :data:`METRICS` (return is the mean per robot)."""
-    obs, infos = task.reset(seed=seed)
-    controller.reset(task, seed, obs)
-    returns = np.zeros(task.n_agents)
-    errors: list[list[float]] = []
-    while task.agents:
-        obs, rewards, _, _, infos = task.step(controller.act(task, obs))
-        returns += [rewards[a] for a in task.possible_agents]
-        errors.append([infos[a]["position_error"] for a in task.possible_agents])
-    routed = [i for i, required in enumerate(task.scenario.required) if required]
-    loop_times = task.loop_time_s[routed]
+def episode_metrics(task: CoopNavTaskEnv, controller: Controller, seed: int) -> dict[str, float]:
+    """One episode by the shared runner; the metrics of :data:`METRICS` (return is the mean per robot)."""
+    trace = run_episode(task, controller, seed)
+    routed = [i for i, required in enumerate(task.team.required) if required]
+    infos = trace.final_infos
+    loop_times = np.array([infos[task.possible_agents[i]]["loop_time_s"] or math.nan for i in routed])
     completed = ~np.isnan(loop_times)
+    errors = np.asarray(trace.errors)
     return {
-        "return": float(returns.mean()),
-        "mean_error_m": float(np.mean(errors)),
-        "max_error_m": float(np.max(errors)),
+        "return": float(np.sum(trace.rewards, axis=0).mean()),
+        "mean_error_m": float(errors.mean()),
+        "max_error_m": float(errors.max()),
         "loop_time_s": float(loop_times.max()) if completed.all() else math.nan,
         "route_completion": float(completed.mean()) if routed else 1.0,
-        "collisions": float(sum(infos[a]["collisions"] for a in task.possible_agents)),
+        "collisions": float(np.sum(trace.collisions)),
     }
-
-
-def summarize(values: list[float]) -> tuple[float, float, int]:
-    """Mean, 95% CI half-width and count of the finite values."""
-    finite = np.asarray([v for v in values if math.isfinite(v)])
-    if len(finite) == 0:
-        return math.nan, math.nan, 0
-    if len(finite) == 1:
-        return float(finite[0]), math.nan, 1
-    return float(finite.mean()), t95(len(finite) - 1) * float(finite.std(ddof=1)) / math.sqrt(len(finite)), len(finite)
 
 
 @dataclass
@@ -82,16 +60,16 @@ class Entry:
     seconds: float
 
 
-def scenario_for(controller: Controller, scenario_name: str) -> Scenario | None:
+def team_for(controller: Controller, scenario_name: str) -> Team | None:
     """The team a controller plays on ``scenario_name`` (None: the controller does not apply)."""
     if isinstance(controller, SB3Controller):
         meta = controller.meta
         if meta.get("scenario", scenario_name) != scenario_name:
             return None
-        return get_scenario(scenario_name, n_robots=meta.get("n_robots"), team=meta.get("team"))
+        return make_team(meta.get("team", "single"), get_scenario(scenario_name), meta.get("n_robots"))
     team = getattr(controller, "team", None)
     try:
-        return team(scenario_name) if team is not None else get_scenario(scenario_name)
+        return team(scenario_name) if team is not None else make_team("single", get_scenario(scenario_name))
     except KeyError:  # e.g. the propagator strategy on a world without its paths
         return None
 
@@ -108,32 +86,37 @@ def evaluate(controllers: list[Controller], scenarios: list[str], seeds: list[in
     for scenario_name in scenarios:
         for controller in controllers:
             check_held_out(controller, seeds)
-            scenario = scenario_for(controller, scenario_name)
-            if scenario is None:
+            team = team_for(controller, scenario_name)
+            if team is None:
                 continue
-            task = CoopNavTask(scenario, controller.action_mode)
+            task = CoopNavTaskEnv(scenario_name, team=team, action_mode=controller.action_mode)
             start = time.perf_counter()
-            episodes = [run_episode(task, controller, seed) for seed in seeds]
-            entries.append(Entry(scenario_name, controller.name, scenario.n_robots, episodes, time.perf_counter() - start))
+            episodes = [episode_metrics(task, controller, seed) for seed in seeds]
+            entries.append(Entry(scenario_name, controller.name, team.n_robots, episodes, time.perf_counter() - start))
     return entries
 
 
-def _fmt(mean: float, half: float) -> str:
-    if math.isnan(mean):
+def _fmt(summary: stats.Summary) -> str:
+    if summary.n == 0:
         return "n/a"
-    return f"{mean:.3f}" if math.isnan(half) else f"{mean:.3f} ± {half:.3f}"
+    if summary.n == 1:
+        return f"{summary.mean:.3f}"
+    return f"{summary.mean:.3f} [{summary.ci_low:.3f}, {summary.ci_high:.3f}] (median {summary.median:.3f})"
 
 
 def write_leaderboard(entries: list[Entry], out: Path) -> str:
     """Write ``leaderboard.csv`` and ``leaderboard.md`` into ``out``; returns the markdown."""
     out.mkdir(parents=True, exist_ok=True)
     rows: list[dict[str, Any]] = []
+    summaries: dict[tuple[str, str], dict[str, stats.Summary]] = {}
     for entry in entries:
         row: dict[str, Any] = {"scenario": entry.scenario, "policy": entry.policy, "team": entry.team}
         row["episodes"] = len(entry.episodes)
-        for metric in METRICS:
-            mean, half, count = summarize([e[metric] for e in entry.episodes])
-            row[metric], row[f"{metric}_ci95"], row[f"{metric}_n"] = mean, half, count
+        per_metric = {m: stats.summarize([e[m] for e in entry.episodes]) for m in METRICS}
+        summaries[(entry.scenario, entry.policy)] = per_metric
+        for metric, summary in per_metric.items():
+            row[metric], row[f"{metric}_median"] = summary.mean, summary.median
+            row[f"{metric}_ci_low"], row[f"{metric}_ci_high"], row[f"{metric}_n"] = summary.ci_low, summary.ci_high, summary.n
         rows.append(row)
     rows.sort(key=lambda r: (r["scenario"], -r["return"] if math.isfinite(r["return"]) else math.inf))
     with (out / "leaderboard.csv").open("w", newline="") as handle:
@@ -143,7 +126,7 @@ def write_leaderboard(entries: list[Entry], out: Path) -> str:
     header = "| scenario | policy | robots | return | mean error [m] | max error [m] | loop time [s] | completion | collisions |"
     lines = [header, "|" + "---|" * 9]
     for r in rows:
-        cells = [_fmt(r[m], r[f"{m}_ci95"]) for m in METRICS]
+        cells = [_fmt(summaries[(r["scenario"], r["policy"])][m]) for m in METRICS]
         if r["loop_time_s_n"] < r["episodes"]:
             cells[3] += f" (n={r['loop_time_s_n']})"
         lines.append(f"| {r['scenario']} | {r['policy']} | {r['team']} | " + " | ".join(cells) + " |")
@@ -173,9 +156,9 @@ def main(argv: list[str] | None = None) -> None:
     specs: list[str] = []
     for spec in args.policies:
         if spec == "all-scripted":
-            from training.policies import scripted_factories
+            from training.policies import scripted_names
 
-            specs += [f"scripted:{name}" for name in scripted_factories()]
+            specs += [f"scripted:{name}" for name in scripted_names()]
         else:
             specs.append(spec)
     controllers = [make_controller(spec) for spec in specs]

@@ -18,22 +18,21 @@ import time
 import numpy as np
 import torch
 
-from training.scenarios import get_scenario
-from training.task import CoopNavTask
-from training.train import make_model
+from coopnav_env import CoopNavTaskEnv
+from training.train import make_model, task_arguments
 
 
 def task_throughput(scenario_name: str, n_robots: int, action_mode: str, steps: int) -> float:
     """Agent-steps/s of the task alone (no learning), constant action."""
-    task = CoopNavTask(get_scenario(scenario_name, n_robots=n_robots), action_mode)
+    task = CoopNavTaskEnv(**task_arguments(scenario_name, action_mode, n_robots))
     task.reset(seed=0)
     start, done = time.perf_counter(), 0
     while done < steps:
         if not task.agents:
             task.reset()
-        task.features(task.step({a: np.array([0.5, 0.0]) for a in task.agents})[0])
+        task.step({a: np.array([0.5, 0.0]) for a in task.agents})
         done += 1
-    return steps * task.n_agents / (time.perf_counter() - start)
+    return steps * len(task.possible_agents) / (time.perf_counter() - start)
 
 
 def main(argv: list[str] | None = None) -> None:

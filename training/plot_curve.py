@@ -23,7 +23,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-from training.arena import evaluate, summarize
+from coopnav_env import stats
+from training.arena import evaluate
 from training.policies import SB3Controller
 
 
@@ -46,8 +47,8 @@ def checkpoint_scores(run_dir: Path, offset: int, meta: dict, episodes: int, fir
         controller = SB3Controller(path, name=path.stem)
         controller.meta, controller.action_mode = meta, meta["action_mode"]
         entry = evaluate([controller], [meta["scenario"]], list(range(first_seed, first_seed + episodes)))[0]
-        error = summarize([e["mean_error_m"] for e in entry.episodes])[0]
-        ret = summarize([e["return"] for e in entry.episodes])[0]
+        error = stats.summarize([e["mean_error_m"] for e in entry.episodes]).mean
+        ret = stats.summarize([e["return"] for e in entry.episodes]).mean
         out.append((offset + int(path.stem.split("_")[1]), error, ret))
     return out
 

@@ -1,45 +1,23 @@
 """Controllers the arena can run: learned (SB3), scripted baselines, random, never-moving.
 
-A controller says which action mode it speaks and maps the task's raw
-observations to actions. Scripted strategies (``baselines``, issue 3) follow
-the baseline interface ``reset()`` / ``act(observations) -> actions`` in the
-direct mode and are wrapped by :class:`ScriptedController`.
+Every controller follows :class:`coopnav_env.Controller`: it says which action mode
+it speaks and maps a task env's observations to actions. Scripted strategies
+(``baselines``) bring their own team (:class:`coopnav_env.Team`) and are adapted by
+:class:`baselines.runner.PolicyController`.
 """
 
 from __future__ import annotations
 
 import functools
-import importlib
 import json
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
-from training.task import CoopNavTask
+from coopnav_env import ConstantController, Controller, Team, get_scenario, make_team, route_follower, still
 
-
-class Controller(Protocol):
-    name: str
-    action_mode: str
-
-    def reset(self, task: CoopNavTask, seed: int, observations: dict[str, np.ndarray]) -> None: ...
-
-    def act(self, task: CoopNavTask, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]: ...
-
-
-class ConstantController:
-    """The same action for every robot, e.g. guided ``[1, 0]`` (follow the route at full speed)."""
-
-    def __init__(self, name: str, action: tuple[float, float], action_mode: str) -> None:
-        self.name, self.action_mode = name, action_mode
-        self._action = np.asarray(action, dtype=np.float64)
-
-    def reset(self, task: CoopNavTask, seed: int, observations: dict[str, np.ndarray]) -> None:
-        pass
-
-    def act(self, task: CoopNavTask, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        return {a: self._action.copy() for a in task.agents}
+__all__ = ["ConstantController", "Controller", "RandomController", "SB3Controller", "ScriptedController", "make_controller"]
 
 
 class RandomController:
@@ -48,44 +26,42 @@ class RandomController:
     name = "random"
     action_mode = "direct"
 
-    def reset(self, task: CoopNavTask, seed: int, observations: dict[str, np.ndarray]) -> None:
+    def reset(self, env: Any, seed: int, observations: dict[str, np.ndarray]) -> None:
         self._rng = np.random.default_rng(seed)
 
-    def act(self, task: CoopNavTask, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        return {a: self._rng.uniform(-1.0, 1.0, 2) for a in task.agents}
+    def act(self, env: Any, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        return {a: self._rng.uniform(-1.0, 1.0, 2) for a in env.agents}
 
 
 class ScriptedController:
-    """A scripted baseline (``baselines``): it brings its own team, fusion rules and time budget.
+    """A scripted baseline (``baselines``) with its own team, fusion roles and time budget.
 
-    ``team(scenario_name)`` builds the baseline for that world and the task
-    scenario from it (its reference paths; its ``tracked`` robots must close
-    their loops); ``reset`` runs the baseline's ``configure(env)`` and ``reset``.
+    ``team(scenario_name)`` builds the baseline for that world and returns its team;
+    ``reset`` and ``act`` go to :class:`baselines.runner.PolicyController`.
     """
 
     action_mode = "direct"
 
-    def __init__(self, name: str, factory: Any) -> None:
-        self.name, self._factory = name, factory
-        self._policy: Any = None
+    def __init__(self, name: str, strategy: str, **options: Any) -> None:
+        self.name, self._strategy, self._options = name, strategy, options
+        self._controller: Any = None
 
-    def team(self, scenario_name: str) -> Any:
-        from training.scripted import scenario_from_policy
+    def team(self, scenario_name: str) -> Team:
+        from baselines import make_policy
+        from baselines.runner import PolicyController
 
-        self._policy = self._factory(scenario_name)
-        return scenario_from_policy(scenario_name, self._policy)
+        self._controller = PolicyController(make_policy(self._strategy, get_scenario(scenario_name), **self._options))
+        return self._controller.policy.team
 
-    def reset(self, task: CoopNavTask, seed: int, observations: dict[str, np.ndarray]) -> None:
-        self._policy.configure(task.env)
-        self._policy.reset(observations)
+    def reset(self, env: Any, seed: int, observations: dict[str, np.ndarray]) -> None:
+        self._controller.reset(env, seed, observations)
 
-    def act(self, task: CoopNavTask, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        actions = self._policy.act(observations)
-        return {a: np.asarray(actions[a], dtype=np.float64) for a in task.agents}
+    def act(self, env: Any, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        return self._controller.act(env, observations)
 
 
 class SB3Controller:
-    """A saved PPO model (``model.zip`` + ``model.json``), acting deterministically on task features."""
+    """A saved PPO model (``model.zip`` + ``model.json``), acting deterministically on task observations."""
 
     def __init__(self, path: str | Path, name: str | None = None, deterministic: bool = True) -> None:
         import torch
@@ -101,56 +77,65 @@ class SB3Controller:
         self.name = name or (f"ppo:{run}" if path.stem == "model" else f"ppo:{run}/{path.stem}")
         self.deterministic = deterministic
 
-    def reset(self, task: CoopNavTask, seed: int, observations: dict[str, np.ndarray]) -> None:
+    def reset(self, env: Any, seed: int, observations: dict[str, np.ndarray]) -> None:
         pass
 
-    def act(self, task: CoopNavTask, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        features = task.features(observations)
-        batch = np.stack([features[a] for a in task.agents])
+    def act(self, env: Any, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        batch = np.stack([observations[a] for a in env.agents])
         actions, _ = self.model.predict(batch, deterministic=self.deterministic)
-        return {a: actions[i] for i, a in enumerate(task.agents)}
+        return {a: actions[i] for i, a in enumerate(env.agents)}
 
 
-def _team_scenario(scenario_name: str, team: str, n_robots: int | None) -> Any:
-    from training.scenarios import get_scenario
+# Arena names of the scripted strategies: name -> (strategy, options of make_policy).
+SCRIPTED: dict[str, tuple[str, dict[str, Any]]] = {
+    "single_robot": ("single_robot", {}),
+    "dead_reckoning": ("dead_reckoning", {}),
+    "random": ("random", {}),
+    "opposite_directions": ("opposite_directions", {}),
+    "master_slaves_2": ("master_slaves", {"n_robots": 2}),
+    "master_slaves_3": ("master_slaves", {"n_robots": 3}),
+    "propagator": ("propagator", {}),
+}
 
-    return get_scenario(scenario_name, n_robots=n_robots, team=team)
 
-
-def scripted_factories() -> dict[str, Any]:
-    """Scripted strategies available in this checkout, name -> ``factory(task)`` (empty without ``baselines``)."""
+def scripted_names() -> list[str]:
+    """Scripted strategies available in this checkout (empty without ``baselines``)."""
     try:
-        adapter = importlib.import_module("training.scripted")
+        import baselines  # noqa: F401
     except ImportError:
-        return {}
-    return dict(adapter.FACTORIES)
+        return []
+    return list(SCRIPTED)
+
+
+def _team_on(scenario_name: str, team: str, n_robots: int | None) -> Team:
+    return make_team(team, get_scenario(scenario_name), n_robots)
 
 
 def make_controller(spec: str) -> Controller:
     """``random``, ``still``, ``route_follower``, ``scripted:<strategy>`` or a path to ``model.zip``.
 
     A suffix ``@<team>:<n>`` (e.g. ``route_follower@convoy:2``) picks the team it plays in
-    (see :func:`training.scenarios.get_scenario`); the default is the strategy's own team or ``single``.
+    (see :func:`coopnav_env.make_team`); the default is the strategy's own team or ``single``.
     """
     if "@" in spec and not spec.endswith(".zip"):
         base, team_spec = spec.split("@", 1)
         team, _, n = team_spec.partition(":")
         controller = make_controller(base)
         controller.name = spec
-        controller.team = functools.partial(_team_scenario, team=team, n_robots=int(n) if n else None)  # type: ignore[attr-defined]
+        controller.team = functools.partial(_team_on, team=team, n_robots=int(n) if n else None)  # type: ignore[attr-defined]
         return controller
     if spec == "random":
         return RandomController()
     if spec == "still":
-        return ConstantController("still", (0.0, 0.0), "direct")
+        return still()
     if spec == "route_follower":
-        return ConstantController("route_follower", (1.0, 0.0), "guided")
+        return route_follower()
     if spec.startswith("scripted:"):
         name = spec.split(":", 1)[1]
-        factories = scripted_factories()
-        if name not in factories:
-            raise KeyError(f"unknown scripted strategy {name!r}; available: {sorted(factories)}")
-        return ScriptedController(name, factories[name])
+        if name not in scripted_names():
+            raise KeyError(f"unknown scripted strategy {name!r}; available: {scripted_names()}")
+        strategy, options = SCRIPTED[name]
+        return ScriptedController(name, strategy, **options)
     if spec.endswith(".zip"):
         return SB3Controller(spec)
     raise ValueError(f"unknown policy spec {spec!r}")

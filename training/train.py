@@ -22,8 +22,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import CheckpointCallback
 from stable_baselines3.common.vec_env import VecMonitor
 
-from training.scenarios import get_scenario
-from training.task import ACTION_MODES, RewardConfig
+from coopnav_env import ACTION_MODES, RewardConfig
 from training.vec_env import MultiAgentVecEnv
 
 # Small MLP, short rollouts: the env costs ~1 ms per team step, so PPO updates should stay cheap.
@@ -38,6 +37,15 @@ PPO_DEFAULTS: dict[str, Any] = {
     "clip_range": 0.2,
     "policy_kwargs": {"net_arch": [64, 64]},
 }
+
+
+def task_arguments(
+    scenario_name: str, action_mode: str, n_robots: int | None = None, team: str | None = None,
+    reward: RewardConfig | None = None,
+) -> dict[str, Any]:
+    """Arguments of :class:`coopnav_env.CoopNavTaskEnv`; the default team is ``single`` (``convoy`` for n > 1)."""
+    team = team or ("convoy" if (n_robots or 1) > 1 else "single")
+    return {"scenario": scenario_name, "team": team, "n_robots": n_robots, "action_mode": action_mode, "reward": reward}
 
 
 def make_model(
@@ -59,8 +67,8 @@ def make_model(
     :class:`RewardConfig`); ``init_from`` continues from saved weights.
     """
     torch.set_num_threads(1)
-    scenario = get_scenario(scenario_name, n_robots=n_robots, team=team)
-    venv = VecMonitor(MultiAgentVecEnv(scenario, action_mode, n_copies=n_envs, reward=reward, subprocess=subprocess))
+    task_kwargs = task_arguments(scenario_name, action_mode, n_robots, team, reward)
+    venv = VecMonitor(MultiAgentVecEnv(task_kwargs, n_copies=n_envs, subprocess=subprocess))
     kwargs = {**PPO_DEFAULTS, **ppo_overrides}
     if init_from is not None:
         model = PPO.load(init_from, env=venv, device="cpu", tensorboard_log=tensorboard_log, seed=seed)
@@ -75,7 +83,7 @@ def metadata(args: argparse.Namespace, model: PPO, seconds: float) -> dict[str, 
     return {
         "scenario": args.scenario,
         "n_robots": venv.get_attr("n_agents")[0],
-        "team": venv.get_attr("scenario")[0].team,
+        "team": venv.get_attr("team")[0].name,
         "action_mode": args.action_mode,
         "seed": args.seed,
         "n_envs": args.n_envs,
@@ -92,7 +100,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scenario", default="tiny_loop")
     parser.add_argument("--n-robots", type=int, default=None, help="team size (default: the scenario's)")
-    parser.add_argument("--team", default=None, help="single, convoy or propagator (see training.scenarios)")
+    parser.add_argument("--team", default=None, help="a coopnav_env.make_team name: single, convoy, propagator, ...")
     parser.add_argument("--action-mode", choices=ACTION_MODES, default="guided")
     parser.add_argument("--timesteps", type=int, default=50_000, help="agent-steps (all slots) to train")
     parser.add_argument("--n-envs", type=int, default=2, help="task copies")

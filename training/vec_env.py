@@ -25,33 +25,32 @@ import gymnasium
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
-from training.scenarios import Scenario
-from training.task import CoopNavTask, RewardConfig
+from coopnav_env import CoopNavTaskEnv
 
 INFO_KEYS = ("position_error", "collisions", "route_laps", "loop_time_s")
 
 
 class TaskRunner:
-    """One task copy as arrays: ``(n_agents, D)`` observations, auto-reset on episode end."""
+    """One task copy as arrays: ``(n_agents, D)`` observations, auto-reset on episode end.
 
-    def __init__(
-        self, scenario: Scenario, action_mode: str, reward: RewardConfig | None = None, team_reward: bool = True
-    ) -> None:
-        self.task = CoopNavTask(scenario, action_mode, reward)
+    Args:
+        task_kwargs: arguments of :class:`coopnav_env.CoopNavTaskEnv` (``scenario``, ``team``,
+            ``n_robots``, ``action_mode``, ``reward``, env sections); a plain dict so it pickles.
+        team_reward: every slot gets the team's mean reward (cooperative).
+    """
+
+    def __init__(self, task_kwargs: dict[str, Any], team_reward: bool = True) -> None:
+        self.task = CoopNavTaskEnv(**task_kwargs)
         self.team_reward = team_reward
         self.agents = self.task.possible_agents
 
     def reset(self, seed: int | None) -> np.ndarray:
         obs, _ = self.task.reset(seed=seed)
-        return self._stack(obs)
-
-    def _stack(self, obs: dict[str, np.ndarray]) -> np.ndarray:
-        features = self.task.features(obs)
-        return np.stack([features[a] for a in self.agents])
+        return np.stack([obs[a] for a in self.agents])
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
         obs, rewards, terminations, truncations, infos = self.task.step({a: actions[i] for i, a in enumerate(self.agents)})
-        stacked = self._stack(obs)
+        stacked = np.stack([obs[a] for a in self.agents])
         done = bool(any(terminations.values()) or any(truncations.values()))
         truncated = bool(any(truncations.values()))
         slot_infos: list[dict[str, Any]] = []
@@ -69,39 +68,37 @@ class TaskRunner:
         return stacked, reward, np.full(len(self.agents), done), slot_infos
 
 
-def _worker(remote: Any, args: tuple[Scenario, str, RewardConfig | None, bool]) -> None:
+def _worker(remote: Any, args: tuple[dict[str, Any], bool]) -> None:
     import torch
 
     torch.set_num_threads(1)
     runner = TaskRunner(*args)
     while True:
         command, data = remote.recv()
-        if command == "reset":
-            remote.send(runner.reset(data))
-        elif command == "step":
-            remote.send(runner.step(data))
-        elif command == "getattr":
-            remote.send(getattr(runner.task, data))
-        elif command == "close":
-            remote.close()
-            return
+        try:
+            if command == "reset":
+                remote.send(runner.reset(data))
+            elif command == "step":
+                remote.send(runner.step(data))
+            elif command == "getattr":
+                remote.send(getattr(runner.task, data))
+            elif command == "close":
+                remote.close()
+                return
+            else:  # answer every command: a parent waiting on recv() must never hang
+                remote.send(ValueError(f"unknown VecEnv worker command {command!r}"))
+        except Exception as error:  # noqa: BLE001 (sent to the parent, which raises it)
+            remote.send(error)
 
 
 class MultiAgentVecEnv(VecEnv):
     """Parameter-sharing VecEnv: ``n_copies`` task copies x ``n_agents`` slots."""
 
-    def __init__(
-        self,
-        scenario: Scenario,
-        action_mode: str = "guided",
-        n_copies: int = 1,
-        reward: RewardConfig | None = None,
-        subprocess: bool = False,
-        team_reward: bool = True,
-    ) -> None:
+    def __init__(self, task_kwargs: dict[str, Any], n_copies: int = 1, subprocess: bool = False, team_reward: bool = True) -> None:
         self.n_copies = n_copies
         self.subprocess = subprocess
-        args = (scenario, action_mode, reward, team_reward)
+        self.task_kwargs = dict(task_kwargs)
+        args = (self.task_kwargs, team_reward)
         if subprocess:
             ctx: Any = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
             self._remotes, self._processes = [], []
@@ -115,15 +112,28 @@ class MultiAgentVecEnv(VecEnv):
             self._runners: list[TaskRunner] = []
         else:
             self._runners = [TaskRunner(*args) for _ in range(n_copies)]
-        probe = self._runners[0].task if self._runners else CoopNavTask(scenario, action_mode, reward)
-        self.n_agents = probe.n_agents
-        self.scenario = scenario
-        self.action_mode = action_mode
+        probe = self._runners[0].task if self._runners else CoopNavTaskEnv(**self.task_kwargs)
+        self.n_agents = len(probe.possible_agents)
+        self.team = probe.team
+        self.action_mode = probe.action_mode
         self.max_cycles = probe.max_cycles
-        space = probe.feature_space
-        super().__init__(n_copies * self.n_agents, space, probe.action_space)
+        agent = probe.possible_agents[0]
+        super().__init__(n_copies * self.n_agents, probe.observation_space(agent), probe.action_space(agent))
         self._copy_seeds: list[int | None] = [None] * n_copies
         self._actions: np.ndarray | None = None
+
+    def _ask(self, k: int, command: str, data: Any) -> Any:
+        """Send ``command`` to worker ``k`` and return its answer."""
+        self._remotes[k].send((command, data))
+        return self._answer(self._remotes[k])
+
+    @staticmethod
+    def _answer(remote: Any) -> Any:
+        """A worker's answer; an error it sent back is raised here."""
+        answer = remote.recv()
+        if isinstance(answer, Exception):
+            raise answer
+        return answer
 
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
         """Copy k is reset with ``seed + k`` at the next :meth:`reset`; returns the seed per slot."""
@@ -135,7 +145,7 @@ class MultiAgentVecEnv(VecEnv):
         if self.subprocess:
             for remote, seed in zip(self._remotes, seeds, strict=True):
                 remote.send(("reset", seed))
-            parts = [remote.recv() for remote in self._remotes]
+            parts = [self._answer(remote) for remote in self._remotes]
         else:
             parts = [runner.reset(seed) for runner, seed in zip(self._runners, seeds, strict=True)]
         self._reset_seeds()
@@ -149,7 +159,7 @@ class MultiAgentVecEnv(VecEnv):
         if self.subprocess:
             for remote, action in zip(self._remotes, self._actions, strict=True):
                 remote.send(("step", action))
-            results = [remote.recv() for remote in self._remotes]
+            results = [self._answer(remote) for remote in self._remotes]
         else:
             results = [runner.step(action) for runner, action in zip(self._runners, self._actions, strict=True)]
         obs = np.concatenate([r[0] for r in results]).astype(np.float32)
@@ -170,11 +180,7 @@ class MultiAgentVecEnv(VecEnv):
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
         if self.subprocess:
-            out = []
-            for k in self._copy_of(indices):
-                self._remotes[k].send(("getattr", attr_name))
-                out.append(self._remotes[k].recv())
-            return out
+            return [self._ask(k, "getattr", attr_name) for k in self._copy_of(indices)]
         return [getattr(self._runners[k].task, attr_name) for k in self._copy_of(indices)]
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
