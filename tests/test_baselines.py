@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import coopnav_env
+from coopnav_env import ConfigError
 from baselines import POLICIES, make_policy
 from baselines.experiments import Setting, check_findings, ci95, run_metrics, summarize
 from baselines.policy import ScriptedPolicy
@@ -68,8 +69,8 @@ def test_reset_options_set_roles_that_persist() -> None:
     env.reset(seed=0, options={"fusion_roles": ["propagator", ("scout", 0)]})
     env.reset(seed=1)
     assert env.localizer.fusion_rules == ["propagator", "scout"] and env.localizer.propagators == [None, 0]
-    with pytest.raises(ValueError, match="unknown reset option"):
-        env.reset(options={"roles": []})
+    with pytest.raises(ConfigError, match="fusion_roles needs one entry per robot"):
+        env.reset(options={"fusion_roles": ["all"]})
 
 
 class _GuardedEnv:

@@ -186,10 +186,10 @@ class CoopNavEnv(ParallelEnv):  # type: ignore[misc]
         return self._observations(), self._infos(poses)
 
     def _apply_options(self, options: dict[str, Any]) -> None:
-        """``reset(options=...)``: ``fusion_roles`` replaces the config's (kept for later resets too)."""
-        unknown = sorted(set(options) - {"fusion_roles"})
-        if unknown:
-            raise ValueError(f"unknown reset option(s) {unknown}; valid: ['fusion_roles']")
+        """``reset(options=...)``: ``fusion_roles`` replaces the config's (kept for later resets too).
+
+        Other keys are ignored, as PettingZoo's API test requires (it passes arbitrary options).
+        """
         if "fusion_roles" in options:
             self.config = build_config(self.config, fusion_roles=options["fusion_roles"])
 

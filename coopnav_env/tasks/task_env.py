@@ -139,7 +139,13 @@ class CoopNavTaskEnv(ParallelEnv):  # type: ignore[misc]
 
     @property
     def max_cycles(self) -> int:
+        """Steps before truncation (the team's time budget unless overridden)."""
         return self.env.config.max_cycles
+
+    @max_cycles.setter
+    def max_cycles(self, value: int) -> None:
+        """Truncate after ``value`` steps from the next ``reset`` on (as PettingZoo's own envs)."""
+        self._overrides["max_cycles"] = value
 
     def _build(self, seed: int) -> None:
         old = getattr(self, "env", None)

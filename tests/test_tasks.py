@@ -1,0 +1,124 @@
+"""The task envs (coopnav_env.tasks.<scenario>_v0): PettingZoo's checks, state, registries, scripted teams."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test, render_test
+
+import coopnav_env
+from baselines import make_policy
+from baselines.runner import PolicyController
+from coopnav_env import TASK_INFO_KEYS, get_scenario, route_follower, run_episode, still
+from coopnav_env.tasks import big_loop_v0, daisy_v0, far_loop_v0, short_loop_v0, tiny_loop_v0
+
+MODULES = [big_loop_v0, short_loop_v0, daisy_v0, far_loop_v0, tiny_loop_v0]
+FAST = {"filter": {"n_particles": 64}, "sensors": {"n_rays": 16}}
+
+
+def small(module, **kwargs):
+    return module.parallel_env(n_robots=2, max_cycles=120, **FAST, **kwargs)
+
+
+@pytest.mark.parametrize("module", MODULES, ids=lambda m: m.__name__.split(".")[-1])
+def test_task_passes_pettingzoo_checks(module) -> None:
+    name = module.__name__.split(".")[-1]
+    env = small(module)
+    assert env.metadata["name"] == name and isinstance(env, coopnav_env.CoopNavTaskEnv)
+    parallel_api_test(env, num_cycles=150)
+    api_test(module.env(n_robots=2, max_cycles=60, **FAST), num_cycles=80)
+    parallel_seed_test(lambda: small(module), num_cycles=30)
+    render_test(lambda render_mode=None: module.env(render_mode=render_mode, n_robots=2, max_cycles=30, **FAST))
+
+
+@pytest.mark.parametrize("module", MODULES, ids=lambda m: m.__name__.split(".")[-1])
+def test_state_lies_in_state_space_and_runs_repeat(module) -> None:
+    def rollout(seed: int) -> list[np.ndarray]:
+        env = small(module, action_mode="direct")
+        obs, _ = env.reset(seed=seed)
+        rng = np.random.default_rng(seed)
+        states = [env.state()]
+        while env.agents:
+            for agent in env.agents:
+                assert env.observation_space(agent).contains(obs[agent])
+            obs, *_ = env.step({a: rng.uniform(-1, 1, 2) for a in env.agents})
+            states.append(env.state())
+            assert env.state_space.contains(states[-1])
+        return states
+
+    a, b = rollout(5), rollout(5)
+    assert len(a) == 121 and all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+    assert not np.array_equal(a[-1], rollout(6)[-1])
+
+
+@pytest.mark.parametrize("module", MODULES, ids=lambda m: m.__name__.split(".")[-1])
+def test_still_team_scores_below_route_following_team(module) -> None:
+    for seed in (100_000,):
+        follower = run_episode(module.parallel_env(team="single", action_mode="guided", **FAST), route_follower(), seed)
+        standing = run_episode(module.parallel_env(team="single", action_mode="direct", **FAST), still(), seed)
+        assert np.sum(standing.rewards) < np.sum(follower.rewards) - 20, module.__name__
+        assert follower.final_infos["robot_0"]["loop_time_s"] is not None  # it closed its loop: terminated
+
+
+def test_info_keys_are_the_documented_task_keys() -> None:
+    env = small(tiny_loop_v0)
+    _, infos = env.reset(seed=0)
+    assert set(infos["robot_0"]) == set(TASK_INFO_KEYS)
+    _, _, _, _, infos = env.step({a: np.zeros(2) for a in env.agents})
+    assert set(infos["robot_1"]) == set(TASK_INFO_KEYS)
+
+
+@pytest.mark.parametrize(("scenario", "strategy", "options"), [
+    ("short_loop", "single_robot", {}), ("short_loop", "master_slaves", {"n_robots": 3}), ("far_loop", "propagator", {}),
+])
+def test_scripted_strategies_act_the_same_on_task_and_plain_envs(scenario: str, strategy: str, options: dict) -> None:
+    for seed in (0, 1):
+        policy = make_policy(strategy, get_scenario(scenario), seed=seed, **options)
+        plain = run_episode(coopnav_env.parallel_env(**policy.env_kwargs(seed, **FAST)), PolicyController(policy), seed,
+                            max_steps=400)
+        policy = make_policy(strategy, get_scenario(scenario), seed=seed, **options)
+        task = coopnav_env.make_task_env(scenario, team=policy.team, action_mode="direct", **FAST)
+        on_task = run_episode(task, PolicyController(policy), seed, max_steps=400)
+        assert len(on_task.true_poses) == len(plain.true_poses) == 400
+        np.testing.assert_array_equal(np.asarray(on_task.true_poses), np.asarray(plain.true_poses))
+        np.testing.assert_array_equal(np.asarray(on_task.errors), np.asarray(plain.errors))
+
+
+def test_roles_survive_a_second_reset_of_a_task_env() -> None:
+    env = far_loop_v0.parallel_env(team="propagator", action_mode="direct", **FAST)
+    for seed in (3, 4):
+        env.reset(seed=seed)
+        assert env.localizer.fusion_rules == ["propagator", "scout", "scout"]
+        assert env.localizer.propagators == [None, 0, 0]
+    env.reset(seed=5, options={"fusion_roles": ["beacon_only", "all", "all"]})
+    env.reset(seed=6)
+    assert env.localizer.fusion_rules == ["beacon_only", "all", "all"]
+
+
+def test_registries_work_in_a_fresh_process() -> None:
+    code = (
+        "import gymnasium, pettingzoo\n"
+        "env = gymnasium.make('coopnav_env.tasks:coopnav/TinyLoop-v0')\n"  # Gymnasium imports the module
+        "obs, _ = env.reset(seed=0)\n"
+        "assert env.observation_space.contains(obs)\n"
+        "import coopnav_env\n"  # PettingZoo 1.27 needs the package imported first
+        "par = pettingzoo.make('parallel', 'coopnav/short_loop_v0', n_robots=2, filter={'n_particles': 32})\n"
+        "aec = pettingzoo.make('aec', 'coopnav/daisy_v0', n_robots=2)\n"
+        "plain = pettingzoo.make('parallel', 'coopnav/coopnav_v0', n_robots=2)\n"
+        "print(par.metadata['name'], aec.metadata['name'], plain.metadata['name'], len(par.possible_agents))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["short_loop_v0", "daisy_v0", "coopnav_v0", "2"]
+
+
+@pytest.mark.parametrize("n_robots", [1, 2])
+def test_single_agent_form_passes_gymnasium_and_sb3_checks(n_robots: int) -> None:
+    from gymnasium.utils.env_checker import check_env as gym_check_env
+
+    team = "single" if n_robots == 1 else "convoy"
+    gym_check_env(coopnav_env.SingleAgentTaskEnv(scenario="tiny_loop", team=team, n_robots=n_robots), skip_render_check=True)
+    sb3 = pytest.importorskip("stable_baselines3.common.env_checker")
+    sb3.check_env(coopnav_env.SingleAgentTaskEnv(scenario="tiny_loop", team=team, n_robots=n_robots), warn=True)
