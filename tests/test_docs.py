@@ -40,3 +40,19 @@ def test_every_config_key_is_documented() -> None:
     for cls in (EnvConfig, RobotConfig, SensorConfig, BeaconConfig, WorldConfig, FilterConfig):
         for field in dataclasses.fields(cls):
             assert f"| `{field.name}` |" in text, f"{cls.__name__}.{field.name} missing from docs/env.md"
+
+
+def _documented_keys(path: Path, heading: str) -> set[str]:
+    text = path.read_text()
+    section = text[text.index(heading) :]
+    section = section[: section.find("\n## ", 1)] if "\n## " in section[1:] else section
+    return {line.split("`")[1] for line in section.splitlines() if line.startswith("| `")}
+
+
+def test_info_keys_are_documented_exactly() -> None:
+    from coopnav_env import INFO_KEYS, TASK_INFO_KEYS
+
+    env = coopnav_env.parallel_env(n_robots=2, filter={"n_particles": 16}, sensors={"n_rays": 8})
+    _, infos = env.reset(seed=0)
+    assert _documented_keys(DOCS / "env.md", "## Info keys") == set(INFO_KEYS) == set(infos["robot_0"])
+    assert _documented_keys(DOCS / "tasks.md", "## Info keys") == set(TASK_INFO_KEYS) - set(INFO_KEYS)

@@ -199,7 +199,8 @@ def test_registered_with_pettingzoo() -> None:
     make = getattr(pettingzoo, "make", None)
     if make is None:
         pytest.skip("this pettingzoo has no registry")
-    env = make("parallel", "coopnav/CoopNav-v0", n_robots=2, filter={"n_particles": 32})
+    env = make("parallel", "coopnav/coopnav_v0", n_robots=2, filter={"n_particles": 32})
+    assert env.metadata["name"] == "coopnav_v0"
     assert isinstance(env, coopnav_env.CoopNavEnv) and env.possible_agents == ["robot_0", "robot_1"]
 
 
