@@ -14,11 +14,21 @@ beacons for it, and the filters update only while their robot moves (paper
 from __future__ import annotations
 
 import math
+
 import numpy as np
 
 from baselines.policy import STOP, Actions, Observations, ScriptedPolicy
-from coopnav_env import FloatArray, NavigationGains, Path, PathFollower, Scenario, laser_ray_angles, plan_to_pose, resample
-from coopnav_env import wrap_angle
+from coopnav_env import (
+    FloatArray,
+    NavigationGains,
+    Path,
+    PathFollower,
+    Scenario,
+    laser_ray_angles,
+    plan_to_pose,
+    resample,
+    wrap_angle,
+)
 
 
 class MasterSlaves(ScriptedPolicy):

@@ -27,8 +27,18 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from coopnav_env import EnvConfig, ObservationLayout, ObservationView, Path, PathFollower, Scenario, Team, make_team
-from coopnav_env import NavigationGains, laser_ray_angles
+from coopnav_env import (
+    EnvConfig,
+    NavigationGains,
+    ObservationLayout,
+    ObservationView,
+    Path,
+    PathFollower,
+    Scenario,
+    Team,
+    laser_ray_angles,
+    make_team,
+)
 from coopnav_env.filter.kinematics import FloatArray
 
 Observations = dict[str, np.ndarray]

@@ -354,7 +354,8 @@ def _fusion_roles(roles: Any, n_robots: int) -> tuple[tuple[str, int | None], ..
         _require(rule in FUSION_RULES, f"fusion_roles[{robot}]: rule must be one of {FUSION_RULES}, got {rule!r}")
         if rule == "scout":
             _require(
-                _is_int(propagator) and 0 <= propagator < n_robots and propagator != robot,
+                isinstance(propagator, int) and not isinstance(propagator, bool) and 0 <= propagator < n_robots
+                and propagator != robot,
                 f"fusion_roles[{robot}]: 'scout' needs another robot's index as propagator, got {propagator!r}",
             )
         else:

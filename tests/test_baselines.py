@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 import coopnav_env
-from coopnav_env import ConfigError
 from baselines import POLICIES, make_policy
 from baselines.experiments import Setting, check_findings, ci95, run_metrics, summarize
 from baselines.policy import ScriptedPolicy
 from baselines.runner import run_episode
+from coopnav_env import ConfigError
 from coopnav_env.nav.paths import catmull_rom_closed, ellipse
 from coopnav_env.tasks.scenarios import SCENARIOS, Scenario, get_scenario
 

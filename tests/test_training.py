@@ -8,7 +8,7 @@ import pytest
 pytest.importorskip("torch")
 pytest.importorskip("stable_baselines3")
 
-from coopnav_env import CoopNavTaskEnv, make_team, get_scenario, still
+from coopnav_env import CoopNavTaskEnv, get_scenario, make_team, still
 from training.arena import episode_metrics, team_for
 from training.policies import make_controller
 from training.vec_env import MultiAgentVecEnv

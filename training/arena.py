@@ -47,7 +47,7 @@ def episode_metrics(task: CoopNavTaskEnv, controller: Controller, seed: int) -> 
         "max_error_m": float(errors.max()),
         "loop_time_s": float(loop_times.max()) if completed.all() else math.nan,
         "route_completion": float(completed.mean()) if routed else 1.0,
-        "collisions": float(np.sum(trace.collisions)),
+        "collisions": float(np.sum(trace.collisions)) if trace.collisions is not None else 0.0,
     }
 
 

@@ -87,14 +87,16 @@ def _worker(remote: Any, args: tuple[dict[str, Any], bool]) -> None:
                 return
             else:  # answer every command: a parent waiting on recv() must never hang
                 remote.send(ValueError(f"unknown VecEnv worker command {command!r}"))
-        except Exception as error:  # noqa: BLE001 (sent to the parent, which raises it)
+        except Exception as error:
             remote.send(error)
 
 
 class MultiAgentVecEnv(VecEnv):
     """Parameter-sharing VecEnv: ``n_copies`` task copies x ``n_agents`` slots."""
 
-    def __init__(self, task_kwargs: dict[str, Any], n_copies: int = 1, subprocess: bool = False, team_reward: bool = True) -> None:
+    def __init__(
+        self, task_kwargs: dict[str, Any], n_copies: int = 1, subprocess: bool = False, team_reward: bool = True
+    ) -> None:
         self.n_copies = n_copies
         self.subprocess = subprocess
         self.task_kwargs = dict(task_kwargs)

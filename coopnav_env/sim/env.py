@@ -169,8 +169,8 @@ class CoopNavEnv(ParallelEnv):  # type: ignore[misc]
             outlier_range_max_m=max(config.sensors.range_max_m, config.beacon.range_m),
             backend=config.backend,
         )
-        for robot, (rule, propagator) in enumerate(config.fusion_roles or ()):
-            self._localizer.set_fusion_rule(robot, rule, propagator)
+        for index, (rule, propagator) in enumerate(config.fusion_roles or ()):
+            self._localizer.set_fusion_rule(index, rule, propagator)
         self._localizer.reset(start_poses)
         self.agents = list(self.possible_agents)
         self.num_cycles = 0

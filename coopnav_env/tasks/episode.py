@@ -44,7 +44,7 @@ class Trace:
     rewards: list[FloatArray] = field(default_factory=list)  # (N,) reward of the step
     particles: list[tuple[int, FloatArray]] = field(default_factory=list)  # (step, (N, K, 2)) snapshots
     collisions: FloatArray | None = None
-    obstacles: tuple[Obstacle, ...] = ()
+    obstacles: tuple[Any, ...] = ()  # CircleObstacle and PolygonObstacle
     policy_done_step: int | None = None
     final_infos: dict[str, Any] = field(default_factory=dict)
 

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any
 
 import gymnasium
 import numpy as np
@@ -74,7 +74,7 @@ class CoopNavTaskEnv(ParallelEnv):  # type: ignore[misc]
         **overrides: env config entries and sections (``filter={...}``, ``dt_s``, ...) over the team's.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {**CoopNavEnv.metadata, "name": "coopnav_task_v0"}
+    metadata: dict[str, Any] = {**CoopNavEnv.metadata, "name": "coopnav_task_v0"}  # noqa: RUF012 (set per task)
 
     def __init__(
         self,
