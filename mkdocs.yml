@@ -15,6 +15,7 @@ theme:
 nav:
   - Home: index.md
   - Environment card: env.md
+  - Tasks: tasks.md
   - Architecture: architecture.md
   - Strategies: strategies.md
   - Paper experiments: experiments.md

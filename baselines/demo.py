@@ -17,7 +17,7 @@ import numpy as np
 
 import coopnav_env
 from baselines import POLICIES, make_policy
-from coopnav_env.tasks.scenarios import SCENARIOS, get_scenario
+from coopnav_env import SCENARIOS, get_scenario
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -34,8 +34,8 @@ def main(argv: list[str] | None = None) -> None:
     policy = make_policy(args.strategy, get_scenario(args.scenario, clockwise=bool(args.seed % 2)), seed=args.seed, **options)
     env = coopnav_env.parallel_env(**policy.env_kwargs(args.seed, max_cycles=args.steps, render_mode="rgb_array"))
     observations, infos = env.reset(seed=args.seed)
-    env.reference_paths = [path.points for path in policy.reference_paths()]
-    policy.configure(env)
+    env.extra_render = coopnav_env.ReferencePaths([path.points for path in policy.reference_paths()])
+    policy.bind(env)
     policy.reset(observations)
     errors: list[list[float]] = []
     while env.agents and not policy.done:

@@ -125,11 +125,7 @@ def scale_bar_length_m(width_m: float) -> float:
 def extra_geometry(env: Any) -> list[Polyline]:
     """What the env's ``extra_render`` hook returns (nothing without a hook)."""
     hook = getattr(env, "extra_render", None)
-    geometry = list(hook(env)) if callable(hook) else []
-    legacy = getattr(env, "reference_paths", None)  # the env's older attribute, drawn until callers use the hook
-    if legacy:
-        geometry += ReferencePaths(legacy)()
-    return geometry
+    return list(hook(env)) if callable(hook) else []
 
 
 class Renderer:
