@@ -87,3 +87,31 @@ def beacon_poses(
     poses[:, 0] = beacon_pose[0] - distance * np.cos(direction)
     poses[:, 1] = beacon_pose[1] - distance * np.sin(direction)
     return poses
+
+
+def landmark_poses(
+    landmark_xy: FloatArray,
+    measured_range: float,
+    measured_bearing: float,
+    n: int,
+    range_std: float,
+    bearing_std: float,
+    rng: np.random.Generator,
+) -> FloatArray:
+    """Poses ``(n, 3)`` of a robot that measured a known landmark at this range [m] and bearing [rad].
+
+    One range-bearing detection of a point landmark leaves one degree of freedom:
+    the robot is somewhere on the circle of radius ``range`` around the landmark,
+    and wherever it is, its heading is the direction to the landmark minus the
+    bearing. The angle around the circle is drawn uniformly (a lost robot's belief
+    says nothing about it); range and bearing get the sensor's noise. This is
+    :func:`beacon_poses`' robot-sees-beacon case without a heading prior.
+    """
+    around = rng.uniform(-np.pi, np.pi, n)
+    distance = np.maximum(measured_range + range_std * rng.standard_normal(n), 0.0)
+    poses = np.empty((n, 3))
+    poses[:, 0] = landmark_xy[0] + distance * np.cos(around)
+    poses[:, 1] = landmark_xy[1] + distance * np.sin(around)
+    # From the robot the landmark lies in direction around + pi.
+    poses[:, 2] = wrap_angle(around + np.pi - measured_bearing - bearing_std * rng.standard_normal(n))
+    return poses

@@ -15,6 +15,7 @@ robot (:attr:`MrclamDataset.t0_unix_s`).
 from __future__ import annotations
 
 import os
+import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -100,7 +101,9 @@ def read_table(path: Path, n_columns: int) -> FloatArray:
     if not path.is_file():
         raise MrclamFormatError(path, "file not found")
     try:
-        fast = np.loadtxt(path, comments="#", ndmin=2)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # an empty file warns; the slow path below names it
+            fast = np.loadtxt(path, comments="#", ndmin=2)
     except ValueError:
         fast = None
     if fast is not None and fast.shape[0] > 0 and fast.shape[1] == n_columns and np.isfinite(fast).all():
@@ -110,15 +113,15 @@ def read_table(path: Path, n_columns: int) -> FloatArray:
     line_numbers: list[int] = []
     with path.open(encoding="ascii", errors="replace") as handle:
         for number, line in enumerate(handle, start=1):
-            fields = line.split()
-            if not fields or fields[0].startswith("#"):
+            fields = line.split("#", 1)[0].split()
+            if not fields:
                 continue
             if len(fields) != n_columns:
                 raise MrclamFormatError(path, f"expected {n_columns} columns, got {len(fields)}: {line.strip()!r}", number)
             rows.append(fields)
             line_numbers.append(number)
     if not rows:
-        raise MrclamFormatError(path, "no data rows")
+        raise MrclamFormatError(path, "empty file: no data rows")
     try:
         table = np.array(rows, dtype=np.float64)
     except ValueError:
@@ -153,9 +156,25 @@ def resolve_dataset_dir(path: Path | str, number: int = 6) -> Path:
     return path if (path / "Barcodes.dat").is_file() else path / f"MRCLAM_Dataset{number}"
 
 
-def _as_int(path: Path, column: FloatArray) -> IntArray:
-    if not np.all(column == np.round(column)):
-        raise MrclamFormatError(path, "subject/barcode column holds a non-integer")
+def _data_line(path: Path, row: int) -> int:
+    """1-based line number of data row ``row`` (0-based, comments and blank lines skipped)."""
+    with path.open(encoding="ascii", errors="replace") as handle:
+        seen = -1
+        for number, line in enumerate(handle, start=1):
+            if line.split("#", 1)[0].split():
+                seen += 1
+                if seen == row:
+                    return number
+    raise AssertionError(f"unreachable: {path} has no data row {row}")
+
+
+def _as_int(path: Path, column: FloatArray, per_row: int = 1) -> IntArray:
+    """``column`` as integers; ``per_row`` values of it come from each data row (for the line number)."""
+    bad = column != np.round(column)
+    if bad.any():
+        index = int(np.argmax(bad))
+        message = f"subject/barcode column holds a non-integer: {column[index]!r}"
+        raise MrclamFormatError(path, message, _data_line(path, index // per_row))
     return column.astype(np.int64)
 
 
@@ -168,6 +187,7 @@ def _read_robot(directory: Path, subject: int, barcodes: dict[int, int]) -> Robo
     odometry = odometry[np.argsort(odometry[:, 0], kind="stable")]
     meas_path = directory / f"Robot{subject}_Measurement.dat"
     meas = read_table(meas_path, 4)
+    _as_int(meas_path, meas[:, 1])  # checked before sorting, so the error names the file's line
     meas = meas[np.argsort(meas[:, 0], kind="stable")]
     seen = _as_int(meas_path, meas[:, 1])
     subjects = np.array([barcodes.get(int(b), -1) for b in seen], dtype=np.int64)
@@ -205,7 +225,7 @@ def load_dataset(directory: Path | str) -> MrclamDataset:
     """
     directory = Path(directory)
     barcode_path = directory / "Barcodes.dat"
-    barcode_table = _as_int(barcode_path, read_table(barcode_path, 2).ravel()).reshape(-1, 2)
+    barcode_table = _as_int(barcode_path, read_table(barcode_path, 2).ravel(), per_row=2).reshape(-1, 2)
     barcodes = {int(b): int(s) for s, b in barcode_table}
     if len(barcodes) != len(barcode_table):
         raise MrclamFormatError(barcode_path, "a barcode is listed twice")

@@ -17,11 +17,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from coopnav_env.filter.kinematics import FloatArray, UnicycleModel, wrap_angle
-from coopnav_env.filter.likelihood import MeasurementModel, accumulate_term_log_likelihood
-from coopnav_env.filter.localization import select_terms
-from coopnav_env.filter.particle_filter import ParticleFilter, weighted_pose_mean
+from coopnav_env.filter.likelihood import MeasurementModel
+from coopnav_env.filter.particle_filter import ParticleFilter
+from coopnav_env.mrclam.fusion import Fuser
 from coopnav_env.mrclam.loader import MrclamDataset
 from coopnav_env.mrclam.schedule import OdometryIntegral, Schedule, build_schedule
+from coopnav_env.mrclam.terms import plan_terms
 
 MODES: dict[str, str] = {"landmarks": "beacon_only", "cooperative": "all", "beacon_first": "beacon_first"}
 """Replay mode -> fusion rule of :func:`select_terms`."""
@@ -58,6 +59,14 @@ class ReplayConfig:
     teammate_uncertainty: bool = True  # widen teammate terms by the teammate's belief covariance
     teammate_extra_std_m: float = 0.15  # added to the communicated position std: PF spread underestimates error
     teammate_extra_heading_std_rad: float = 0.05
+    gate_probability: float = 1e-3  # a term no particle explains at this 2-dof tail probability is not fused
+    injection: bool = True  # augmented-MCL recovery from landmark detections
+    injection_alpha_slow: float = 0.01  # rate of the slow likelihood average (the env's default)
+    injection_alpha_fast: float = 0.2  # rate of the fast likelihood average (the env's default)
+    injection_min_fraction: float = 0.8  # inject only once 1 - w_fast / w_slow reaches this (many misfits in a row)
+    injection_max_fraction: float = 0.25  # at most this share of a robot's particles replaced per step
+    roughening_scale: float = 0.5  # times the Musso et al. bandwidth; 0 disables roughening
+    roughening_min_std: tuple[float, float, float] = (0.005, 0.005, 0.002)  # kernel floor [m], [m], [rad]
     resample_threshold: float = 0.5
     resampler: str = "systematic"
     batch_window_s: float = 0.05
@@ -85,8 +94,10 @@ class ReplayResult:
         covariances: ``(T, B, 3, 3)`` PF belief covariances.
         dead_reckoning: ``(T, B, 3)`` the same motion model without measurements.
         terms_used: ``(B, 2)`` terms fused: landmark, teammate.
-        runtime_s: wall time of the filter loop [s].
-        cpu_s: CPU time of this process over the loop [s] (robust to a busy machine).
+        gated: ``(B,)`` terms no particle explained (not fused).
+        injected: ``(B,)`` particles replaced by recovery draws.
+        runtime_s: wall time of the replay, schedule and term plan included [s].
+        cpu_s: CPU time of this process over the same span [s] (robust to a busy machine).
     """
 
     mode: str
@@ -95,6 +106,8 @@ class ReplayResult:
     covariances: FloatArray
     dead_reckoning: FloatArray
     terms_used: np.ndarray
+    gated: np.ndarray
+    injected: np.ndarray
     runtime_s: float
     cpu_s: float
 
@@ -121,102 +134,6 @@ def control_std(config: ReplayConfig, schedule: Schedule) -> FloatArray:
     return std * np.sqrt(config.noise_correlation_s * schedule.duration)[..., None]
 
 
-class _Fuser:
-    """Builds and applies the measurement terms of one step (landmarks first, then robots)."""
-
-    def __init__(self, dataset: MrclamDataset, config: ReplayConfig, rule: str, odometry: OdometryIntegral) -> None:
-        self.dataset = dataset
-        self.config = config
-        self.rule = rule
-        self.odometry = odometry
-        self.model = config.measurement_model()
-        self.n_landmarks = int(dataset.landmark_subjects.size)
-        n_entities = self.n_landmarks + len(dataset.robots)
-        # Entity of each subject number: landmarks first (they are select_terms' beacons), then robots;
-        # -1 for a subject with a barcode but no surveyed position (ignored).
-        n_subjects = max([*dataset.barcode_to_subject.values(), *dataset.landmark_subjects.tolist(), len(dataset.robots)]) + 1
-        self.entity = np.full(n_subjects, -1, dtype=np.int64)
-        self.entity[dataset.landmark_subjects] = np.arange(self.n_landmarks)
-        self.entity[1 : len(dataset.robots) + 1] = self.n_landmarks + np.arange(len(dataset.robots))
-        self.landmark_poses = np.column_stack([dataset.landmark_xy, np.zeros(self.n_landmarks)])
-        self.n_entities = n_entities
-        self.terms_used = np.zeros((len(dataset.robots), 2), dtype=np.int64)
-
-    def apply(self, pf: ParticleFilter, groups: np.ndarray, clocks: FloatArray) -> None:
-        """Fuse the groups ``(B,)`` (-1: none) measured at the robots' clocks ``(B,)`` [s]."""
-        n_robots = pf.n_filters
-        visible = np.zeros((self.n_entities, self.n_entities), dtype=bool)
-        ranges = np.zeros_like(visible, dtype=np.float64)
-        bearings = np.zeros_like(ranges)
-        observed_at = np.zeros(self.n_entities)
-        for robot in np.flatnonzero(groups >= 0).tolist():
-            log = self.dataset.robots[robot]
-            rows = slice(log.group_start[groups[robot]], log.group_start[groups[robot] + 1])
-            me = self.n_landmarks + robot
-            targets = self.entity[log.meas_subject[rows]]
-            keep = (targets >= 0) & (targets != me)
-            targets = targets[keep]
-            visible[me, targets] = True
-            ranges[me, targets] = log.meas_range[rows][keep]
-            bearings[me, targets] = log.meas_bearing[rows][keep]
-            observed_at[me] = clocks[robot]
-        robot_idx: list[int] = []
-        anchor_idx: list[int] = []
-        observes: list[bool] = []
-        involved = visible[self.n_landmarks :].any(axis=1) | visible[:, self.n_landmarks :].any(axis=0)
-        for robot in np.flatnonzero(involved).tolist():
-            for term in select_terms(visible, robot, self.rule, n_beacons=self.n_landmarks):
-                robot_idx.append(robot)
-                anchor_idx.append(term.anchor)
-                observes.append(term.robot_observes)
-        if not robot_idx:
-            return
-        r_idx = np.asarray(robot_idx)
-        a_idx = np.asarray(anchor_idx)
-        robot_observes = np.asarray(observes, dtype=bool)
-        entity = self.n_landmarks + r_idx
-        observer = np.where(robot_observes, entity, a_idx)
-        target = np.where(robot_observes, a_idx, entity)
-        anchors = np.empty((r_idx.size, 3))
-        covariances = np.zeros((r_idx.size, 3, 3))
-        is_landmark = a_idx < self.n_landmarks
-        anchors[is_landmark] = self.landmark_poses[a_idx[is_landmark]]
-        if not is_landmark.all():
-            anchors[~is_landmark], covariances[~is_landmark] = self._communicated(
-                pf, a_idx[~is_landmark] - self.n_landmarks, observed_at[observer[~is_landmark]], clocks
-            )
-        measured_range = ranges[observer, target]
-        total = accumulate_term_log_likelihood(
-            self.model,
-            pf.particles,
-            r_idx,
-            anchors,
-            robot_observes,
-            measured_range,
-            bearings[observer, target],
-            covariances if self.config.teammate_uncertainty else None,
-            backend=pf.backend,
-            extra_range_var=(self.config.range_sigma_per_m * measured_range) ** 2,
-        )
-        mask = np.zeros(n_robots, dtype=bool)
-        mask[r_idx] = True
-        np.add.at(self.terms_used, (r_idx, (~is_landmark).astype(np.int64)), 1)
-        pf.update(total, mask)
-        pf.resample(self.config.resample_threshold)
-
-    def _communicated(
-        self, pf: ParticleFilter, teammates: np.ndarray, at: FloatArray, clocks: FloatArray
-    ) -> tuple[FloatArray, FloatArray]:
-        """Teammates' estimates, advanced by their own odometry from their clocks to the times ``at``."""
-        mean, covariance = weighted_pose_mean(pf.particles[teammates], pf.weights[teammates])
-        moves = np.array(
-            [np.array([1.0, -1.0]) @ self.odometry.at(int(n), np.array([t, clocks[n]]))
-             for n, t in zip(teammates, at, strict=True)]
-        )
-        extra = np.diag([self.config.teammate_extra_std_m**2] * 2 + [self.config.teammate_extra_heading_std_rad**2])
-        return UnicycleModel().step(mean, moves[:, 0], moves[:, 1], 1.0), covariance + extra
-
-
 def dead_reckoning(start: FloatArray, displacement: FloatArray) -> FloatArray:
     """Poses ``(S, B, 3)`` after each step from ``start (B, 3)``: the filter's motion model, noise free.
 
@@ -233,6 +150,21 @@ def dead_reckoning(start: FloatArray, displacement: FloatArray) -> FloatArray:
     return poses
 
 
+@dataclass(frozen=True)
+class Kidnap:
+    """Teleport one robot's belief mid-run (a recovery test): every particle is moved by ``offset``.
+
+    Attributes:
+        time_s: the first step at or after this time [s] applies it.
+        robot: robot index (0-based).
+        offset: ``(dx [m], dy [m], dtheta [rad])`` added to every particle.
+    """
+
+    time_s: float
+    robot: int
+    offset: tuple[float, float, float]
+
+
 def replay(
     dataset: MrclamDataset,
     mode: str,
@@ -240,13 +172,14 @@ def replay(
     config: ReplayConfig | None = None,
     end_time_s: float | None = None,
     progress: Callable[[int, int], None] | None = None,
+    kidnap: Kidnap | None = None,
 ) -> ReplayResult:
     """Run the particle filter over ``dataset`` in ``mode`` (see :data:`MODES`).
 
     The initial belief is a tight Gaussian around the ground-truth pose at
     ``t = 0`` (the first odometry record): the paper's robots also start at a
     known pose. ``end_time_s`` stops early [s]; ``progress(done, total)`` is
-    called every 1000 steps and at the end.
+    called every 1000 steps and at the end; ``kidnap`` teleports one belief.
 
     Raises:
         ValueError: for an unknown mode.
@@ -254,6 +187,9 @@ def replay(
     if mode not in MODES:
         raise ValueError(f"unknown mode {mode!r}; valid: {sorted(MODES)}")
     config = config or ReplayConfig()
+    warm_up = ParticleFilter(1, 2, np.random.default_rng(0))  # load the numba kernels outside the timing
+    warm_up.predict(UnicycleModel(), np.zeros((1, 2)), np.zeros((1, 2)), 0.0)
+    started, cpu_started = time.perf_counter(), time.process_time()
     odometry = OdometryIntegral(dataset, config.odometry_delay_s, config.speed_scale, config.turn_scale)
     schedule = build_schedule(dataset, odometry, config.batch_window_s, config.estimate_period_s)
     n_steps = schedule.target.shape[0]
@@ -264,22 +200,22 @@ def replay(
     pf = ParticleFilter(len(dataset.robots), config.n_particles, rng, config.resampler)
     start = initial_poses(dataset)
     pf.initialize(start, np.array([config.init_position_std_m, config.init_position_std_m, config.init_heading_std_rad]))
-    fuser = _Fuser(dataset, config, MODES[mode], odometry)
+    fuser = Fuser(plan_terms(dataset, schedule, MODES[mode]), dataset.landmark_xy, config, odometry, len(dataset.robots))
+    kidnap_step = n_steps if kidnap is None else int(np.searchsorted(schedule.target[:, kidnap.robot], kidnap.time_s))
     times, means, covs = [], [], []
-    warm_up = ParticleFilter(1, 2, np.random.default_rng(0))  # load the numba kernels outside the timing
-    warm_up.predict(model, np.zeros((1, 2)), np.zeros((1, 2)), 0.0)
-    started, cpu_started = time.perf_counter(), time.process_time()
     for step in range(n_steps):
-        move = schedule.displacement[step]
         # Inputs are integrals over the step, so dt = 1 lets each robot cover its own duration.
-        pf.predict(model, move, stds[step], 1.0)
+        pf.predict(model, schedule.displacement[step], stds[step], 1.0)
+        if step == kidnap_step and kidnap is not None:
+            pf.particles[kidnap.robot] += np.asarray(kidnap.offset)
+            pf.particles[kidnap.robot, :, 2] = wrap_angle(pf.particles[kidnap.robot, :, 2])
         if schedule.is_estimate[step]:
             mean, cov = pf.estimate()
             times.append(schedule.target[step, 0])
             means.append(mean)
             covs.append(cov)
         else:
-            fuser.apply(pf, schedule.group[step], schedule.target[step])
+            fuser.apply(pf, step, schedule.target[step])
         if progress is not None and step % 1000 == 999:
             progress(step + 1, n_steps)
     runtime, cpu = time.perf_counter() - started, time.process_time() - cpu_started
@@ -292,6 +228,8 @@ def replay(
         covariances=np.asarray(covs),
         dead_reckoning=dead_reckoning(start, schedule.displacement[:n_steps])[schedule.is_estimate[:n_steps]],
         terms_used=fuser.terms_used,
+        gated=fuser.gated,
+        injected=fuser.injected,
         runtime_s=runtime,
         cpu_s=cpu,
     )

@@ -3,16 +3,23 @@
 All five filters live in one batched :class:`~coopnav_env.filter.particle_filter.ParticleFilter`,
 so one ``predict`` call advances every robot. Each robot keeps its own clock:
 a step moves robot ``b`` from its clock to ``target[s, b]`` (a zero move leaves it
-in place), so a measurement is always applied exactly at its own timestamp.
+in place), so a measurement is applied at its own timestamp.
 
 Steps are of two kinds:
 
-- *measurement* steps: measurement groups (one instant each) are batched in
-  windows of ``window_s``; a batch holds at most one group per robot, and robots
-  without a group in it are advanced to the batch's earliest group time, so no two
-  clocks ever differ by more than ``window_s`` when teammates measure each other;
+- *measurement* steps: the measurement groups (one instant each) of all robots,
+  sorted by time, are cut greedily into batches that span less than ``window_s``,
+  hold at most one group per robot and never straddle an estimate instant; robots
+  without a group in a batch are advanced to the batch's earliest time, so no two
+  clocks differ by more than ``window_s`` when teammates measure each other;
 - *estimate* steps on a regular grid of ``estimate_period_s``: every robot is
   advanced to the grid time and the estimates are recorded (time-uniform scoring).
+
+Every clock is monotone by construction, whatever the order of the data: groups
+are sorted here (not trusted to be sorted by the loader), group times are clamped
+to ``[0, end]`` (a measurement before the first odometry record is applied at
+``t = 0``), and a final running maximum per robot makes any remaining disorder a
+zero-length step instead of a negative one.
 
 Odometry is the commanded velocity, held constant until the next record. Each
 step's input is its exact integral (:class:`OdometryIntegral`), so the filter sees
@@ -33,6 +40,12 @@ from coopnav_env.mrclam.loader import IntArray, MrclamDataset
 class OdometryIntegral:
     """Running integrals of each robot's (v, omega), after latency and scale corrections.
 
+    Records are sorted here (stably: of duplicate timestamps the last holds), so the
+    integral is monotone in time whatever the file's order. Before a robot's first
+    record it stands still and after its last record it has stopped: the integral is
+    constant there, so a measurement outside the odometry's span never extrapolates
+    a command.
+
     Args:
         dataset: the loaded dataset.
         delay_s: odometry latency [s]: a command logged at t acts from ``t + delay_s``.
@@ -45,8 +58,9 @@ class OdometryIntegral:
         self.rates: list[FloatArray] = []
         self.cumulative: list[FloatArray] = []
         for robot in dataset.robots:
-            t = robot.odometry[:, 0] + delay_s
-            rates = robot.odometry[:, 1:3] * np.array([speed_scale, turn_scale])
+            order = np.argsort(robot.odometry[:, 0], kind="stable")
+            t = robot.odometry[order, 0] + delay_s
+            rates = robot.odometry[order, 1:3] * np.array([speed_scale, turn_scale])
             steps = np.diff(t)[:, None] * rates[:-1]
             self.times.append(t)
             self.rates.append(rates)
@@ -55,11 +69,9 @@ class OdometryIntegral:
     def at(self, robot: int, times: FloatArray) -> FloatArray:
         """``(len(times), 2)`` integrals ``(int v dt [m], int omega dt [rad])`` from the start to ``times`` [s]."""
         t = self.times[robot]
-        k = np.searchsorted(t, times, side="right") - 1
-        inside = k >= 0
-        k = np.maximum(k, 0)
-        value = self.cumulative[robot][k] + self.rates[robot][k] * (times - t[k])[:, None]
-        return np.where(inside[:, None], value, 0.0)
+        clamped = np.clip(times, t[0], t[-1])
+        k = np.clip(np.searchsorted(t, clamped, side="right") - 1, 0, t.size - 1)
+        return self.cumulative[robot][k] + self.rates[robot][k] * (clamped - t[k])[:, None]
 
 
 @dataclass(frozen=True)
@@ -67,11 +79,11 @@ class Schedule:
     """Per step ``s`` and robot ``b``: the clock target, the group applied and the motion.
 
     Attributes:
-        target: ``(S, B)`` clock of each robot after step s [s].
+        target: ``(S, B)`` clock of each robot after step s [s], non-decreasing in s.
         group: ``(S, B)`` measurement group index applied at step s, -1 for none.
         is_estimate: ``(S,)`` True for estimate-grid steps.
         displacement: ``(S, B, 2)`` integrated ``(v [m], omega [rad])`` over the step.
-        duration: ``(S, B)`` step length [s].
+        duration: ``(S, B)`` step length [s], never negative.
     """
 
     target: FloatArray
@@ -86,53 +98,59 @@ class Schedule:
         return self.target[self.is_estimate, 0]
 
 
+def _sorted_groups(dataset: MrclamDataset, end: float) -> tuple[FloatArray, IntArray, IntArray]:
+    """Every group of every robot as ``(time [s] clamped to [0, end], robot, group)``, sorted by time then robot."""
+    times, robots, groups = [], [], []
+    for robot, log in enumerate(dataset.robots):
+        first = log.group_start[:-1]
+        times.append(log.meas_time[first] if first.size else np.zeros(0))
+        robots.append(np.full(first.size, robot, dtype=np.int64))
+        groups.append(np.arange(first.size, dtype=np.int64))
+    t = np.clip(np.concatenate(times), 0.0, end)
+    r, g = np.concatenate(robots), np.concatenate(groups)
+    order = np.lexsort((g, r, t))
+    return t[order], r[order], g[order]
+
+
 def build_schedule(
     dataset: MrclamDataset, odometry: OdometryIntegral, window_s: float = 0.05, estimate_period_s: float = 0.2
 ) -> Schedule:
-    """Order every measurement group of every robot, and the estimate grid, in time."""
+    """Order every measurement group of every robot, and the estimate grid, in time.
+
+    Raises:
+        ValueError: for a non-positive window or estimate period.
+    """
+    if window_s <= 0 or estimate_period_s <= 0:
+        raise ValueError(f"need window_s > 0 and estimate_period_s > 0, got {window_s}, {estimate_period_s}")
     n_robots = len(dataset.robots)
-    end = dataset.end_time_s
+    end = max(dataset.end_time_s, estimate_period_s)
     grid = np.arange(1, int(np.ceil(end / estimate_period_s)) + 1) * estimate_period_s
-    # Sort key: (grid cell, window, rank of the group within the window); estimate steps close each cell.
-    keys: list[tuple[int, int, int, int, int]] = []
-    for robot, log in enumerate(dataset.robots):
-        times = log.meas_time[log.group_start[:-1]]
-        cells = np.maximum(np.ceil(times / estimate_period_s).astype(np.int64), 1)
-        windows = np.floor(times / window_s).astype(np.int64)
-        ranks = np.zeros(times.size, dtype=np.int64)
-        for j in range(1, times.size):
-            ranks[j] = ranks[j - 1] + 1 if windows[j] == windows[j - 1] else 0
-        keys.extend(zip(cells.tolist(), windows.tolist(), ranks.tolist(), [robot] * times.size, range(times.size), strict=True))
-    keys.extend((k + 1, np.iinfo(np.int64).max, 0, -1, -1) for k in range(grid.size))
-    keys.sort()
+    times, robots, groups = _sorted_groups(dataset, float(grid[-1]))
+    # Group k belongs before estimate step cells[k] - 1 (the first grid time at or after it).
+    cells = np.clip(np.ceil(times / estimate_period_s).astype(np.int64), 1, grid.size) - 1
     target_rows: list[FloatArray] = []
     group_rows: list[IntArray] = []
     estimate_flags: list[bool] = []
     clock = np.zeros(n_robots)
-    index = 0
-    while index < len(keys):
-        cell, window, rank, robot, group = keys[index]
-        if robot < 0:
-            clock = np.full(n_robots, grid[cell - 1])
-            target_rows.append(clock.copy())
-            group_rows.append(np.full(n_robots, -1, dtype=np.int64))
-            estimate_flags.append(True)
-            index += 1
-            continue
-        groups = np.full(n_robots, -1, dtype=np.int64)
-        times = np.full(n_robots, np.nan)
-        while index < len(keys) and keys[index][:3] == (cell, window, rank):
-            _, _, _, robot, group = keys[index]
-            groups[robot] = group
-            log = dataset.robots[robot]
-            times[robot] = log.meas_time[log.group_start[group]]
-            index += 1
-        earliest = np.nanmin(times)
-        clock = np.where(groups >= 0, times, np.maximum(clock, earliest))
-        target_rows.append(clock.copy())
-        group_rows.append(groups)
-        estimate_flags.append(False)
-    target = np.array(target_rows)
+    k, n_groups = 0, times.size
+    for cell, grid_time in enumerate(grid.tolist()):
+        while k < n_groups and cells[k] == cell:
+            first = times[k]
+            batch = np.full(n_robots, -1, dtype=np.int64)
+            at = np.full(n_robots, np.nan)
+            while k < n_groups and cells[k] == cell and times[k] - first < window_s and batch[robots[k]] < 0:
+                batch[robots[k]], at[robots[k]] = groups[k], times[k]
+                k += 1
+            clock = np.maximum(clock, np.where(batch >= 0, at, first))
+            target_rows.append(clock)
+            group_rows.append(batch)
+            estimate_flags.append(False)
+        clock = np.maximum(clock, grid_time)
+        target_rows.append(clock)
+        group_rows.append(np.full(n_robots, -1, dtype=np.int64))
+        estimate_flags.append(True)
+    # Already non-decreasing by construction; the running maximum states it as an invariant.
+    target = np.maximum.accumulate(np.array(target_rows), axis=0)
     previous = np.vstack([np.zeros((1, n_robots)), target[:-1]])
     displacement = np.empty((*target.shape, 2))
     for robot in range(n_robots):
