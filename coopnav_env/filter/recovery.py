@@ -97,17 +97,20 @@ def landmark_poses(
     range_std: float,
     bearing_std: float,
     rng: np.random.Generator,
+    around: FloatArray | None = None,
 ) -> FloatArray:
     """Poses ``(n, 3)`` of a robot that measured a known landmark at this range [m] and bearing [rad].
 
     One range-bearing detection of a point landmark leaves one degree of freedom:
     the robot is somewhere on the circle of radius ``range`` around the landmark,
     and wherever it is, its heading is the direction to the landmark minus the
-    bearing. The angle around the circle is drawn uniformly (a lost robot's belief
-    says nothing about it); range and bearing get the sensor's noise. This is
+    bearing. ``around`` ``(n,)`` gives the angles [rad] on the circle (direction from
+    the landmark to the robot); by default they are uniform (a lost belief says
+    nothing about them). Range and bearing get the sensor's noise. This is
     :func:`beacon_poses`' robot-sees-beacon case without a heading prior.
     """
-    around = rng.uniform(-np.pi, np.pi, n)
+    if around is None:
+        around = rng.uniform(-np.pi, np.pi, n)
     distance = np.maximum(measured_range + range_std * rng.standard_normal(n), 0.0)
     poses = np.empty((n, 3))
     poses[:, 0] = landmark_xy[0] + distance * np.cos(around)

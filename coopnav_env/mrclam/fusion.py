@@ -171,17 +171,27 @@ class Fuser:
             terms = np.flatnonzero(sources & (robot == b))
             # Split the draws evenly over this step's unexplained landmark detections.
             shares = np.diff(np.linspace(0, count, terms.size + 1).round().astype(np.int64))
+            mean = weighted_pose_mean(pf.particles[b : b + 1], pf.weights[b : b + 1])[0][0]
             poses = np.concatenate(
                 [
                     landmark_poses(
                         anchors[k, :2], measured_range[k], measured_bearing[k], int(n),
                         float(np.sqrt(range_var[k])), float(np.sqrt(bearing_var[k])), rng,
+                        self._ring_angles(anchors[k, :2], mean, int(n), rng),
                     )
                     for k, n in zip(terms.tolist(), shares.tolist(), strict=True)
                 ]
             )
             pf.replace(b, indexes, poses)
             self.injected[b] += count
+
+    def _ring_angles(self, landmark: FloatArray, estimate: FloatArray, n: int, rng: np.random.Generator) -> FloatArray:
+        """Angles on a landmark's circle: a share near the current estimate (drift), the rest uniform (kidnap)."""
+        toward = float(np.arctan2(estimate[1] - landmark[1], estimate[0] - landmark[0]))
+        near = rng.random(n) < self.config.injection_near_share
+        angles = rng.uniform(-np.pi, np.pi, n)
+        angles[near] = toward + self.config.injection_near_std_rad * rng.standard_normal(int(near.sum()))
+        return angles
 
     def _communicated(
         self, pf: ParticleFilter, teammates: np.ndarray, at: FloatArray, clocks: FloatArray

@@ -49,6 +49,9 @@ class ReplayConfig:
     turn_noise_per_speed_radpm: float = 0.3  # a3 [rad/m]
     turn_noise_per_turn: float = 0.12  # a4 [-]
     noise_correlation_s: float = 1.0  # tau [s]
+    odometry_hold_s: float = 1.0  # a command is trusted this long without a newer record (D6's longest gap: 1.03 s)
+    gap_speed_std_mps: float = 0.05  # speed uncertainty where odometry is missing: commands span +-0.086 m/s
+    gap_turn_std_radps: float = 0.3  # yaw-rate uncertainty there: commands span +-0.57 rad/s
     range_sigma_m: float = 0.05  # range noise at zero range [m]
     range_sigma_per_m: float = 0.1  # range noise growth [m per m of range]
     bearing_sigma_rad: float = 0.03
@@ -64,6 +67,8 @@ class ReplayConfig:
     injection_alpha_slow: float = 0.01  # rate of the slow likelihood average (the env's default)
     injection_alpha_fast: float = 0.2  # rate of the fast likelihood average (the env's default)
     injection_min_fraction: float = 0.8  # inject only once 1 - w_fast / w_slow reaches this (many misfits in a row)
+    injection_near_share: float = 0.5  # of the draws, this share on the arc toward the current estimate...
+    injection_near_std_rad: float = 0.5  # ... spread over this angle; the rest anywhere on the circle
     injection_max_fraction: float = 0.25  # at most this share of a robot's particles replaced per step
     roughening_scale: float = 0.5  # times the Musso et al. bandwidth; 0 disables roughening
     roughening_min_std: tuple[float, float, float] = (0.005, 0.005, 0.002)  # kernel floor [m], [m], [rad]
@@ -131,7 +136,10 @@ def control_std(config: ReplayConfig, schedule: Schedule) -> FloatArray:
     std = np.empty(schedule.displacement.shape)
     std[..., 0] = np.hypot(config.speed_noise_per_speed * v, config.speed_noise_per_turn_m * w)
     std[..., 1] = np.hypot(config.turn_noise_per_speed_radpm * v, config.turn_noise_per_turn * w)
-    return std * np.sqrt(config.noise_correlation_s * schedule.duration)[..., None]
+    std *= np.sqrt(config.noise_correlation_s * schedule.duration)[..., None]
+    # Where the log has a hole the command is unknown but constant-ish: an error growing with the hole's length.
+    gap = np.array([config.gap_speed_std_mps, config.gap_turn_std_radps]) * schedule.uncovered[..., None]
+    return np.hypot(std, gap)
 
 
 def dead_reckoning(start: FloatArray, displacement: FloatArray) -> FloatArray:
@@ -190,7 +198,9 @@ def replay(
     warm_up = ParticleFilter(1, 2, np.random.default_rng(0))  # load the numba kernels outside the timing
     warm_up.predict(UnicycleModel(), np.zeros((1, 2)), np.zeros((1, 2)), 0.0)
     started, cpu_started = time.perf_counter(), time.process_time()
-    odometry = OdometryIntegral(dataset, config.odometry_delay_s, config.speed_scale, config.turn_scale)
+    odometry = OdometryIntegral(
+        dataset, config.odometry_delay_s, config.speed_scale, config.turn_scale, config.odometry_hold_s
+    )
     schedule = build_schedule(dataset, odometry, config.batch_window_s, config.estimate_period_s)
     n_steps = schedule.target.shape[0]
     if end_time_s is not None:

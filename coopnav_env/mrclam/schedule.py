@@ -46,17 +46,27 @@ class OdometryIntegral:
     constant there, so a measurement outside the odometry's span never extrapolates
     a command.
 
+    A command is held until the next record, but it is trusted for ``hold_s`` only:
+    time further than that from the last record (a hole in the log, or after its
+    end) is *uncovered* (:meth:`uncovered`), and the replay widens the motion noise
+    over it, since the robot may have done anything its commands allow.
+
     Args:
         dataset: the loaded dataset.
         delay_s: odometry latency [s]: a command logged at t acts from ``t + delay_s``.
         speed_scale: actual / commanded forward speed.
         turn_scale: actual / commanded yaw rate.
+        hold_s: how long a command is trusted without a newer record [s].
     """
 
-    def __init__(self, dataset: MrclamDataset, delay_s: float, speed_scale: float, turn_scale: float) -> None:
+    def __init__(
+        self, dataset: MrclamDataset, delay_s: float, speed_scale: float, turn_scale: float, hold_s: float = 1.0
+    ) -> None:
+        self.hold_s = hold_s
         self.times: list[FloatArray] = []
         self.rates: list[FloatArray] = []
         self.cumulative: list[FloatArray] = []
+        self.excess: list[FloatArray] = []
         for robot in dataset.robots:
             order = np.argsort(robot.odometry[:, 0], kind="stable")
             t = robot.odometry[order, 0] + delay_s
@@ -65,6 +75,16 @@ class OdometryIntegral:
             self.times.append(t)
             self.rates.append(rates)
             self.cumulative.append(np.vstack([np.zeros((1, 2)), np.cumsum(steps, axis=0)]))
+            self.excess.append(np.maximum(np.diff(t) - hold_s, 0.0))
+
+    def uncovered(self, robot: int, times: FloatArray) -> FloatArray:
+        """``(len(times),)`` time [s] from the start to ``times`` spent more than ``hold_s`` after a record."""
+        t, excess = self.times[robot], self.excess[robot]
+        k = np.clip(np.searchsorted(t, times, side="right") - 1, 0, t.size - 1)
+        within = np.maximum(times - t[k] - self.hold_s, 0.0)
+        # Inside the log the excess of interval k is capped by its length; after the last record it grows.
+        within = np.where(k < t.size - 1, np.minimum(within, np.append(excess, 0.0)[k]), within)
+        return np.concatenate([[0.0], np.cumsum(excess)])[k] + within
 
     def at(self, robot: int, times: FloatArray) -> FloatArray:
         """``(len(times), 2)`` integrals ``(int v dt [m], int omega dt [rad])`` from the start to ``times`` [s]."""
@@ -84,6 +104,7 @@ class Schedule:
         is_estimate: ``(S,)`` True for estimate-grid steps.
         displacement: ``(S, B, 2)`` integrated ``(v [m], omega [rad])`` over the step.
         duration: ``(S, B)`` step length [s], never negative.
+        uncovered: ``(S, B)`` part of the step without a fresh odometry record [s].
     """
 
     target: FloatArray
@@ -91,6 +112,7 @@ class Schedule:
     is_estimate: NDArray[np.bool_]
     displacement: FloatArray
     duration: FloatArray
+    uncovered: FloatArray
 
     @property
     def estimate_times(self) -> FloatArray:
@@ -153,13 +175,16 @@ def build_schedule(
     target = np.maximum.accumulate(np.array(target_rows), axis=0)
     previous = np.vstack([np.zeros((1, n_robots)), target[:-1]])
     displacement = np.empty((*target.shape, 2))
+    uncovered = np.empty(target.shape)
     for robot in range(n_robots):
-        integral = odometry.at(robot, np.concatenate([[0.0], target[:, robot]]))
-        displacement[:, robot] = np.diff(integral, axis=0)
+        clocks = np.concatenate([[0.0], target[:, robot]])
+        displacement[:, robot] = np.diff(odometry.at(robot, clocks), axis=0)
+        uncovered[:, robot] = np.diff(odometry.uncovered(robot, clocks))
     return Schedule(
         target=target,
         group=np.array(group_rows),
         is_estimate=np.array(estimate_flags),
         displacement=displacement,
         duration=target - previous,
+        uncovered=uncovered,
     )
