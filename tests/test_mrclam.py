@@ -50,6 +50,34 @@ def test_missing_file_is_named(tmp_path: Path) -> None:
         load_dataset(tmp_path)
 
 
+def test_empty_file_is_named(tmp_path: Path) -> None:
+    for text in ("", "# only a header\n# Time [s] v w\n\n"):
+        empty = tmp_path / "Robot3_Odometry.dat"
+        empty.write_text(text)
+        with pytest.raises(MrclamFormatError, match=r"Robot3_Odometry\.dat: empty file"):
+            read_table(empty, 3)
+
+
+def test_text_in_a_number_column_names_line_after_comments(tmp_path: Path) -> None:
+    bad = tmp_path / "Robot5_Measurement.dat"
+    bad.write_text("# a\n# b\n\n1.0 14 2.0 0.1  # trailing comment\n1.1 14 two 0.1\n")
+    with pytest.raises(MrclamFormatError, match=r"Robot5_Measurement\.dat:5: not a number: 'two'"):
+        read_table(bad, 4)
+
+
+def test_non_integer_barcode_names_the_file_line(tmp_path: Path) -> None:
+    (tmp_path / "Barcodes.dat").write_text("# Subject # Barcode #\n1 5\n2 14\n3 41.5\n")
+    with pytest.raises(MrclamFormatError, match=r"Barcodes\.dat:4: subject/barcode column holds a non-integer"):
+        load_dataset(tmp_path)
+
+
+def test_missing_robot_file_is_named(tmp_path: Path) -> None:
+    (tmp_path / "Barcodes.dat").write_text("1 5\n6 63\n")
+    (tmp_path / "Landmark_Groundtruth.dat").write_text("6 0.5 0.5 0.0 0.0\n")
+    with pytest.raises(MrclamFormatError, match=r"Robot1_Groundtruth\.dat: file not found"):
+        load_dataset(tmp_path)
+
+
 def test_non_finite_value_is_rejected(tmp_path: Path) -> None:
     bad = tmp_path / "Robot2_Groundtruth.dat"
     bad.write_text("1.0 0 0 0\n2.0 nan 0 0\n")
@@ -200,3 +228,16 @@ def test_full_dataset6_targets(dataset6) -> None:  # type: ignore[no-untyped-def
         if mode == "landmarks":
             assert max(rmse) <= 0.18
     assert means["cooperative"] < means["landmarks"]
+
+
+@needs_data
+def test_kidnapped_robot_recovers(dataset6) -> None:  # type: ignore[no-untyped-def]
+    """Teleport robot 3's belief by 1.8 m and 1 rad: with recovery it is found again, without it stays lost."""
+    from coopnav_env.mrclam.kidnap import DEFAULT_KIDNAP, episode, error_after
+
+    results = episode(dataset6, DEFAULT_KIDNAP, seed=0, n_particles=200, length_s=40.0)
+    recovered, lost = results["with recovery"], results["without recovery"]
+    assert error_after(dataset6, recovered, DEFAULT_KIDNAP, 0.0, 2.0) > 1.0  # the kidnap really moved the belief
+    assert error_after(dataset6, recovered, DEFAULT_KIDNAP, 20.0, 40.0) < 0.25
+    assert error_after(dataset6, lost, DEFAULT_KIDNAP, 20.0, 40.0) > 1.0
+    assert recovered.injected[DEFAULT_KIDNAP.robot] > 0 and recovered.injected.sum() == recovered.injected[DEFAULT_KIDNAP.robot]

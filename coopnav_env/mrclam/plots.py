@@ -60,3 +60,30 @@ def plot_errors(dataset: MrclamDataset, result: ReplayResult, path: Path, dpi: i
     fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path
+
+
+def plot_recovery(
+    dataset: MrclamDataset, results: dict[str, ReplayResult], robot: int, kidnap_s: float, path: Path, dpi: int = 80
+) -> Path:
+    """A kidnapped robot's position error [m] against time [s], one line per replay, with the filter's 2-sigma."""
+    fig, ax = plt.subplots(figsize=(9, 3.4))
+    log = dataset.robots[robot]
+    for (label, result), color in zip(results.items(), ("tab:blue", "tab:orange", "tab:green"), strict=False):
+        truth, valid = groundtruth_at(log, result.times)
+        error = np.where(valid, np.hypot(*(result.estimates[:, robot, :2] - truth[:, :2]).T), np.nan)
+        two_sigma = 2.0 * np.sqrt(result.covariances[:, robot, 0, 0] + result.covariances[:, robot, 1, 1])
+        ax.plot(result.times, error, color=color, lw=1.0, label=f"{label}: error")
+        ax.plot(result.times, two_sigma, color=color, lw=0.7, ls="--", label=f"{label}: 2 sigma")
+    landmark_times = log.meas_time[log.meas_subject >= 6]
+    ax.plot(landmark_times, np.full(landmark_times.shape, -0.05), "|", color="tab:red", ms=4, alpha=0.6)
+    ax.axvline(kidnap_s, color="0.3", lw=0.8, ls=":")
+    ax.set_xlim(kidnap_s - 30.0, max(float(r.times[-1]) for r in results.values()))
+    ax.set_yscale("symlog", linthresh=0.1)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel(f"robot {log.subject} error [m]")
+    ax.legend(fontsize=7, ncol=2, loc="upper right")
+    ax.set_title(f"Kidnapped robot {log.subject} at {kidnap_s:.0f} s (red ticks: landmark seen)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
