@@ -36,7 +36,6 @@ from coopnav_env.filter.kinematics import FloatArray, UnicycleModel
 from coopnav_env.filter.likelihood import accumulate_term_log_likelihood, extra_variances
 from coopnav_env.filter.particle_filter import ParticleFilter, weighted_pose_mean
 from coopnav_env.filter.recovery import LikelihoodMonitor, landmark_poses
-from coopnav_env.mrclam.schedule import OdometryIntegral
 from coopnav_env.mrclam.terms import TermPlan
 
 if TYPE_CHECKING:
@@ -55,11 +54,10 @@ class Fuser:
     """
 
     def __init__(
-        self, plan: TermPlan, landmark_xy: FloatArray, config: ReplayConfig, odometry: OdometryIntegral, n_robots: int
+        self, plan: TermPlan, landmark_xy: FloatArray, config: ReplayConfig, n_robots: int
     ) -> None:
         self.plan = plan
         self.config = config
-        self.odometry = odometry
         self.landmark_poses = np.column_stack([landmark_xy, np.zeros(len(landmark_xy))])
         self.model = config.measurement_model()
         self.log_inlier = float(np.log1p(-config.outlier_probability))
@@ -71,8 +69,8 @@ class Fuser:
         self.injected = np.zeros(n_robots, dtype=np.int64)
         self.min_std = np.asarray(config.roughening_min_std, dtype=np.float64)
 
-    def apply(self, pf: ParticleFilter, step: int, clocks: FloatArray) -> None:
-        """Fuse the terms of ``step``, measured at the observers' clocks ``(B,)`` [s]."""
+    def apply(self, pf: ParticleFilter, step: int) -> None:
+        """Fuse the terms of ``step`` (each robot's clock is at its measurement time)."""
         rows = slice(int(self.plan.offsets[step]), int(self.plan.offsets[step + 1]))
         if rows.start == rows.stop:
             return
@@ -85,8 +83,8 @@ class Fuser:
         if not landmark.all():
             covariances = np.zeros((robot.size, 3, 3))
             teammates = plan.anchor[rows][~landmark] - plan.n_landmarks
-            at = clocks[plan.observer[rows][~landmark]]
-            anchors[~landmark], covariances[~landmark] = self._communicated(pf, teammates, at, clocks)
+            moves = plan.teammate_move[rows][~landmark]
+            anchors[~landmark], covariances[~landmark] = self._communicated(pf, teammates, moves)
             if not self.config.teammate_uncertainty:
                 covariances = None
         measured_range = plan.measured_range[rows]
@@ -193,14 +191,8 @@ class Fuser:
         angles[near] = toward + self.config.injection_near_std_rad * rng.standard_normal(int(near.sum()))
         return angles
 
-    def _communicated(
-        self, pf: ParticleFilter, teammates: np.ndarray, at: FloatArray, clocks: FloatArray
-    ) -> tuple[FloatArray, FloatArray]:
-        """Teammates' estimates, advanced by their own odometry from their clocks to the times ``at``."""
-        mean, covariance = weighted_pose_mean(pf.particles[teammates], pf.weights[teammates])
-        moves = np.array(
-            [np.array([1.0, -1.0]) @ self.odometry.at(int(n), np.array([t, clocks[n]]))
-             for n, t in zip(teammates, at, strict=True)]
-        )
+    def _communicated(self, pf: ParticleFilter, teammates: np.ndarray, moves: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Teammates' broadcast estimates, advanced by their own odometry ``moves (K, 2)`` to the measurement times."""
+        mean, covariance = pf.estimate()
         extra = np.diag([self.config.teammate_extra_std_m**2] * 2 + [self.config.teammate_extra_heading_std_rad**2])
-        return UnicycleModel().step(mean, moves[:, 0], moves[:, 1], 1.0), covariance + extra
+        return UnicycleModel().step(mean[teammates], moves[:, 0], moves[:, 1], 1.0), covariance[teammates] + extra

@@ -210,7 +210,8 @@ def replay(
     pf = ParticleFilter(len(dataset.robots), config.n_particles, rng, config.resampler)
     start = initial_poses(dataset)
     pf.initialize(start, np.array([config.init_position_std_m, config.init_position_std_m, config.init_heading_std_rad]))
-    fuser = Fuser(plan_terms(dataset, schedule, MODES[mode]), dataset.landmark_xy, config, odometry, len(dataset.robots))
+    plan = plan_terms(dataset, schedule, MODES[mode], odometry)
+    fuser = Fuser(plan, dataset.landmark_xy, config, len(dataset.robots))
     kidnap_step = n_steps if kidnap is None else int(np.searchsorted(schedule.target[:, kidnap.robot], kidnap.time_s))
     times, means, covs = [], [], []
     for step in range(n_steps):
@@ -225,7 +226,7 @@ def replay(
             means.append(mean)
             covs.append(cov)
         else:
-            fuser.apply(pf, step, schedule.target[step])
+            fuser.apply(pf, step)
         if progress is not None and step % 1000 == 999:
             progress(step + 1, n_steps)
     runtime, cpu = time.perf_counter() - started, time.process_time() - cpu_started
