@@ -97,7 +97,8 @@ def test_schedule_regression_negative_duration() -> None:
     robot_a = _log(1, [0.0, 729.0], [728.000, 728.001, 728.150], [4, 5, 4])
     robot_b = _log(2, [0.0, 729.0], [728.005, 728.006], [4, 5])
     robot_c = _log(3, [0.0, 729.0], [727.999, 728.004, 728.001], [4, 5, 4])  # out of order
-    dataset = MrclamDataset(Path("x"), 0.0, {s: s for s in range(1, 6)}, np.array([4, 5]), np.zeros((2, 2)), (robot_a, robot_b, robot_c))
+    barcodes = {s: s for s in range(1, 6)}
+    dataset = MrclamDataset(Path("x"), 0.0, barcodes, np.array([4, 5]), np.zeros((2, 2)), (robot_a, robot_b, robot_c))
     schedule = build_schedule(dataset, OdometryIntegral(dataset, 0.2, 1.0, 1.0), 0.05, 0.2)
     assert schedule.duration.min() >= 0.0
 
@@ -168,7 +169,9 @@ def _jitter(tables: dict[str, np.ndarray], rng: np.random.Generator) -> dict[str
     return out
 
 
-def _holes(tables: dict[str, np.ndarray], rng: np.random.Generator, streams: tuple[str, ...], length_s: float) -> dict[str, np.ndarray]:
+def _holes(
+    tables: dict[str, np.ndarray], rng: np.random.Generator, streams: tuple[str, ...], length_s: float
+) -> dict[str, np.ndarray]:
     """A hole of ``length_s`` in the given streams of every robot (at a random time each), and 10% of measurements gone."""
     out = dict(tables)
     for i in range(1, 6):

@@ -20,6 +20,7 @@ the inflation for frame-to-frame correlation), not a search against RMSE.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 from collections.abc import Sequence
 from dataclasses import replace
@@ -83,7 +84,7 @@ def _sensor_fit(dataset: MrclamDataset, span: tuple[float, float]) -> dict[str, 
     err, r, berr = (np.concatenate(x) for x in (range_err, ranges, bearing_err))
     edges = np.arange(0.5, 6.5, 1.0)
     centers, stds = [], []
-    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+    for lo, hi in itertools.pairwise(edges):
         inside = (r >= lo) & (r < hi)
         if inside.sum() > 30:
             centers.append(r[inside].mean())
@@ -122,7 +123,9 @@ def config_from_fit(fit: dict[str, float], base: ReplayConfig | None = None) -> 
     )
 
 
-def _score_span(dataset: MrclamDataset, config: ReplayConfig, mode: str, seed: int, span: tuple[float, float]) -> dict[str, float]:
+def _score_span(
+    dataset: MrclamDataset, config: ReplayConfig, mode: str, seed: int, span: tuple[float, float]
+) -> dict[str, float]:
     result = replay(dataset, mode, np.random.default_rng(seed), config)
     inside = (result.times >= span[0]) & (result.times < span[1])
     scores = score_all(dataset, result.times[inside], result.estimates[inside], result.covariances[inside])
@@ -146,7 +149,8 @@ def cross_validate(dataset: MrclamDataset, modes: Sequence[str], seeds: Sequence
             for label, cfg in (("fitted", config), ("default", ReplayConfig(n_particles=n_particles))):
                 runs = [_score_span(dataset, cfg, mode, seed, halves[score_name]) for seed in seeds]
                 rows[f"{mode}/{label}"] = {k: float(np.mean([r[k] for r in runs])) for k in runs[0]}
-        chosen = {k: getattr(config, k) for k in ("odometry_delay_s", "speed_scale", "turn_scale", "range_sigma_m", "range_sigma_per_m", "bearing_sigma_rad")}
+        names = ("odometry_delay_s", "speed_scale", "turn_scale", "range_sigma_m", "range_sigma_per_m", "bearing_sigma_rad")
+        chosen = {k: getattr(config, k) for k in names}
         folds.append({"fit_on": fit_name, "score_on": score_name, "fit": fit, "config": chosen, "scores": rows})
     return {"halves": halves, "folds": folds}
 

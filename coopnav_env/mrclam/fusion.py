@@ -88,9 +88,8 @@ class Fuser:
             if not self.config.teammate_uncertainty:
                 covariances = None
         measured_range = plan.measured_range[rows]
-        range_var, bearing_var = extra_variances(
-            robot.size, plan.robot_observes[rows], measured_range, covariances, (self.config.range_sigma_per_m * measured_range) ** 2
-        )
+        growth = (self.config.range_sigma_per_m * measured_range) ** 2
+        range_var, bearing_var = extra_variances(robot.size, plan.robot_observes[rows], measured_range, covariances, growth)
         range_var += self.config.range_sigma_m**2
         bearing_var += self.config.bearing_sigma_rad**2
         args = (anchors, plan.robot_observes[rows], measured_range, plan.measured_bearing[rows], covariances)

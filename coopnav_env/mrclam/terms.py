@@ -107,16 +107,16 @@ def plan_terms(dataset: MrclamDataset, schedule: Schedule, rule: str, odometry: 
         counts[step] = len(columns[0]) - before
     steps = np.asarray(columns[0], dtype=np.int64)
     anchor = np.asarray(columns[2], dtype=np.int64)
-    observer = np.asarray(columns[4], dtype=np.int64)
+    observers = np.asarray(columns[4], dtype=np.int64)
     return TermPlan(
         offsets=np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
         robot=np.asarray(columns[1], dtype=np.int64),
         anchor=anchor,
         robot_observes=np.asarray(columns[3], dtype=bool),
-        observer=observer,
+        observer=observers,
         measured_range=np.asarray(columns[5], dtype=np.float64),
         measured_bearing=np.asarray(columns[6], dtype=np.float64),
-        teammate_move=_teammate_moves(schedule, odometry, steps, anchor - n_landmarks, observer),
+        teammate_move=_teammate_moves(schedule, odometry, steps, anchor - n_landmarks, observers),
         n_landmarks=n_landmarks,
     )
 
