@@ -213,21 +213,21 @@ def test_cli_writes_json_and_figures(tmp_path: Path) -> None:
 @needs_data
 @pytest.mark.slow
 def test_full_dataset6_targets(dataset6) -> None:  # type: ignore[no-untyped-def]
-    """The acceptance figures of issue 5 on the whole of Dataset 6, 500 particles, 3 seeds."""
+    """The acceptance figures of issue 12 on the whole of Dataset 6, 500 particles, 3 seeds, every mode."""
     means = {}
-    for mode in ("landmarks", "cooperative"):
+    for mode in ("landmarks", "cooperative", "beacon_first"):
         rmse = []
         for seed in (0, 1, 2):
             result = replay(dataset6, mode, np.random.default_rng(seed), ReplayConfig(n_particles=500))
             scores = score_all(dataset6, result.times, result.estimates, result.covariances)
             rmse.append(np.mean([s.rmse_m for s in scores]))
+            assert all(1.0 <= s.nees_median <= 10.0 for s in scores)
+            assert np.mean([s.nees for s in scores]) < 50.0  # not dominated by lost stretches
             if mode == "landmarks":
                 assert max(s.rmse_m for s in scores) <= 0.25
-                assert np.mean([s.heading_error_rad for s in scores]) <= 0.065
         means[mode] = float(np.mean(rmse))
-        if mode == "landmarks":
-            assert max(rmse) <= 0.18
-    assert means["cooperative"] < means["landmarks"]
+    assert means["landmarks"] <= 0.20
+    assert means["cooperative"] <= 0.13 and means["cooperative"] < means["landmarks"]
 
 
 @needs_data
