@@ -9,7 +9,6 @@ frame (paths, particle clouds, true and estimated trajectories).
 
 from __future__ import annotations
 
-import argparse
 import os
 from pathlib import Path
 
@@ -17,17 +16,17 @@ import numpy as np
 
 import coopnav_env
 from baselines import POLICIES, make_policy
-from coopnav_env import SCENARIOS, get_scenario
+from coopnav_env import SCENARIOS, get_scenario, make_parser
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--scenario", default="short_loop", choices=sorted(SCENARIOS))
-    parser.add_argument("--strategy", default="master_slaves", choices=sorted(POLICIES))
+    parser = make_parser("demo", __doc__)
+    parser.add_argument("--scenario", default="short_loop", choices=sorted(SCENARIOS), help="scenario (paths, obstacles, beacon)")
+    parser.add_argument("--strategy", default="master_slaves", choices=sorted(POLICIES), help="scripted strategy")
     parser.add_argument("--robots", type=int, default=3, help="team size (master_slaves only: 2 or 3)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="episode seed (odd: clockwise)")
     parser.add_argument("--steps", type=int, default=3000, help="at most this many steps of 0.1 s")
-    parser.add_argument("--out", type=Path, default=Path("out/demo.png"))
+    parser.add_argument("--out", type=Path, default=Path("out/demo.png"), help="PNG of the last frame")
     args = parser.parse_args(argv)
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
     options = {"n_robots": args.robots} if args.strategy == "master_slaves" else {}

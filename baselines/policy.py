@@ -29,6 +29,7 @@ import numpy as np
 
 from coopnav_env import (
     EnvConfig,
+    FloatArray,
     NavigationGains,
     ObservationLayout,
     ObservationView,
@@ -39,7 +40,6 @@ from coopnav_env import (
     laser_ray_angles,
     make_team,
 )
-from coopnav_env.filter.kinematics import FloatArray
 
 Observations = dict[str, np.ndarray]
 Actions = dict[str, np.ndarray]

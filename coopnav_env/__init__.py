@@ -18,6 +18,7 @@ from pettingzoo.utils import parallel_to_aec, wrappers
 from pettingzoo.utils.env import AECEnv
 
 from coopnav_env import stats
+from coopnav_env.command_line import make_parser
 from coopnav_env.config import CircleObstacle, ConfigError, EnvConfig, PolygonObstacle, build_config
 from coopnav_env.filter.kinematics import FloatArray, wrap_angle
 from coopnav_env.nav.navigation import NavigationGains, PathFollower
@@ -73,6 +74,7 @@ __all__ = [
     "get_scenario",
     "laser_ray_angles",
     "load_obstacles",
+    "make_parser",
     "make_task_env",
     "make_team",
     "parallel_env",

@@ -8,7 +8,6 @@ actions in the same run. Actions are pre-drawn so their sampling is not timed.
 
 from __future__ import annotations
 
-import argparse
 import json
 import platform
 import time
@@ -17,6 +16,7 @@ from typing import Any
 import numpy as np
 
 import coopnav_env
+from coopnav_env.command_line import make_parser
 
 
 def env_steps_per_second(steps: int, seed: int = 0, **config: Any) -> float:
@@ -100,7 +100,7 @@ def run(steps: int, sweep_steps: int) -> dict[str, Any]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
+    parser = make_parser("bench", __doc__)
     parser.add_argument("--steps", type=int, default=3000, help="steps for the default configuration")
     parser.add_argument("--sweep-steps", type=int, default=1000, help="steps for each sweep point")
     args = parser.parse_args(argv)

@@ -7,7 +7,7 @@ is checked against it, so this list is the one place the architecture is stated.
 from __future__ import annotations
 
 LAYERS: dict[str, tuple[str, ...]] = {
-    "ground": ("config", "backend", "stats", "layers"),
+    "ground": ("config", "backend", "stats", "command_line", "layers"),
     "filter": ("kinematics", "kernels", "measurements", "particle_filter", "likelihood", "recovery", "localization"),
     "sim": ("raycast", "world", "sensors", "observation", "rendering", "recording", "env"),
     "nav": ("paths", "splines", "progress", "navigation"),

@@ -15,7 +15,6 @@ training reset seeds (checked).
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import json
@@ -27,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from coopnav_env import CoopNavTaskEnv, Team, get_scenario, make_team, run_episode, stats
+from coopnav_env import SCENARIOS, CoopNavTaskEnv, Team, get_scenario, make_parser, make_team, run_episode, stats
 from training.policies import Controller, SB3Controller, make_controller
 
 METRICS = ("return", "mean_error_m", "max_error_m", "loop_time_s", "route_completion", "collisions")
@@ -144,13 +143,13 @@ def load_entries(directory: Path) -> list[Entry]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--scenario", nargs="+", default=["tiny_loop"])
+    parser = make_parser("arena", __doc__)
+    parser.add_argument("--scenario", nargs="+", default=["tiny_loop"], choices=sorted(SCENARIOS), help="scenarios to score on")
     policies_help = "random, still, route_follower, scripted:<name>, all-scripted, or path/model.zip"
     parser.add_argument("--policies", nargs="+", default=["random", "still", "route_follower"], help=policies_help)
-    parser.add_argument("--episodes", type=int, default=20)
-    parser.add_argument("--first-seed", type=int, default=100_000)
-    parser.add_argument("--out", type=Path, default=Path("runs/arena"))
+    parser.add_argument("--episodes", type=int, default=20, help="episodes (seeds) per policy and scenario")
+    parser.add_argument("--first-seed", type=int, default=100_000, help="first evaluation seed (must not overlap training seeds)")
+    parser.add_argument("--out", type=Path, default=Path("runs/arena"), help="folder for the leaderboard (md, csv) and episodes")
     parser.add_argument("--include", type=Path, nargs="*", default=[], help="merge rows of earlier runs (their --out dirs)")
     args = parser.parse_args(argv)
     specs: list[str] = []

@@ -9,7 +9,6 @@ rollout collection, the guided controller and the PPO updates;
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
@@ -18,7 +17,7 @@ import time
 import numpy as np
 import torch
 
-from coopnav_env import CoopNavTaskEnv
+from coopnav_env import SCENARIOS, CoopNavTaskEnv, make_parser
 from training.train import make_model, task_arguments
 
 
@@ -36,13 +35,13 @@ def task_throughput(scenario_name: str, n_robots: int, action_mode: str, steps: 
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--scenario", default="short_loop")
-    parser.add_argument("--n-robots", type=int, default=2)
+    parser = make_parser("train-bench", __doc__)
+    parser.add_argument("--scenario", default="short_loop", choices=sorted(SCENARIOS), help="scenario")
+    parser.add_argument("--n-robots", type=int, default=2, help="team size")
     parser.add_argument("--action-mode", choices=("guided", "direct"), default="guided")
     parser.add_argument("--timesteps", type=int, default=8192, help="agent-steps of PPO to time")
-    parser.add_argument("--n-envs", type=int, default=2)
-    parser.add_argument("--subprocess", action="store_true")
+    parser.add_argument("--n-envs", type=int, default=2, help="task copies")
+    parser.add_argument("--subprocess", action="store_true", help="run task copies in subprocesses")
     args = parser.parse_args(argv)
     model = make_model(args.scenario, args.action_mode, args.n_envs, seed=0, n_robots=args.n_robots, subprocess=args.subprocess)
     start = time.perf_counter()

@@ -13,7 +13,6 @@ JSON summary.
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
@@ -23,7 +22,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-from coopnav_env import stats
+from coopnav_env import make_parser, stats
 from training.arena import evaluate
 from training.policies import SB3Controller
 
@@ -54,11 +53,11 @@ def checkpoint_scores(run_dir: Path, offset: int, meta: dict, episodes: int, fir
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("out", type=Path)
+    parser = make_parser("plot-curve", __doc__)
+    parser.add_argument("out", type=Path, help="output PNG (a JSON summary is written beside it)")
     parser.add_argument("runs", nargs="+", help="RUN_DIR[:OFFSET]")
-    parser.add_argument("--eval-episodes", type=int, default=0)
-    parser.add_argument("--first-seed", type=int, default=100_000)
+    parser.add_argument("--eval-episodes", type=int, default=0, help="held-out episodes per checkpoint (0: training curve only)")
+    parser.add_argument("--first-seed", type=int, default=100_000, help="first held-out evaluation seed")
     parser.add_argument("--meta", type=Path, default=None, help="model.json giving scenario/team/mode (default: the last run's)")
     args = parser.parse_args(argv)
     panels = 3 if args.eval_episodes else 2

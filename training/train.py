@@ -22,7 +22,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import CheckpointCallback
 from stable_baselines3.common.vec_env import VecMonitor
 
-from coopnav_env import ACTION_MODES, RewardConfig
+from coopnav_env import ACTION_MODES, SCENARIOS, TEAMS, RewardConfig, make_parser
 from training.vec_env import MultiAgentVecEnv
 
 # Small MLP, short rollouts: the env costs ~1 ms per team step, so PPO updates should stay cheap.
@@ -82,7 +82,7 @@ def metadata(args: argparse.Namespace, model: PPO, seconds: float) -> dict[str, 
     assert venv is not None
     return {
         "scenario": args.scenario,
-        "n_robots": venv.get_attr("n_agents")[0],
+        "n_robots": venv.get_attr("team")[0].n_robots,
         "team": venv.get_attr("team")[0].name,
         "action_mode": args.action_mode,
         "seed": args.seed,
@@ -97,15 +97,15 @@ def metadata(args: argparse.Namespace, model: PPO, seconds: float) -> dict[str, 
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--scenario", default="tiny_loop")
+    parser = make_parser("train", __doc__)
+    parser.add_argument("--scenario", default="tiny_loop", choices=sorted(SCENARIOS), help="task scenario")
     parser.add_argument("--n-robots", type=int, default=None, help="team size (default: the scenario's)")
-    parser.add_argument("--team", default=None, help="a coopnav_env.make_team name: single, convoy, propagator, ...")
+    parser.add_argument("--team", default=None, choices=sorted(TEAMS), help="team layout (default: the scenario's)")
     parser.add_argument("--action-mode", choices=ACTION_MODES, default="guided")
     parser.add_argument("--timesteps", type=int, default=50_000, help="agent-steps (all slots) to train")
     parser.add_argument("--n-envs", type=int, default=2, help="task copies")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", type=Path, default=Path("runs/ppo"))
+    parser.add_argument("--seed", type=int, default=0, help="seed of PPO and of the training reset seeds")
+    parser.add_argument("--out", type=Path, default=Path("runs/ppo"), help="run folder: model, checkpoints, logs")
     parser.add_argument("--subprocess", action="store_true", help="run task copies in subprocesses")
     parser.add_argument("--checkpoint-every", type=int, default=50_000, help="agent-steps between checkpoints")
     parser.add_argument("--no-progress-bar", action="store_true")

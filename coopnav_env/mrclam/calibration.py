@@ -19,7 +19,6 @@ the inflation for frame-to-frame correlation), not a search against RMSE.
 
 from __future__ import annotations
 
-import argparse
 import itertools
 import json
 from collections.abc import Sequence
@@ -29,8 +28,9 @@ from typing import Any
 
 import numpy as np
 
+from coopnav_env.command_line import make_parser
 from coopnav_env.filter.kinematics import FloatArray, wrap_angle
-from coopnav_env.mrclam.loader import MrclamDataset, default_data_dir, load_dataset, resolve_dataset_dir
+from coopnav_env.mrclam.loader import DATA_HELP, MrclamDataset, default_data_dir, load_dataset, resolve_dataset_dir
 from coopnav_env.mrclam.metrics import groundtruth_at, score_all
 from coopnav_env.mrclam.replay import ReplayConfig, replay
 from coopnav_env.mrclam.schedule import OdometryIntegral
@@ -157,12 +157,12 @@ def cross_validate(dataset: MrclamDataset, modes: Sequence[str], seeds: Sequence
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m coopnav_env.mrclam.calibration``: print the 2-fold cross-validation as JSON."""
-    parser = argparse.ArgumentParser(prog="python -m coopnav_env.mrclam.calibration", description=main.__doc__)
-    parser.add_argument("--data", type=Path, default=None)
-    parser.add_argument("--dataset", type=int, default=6)
-    parser.add_argument("--modes", nargs="+", default=["landmarks", "cooperative"])
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    parser.add_argument("--particles", type=int, default=500)
+    parser = make_parser("mrclam-calibrate", main.__doc__)
+    parser.add_argument("--data", type=Path, default=None, help=DATA_HELP)
+    parser.add_argument("--dataset", type=int, default=6, help="dataset number when --data holds several")
+    parser.add_argument("--modes", nargs="+", default=["landmarks", "cooperative"], help="replay modes to cross-validate")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="filter seeds per fold")
+    parser.add_argument("--particles", type=int, default=500, help="particles per robot")
     args = parser.parse_args(argv)
     dataset = load_dataset(resolve_dataset_dir(args.data if args.data is not None else default_data_dir(), args.dataset))
     print(json.dumps(cross_validate(dataset, args.modes, args.seeds, args.particles), indent=1))

@@ -1,9 +1,9 @@
-"""``python -m coopnav_env.mrclam``: replay, score, tabulate, plot.
+"""``coopnav mrclam`` (or ``python -m coopnav_env.mrclam``): replay, score, tabulate, plot.
 
 Examples::
 
-    python -m coopnav_env.mrclam --mode landmarks --particles 500 --seed 0 --out out/mrclam
-    python -m coopnav_env.mrclam --mode all --seeds 0 1 2 --json     # benchmark figures as JSON
+    coopnav mrclam --mode landmarks --particles 500 --seed 0 --out out/mrclam
+    coopnav mrclam --mode all --seeds 0 1 2 --json     # benchmark figures as JSON
 """
 
 from __future__ import annotations
@@ -19,7 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from coopnav_env.mrclam.loader import MrclamDataset, default_data_dir, load_dataset, resolve_dataset_dir
+from coopnav_env.command_line import make_parser
+from coopnav_env.mrclam.loader import DATA_HELP, MrclamDataset, default_data_dir, load_dataset, resolve_dataset_dir
 from coopnav_env.mrclam.metrics import raw_dead_reckoning, score_all, summarize
 from coopnav_env.mrclam.replay import MODES, ReplayConfig, ReplayResult, initial_poses, replay
 
@@ -129,18 +130,18 @@ def format_table(summary: dict[str, dict[str, Any]]) -> str:
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m coopnav_env.mrclam", description=__doc__.split("\n")[0])
+    parser = make_parser("mrclam", __doc__)
     parser.add_argument(
-        "--data", type=Path, default=None, help="MRCLAM or dataset folder (default: $COOPNAV_MRCLAM_DIR or ../shared/data/mrclam)"
+        "--data", type=Path, default=None, help=DATA_HELP
     )
     parser.add_argument("--dataset", type=int, default=6, help="dataset number 1-9 when --data holds several")
-    parser.add_argument("--mode", default="all", choices=[*MODES, "all"])
-    parser.add_argument("--particles", type=int, default=500)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--mode", default="all", choices=[*MODES, "all"], help="which filter mode to replay")
+    parser.add_argument("--particles", type=int, default=500, help="particles per robot")
+    parser.add_argument("--seed", type=int, default=0, help="filter seed")
     parser.add_argument("--seeds", type=int, nargs="+", default=None, help="several filter seeds (overrides --seed)")
     parser.add_argument("--end", type=float, default=None, help="stop after this many seconds of data")
-    parser.add_argument("--out", type=Path, default=Path("out/mrclam"))
-    parser.add_argument("--no-plots", action="store_true")
+    parser.add_argument("--out", type=Path, default=Path("out/mrclam"), help="folder for the JSON summary and figures")
+    parser.add_argument("--no-plots", action="store_true", help="skip the figures")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON instead of the table")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser

@@ -8,7 +8,6 @@ before, just after and 20-60 s after the kidnap, and draws
 
 from __future__ import annotations
 
-import argparse
 import json
 from collections.abc import Sequence
 from dataclasses import replace
@@ -16,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from coopnav_env.mrclam.loader import MrclamDataset, default_data_dir, load_dataset, resolve_dataset_dir
+from coopnav_env.command_line import make_parser
+from coopnav_env.mrclam.loader import DATA_HELP, MrclamDataset, default_data_dir, load_dataset, resolve_dataset_dir
 from coopnav_env.mrclam.metrics import groundtruth_at
 from coopnav_env.mrclam.replay import Kidnap, ReplayConfig, ReplayResult, replay
 
@@ -43,11 +43,11 @@ def episode(
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; prints the errors as JSON and writes the figure."""
-    parser = argparse.ArgumentParser(prog="python -m coopnav_env.mrclam.kidnap", description=__doc__.split("\n")[0])
-    parser.add_argument("--data", type=Path, default=None)
-    parser.add_argument("--dataset", type=int, default=6)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", type=Path, default=Path("out/mrclam"))
+    parser = make_parser("mrclam-kidnap", __doc__.split("\n")[0])
+    parser.add_argument("--data", type=Path, default=None, help=DATA_HELP)
+    parser.add_argument("--dataset", type=int, default=6, help="dataset number when --data holds several")
+    parser.add_argument("--seed", type=int, default=0, help="filter seed")
+    parser.add_argument("--out", type=Path, default=Path("out/mrclam"), help="folder for the figure")
     args = parser.parse_args(argv)
     dataset = load_dataset(resolve_dataset_dir(args.data if args.data is not None else default_data_dir(), args.dataset))
     results = episode(dataset, DEFAULT_KIDNAP, args.seed)

@@ -142,6 +142,10 @@ def _locate_bad_value(path: Path, rows: list[list[str]], line_numbers: list[int]
     raise AssertionError("unreachable: numpy rejected rows that float() accepts")
 
 
+DATA_HELP = "MRCLAM or dataset folder (default: $COOPNAV_MRCLAM_DIR, else ../shared/data/mrclam)"
+"""Help text of every replay command's ``--data`` option."""
+
+
 def default_data_dir() -> Path:
     """``$COOPNAV_MRCLAM_DIR`` if set, else ``<repo root>/../shared/data/mrclam``."""
     override = os.environ.get(ENV_VAR)

@@ -1,0 +1,25 @@
+"""Shared conventions of the ``coopnav`` subcommands: program name, defaults in help, ``--version``."""
+
+from __future__ import annotations
+
+import argparse
+from importlib.metadata import PackageNotFoundError, version
+
+
+class HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
+    """Keeps the module docstring's layout and shows every option's default."""
+
+
+def package_version() -> str:
+    """The installed coopnav_env version (``"unknown"`` when run from a tree that is not installed)."""
+    try:
+        return version("coopnav_env")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def make_parser(subcommand: str, description: str | None) -> argparse.ArgumentParser:
+    """An argument parser for ``coopnav <subcommand>``: defaults in help, ``--version``."""
+    parser = argparse.ArgumentParser(prog=f"coopnav {subcommand}", description=description, formatter_class=HelpFormatter)
+    parser.add_argument("--version", action="version", version=f"coopnav_env {package_version()}")
+    return parser
