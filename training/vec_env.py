@@ -23,7 +23,7 @@ from typing import Any
 
 import gymnasium
 import numpy as np
-from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn, tile_images
 
 from coopnav_env import CoopNavTaskEnv
 
@@ -82,6 +82,8 @@ def _worker(remote: Any, args: tuple[dict[str, Any], bool]) -> None:
                 remote.send(runner.step(data))
             elif command == "getattr":
                 remote.send(getattr(runner.task, data))
+            elif command == "render":
+                remote.send(runner.task.render())
             elif command == "close":
                 remote.close()
                 return
@@ -136,6 +138,29 @@ class MultiAgentVecEnv(VecEnv):
         if isinstance(answer, Exception):
             raise answer
         return answer
+
+    def _copy_frames(self) -> list[np.ndarray]:
+        """One ``rgb_array`` frame per task copy (the team's arena)."""
+        if self.subprocess:
+            for remote in self._remotes:
+                remote.send(("render", None))
+            frames = [self._answer(remote) for remote in self._remotes]
+        else:
+            frames = [runner.task.render() for runner in self._runners]
+        if any(frame is None for frame in frames):
+            raise ValueError(f"rendering needs task_kwargs render_mode='rgb_array', got {self.render_mode!r}")
+        return frames
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        """The frame of each slot: every agent of a copy shares its team's frame."""
+        frames = self._copy_frames()
+        return [frames[slot // self.n_agents] for slot in range(self.num_envs)]
+
+    def render(self, mode: str | None = None) -> np.ndarray | None:
+        """The copies' frames tiled (one per copy, not per slot), as SB3's ``VecVideoRecorder`` records them."""
+        if (mode or self.render_mode) != "rgb_array":
+            return super().render(mode)
+        return tile_images(self._copy_frames())  # type: ignore[arg-type]
 
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
         """Copy k is reset with ``seed + k`` at the next :meth:`reset`; returns the seed per slot."""
