@@ -7,7 +7,6 @@ options with their defaults. A subcommand's module is imported only when it runs
 
 from __future__ import annotations
 
-import argparse
 import importlib
 import sys
 from collections.abc import Callable, Sequence
