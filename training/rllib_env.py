@@ -111,5 +111,5 @@ def ppo_config(
     )
 
 
-def _shared_policy(agent_id: str, episode: Any = None, **kwargs: Any) -> str:
+def _shared_policy(agent_id: Any, episode: Any = None, **kwargs: Any) -> str:
     return SHARED_POLICY

@@ -60,12 +60,13 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
 
 
 def summarize(result: dict[str, Any]) -> dict[str, float]:
-    """The numbers printed per iteration; NaN where no episode has ended yet."""
+    """The numbers printed per iteration; episode metrics are NaN in an iteration where no episode ended."""
     runners, learner = result.get("env_runners", {}), result.get("learners", {}).get(SHARED_POLICY, {})
     agent_steps = float(sum(runners.get("num_agent_steps_sampled", {}).values()))
     seconds = float(result.get("time_this_iter_s", math.nan))
     return {
         "iteration": float(result["training_iteration"]),
+        "episodes": float(runners.get("num_episodes", 0)),
         "episode_return": float(runners.get("episode_return_mean", math.nan)),
         "position_error_m": float(runners.get(ERROR_KEY, math.nan)),
         "position_error_max_m": float(runners.get(MAX_ERROR_KEY, math.nan)),
@@ -78,10 +79,16 @@ def summarize(result: dict[str, Any]) -> dict[str, float]:
 
 
 def format_row(row: dict[str, float]) -> str:
+    if row["episodes"] > 0:
+        episodes = (
+            f"return {row['episode_return']:9.2f}  error {row['position_error_m']:.3f} m "
+            f"(worst robot {row['position_error_max_m']:.3f} m) over {int(row['episodes'])} episodes"
+        )
+    else:
+        episodes = "no episode ended"
     return (
-        f"iter {int(row['iteration']):4d}  return {row['episode_return']:9.2f}  "
-        f"error {row['position_error_m']:.3f} m (worst robot {row['position_error_max_m']:.3f} m)  "
-        f"{row['agent_steps_per_s']:7.0f} agent-steps/s  loss {row['total_loss']:.4f}"
+        f"iter {int(row['iteration']):4d}  {episodes}  {row['agent_steps_per_s']:6.0f} agent-steps/s  "
+        f"loss {row['total_loss']:.4f}"
     )
 
 
@@ -130,9 +137,9 @@ def save(algo: Algorithm, args: argparse.Namespace, rows: list[dict[str, float]]
         "batch_size": args.batch_size,
         "policy": SHARED_POLICY,
         "env": env_class(args.task, args.n_robots),  # whose reward it learned
-        "final": rows[-1],
+        "last_iteration": {k: (v if math.isfinite(v) else None) for k, v in rows[-1].items()},
     }
-    (path / "model.json").write_text(json.dumps(meta, indent=2, allow_nan=True) + "\n")
+    (path / "model.json").write_text(json.dumps(meta, indent=2, allow_nan=False) + "\n")
     return path
 
 
