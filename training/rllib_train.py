@@ -33,6 +33,10 @@ from training.rllib_env import (
 )
 
 
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Defaults in the help, the module docstring as written."""
+
+
 def _at_least(low: int) -> Callable[[str], int]:
     def parse(text: str) -> int:
         value = int(text)
@@ -44,7 +48,7 @@ def _at_least(low: int) -> Callable[[str], int]:
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=_HelpFormatter)
     p.add_argument("--task", choices=TASKS, default="tiny_loop", help="scenario the team trains on")
     p.add_argument("--n-robots", type=_at_least(1), default=2, help="robots in the team (all share one policy)")
     p.add_argument("--iterations", type=_at_least(1), default=20, help="PPO iterations (sample, then update)")
@@ -52,7 +56,11 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--envs-per-runner", type=_at_least(1), default=1, help="env copies each runner steps in one batch")
     p.add_argument("--seed", type=_at_least(0), default=0, help="seeds RLlib and the env copies (seed + 1000 * runner)")
     p.add_argument("--out", type=Path, default=Path("runs/rllib"), help="checkpoint directory (written at the end)")
-    p.add_argument("--address", default=None, help="Ray cluster to join (e.g. HEAD_IP:6379); default: a local Ray")
+    p.add_argument(
+        "--address",
+        default=None,
+        help="Ray cluster to join, HEAD_IP:6379, with RAY_AUTH_MODE=token set (none: start a local Ray)",
+    )
     p.add_argument("--batch-size", type=_at_least(1), default=4000, help="team (env) steps sampled per iteration")
     p.add_argument("--minibatch-size", type=_at_least(1), default=500, help="agent steps per SGD minibatch")
     p.add_argument("--epochs", type=_at_least(1), default=5, help="SGD passes over each batch")
@@ -71,7 +79,7 @@ def summarize(result: dict[str, Any]) -> dict[str, float]:
         "position_error_m": float(runners.get(ERROR_KEY, math.nan)),
         "position_error_max_m": float(runners.get(MAX_ERROR_KEY, math.nan)),
         "agent_steps": agent_steps,
-        "agent_steps_per_s": agent_steps / seconds if seconds > 0 else math.nan,
+        "agent_steps_per_s": agent_steps / seconds if seconds > 0 else math.nan,  # sampling and PPO update
         "total_loss": float(learner.get("total_loss", math.nan)),
         "vf_loss": float(learner.get("vf_loss", math.nan)),
         "policy_loss": float(learner.get("policy_loss", math.nan)),

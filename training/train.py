@@ -109,8 +109,16 @@ def main(argv: list[str] | None = None) -> None:
     tb = str(args.out / "tb")
     reward = RewardConfig(error_weight_per_m=args.error_weight)
     model = make_model(
-        args.scenario, args.action_mode, args.n_envs, args.seed, args.n_robots, args.team, args.subprocess,
-        tb, reward, args.init_from
+        args.scenario,
+        args.action_mode,
+        args.n_envs,
+        args.seed,
+        args.n_robots,
+        args.team,
+        args.subprocess,
+        tb,
+        reward,
+        args.init_from,
     )
     venv = model.get_env()
     assert venv is not None
