@@ -5,6 +5,7 @@ Needs the ``rllib`` extra (``.venv-rllib``, see scripts/test_rllib.sh); skipped 
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -74,7 +75,10 @@ def test_two_env_runners_train_checkpoint_and_restore(tmp_path) -> None:
             assert math.isfinite(row["episode_return"]) and row["episode_return"] < 0  # the env's reward is a cost
             assert 0 < row["position_error_m"] <= row["position_error_max_m"] < 5.0
         path = rllib_train.save(algo, args, rows)
-        assert (path / "model.json").is_file() and (path / "rllib_checkpoint.json").is_file()
+        assert (path / "rllib_checkpoint.json").is_file()
+        meta = json.loads((path / "model.json").read_text())
+        assert (meta["task"], meta["n_robots"], meta["policy"]) == ("tiny_loop", 2, SHARED_POLICY)
+        assert meta["env"] == "coopnav_env.sim.env.CoopNavEnv"
         trained = algo.get_module(SHARED_POLICY).get_state()
         algo.stop()
 

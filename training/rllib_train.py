@@ -115,10 +115,10 @@ def build(args: argparse.Namespace) -> Algorithm:
         args.n_robots,
         args.seed,
         args.env_runners,
-        args.envs_per_runner,
-        args.batch_size,
-        args.minibatch_size,
-        args.epochs,
+        envs_per_runner=args.envs_per_runner,
+        batch_size=args.batch_size,
+        minibatch_size=args.minibatch_size,
+        num_epochs=args.epochs,
     )
     return config.build_algo()
 
@@ -140,9 +140,7 @@ def save(algo: Algorithm, args: argparse.Namespace, rows: list[dict[str, float]]
         "task": args.task,
         "n_robots": args.n_robots,
         "seed": args.seed,
-        "iterations": args.iterations,
-        "env_runners": args.env_runners,
-        "batch_size": args.batch_size,
+        "options": {k: v for k, v in vars(args).items() if k not in ("out", "address")},
         "policy": SHARED_POLICY,
         "env": env_class(args.task, args.n_robots),  # whose reward it learned
         "last_iteration": {k: (v if math.isfinite(v) else None) for k, v in rows[-1].items()},
