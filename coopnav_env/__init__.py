@@ -32,6 +32,7 @@ from coopnav_env.sim.rendering import Polyline, ReferencePaths
 from coopnav_env.sim.sensors import laser_ray_angles
 from coopnav_env.tasks import registry as _task_registry
 from coopnav_env.tasks.episode import Controller, Trace, load_obstacles, run_episode
+from coopnav_env.tasks.registry import TASKS
 from coopnav_env.tasks.scenarios import SCENARIOS, Scenario, get_scenario
 from coopnav_env.tasks.single_agent import ConstantController, SingleAgentTaskEnv, route_follower, still
 from coopnav_env.tasks.task_env import ACTION_MODES, TASK_INFO_KEYS, CoopNavTaskEnv, RewardConfig
@@ -42,6 +43,7 @@ __all__ = [
     "INFO_KEYS",
     "PROPAGATOR_ROLES",
     "SCENARIOS",
+    "TASKS",
     "TASK_INFO_KEYS",
     "TEAMS",
     "CircleObstacle",

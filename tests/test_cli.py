@@ -39,6 +39,8 @@ def test_unknown_subcommand_is_refused(capsys: pytest.CaptureFixture[str]) -> No
 
 @pytest.mark.parametrize("subcommand", sorted(SUBCOMMANDS))
 def test_every_subcommand_help_names_itself_and_shows_defaults(subcommand: str, capsys: pytest.CaptureFixture[str]) -> None:
+    if subcommand == "rllib":
+        pytest.importorskip("ray", reason="the rllib extra lives in its own venv (scripts/setup_rllib.sh)")
     status, out = run([subcommand, "--help"], capsys)
     assert status == 0
     assert out.startswith(f"usage: coopnav {subcommand} ")

@@ -18,6 +18,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("baselines.demo", "a seeded episode of a scripted strategy, error table, a PNG"),
     "experiments": ("baselines.experiments", "the paper's experiments and findings"),
     "train": ("training.train", "PPO on a task env (train extra)"),
+    "rllib": ("training.rllib_train", "PPO with RLlib, locally or on a Ray cluster (rllib extra)"),
     "arena": ("training.arena", "learned and scripted policies on held-out seeds"),
     "record": ("training.record", "one episode of any policy to mp4 / gif (video extra)"),
     "bench": ("coopnav_env.benchmark", "env throughput, JSON"),
