@@ -6,4 +6,4 @@ cd "$(dirname "$0")/.."
 bash scripts/setup_rllib.sh
 export SDL_VIDEODRIVER=dummy MPLBACKEND=Agg
 .venv-rllib/bin/python -c "import gymnasium, ray, torch; print('gymnasium', gymnasium.__version__, 'ray', ray.__version__, 'torch', torch.__version__)"
-.venv-rllib/bin/python -m pytest tests/test_rllib.py tests/test_env_api.py -q -p no:warnings "$@"
+.venv-rllib/bin/python -m pytest tests/test_rllib.py tests/test_env_api.py tests/test_tasks.py -q -p no:warnings "$@"
