@@ -21,6 +21,7 @@ nav:
   - Paper experiments: experiments.md
   - Training and arena:
       - Training: training.md
+      - RLlib and clusters: rllib.md
       - Arena leaderboard (short_loop): arena/short_loop/leaderboard.md
   - Real data (MRCLAM): real-data.md
   - Benchmarks: benchmarks.md
