@@ -6,20 +6,25 @@ dynamic boxes whose velocity is set from the bicycle model at every physics
 substep; pymunk resolves contacts, so a blocked robot really stops or slides
 while its odometry still reports the commanded motion.
 
-Ray casting is one batched numpy computation over all rays and all segments
-and circles (walls, obstacle edges, robot boxes, obstacle and beacon circles).
+:class:`BatchWorld` drives E such worlds (one space each) in one tight loop:
+velocities are written and poses read through :mod:`coopnav_env.sim.bodies`
+(one bulk call per space instead of an attribute write per body). A single
+:class:`World` runs the same code as a batch of one.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 import pymunk
 from numpy.typing import NDArray
 
+from coopnav_env.backend import NUMBA_AVAILABLE
 from coopnav_env.config import CircleObstacle, EnvConfig, Obstacle, PolygonObstacle, WorldConfig
 from coopnav_env.filter.kinematics import FloatArray
+from coopnav_env.sim.bodies import MOTION_FIELDS, POSE_FIELDS, BodyRecords
 
 ROBOT_COLLISION_TYPE = 1
 _MAX_PLACEMENT_ATTEMPTS = 2000
@@ -97,12 +102,41 @@ def random_obstacles(
     return tuple(obstacles)
 
 
-def _count_collision(arbiter: pymunk.Arbiter, space: pymunk.Space, counts: dict[int, int]) -> None:
+def _count_collision(arbiter: pymunk.Arbiter, space: pymunk.Space, counts: NDArray[np.int64]) -> None:
     for shape in arbiter.shapes:
         body = shape.body
         if shape.collision_type == ROBOT_COLLISION_TYPE and body is not None and body.body_type == pymunk.Body.DYNAMIC:
-            index = shape.robot_index  # type: ignore[attr-defined]
-            counts[index] = counts.get(index, 0) + 1
+            counts[shape.robot_index] += 1  # type: ignore[attr-defined]
+
+
+def _drive_controls(
+    records: FloatArray, robot_rows: NDArray[np.int64], control_rows: NDArray[np.int64], speed: FloatArray, yaw_rate: FloatArray
+) -> None:
+    # Each control body moves at the robot's speed along the robot's current heading
+    # (motion records: angle, vx, vy, angular velocity); math.cos is libm, as before batching.
+    for i in range(robot_rows.shape[0]):
+        angle = records[robot_rows[i], 0]
+        row = control_rows[i]
+        records[row, 1] = speed[i] * math.cos(angle)
+        records[row, 2] = speed[i] * math.sin(angle)
+        records[row, 3] = yaw_rate[i]
+
+
+def _poses_from_records(records: FloatArray, robot_rows: NDArray[np.int64], out: FloatArray) -> None:
+    # Pose records: angle, x, y. Headings wrapped to (-pi, pi] by libm atan2 (as before batching).
+    for i in range(robot_rows.shape[0]):
+        row = robot_rows[i]
+        angle = records[row, 0]
+        out[i, 0] = records[row, 1]
+        out[i, 1] = records[row, 2]
+        out[i, 2] = math.atan2(math.sin(angle), math.cos(angle))
+
+
+if NUMBA_AVAILABLE:
+    import numba
+
+    _drive_controls = numba.njit(cache=True)(_drive_controls)
+    _poses_from_records = numba.njit(cache=True)(_poses_from_records)
 
 
 class World:
@@ -123,13 +157,18 @@ class World:
         self.beacon_xy = beacon_xy
         self.space = pymunk.Space()
         self.space.gravity = (0.0, 0.0)
-        self.collision_counts: dict[int, int] = {}
+        self.collision_counts: NDArray[np.int64] = np.zeros(len(start_poses), dtype=np.int64)
         self.space.on_collision(ROBOT_COLLISION_TYPE, None, begin=_count_collision, data=self.collision_counts)
         self._add_static_geometry()
         self.controls: list[pymunk.Body] = []
         self.bodies = [self._add_robot(i, pose) for i, pose in enumerate(start_poses)]
         self._check_start_free(start_poses)
         self._build_static_arrays()
+        self._motion = BodyRecords(self.space, MOTION_FIELDS)
+        self._pose_records = BodyRecords(self.space, POSE_FIELDS)
+        self._robot_rows = self._motion.rows(self.bodies)
+        self._control_rows = self._motion.rows(self.controls)
+        self._pose_rows = self._pose_records.rows(self.bodies)
 
     def _add_static_geometry(self) -> None:
         w, h = self.config.world.width_m, self.config.world.height_m
@@ -207,30 +246,58 @@ class World:
 
     def robot_poses(self) -> FloatArray:
         """True poses ``(N, 3)`` [m, rad] (ground truth: never for observations)."""
-        return np.array([[b.position.x, b.position.y, math.atan2(math.sin(b.angle), math.cos(b.angle))] for b in self.bodies])
+        return read_poses([self])[0]
 
     def collisions(self) -> NDArray[np.int64]:
         """Collisions begun so far per robot ``(N,)``."""
-        return np.array([self.collision_counts.get(i, 0) for i in range(self.n_robots)], dtype=np.int64)
+        return self.collision_counts.copy()
 
     def advance(self, speed: FloatArray, steering: FloatArray, dt: float) -> None:
         """Drive every robot with true inputs ``speed (N,)`` [m/s], ``steering (N,)`` [rad] for ``dt`` [s]."""
-        substeps = self.config.world.physics_substeps
-        h = dt / substeps
-        yaw_rate = speed * np.tan(steering) / self.config.robot.wheelbase_m
-        for _ in range(substeps):
-            for body, control, v, omega in zip(self.bodies, self.controls, speed, yaw_rate):
-                angle = body.angle
-                control.velocity = (float(v * math.cos(angle)), float(v * math.sin(angle)))
-                control.angular_velocity = float(omega)
-            self.space.step(h)
+        advance_worlds([self], np.asarray(speed)[None], np.asarray(steering)[None], dt)
 
     def robot_box_segments(self, poses: FloatArray) -> FloatArray:
-        """Edges ``(4N, 4)`` of the robot boxes at ``poses``, robot by robot (edges 4i..4i+3 are robot i's)."""
+        """Edges ``(..., 4N, 4)`` of the robot boxes at ``poses (..., N, 3)``, robot by robot (edges 4i..4i+3 are robot i's)."""
         half = self._box_corners
-        cos, sin = np.cos(poses[:, 2:3]), np.sin(poses[:, 2:3])
-        segments = np.empty((len(poses), 4, 4))
-        segments[..., 0] = poses[:, 0:1] + cos * half[:, 0] - sin * half[:, 1]
-        segments[..., 1] = poses[:, 1:2] + sin * half[:, 0] + cos * half[:, 1]
-        segments[..., 2:] = segments[:, [1, 2, 3, 0], :2]  # each edge ends where the next begins
-        return segments.reshape(-1, 4)
+        cos, sin = np.cos(poses[..., 2:3]), np.sin(poses[..., 2:3])
+        segments = np.empty((*poses.shape[:-1], 4, 4))
+        segments[..., 0] = poses[..., 0:1] + cos * half[:, 0] - sin * half[:, 1]
+        segments[..., 1] = poses[..., 1:2] + sin * half[:, 0] + cos * half[:, 1]
+        segments[..., 2:] = segments[..., [1, 2, 3, 0], :2]  # each edge ends where the next begins
+        return segments.reshape(*poses.shape[:-2], -1, 4)
+
+
+def advance_worlds(worlds: Sequence[World], speed: FloatArray, steering: FloatArray, dt: float) -> None:
+    """Drive the robots of E worlds (same config) with true inputs ``speed (E, N)`` [m/s], ``steering (E, N)`` [rad] for ``dt`` [s].
+
+    Each world's space is stepped ``physics_substeps`` times; before every substep
+    each control body gets its robot's speed along the robot's current heading and
+    the bicycle model's yaw rate, written for all bodies of the space in one call.
+    """
+    if len(worlds) == 0:
+        return
+    config = worlds[0].config
+    substeps = config.world.physics_substeps
+    h = dt / substeps
+    speed = np.asarray(speed, dtype=np.float64)
+    yaw_rate = speed * np.tan(steering) / config.robot.wheelbase_m
+    if speed.shape != (len(worlds), worlds[0].n_robots) or yaw_rate.shape != speed.shape:
+        raise ValueError(
+            f"speed and steering must have shape (n_envs, n_robots) = {(len(worlds), worlds[0].n_robots)}, "
+            f"got {speed.shape} and {np.shape(steering)}"
+        )
+    for world, v, omega in zip(worlds, speed, yaw_rate):
+        motion, robots, controls, space = world._motion, world._robot_rows, world._control_rows, world.space
+        for _ in range(substeps):
+            _drive_controls(motion.read(), robots, controls, v, omega)
+            motion.write()
+            space.step(h)
+
+
+def read_poses(worlds: Sequence[World], out: FloatArray | None = None) -> FloatArray:
+    """True poses ``(E, N, 3)`` [m, rad] of E worlds' robots, headings in (-pi, pi] (ground truth)."""
+    if out is None:
+        out = np.empty((len(worlds), worlds[0].n_robots if worlds else 0, 3))
+    for world, poses in zip(worlds, out):
+        _poses_from_records(world._pose_records.read(), world._pose_rows, poses)
+    return out
