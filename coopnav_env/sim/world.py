@@ -164,11 +164,23 @@ class World:
         self.bodies = [self._add_robot(i, pose) for i, pose in enumerate(start_poses)]
         self._check_start_free(start_poses)
         self._build_static_arrays()
+        self._attach_records()
+
+    def _attach_records(self) -> None:
         self._motion = BodyRecords(self.space, MOTION_FIELDS)
         self._pose_records = BodyRecords(self.space, POSE_FIELDS)
         self._robot_rows = self._motion.rows(self.bodies)
         self._control_rows = self._motion.rows(self.controls)
         self._pose_rows = self._pose_records.rows(self.bodies)
+
+    def __getstate__(self) -> dict[str, object]:
+        state = self.__dict__.copy()
+        del state["_motion"], state["_pose_records"]  # views on pymunk's native buffers: rebuilt on load
+        return state
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        self.__dict__.update(state)
+        self._attach_records()
 
     def _add_static_geometry(self) -> None:
         w, h = self.config.world.width_m, self.config.world.height_m
