@@ -1,13 +1,20 @@
 """Batched ray casting against segments and circles (the laser and line of sight).
 
-``cast_rays`` finds the first hit of every ray at once: a numpy reference as
-``(R, S)`` and ``(R, C)`` arrays, and a numba kernel in one compiled loop
-(tests check both against pymunk's ``segment_query_first``).
+``cast_rays`` finds the first hit of every ray against one scene: a numpy
+reference as ``(R, S)`` and ``(R, C)`` arrays, and a numba kernel in one
+compiled loop (tests check both against pymunk's ``segment_query_first``).
+``cast_rays_batch`` casts the rays of E scenes (envs) in one kernel call, each
+ray against its own env's geometry (:class:`RayGeometry`, padded to common
+counts), optionally threaded over rays with ``numba.prange``. Every ray is
+independent and draws nothing at random, so results do not depend on the
+thread count; the single-scene numba path is the batch kernel with E = 1.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -15,28 +22,82 @@ from numpy.typing import NDArray
 from coopnav_env.backend import NUMBA_AVAILABLE
 from coopnav_env.filter.kinematics import FloatArray
 
+if NUMBA_AVAILABLE:
+    from numba import get_num_threads, prange
+else:  # the kernel below then runs as plain Python (tests only)
+    prange = range
+
+    def get_num_threads() -> int:
+        return 1
+
+
+PARALLEL_MIN_RAYS = 512
+"""Rays below which the threaded kernel does not pay (thread start-up; measured in docs/benchmarks.md)."""
+
+
+@dataclass(frozen=True)
+class RayGeometry:
+    """Segments and circles of E scenes, each padded to the largest count.
+
+    Attributes:
+        segments: ``(E, S, 4)`` as ``x0, y0, x1, y1`` [m]; env e uses its first ``n_segments[e]``.
+        n_segments: ``(E,)`` segments in use per env.
+        circles: ``(E, C, 3)`` as ``x, y, radius`` [m]; env e uses its first ``n_circles[e]``.
+        n_circles: ``(E,)`` circles in use per env.
+    """
+
+    segments: FloatArray
+    n_segments: NDArray[np.int64]
+    circles: FloatArray
+    n_circles: NDArray[np.int64]
+
+    @classmethod
+    def stack(cls, segments: Sequence[FloatArray], circles: Sequence[FloatArray], lead_segments: int = 0) -> RayGeometry:
+        """Pad per-env ``segments (S_e, 4)`` and ``circles (C_e, 3)`` into one geometry.
+
+        ``lead_segments`` slots at the front of every env's segments are left for
+        geometry that moves (robot boxes), written there before each cast.
+        """
+        if len(segments) != len(circles):
+            raise ValueError(f"segments for {len(segments)} envs but circles for {len(circles)}")
+        n_seg = np.array([len(s) for s in segments], dtype=np.int64) + lead_segments
+        n_circ = np.array([len(c) for c in circles], dtype=np.int64)
+        padded_segments = np.zeros((len(segments), int(n_seg.max(initial=0)), 4))
+        padded_circles = np.zeros((len(circles), int(n_circ.max(initial=0)), 3))
+        for e, (seg, circ) in enumerate(zip(segments, circles)):
+            padded_segments[e, lead_segments : n_seg[e]] = np.asarray(seg).reshape(-1, 4)
+            padded_circles[e, : n_circ[e]] = np.asarray(circ).reshape(-1, 3)
+        return cls(padded_segments, n_seg, padded_circles, n_circ)
+
 
 def _cast_rays_kernel(
     origins: np.ndarray,
     angles: np.ndarray,
     max_range: np.ndarray,
+    ray_env: np.ndarray,
+    ray_group: np.ndarray,
     segments: np.ndarray,
+    n_segments: np.ndarray,
     circles: np.ndarray,
+    n_circles: np.ndarray,
     segment_mask: np.ndarray,
     out: np.ndarray,
 ) -> None:
-    # Same geometry as world.cast_rays: first hit along each ray, or its max range.
-    for r in range(origins.shape[0]):
+    # Same geometry as the numpy path of cast_rays: first hit along each ray, or its max range.
+    # Ray r belongs to env ray_env[r] and ignores the segments its mask row ray_group[r] clears.
+    for r in prange(origins.shape[0]):
+        e = ray_env[r]
+        mask = segment_mask[ray_group[r]]
         ox, oy = origins[r, 0], origins[r, 1]
         dx, dy = math.cos(angles[r]), math.sin(angles[r])
         best = max_range[r]
-        for k in range(segments.shape[0]):
-            if not segment_mask[r, k]:
+        for k in range(n_segments[e]):
+            if not mask[k]:
                 continue
-            ex = segments[k, 2] - segments[k, 0]
-            ey = segments[k, 3] - segments[k, 1]
-            ax = segments[k, 0] - ox
-            ay = segments[k, 1] - oy
+            ex = segments[e, k, 2] - segments[e, k, 0]
+            ey = segments[e, k, 3] - segments[e, k, 1]
+            ax = segments[e, k, 0] - ox
+            ay = segments[e, k, 1] - oy
             denom = dx * ey - dy * ex
             sign = 1.0 if denom > 0 else -1.0
             magnitude = denom * sign
@@ -48,12 +109,12 @@ def _cast_rays_kernel(
                 t = t_num / magnitude
                 if t < best:
                     best = t
-        for k in range(circles.shape[0]):
-            cx = circles[k, 0] - ox
-            cy = circles[k, 1] - oy
+        for k in range(n_circles[e]):
+            cx = circles[e, k, 0] - ox
+            cy = circles[e, k, 1] - oy
             along = cx * dx + cy * dy
             distance2 = cx * cx + cy * cy
-            radius2 = circles[k, 2] * circles[k, 2]
+            radius2 = circles[e, k, 2] * circles[e, k, 2]
             if distance2 <= radius2:
                 best = 0.0
                 continue
@@ -63,6 +124,76 @@ def _cast_rays_kernel(
                 if t < best:
                     best = t
         out[r] = best
+
+
+_serial_kernel = _cast_rays_kernel
+_parallel_kernel = _cast_rays_kernel
+
+
+def cast_rays_batch(
+    origins: FloatArray,
+    angles: FloatArray,
+    max_range: FloatArray | float,
+    ray_env: NDArray[np.int64],
+    geometry: RayGeometry,
+    segment_mask: NDArray[np.bool_] | None = None,
+    ray_group: NDArray[np.int64] | None = None,
+    backend: str = "numba",
+    parallel: bool | None = None,
+) -> FloatArray:
+    """Distance [m] to the first hit of each ray of E envs, ``max_range`` where nothing is hit.
+
+    Args:
+        origins: ``(T, 2)`` ray starts [m] of all envs' rays.
+        angles: ``(T,)`` world-frame directions [rad].
+        max_range: scalar or ``(T,)`` [m].
+        ray_env: ``(T,)`` env index of each ray (into ``geometry``).
+        geometry: the E envs' segments and circles.
+        segment_mask: ``(G, S)``, False where a ray of group g must ignore segment s (its own robot).
+        ray_group: ``(T,)`` row of ``segment_mask`` for each ray (required with a mask).
+        backend: ``"numba"`` (one kernel call) or ``"numpy"`` (the reference, env by env).
+        parallel: thread over rays (``numba.prange``); None: when there are at least
+            ``PARALLEL_MIN_RAYS`` rays and numba has more than one thread.
+    """
+    n_rays = len(angles)
+    ranges = np.ascontiguousarray(np.broadcast_to(np.asarray(max_range, dtype=np.float64), (n_rays,)))
+    if (segment_mask is None) != (ray_group is None):
+        raise ValueError("segment_mask and ray_group go together: give both or neither")
+    if segment_mask is None or ray_group is None:
+        segment_mask = np.ones((1, geometry.segments.shape[1]), dtype=bool)
+        ray_group = np.zeros(n_rays, dtype=np.int64)
+    if backend == "numpy":
+        out = np.empty(n_rays)
+        for e in range(len(geometry.n_segments)):
+            rays = np.flatnonzero(ray_env == e)
+            n_seg, n_circ = geometry.n_segments[e], geometry.n_circles[e]
+            out[rays] = cast_rays(
+                origins[rays],
+                angles[rays],
+                ranges[rays],
+                geometry.segments[e, :n_seg],
+                geometry.circles[e, :n_circ],
+                segment_mask[ray_group[rays], :n_seg],
+            )
+        return out
+    if parallel is None:
+        parallel = n_rays >= PARALLEL_MIN_RAYS and get_num_threads() > 1
+    out = np.empty(n_rays)
+    kernel = _parallel_kernel if parallel else _serial_kernel
+    kernel(
+        np.ascontiguousarray(origins, dtype=np.float64),
+        np.ascontiguousarray(angles, dtype=np.float64),
+        ranges,
+        np.ascontiguousarray(ray_env, dtype=np.int64),
+        np.ascontiguousarray(ray_group, dtype=np.int64),
+        geometry.segments,
+        geometry.n_segments,
+        geometry.circles,
+        geometry.n_circles,
+        segment_mask,
+        out,
+    )
+    return out
 
 
 def cast_rays(
@@ -90,11 +221,10 @@ def cast_rays(
         backend: ``"numpy"`` or ``"numba"``.
     """
     if backend == "numba":
-        out = np.empty(len(angles))
-        mask = np.ones((len(angles), len(segments)), dtype=bool) if segment_mask is None else segment_mask
-        ranges = np.ascontiguousarray(np.broadcast_to(np.asarray(max_range, dtype=np.float64), np.shape(angles)))
-        _cast_rays_kernel(origins, angles, ranges, segments, circles.reshape(-1, 3), mask, out)
-        return out
+        geometry = RayGeometry.stack([segments], [circles])
+        rays = np.arange(len(angles), dtype=np.int64)
+        group = None if segment_mask is None else rays
+        return cast_rays_batch(origins, angles, max_range, np.zeros_like(rays), geometry, segment_mask, group, parallel=False)
     best = np.array(np.broadcast_to(np.asarray(max_range, dtype=np.float64), angles.shape))
     dx, dy = np.cos(angles)[:, None], np.sin(angles)[:, None]
     ox, oy = origins[:, 0:1], origins[:, 1:2]
@@ -132,4 +262,5 @@ def cast_rays(
 if NUMBA_AVAILABLE:
     import numba
 
-    _cast_rays_kernel = numba.njit(cache=True)(_cast_rays_kernel)
+    _serial_kernel = numba.njit(cache=True)(_cast_rays_kernel)
+    _parallel_kernel = numba.njit(cache=True, parallel=True)(_cast_rays_kernel)

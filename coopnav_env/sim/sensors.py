@@ -5,9 +5,17 @@ beacon (paper: robot 1), indexes 1..N are the robots. ``visible[a, b]`` is the
 paper's ``V_ab``: observer ``a`` detects ``b`` within range, field of view and
 line of sight. Ranges [m] and bearings [rad, in the observer's frame,
 counter-clockwise positive] carry Gaussian noise.
+
+Everything works on E envs at once (:class:`BatchLaserScanner`,
+:func:`detect_batch`), each env's noise drawn from its own generator in the
+order a single env draws it; :class:`LaserScanner` and :func:`detect` are the
+batch of one.
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -16,8 +24,8 @@ from coopnav_env.backend import resolve_backend
 from coopnav_env.config import EnvConfig, SensorConfig
 from coopnav_env.filter.kinematics import FloatArray, wrap_angle
 from coopnav_env.filter.measurements import BEACON, Detections
-from coopnav_env.sim.raycast import cast_rays
-from coopnav_env.sim.world import World
+from coopnav_env.sim.raycast import RayGeometry, cast_rays_batch
+from coopnav_env.sim.world import BatchWorld, World
 
 
 def laser_ray_angles(sensors: SensorConfig) -> FloatArray:
@@ -41,77 +49,135 @@ def in_field_of_view(bearing: FloatArray, sensors: SensorConfig) -> NDArray[np.b
     return (np.abs(bearing) <= half) | (np.abs(wrap_angle(bearing - np.pi)) <= half)
 
 
-class LaserScanner:
-    """Batched laser scan of every robot against one episode's world in one ray cast."""
+@dataclass(frozen=True)
+class BatchDetections:
+    """Detections of E envs: ``visible``, ``ranges`` [m], ``bearings`` [rad] as ``(E, K, K)``."""
 
-    def __init__(self, config: EnvConfig, world: World) -> None:
+    visible: NDArray[np.bool_]
+    ranges: FloatArray
+    bearings: FloatArray
+
+    def env(self, e: int) -> Detections:
+        """Env ``e``'s detections (views)."""
+        return Detections(visible=self.visible[e], ranges=self.ranges[e], bearings=self.bearings[e])
+
+
+def _draw_normals(rngs: Sequence[np.random.Generator], shape: tuple[int, ...]) -> FloatArray:
+    """``(E, *shape)`` standard normals, env e's drawn from ``rngs[e]`` alone (as a single env draws them)."""
+    out = np.empty((len(rngs), *shape))
+    for rng, block in zip(rngs, out):
+        rng.standard_normal(out=block)
+    return out
+
+
+class BatchLaserScanner:
+    """Laser scans of every robot of E envs in one ray cast (each env against its own world)."""
+
+    def __init__(self, config: EnvConfig, world: BatchWorld) -> None:
         self.config = config.sensors
         self.world = world
         self.backend = resolve_backend(config.backend)
         self.relative_angles = laser_ray_angles(config.sensors)
-        n_robots, n_rays = world.n_robots, len(self.relative_angles)
+        n_envs, n_robots, n_rays = world.n_envs, world.n_robots, len(self.relative_angles)
+        # Robot boxes take the first 4N segment slots of every env, so one mask row per
+        # ray (ignore your own box) serves all envs; walls and obstacles follow.
+        self.geometry = RayGeometry.stack(
+            [w.obstacle_segments for w in world.worlds],
+            [np.vstack([w.obstacle_circles, w.beacon_circle]) for w in world.worlds],
+            lead_segments=4 * n_robots,
+        )
         ray_owner = np.repeat(np.arange(n_robots), n_rays)
-        box_owner = np.repeat(np.arange(n_robots), 4)
-        static_mask = np.ones((len(ray_owner), len(world.obstacle_segments)), dtype=bool)
-        self._segment_mask = np.hstack([static_mask, ray_owner[:, None] != box_owner[None, :]])
-        self._circles = np.vstack([world.obstacle_circles, world.beacon_circle])
+        segment_owner = np.full(self.geometry.segments.shape[1], -1)
+        segment_owner[: 4 * n_robots] = np.repeat(np.arange(n_robots), 4)
+        self._segment_mask = ray_owner[:, None] != segment_owner[None, :]
+        self._ray_env = np.repeat(np.arange(n_envs), n_robots * n_rays)
+        self._ray_group = np.tile(np.arange(n_robots * n_rays), n_envs)
 
     def true_ranges(self, poses: FloatArray) -> FloatArray:
-        """Noise-free ranges ``(N, n_rays)`` [m] from the robot centres."""
-        n_robots, n_rays = len(poses), len(self.relative_angles)
-        origins = np.repeat(poses[:, :2], n_rays, axis=0)
-        angles = (poses[:, 2:3] + self.relative_angles[None, :]).ravel()
-        box_segments = self.world.robot_box_segments(poses)
-        segments = np.vstack([self.world.obstacle_segments, box_segments])
-        ranges = cast_rays(
-            origins, angles, self.config.range_max_m, segments, self._circles, self._segment_mask, backend=self.backend
+        """Noise-free ranges ``(E, N, n_rays)`` [m] from the robot centres at ``poses (E, N, 3)``."""
+        n_envs, n_robots = poses.shape[:2]
+        n_rays = len(self.relative_angles)
+        origins = np.repeat(poses[..., :2], n_rays, axis=1).reshape(-1, 2)
+        angles = (poses[..., 2:3] + self.relative_angles).reshape(-1)
+        self.geometry.segments[:, : 4 * n_robots] = self.world.robot_box_segments(poses)
+        ranges = cast_rays_batch(
+            origins,
+            angles,
+            self.config.range_max_m,
+            self._ray_env,
+            self.geometry,
+            self._segment_mask,
+            self._ray_group,
+            backend=self.backend,
         )
-        return ranges.reshape(n_robots, n_rays)
+        return ranges.reshape(n_envs, n_robots, n_rays)
 
-    def scan(self, poses: FloatArray, rng: np.random.Generator) -> FloatArray:
-        """Noisy ranges ``(N, n_rays)`` [m], clipped to ``[0, range_max_m]``."""
+    def scan(self, poses: FloatArray, rngs: Sequence[np.random.Generator]) -> FloatArray:
+        """Noisy ranges ``(E, N, n_rays)`` [m], clipped to ``[0, range_max_m]``; env e's noise from ``rngs[e]``."""
         ranges = self.true_ranges(poses)
-        noise = self.config.range_noise_std_m * rng.standard_normal(ranges.shape)
+        noise = self.config.range_noise_std_m * _draw_normals(rngs, ranges.shape[1:])
         return np.clip(ranges + noise, 0.0, self.config.range_max_m)
 
 
-def detect(config: EnvConfig, world: World, poses: FloatArray, rng: np.random.Generator) -> Detections:
-    """Detections between the beacon and robots at true ``poses (N, 3)``.
+class LaserScanner:
+    """Batched laser scan of every robot against one episode's world in one ray cast (a batch of one)."""
+
+    def __init__(self, config: EnvConfig, world: World) -> None:
+        self.config = config.sensors
+        self.world = world
+        self._batch = BatchLaserScanner(config, world.batch)
+        self.backend = self._batch.backend
+        self.relative_angles = self._batch.relative_angles
+
+    def true_ranges(self, poses: FloatArray) -> FloatArray:
+        """Noise-free ranges ``(N, n_rays)`` [m] from the robot centres."""
+        return self._batch.true_ranges(np.asarray(poses)[None])[0]
+
+    def scan(self, poses: FloatArray, rng: np.random.Generator) -> FloatArray:
+        """Noisy ranges ``(N, n_rays)`` [m], clipped to ``[0, range_max_m]``."""
+        return self._batch.scan(np.asarray(poses)[None], [rng])[0]
+
+
+def detect_batch(
+    config: EnvConfig, world: BatchWorld, poses: FloatArray, rngs: Sequence[np.random.Generator]
+) -> BatchDetections:
+    """Detections in E envs at true ``poses (E, N, 3)``; env e's noise from ``rngs[e]``.
 
     Robots see within ``sensors.range_max_m`` and their front/rear sectors; the
     beacon sees 360 deg within ``beacon.range_m``. Obstacles block the line of
-    sight (robots do not).
+    sight (robots do not); all envs' lines of sight are one ray cast.
     """
-    n_entities = len(poses) + 1
-    positions = np.vstack([world.beacon_xy[None, :], poses[:, :2]])
-    headings = np.concatenate([[0.0], poses[:, 2]])
-    dx = positions[None, :, 0] - positions[:, None, 0]
-    dy = positions[None, :, 1] - positions[:, None, 1]
+    n_envs, n_robots = poses.shape[:2]
+    n_entities = n_robots + 1
+    positions = np.concatenate([world.beacon_xy[:, None, :], poses[..., :2]], axis=1)
+    headings = np.concatenate([np.zeros((n_envs, 1)), poses[..., 2]], axis=1)
+    dx = positions[:, None, :, 0] - positions[:, :, None, 0]
+    dy = positions[:, None, :, 1] - positions[:, :, None, 1]
     true_range = np.hypot(dx, dy)
-    true_bearing = wrap_angle(np.arctan2(dy, dx) - headings[:, None])
+    true_bearing = wrap_angle(np.arctan2(dy, dx) - headings[:, :, None])
     max_range = np.full(n_entities, config.sensors.range_max_m)
     max_range[BEACON] = config.beacon.range_m
     candidate = true_range <= max_range[:, None]
-    np.fill_diagonal(candidate, False)
-    candidate[1:] &= in_field_of_view(true_bearing[1:], config.sensors)
-    observer, target = np.nonzero(candidate)
+    candidate[:, np.arange(n_entities), np.arange(n_entities)] = False
+    candidate[:, 1:] &= in_field_of_view(true_bearing[:, 1:], config.sensors)
+    env, observer, target = np.nonzero(candidate)
     if len(observer):
-        angles = np.arctan2(dy[observer, target], dx[observer, target])
-        distance = true_range[observer, target]
-        clear = cast_rays(
-            positions[observer],
-            angles,
-            distance,
-            world.obstacle_segments,
-            world.obstacle_circles,
-            backend=resolve_backend(config.backend),
+        angles = np.arctan2(dy[env, observer, target], dx[env, observer, target])
+        distance = true_range[env, observer, target]
+        clear = cast_rays_batch(
+            positions[env, observer], angles, distance, env, world.los_geometry, backend=resolve_backend(config.backend)
         )
-        candidate[observer, target] = clear >= distance - 1e-9
+        candidate[env, observer, target] = clear >= distance - 1e-9
     range_std = np.full((n_entities, 1), config.sensors.detection_range_noise_std_m)
     bearing_std = np.full((n_entities, 1), config.sensors.detection_bearing_noise_std_rad)
     range_std[BEACON] = config.beacon.range_noise_std_m
     bearing_std[BEACON] = config.beacon.bearing_noise_std_rad
-    noise = rng.standard_normal((2, n_entities, n_entities))
-    ranges = np.maximum(true_range + range_std * noise[0], 0.0)
-    bearings = wrap_angle(true_bearing + bearing_std * noise[1])
-    return Detections(visible=candidate, ranges=ranges, bearings=bearings)
+    noise = _draw_normals(rngs, (2, n_entities, n_entities))
+    ranges = np.maximum(true_range + range_std * noise[:, 0], 0.0)
+    bearings = wrap_angle(true_bearing + bearing_std * noise[:, 1])
+    return BatchDetections(visible=candidate, ranges=ranges, bearings=bearings)
+
+
+def detect(config: EnvConfig, world: World, poses: FloatArray, rng: np.random.Generator) -> Detections:
+    """Detections between the beacon and robots at true ``poses (N, 3)`` (a batch of one; see :func:`detect_batch`)."""
+    return detect_batch(config, world.batch, np.asarray(poses)[None], [rng]).env(0)

@@ -25,6 +25,7 @@ from coopnav_env.backend import NUMBA_AVAILABLE
 from coopnav_env.config import CircleObstacle, EnvConfig, Obstacle, PolygonObstacle, WorldConfig
 from coopnav_env.filter.kinematics import FloatArray
 from coopnav_env.sim.bodies import MOTION_FIELDS, POSE_FIELDS, BodyRecords
+from coopnav_env.sim.raycast import RayGeometry
 
 ROBOT_COLLISION_TYPE = 1
 _MAX_PLACEMENT_ATTEMPTS = 2000
@@ -165,6 +166,8 @@ class World:
         self._check_start_free(start_poses)
         self._build_static_arrays()
         self._attach_records()
+        self.batch = BatchWorld([self])
+        """This world as a batch of one (what :mod:`coopnav_env.sim.sensors` works on)."""
 
     def _attach_records(self) -> None:
         self._motion = BodyRecords(self.space, MOTION_FIELDS)
@@ -313,3 +316,58 @@ def read_poses(worlds: Sequence[World], out: FloatArray | None = None) -> FloatA
     for world, poses in zip(worlds, out):
         _poses_from_records(world._pose_records.read(), world._pose_rows, poses)
     return out
+
+
+class BatchWorld:
+    """E worlds of one configuration (one ``pymunk.Space`` each), driven and read together.
+
+    Args:
+        worlds: the E worlds (same ``config``, so the same robot count).
+
+    Raises:
+        ValueError: when ``worlds`` is empty or their configurations differ.
+    """
+
+    def __init__(self, worlds: Sequence[World]) -> None:
+        if len(worlds) == 0:
+            raise ValueError("a BatchWorld needs at least one world")
+        config = worlds[0].config
+        if any(w.config != config for w in worlds):
+            raise ValueError("every world of a BatchWorld must share one EnvConfig")
+        self.config = config
+        self.worlds: tuple[World, ...] = tuple(worlds)
+        self.beacon_xy: FloatArray = np.stack([w.beacon_xy for w in worlds])
+        """``(E, 2)`` beacon positions [m]."""
+        self.los_geometry = RayGeometry.stack([w.obstacle_segments for w in worlds], [w.obstacle_circles for w in worlds])
+        """Obstacles and walls of every env: what blocks a line of sight."""
+        self._poses = np.empty((len(worlds), worlds[0].n_robots, 3))
+
+    @classmethod
+    def build(cls, config: EnvConfig, start_poses: FloatArray, rngs: Sequence[np.random.Generator]) -> BatchWorld:
+        """One world per generator in ``rngs``, from ``start_poses (N, 3)`` or ``(E, N, 3)`` [m, rad]."""
+        starts = np.broadcast_to(np.asarray(start_poses, dtype=np.float64), (len(rngs), config.n_robots, 3))
+        return cls([World(config, starts[e], rng) for e, rng in enumerate(rngs)])
+
+    @property
+    def n_envs(self) -> int:
+        return len(self.worlds)
+
+    @property
+    def n_robots(self) -> int:
+        return self.worlds[0].n_robots
+
+    def advance(self, speed: FloatArray, steering: FloatArray, dt: float) -> None:
+        """Drive all robots with true inputs ``speed (E, N)`` [m/s], ``steering (E, N)`` [rad] for ``dt`` [s]."""
+        advance_worlds(self.worlds, speed, steering, dt)
+
+    def robot_poses(self) -> FloatArray:
+        """True poses ``(E, N, 3)`` [m, rad] (ground truth: never for observations)."""
+        return read_poses(self.worlds, self._poses).copy()
+
+    def collisions(self) -> NDArray[np.int64]:
+        """Collisions begun so far ``(E, N)`` per env and robot."""
+        return np.stack([w.collision_counts for w in self.worlds])
+
+    def robot_box_segments(self, poses: FloatArray) -> FloatArray:
+        """Edges ``(E, 4N, 4)`` of the robot boxes at ``poses (E, N, 3)``."""
+        return self.worlds[0].robot_box_segments(poses)
