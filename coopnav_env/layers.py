@@ -9,10 +9,10 @@ from __future__ import annotations
 LAYERS: dict[str, tuple[str, ...]] = {
     "ground": ("config", "backend", "stats", "layers"),
     "filter": ("kinematics", "kernels", "measurements", "particle_filter", "likelihood", "recovery", "localization"),
-    "sim": ("raycast", "world", "sensors", "observation", "rendering", "recording", "env"),
+    "sim": ("raycast", "bodies", "arena", "world", "sensors", "observation", "rendering", "recording", "env"),
     "nav": ("paths", "splines", "navigation"),
     "tasks": ("scenarios",),
-    "api": ("__init__", "benchmark"),
+    "api": ("__init__", "benchmark", "sim_benchmark"),
 }
 """Layer name -> its modules in import order. ``ground`` and ``api`` modules sit at the package top."""
 

@@ -138,9 +138,7 @@ class LaserScanner:
         return self._batch.scan(np.asarray(poses)[None], [rng])[0]
 
 
-def detect_batch(
-    config: EnvConfig, world: BatchWorld, poses: FloatArray, rngs: Sequence[np.random.Generator]
-) -> BatchDetections:
+def detect_batch(config: EnvConfig, world: BatchWorld, poses: FloatArray, rngs: Sequence[np.random.Generator]) -> BatchDetections:
     """Detections in E envs at true ``poses (E, N, 3)``; env e's noise from ``rngs[e]``.
 
     Robots see within ``sensors.range_max_m`` and their front/rear sectors; the
