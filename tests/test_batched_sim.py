@@ -1,0 +1,173 @@
+"""The batched simulation: E envs at once equal E single envs bit for bit, for any numba thread count."""
+
+from __future__ import annotations
+
+import importlib.util
+import pickle
+from pathlib import Path
+
+import numpy as np
+import pymunk
+import pytest
+
+from coopnav_env.backend import NUMBA_AVAILABLE
+from coopnav_env.config import build_config
+from coopnav_env.sim.raycast import PARALLEL_MIN_RAYS, RayGeometry, cast_rays_batch
+from coopnav_env.sim.sensors import BatchLaserScanner, LaserScanner, detect, detect_batch
+from coopnav_env.sim.world import BatchWorld, World, default_start_poses
+
+DATA = Path(__file__).parent / "data"
+CROWDED = {"n_robots": 4, "world": {"n_random_obstacles": 12}}
+
+
+def load_recorder():
+    spec = importlib.util.spec_from_file_location("make_sim_trajectory", DATA / "make_sim_trajectory.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_single_env_reproduces_the_trajectory_recorded_before_batching() -> None:
+    recorder = load_recorder()
+    recorded = np.load(DATA / "sim_trajectory.npz")
+    for seed, (name, overrides) in enumerate(recorder.CASES.items()):
+        replay = recorder.record(name, overrides, seed)
+        assert replay.keys() == {k for k in recorded.files if k.startswith(f"{name}_")}
+        for key, value in replay.items():
+            np.testing.assert_array_equal(value, recorded[key], err_msg=key)
+    assert recorded["default_collisions"][-1].sum() > 0  # the trajectory does exercise contacts
+
+
+def drive_inputs(config, n_envs: int, steps: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    shape = (steps, n_envs, config.n_robots)
+    return rng.uniform(0.3, 1.0, shape), rng.uniform(-0.5, 0.5, shape)
+
+
+@pytest.mark.parametrize("overrides", [{}, CROWDED], ids=["default", "crowded"])
+def test_batch_of_envs_equals_separate_single_envs_bitwise(overrides: dict) -> None:
+    config = build_config(**overrides)
+    n_envs, steps = 5, 80
+    batch_rngs = [np.random.default_rng([7, e]) for e in range(n_envs)]
+    single_rngs = [np.random.default_rng([7, e]) for e in range(n_envs)]
+    batch = BatchWorld.build(config, default_start_poses(config), batch_rngs)
+    singles = [World(config, default_start_poses(config), rng) for rng in single_rngs]
+    assert len(set(batch.los_geometry.n_segments.tolist())) > 1  # envs differ: the padding is exercised
+    laser = BatchLaserScanner(config, batch)
+    lasers = [LaserScanner(config, w) for w in singles]
+    speed, steering = drive_inputs(config, n_envs, steps, seed=1)
+    for k in range(steps):
+        batch.advance(speed[k], steering[k], config.dt_s)
+        poses = batch.robot_poses()
+        scans = laser.scan(poses, batch_rngs)
+        detections = detect_batch(config, batch, poses, batch_rngs)
+        for e, (world, single_laser, rng) in enumerate(zip(singles, lasers, single_rngs)):
+            world.advance(speed[k, e], steering[k, e], config.dt_s)
+            pose = world.robot_poses()
+            np.testing.assert_array_equal(poses[e], pose)
+            np.testing.assert_array_equal(scans[e], single_laser.scan(pose, rng))
+            d = detect(config, world, pose, rng)
+            np.testing.assert_array_equal(detections.visible[e], d.visible)
+            np.testing.assert_array_equal(detections.ranges[e], d.ranges)
+            np.testing.assert_array_equal(detections.bearings[e], d.bearings)
+    np.testing.assert_array_equal(batch.collisions(), np.stack([w.collisions() for w in singles]))
+    assert batch.collisions().shape == (n_envs, config.n_robots) and batch.collisions().sum() > 0
+    assert detections.visible.any()
+    for a, b in zip(batch_rngs, single_rngs):  # every env drew exactly what its single twin drew
+        assert a.bit_generator.state == b.bit_generator.state
+
+
+@pytest.mark.skipif(not NUMBA_AVAILABLE, reason="numba threads")
+def test_ray_casts_are_identical_for_one_and_two_threads_and_match_the_numpy_reference() -> None:
+    import numba
+
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("numba has one thread on this machine")
+    config = build_config(**CROWDED)
+    rngs = [np.random.default_rng([3, e]) for e in range(8)]
+    batch = BatchWorld.build(config, default_start_poses(config), rngs)
+    laser = BatchLaserScanner(config, batch)
+    poses = batch.robot_poses()
+    assert laser._ray_env.size >= PARALLEL_MIN_RAYS  # auto mode takes the threaded kernel with 2 threads
+    before = numba.get_num_threads()
+    try:
+        results = {}
+        for threads in (1, 2):
+            numba.set_num_threads(threads)
+            results[threads] = laser.true_ranges(poses)
+            results[(threads, "forced")] = cast_rays_batch(
+                np.repeat(poses[..., :2], 64, axis=1).reshape(-1, 2),
+                (poses[..., 2:3] + laser.relative_angles).reshape(-1),
+                config.sensors.range_max_m,
+                laser._ray_env,
+                laser.geometry,
+                laser._segment_mask,
+                laser._ray_group,
+                parallel=True,
+            )
+    finally:
+        numba.set_num_threads(before)
+    np.testing.assert_array_equal(results[1], results[2])
+    np.testing.assert_array_equal(results[(1, "forced")], results[(2, "forced")])
+    np.testing.assert_array_equal(results[(2, "forced")], results[2].reshape(-1))
+    reference = BatchLaserScanner(build_config(**CROWDED, backend="numpy"), batch).true_ranges(poses)
+    np.testing.assert_allclose(results[1], reference, rtol=0, atol=1e-9)
+    assert (results[1] < config.sensors.range_max_m).mean() > 0.05  # rays do hit things
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_padded_geometry_is_ignored(backend: str) -> None:
+    # Env 1 has no circles; its padding row (a zero-radius circle at the origin) must not stop a ray from (0, 0).
+    geometry = RayGeometry.stack(
+        [np.array([[5.0, -1.0, 5.0, 1.0]]), np.zeros((0, 4))],
+        [np.array([[2.0, 3.0, 0.5], [4.0, 4.0, 1.0]]), np.zeros((0, 3))],
+    )
+    assert geometry.circles.shape == (2, 2, 3) and geometry.n_circles.tolist() == [2, 0]
+    origins = np.zeros((4, 2))
+    angles = np.array([0.0, np.arctan2(3.0, 2.0), 0.0, np.arctan2(3.0, 2.0)])
+    env = np.array([0, 0, 1, 1])
+    ranges = cast_rays_batch(origins, angles, 10.0, env, geometry, backend=backend)
+    np.testing.assert_allclose(ranges, [5.0, np.hypot(2.0, 3.0) - 0.5, 10.0, 10.0])
+
+
+def test_advance_writes_no_body_attributes(monkeypatch: pytest.MonkeyPatch) -> None:
+    writes = []
+    for name in ("velocity", "angular_velocity", "position", "angle"):
+        prop = getattr(pymunk.Body, name)
+        monkeypatch.setattr(pymunk.Body, name, property(prop.fget, lambda b, v, n=name, s=prop.fset: (writes.append(n), s(b, v))))
+    config = build_config()
+    batch = BatchWorld.build(config, default_start_poses(config), [np.random.default_rng(e) for e in range(3)])
+    writes.clear()  # building sets the start poses
+    batch.advance(np.full((3, 3), 0.5), np.zeros((3, 3)), config.dt_s)
+    assert writes == []
+    assert np.all(batch.robot_poses()[..., 0] > default_start_poses(config)[:, 0])  # yet the robots moved
+
+
+def test_batch_world_rejects_bad_input() -> None:
+    config = build_config()
+    with pytest.raises(ValueError, match="at least one world"):
+        BatchWorld([])
+    other = build_config(n_robots=2)
+    worlds = [World(c, default_start_poses(c), np.random.default_rng(0)) for c in (config, other)]
+    with pytest.raises(ValueError, match="share one EnvConfig"):
+        BatchWorld(worlds)
+    batch = BatchWorld(worlds[:1])
+    with pytest.raises(ValueError, match=r"shape \(n_envs, n_robots\) = \(1, 3\)"):
+        batch.advance(np.zeros((2, 3)), np.zeros((2, 3)), 0.1)
+    with pytest.raises(ValueError, match="both or neither"):
+        cast_rays_batch(np.zeros((1, 2)), np.zeros(1), 1.0, np.zeros(1, dtype=np.int64), batch.los_geometry, np.ones((1, 4), bool))
+
+
+def test_a_pickled_world_continues_bitwise() -> None:
+    config = build_config()
+    world = World(config, default_start_poses(config), np.random.default_rng(2))
+    speed, steering = drive_inputs(config, 1, 30, seed=2)
+    for k in range(10):
+        world.advance(speed[k, 0], steering[k, 0], config.dt_s)
+    clone = pickle.loads(pickle.dumps(world))
+    for k in range(10, 30):
+        world.advance(speed[k, 0], steering[k, 0], config.dt_s)
+        clone.advance(speed[k, 0], steering[k, 0], config.dt_s)
+    np.testing.assert_array_equal(world.robot_poses(), clone.robot_poses())
+    np.testing.assert_array_equal(world.collisions(), clone.collisions())
