@@ -156,7 +156,9 @@ def test_batch_world_rejects_bad_input() -> None:
     with pytest.raises(ValueError, match=r"shape \(n_envs, n_robots\) = \(1, 3\)"):
         batch.advance(np.zeros((2, 3)), np.zeros((2, 3)), 0.1)
     with pytest.raises(ValueError, match="both or neither"):
-        cast_rays_batch(np.zeros((1, 2)), np.zeros(1), 1.0, np.zeros(1, dtype=np.int64), batch.los_geometry, np.ones((1, 4), bool))
+        cast_rays_batch(np.zeros((1, 2)), np.zeros(1), 1.0, np.zeros(1, np.int64), batch.los_geometry, np.ones((1, 4), bool))
+    with pytest.raises(ValueError, match="both or neither"):
+        cast_rays_batch(np.zeros((1, 2)), np.zeros(1), 1.0, np.zeros(1, np.int64), batch.los_geometry, group_reach=np.ones(1))
 
 
 def test_a_pickled_world_continues_bitwise() -> None:

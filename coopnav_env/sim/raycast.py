@@ -81,19 +81,59 @@ def _cast_rays_kernel(
     circles: np.ndarray,
     n_circles: np.ndarray,
     segment_mask: np.ndarray,
+    group_center: np.ndarray,
+    group_reach: np.ndarray,
+    cull: bool,
     out: np.ndarray,
 ) -> None:
     # Same geometry as the numpy path of cast_rays: first hit along each ray, or its max range.
-    # Ray r belongs to env ray_env[r] and ignores the segments its mask row ray_group[r] clears.
+    n_groups = segment_mask.shape[0]
+    group_env = np.zeros(n_groups, dtype=np.int64)
+    for r in range(origins.shape[0]):
+        group_env[ray_group[r]] = ray_env[r]
+    # Pass 1, per group: the segments and circles its rays may hit. With ``cull`` those farther
+    # than the group's reach from its centre are dropped: a ray's hit distance t is at least the
+    # distance from its origin to the shape, so a dropped shape could never be the nearest hit
+    # and the result is exactly the full scan's.
+    seg_list = np.empty((n_groups, segments.shape[1]), dtype=np.int64)
+    circ_list = np.empty((n_groups, circles.shape[1]), dtype=np.int64)
+    n_seg_list = np.zeros(n_groups, dtype=np.int64)
+    n_circ_list = np.zeros(n_groups, dtype=np.int64)
+    for g in prange(n_groups):
+        e = group_env[g]
+        px, py = group_center[g, 0], group_center[g, 1]
+        limit = group_reach[g] + 1e-6
+        count = 0
+        for k in range(n_segments[e]):
+            if not segment_mask[g, k]:
+                continue
+            if cull:
+                x0, y0 = segments[e, k, 0], segments[e, k, 1]
+                ex, ey = segments[e, k, 2] - x0, segments[e, k, 3] - y0
+                length2 = ex * ex + ey * ey
+                along = ((px - x0) * ex + (py - y0) * ey) / length2 if length2 > 0 else 0.0
+                along = min(max(along, 0.0), 1.0)
+                if math.hypot(px - x0 - along * ex, py - y0 - along * ey) > limit:
+                    continue
+            seg_list[g, count] = k
+            count += 1
+        n_seg_list[g] = count
+        count = 0
+        for k in range(n_circles[e]):
+            if cull and math.hypot(circles[e, k, 0] - px, circles[e, k, 1] - py) - circles[e, k, 2] > limit:
+                continue
+            circ_list[g, count] = k
+            count += 1
+        n_circ_list[g] = count
+    # Pass 2, per ray: the nearest hit among its group's shapes.
     for r in prange(origins.shape[0]):
         e = ray_env[r]
-        mask = segment_mask[ray_group[r]]
+        g = ray_group[r]
         ox, oy = origins[r, 0], origins[r, 1]
         dx, dy = math.cos(angles[r]), math.sin(angles[r])
         best = max_range[r]
-        for k in range(n_segments[e]):
-            if not mask[k]:
-                continue
+        for j in range(n_seg_list[g]):
+            k = seg_list[g, j]
             ex = segments[e, k, 2] - segments[e, k, 0]
             ey = segments[e, k, 3] - segments[e, k, 1]
             ax = segments[e, k, 0] - ox
@@ -109,7 +149,8 @@ def _cast_rays_kernel(
                 t = t_num / magnitude
                 if t < best:
                     best = t
-        for k in range(n_circles[e]):
+        for j in range(n_circ_list[g]):
+            k = circ_list[g, j]
             cx = circles[e, k, 0] - ox
             cy = circles[e, k, 1] - oy
             along = cx * dx + cy * dy
@@ -138,10 +179,18 @@ def cast_rays_batch(
     geometry: RayGeometry,
     segment_mask: NDArray[np.bool_] | None = None,
     ray_group: NDArray[np.int64] | None = None,
+    group_center: FloatArray | None = None,
+    group_reach: FloatArray | None = None,
     backend: str = "numba",
     parallel: bool | None = None,
 ) -> FloatArray:
     """Distance [m] to the first hit of each ray of E envs, ``max_range`` where nothing is hit.
+
+    Rays come in groups (all rays of a group in one env): a group shares a row of
+    ``segment_mask`` and, when ``group_center`` and ``group_reach`` are given, the
+    kernel tests only the shapes within ``group_reach`` of ``group_center`` (a
+    laser's rays, which start at the robot and end within its range). The result
+    is the same as without that culling.
 
     Args:
         origins: ``(T, 2)`` ray starts [m] of all envs' rays.
@@ -149,19 +198,24 @@ def cast_rays_batch(
         max_range: scalar or ``(T,)`` [m].
         ray_env: ``(T,)`` env index of each ray (into ``geometry``).
         geometry: the E envs' segments and circles.
-        segment_mask: ``(G, S)``, False where a ray of group g must ignore segment s (its own robot).
-        ray_group: ``(T,)`` row of ``segment_mask`` for each ray (required with a mask).
-        backend: ``"numba"`` (one kernel call) or ``"numpy"`` (the reference, env by env).
-        parallel: thread over rays (``numba.prange``); None: when there are at least
-            ``PARALLEL_MIN_RAYS`` rays and numba has more than one thread.
+        segment_mask: ``(G, S)``, False where the rays of group g must ignore segment s
+            (their own robot); None: one group per env, nothing ignored.
+        ray_group: ``(T,)`` group of each ray (required with a mask).
+        group_center: ``(G, 2)`` [m], a point every ray of the group starts within reach of.
+        group_reach: ``(G,)`` [m], bounds every ray's ``max_range`` plus its origin's distance to the centre.
+        backend: ``"numba"`` (one kernel call) or ``"numpy"`` (the reference, env by env, no culling).
+        parallel: thread over groups and rays (``numba.prange``); None: when there are at
+            least ``PARALLEL_MIN_RAYS`` rays and numba has more than one thread.
     """
     n_rays = len(angles)
     ranges = np.ascontiguousarray(np.broadcast_to(np.asarray(max_range, dtype=np.float64), (n_rays,)))
     if (segment_mask is None) != (ray_group is None):
         raise ValueError("segment_mask and ray_group go together: give both or neither")
+    if (group_center is None) != (group_reach is None):
+        raise ValueError("group_center and group_reach go together: give both or neither")
     if segment_mask is None or ray_group is None:
-        segment_mask = np.ones((1, geometry.segments.shape[1]), dtype=bool)
-        ray_group = np.zeros(n_rays, dtype=np.int64)
+        segment_mask = np.ones((len(geometry.n_segments), geometry.segments.shape[1]), dtype=bool)
+        ray_group = ray_env
     if backend == "numpy":
         out = np.empty(n_rays)
         for e in range(len(geometry.n_segments)):
@@ -176,6 +230,10 @@ def cast_rays_batch(
                 segment_mask[ray_group[rays], :n_seg],
             )
         return out
+    cull = group_center is not None
+    if group_center is None or group_reach is None:
+        group_center = np.zeros((len(segment_mask), 2))
+        group_reach = np.zeros(len(segment_mask))
     if parallel is None:
         parallel = n_rays >= PARALLEL_MIN_RAYS and get_num_threads() > 1
     out = np.empty(n_rays)
@@ -190,7 +248,10 @@ def cast_rays_batch(
         geometry.n_segments,
         geometry.circles,
         geometry.n_circles,
-        segment_mask,
+        np.ascontiguousarray(segment_mask, dtype=np.bool_),
+        np.ascontiguousarray(group_center, dtype=np.float64),
+        np.ascontiguousarray(np.broadcast_to(group_reach, (len(segment_mask),)), dtype=np.float64),
+        cull,
         out,
     )
     return out

@@ -86,12 +86,14 @@ class BatchLaserScanner:
             [np.vstack([w.obstacle_circles, w.beacon_circle]) for w in world.worlds],
             lead_segments=4 * n_robots,
         )
-        ray_owner = np.repeat(np.arange(n_robots), n_rays)
+        # One ray group per robot of each env: its rays start at the robot's centre, ignore
+        # its own box and can only hit what lies within range_max_m of that centre.
         segment_owner = np.full(self.geometry.segments.shape[1], -1)
         segment_owner[: 4 * n_robots] = np.repeat(np.arange(n_robots), 4)
-        self._segment_mask = ray_owner[:, None] != segment_owner[None, :]
+        own = np.arange(n_robots)[:, None] != segment_owner[None, :]
+        self._segment_mask = np.tile(own, (n_envs, 1))
         self._ray_env = np.repeat(np.arange(n_envs), n_robots * n_rays)
-        self._ray_group = np.tile(np.arange(n_robots * n_rays), n_envs)
+        self._ray_group = np.repeat(np.arange(n_envs * n_robots), n_rays)
 
     def true_ranges(self, poses: FloatArray) -> FloatArray:
         """Noise-free ranges ``(E, N, n_rays)`` [m] from the robot centres at ``poses (E, N, 3)``."""
@@ -108,6 +110,8 @@ class BatchLaserScanner:
             self.geometry,
             self._segment_mask,
             self._ray_group,
+            group_center=poses[..., :2].reshape(-1, 2),
+            group_reach=self.config.range_max_m,
             backend=self.backend,
         )
         return ranges.reshape(n_envs, n_robots, n_rays)
