@@ -79,6 +79,16 @@ class BodyRecords:
             self._view = np.frombuffer(raw, dtype=np.float64).reshape(-1, self.width)
         return self._view
 
+    def step(self, dt: float) -> None:
+        """Step the space by ``dt`` [s] with one native call.
+
+        ``pymunk.Space.step`` adds Python bookkeeping around ``cpSpaceStep`` for
+        shapes added or removed inside callbacks and post-step callbacks; the
+        world registers neither (its begin handler only counts), so the native
+        step alone does the same.
+        """
+        lib.cpSpaceStep(self._space, dt)
+
     def write(self) -> None:
         """Apply the records (as last read and then edited) to the bodies."""
         array = self._buffer._float_arr

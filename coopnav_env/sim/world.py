@@ -239,11 +239,11 @@ def advance_worlds(worlds: Sequence[World], speed: FloatArray, steering: FloatAr
             f"got {speed.shape} and {np.shape(steering)}"
         )
     for world, v, omega in zip(worlds, speed, yaw_rate):
-        motion, robots, controls, space = world._motion, world._robot_rows, world._control_rows, world.space
+        motion, robots, controls = world._motion, world._robot_rows, world._control_rows
         for _ in range(substeps):
             _drive_controls(motion.read(), robots, controls, v, omega)
             motion.write()
-            space.step(h)
+            motion.step(h)
 
 
 def read_poses(worlds: Sequence[World], out: FloatArray | None = None) -> FloatArray:
