@@ -85,7 +85,7 @@ def test_ray_casts_are_identical_for_one_and_two_threads_and_match_the_numpy_ref
     if numba.config.NUMBA_NUM_THREADS < 2:
         pytest.skip("numba has one thread on this machine")
     config = build_config(**CROWDED)
-    rngs = [np.random.default_rng([3, e]) for e in range(8)]
+    rngs = [np.random.default_rng([3, e]) for e in range(16)]
     batch = BatchWorld.build(config, default_start_poses(config), rngs)
     laser = BatchLaserScanner(config, batch)
     poses = batch.robot_poses()

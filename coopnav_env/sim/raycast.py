@@ -31,7 +31,7 @@ else:  # the kernel below then runs as plain Python (tests only)
         return 1
 
 
-PARALLEL_MIN_RAYS = 512
+PARALLEL_MIN_RAYS = 4096
 """Rays below which the threaded kernel does not pay (thread start-up; measured in docs/benchmarks.md)."""
 
 
