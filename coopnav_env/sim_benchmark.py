@@ -23,6 +23,7 @@ import numpy as np
 
 from coopnav_env.backend import NUMBA_AVAILABLE
 from coopnav_env.config import build_config
+from coopnav_env.filter.kinematics import FloatArray
 from coopnav_env.sim.sensors import BatchLaserScanner, LaserScanner, detect, detect_batch
 from coopnav_env.sim.world import BatchWorld, default_start_poses
 
@@ -38,28 +39,45 @@ def _set_threads(n_threads: int) -> None:
     if NUMBA_AVAILABLE:
         import numba
 
-        numba.set_num_threads(min(n_threads, numba.config.NUMBA_NUM_THREADS))
+        numba.set_num_threads(min(n_threads, numba.config.NUMBA_NUM_THREADS))  # type: ignore[attr-defined]
+
+
+Stage = Callable[[FloatArray, FloatArray], None]
 
 
 def _stage_functions(
     world: BatchWorld, laser: BatchLaserScanner, rngs: list[np.random.Generator], loop: bool
-) -> dict[str, Callable[[Any, Any], None]]:
+) -> dict[str, Stage]:
+    """``advance``, ``scan``, ``detect`` of one env-step, batched or as E single-env calls (``loop``)."""
     config, dt = world.config, world.config.dt_s
-    if not loop:
-        return {
-            "advance": lambda v, s: (world.advance(v, s, dt), world.robot_poses(), world.collisions()),
-            "scan": lambda v, s: laser.scan(world.robot_poses(), rngs),
-            "detect": lambda v, s: detect_batch(config, world, world.robot_poses(), rngs),
-        }
     lasers = [LaserScanner(config, w) for w in world.worlds]
-    pairs = list(zip(world.worlds, rngs))
-    return {
-        "advance": lambda v, s: [
-            (w.advance(v[e], s[e], dt), w.robot_poses(), w.collisions()) for e, w in enumerate(world.worlds)
-        ],
-        "scan": lambda v, s: [las.scan(w.robot_poses(), r) for las, (w, r) in zip(lasers, pairs)],
-        "detect": lambda v, s: [detect(config, w, w.robot_poses(), r) for w, r in pairs],
-    }
+
+    def advance(speed: FloatArray, steering: FloatArray) -> None:
+        if not loop:
+            world.advance(speed, steering, dt)
+            world.robot_poses()
+            world.collisions()
+            return
+        for e, w in enumerate(world.worlds):
+            w.advance(speed[e], steering[e], dt)
+            w.robot_poses()
+            w.collisions()
+
+    def scan(speed: FloatArray, steering: FloatArray) -> None:
+        if not loop:
+            laser.scan(world.robot_poses(), rngs)
+            return
+        for las, w, rng in zip(lasers, world.worlds, rngs):
+            las.scan(w.robot_poses(), rng)
+
+    def detections(speed: FloatArray, steering: FloatArray) -> None:
+        if not loop:
+            detect_batch(config, world, world.robot_poses(), rngs)
+            return
+        for w, rng in zip(world.worlds, rngs):
+            detect(config, w, w.robot_poses(), rng)
+
+    return {"advance": advance, "scan": scan, "detect": detections}
 
 
 def measure(n_envs: int, n_threads: int, env_steps: int = 4000, loop: bool = False, seed: int = 0) -> dict[str, Any]:

@@ -173,3 +173,14 @@ def test_a_pickled_world_continues_bitwise() -> None:
         clone.advance(speed[k, 0], steering[k, 0], config.dt_s)
     np.testing.assert_array_equal(world.robot_poses(), clone.robot_poses())
     np.testing.assert_array_equal(world.collisions(), clone.collisions())
+
+
+def test_box_segment_kernel_equals_the_numpy_formula_bitwise() -> None:
+    config = build_config()
+    world = World(config, default_start_poses(config), np.random.default_rng(0))
+    rng = np.random.default_rng(5)
+    poses = np.concatenate([rng.uniform(0, 30, (4, 3, 2)), rng.uniform(-10, 10, (4, 3, 1))], axis=2)
+    out = np.full((4, 20, 4), np.nan)
+    world.write_box_segments(poses, out[:, 2:14])  # a strided slot, as in the laser's geometry
+    np.testing.assert_array_equal(out[:, 2:14], world.robot_box_segments(poses))
+    assert np.isnan(out[:, :2]).all() and np.isnan(out[:, 14:]).all()

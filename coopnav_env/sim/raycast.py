@@ -25,7 +25,7 @@ from coopnav_env.filter.kinematics import FloatArray
 if NUMBA_AVAILABLE:
     from numba import get_num_threads, prange
 else:  # the kernel below then runs as plain Python (tests only)
-    prange = range
+    prange = range  # type: ignore[misc]
 
     def get_num_threads() -> int:
         return 1
@@ -171,6 +171,24 @@ _serial_kernel = _cast_rays_kernel
 _parallel_kernel = _cast_rays_kernel
 
 
+def _contiguous(array: np.ndarray, dtype: type) -> np.ndarray:
+    # The kernel's argument as given when it already fits (np.ascontiguousarray costs
+    # a microsecond even then, and a step passes a dozen arrays).
+    if type(array) is np.ndarray and array.dtype == dtype and array.flags.c_contiguous:
+        return array
+    return np.ascontiguousarray(array, dtype=dtype)
+
+
+def _per_item(value: FloatArray | float, n: int, name: str) -> FloatArray:
+    """A scalar or ``(n,)`` array as a contiguous float64 ``(n,)`` array."""
+    if np.ndim(value) == 0:
+        return np.full(n, float(value))  # type: ignore[arg-type]
+    array = _contiguous(np.asarray(value), np.float64)
+    if array.shape != (n,):
+        raise ValueError(f"{name} must be a scalar or have shape ({n},), got {array.shape}")
+    return array
+
+
 def cast_rays_batch(
     origins: FloatArray,
     angles: FloatArray,
@@ -180,7 +198,7 @@ def cast_rays_batch(
     segment_mask: NDArray[np.bool_] | None = None,
     ray_group: NDArray[np.int64] | None = None,
     group_center: FloatArray | None = None,
-    group_reach: FloatArray | None = None,
+    group_reach: FloatArray | float | None = None,
     backend: str = "numba",
     parallel: bool | None = None,
 ) -> FloatArray:
@@ -208,7 +226,7 @@ def cast_rays_batch(
             least ``PARALLEL_MIN_RAYS`` rays and numba has more than one thread.
     """
     n_rays = len(angles)
-    ranges = np.ascontiguousarray(np.broadcast_to(np.asarray(max_range, dtype=np.float64), (n_rays,)))
+    ranges = _per_item(max_range, n_rays, "max_range")
     if (segment_mask is None) != (ray_group is None):
         raise ValueError("segment_mask and ray_group go together: give both or neither")
     if (group_center is None) != (group_reach is None):
@@ -239,18 +257,18 @@ def cast_rays_batch(
     out = np.empty(n_rays)
     kernel = _parallel_kernel if parallel else _serial_kernel
     kernel(
-        np.ascontiguousarray(origins, dtype=np.float64),
-        np.ascontiguousarray(angles, dtype=np.float64),
+        _contiguous(origins, np.float64),
+        _contiguous(angles, np.float64),
         ranges,
-        np.ascontiguousarray(ray_env, dtype=np.int64),
-        np.ascontiguousarray(ray_group, dtype=np.int64),
+        _contiguous(ray_env, np.int64),
+        _contiguous(ray_group, np.int64),
         geometry.segments,
         geometry.n_segments,
         geometry.circles,
         geometry.n_circles,
-        np.ascontiguousarray(segment_mask, dtype=np.bool_),
-        np.ascontiguousarray(group_center, dtype=np.float64),
-        np.ascontiguousarray(np.broadcast_to(group_reach, (len(segment_mask),)), dtype=np.float64),
+        _contiguous(segment_mask, np.bool_),
+        _contiguous(group_center, np.float64),
+        _per_item(group_reach, len(segment_mask), "group_reach"),
         cull,
         out,
     )

@@ -14,6 +14,7 @@ batch of one.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -101,7 +102,7 @@ class BatchLaserScanner:
         n_rays = len(self.relative_angles)
         origins = np.repeat(poses[..., :2], n_rays, axis=1).reshape(-1, 2)
         angles = (poses[..., 2:3] + self.relative_angles).reshape(-1)
-        self.geometry.segments[:, : 4 * n_robots] = self.world.robot_box_segments(poses)
+        self.world.worlds[0].write_box_segments(poses, self.geometry.segments[:, : 4 * n_robots])
         ranges = cast_rays_batch(
             origins,
             angles,
@@ -142,6 +143,21 @@ class LaserScanner:
         return self._batch.scan(np.asarray(poses)[None], [rng])[0]
 
 
+@functools.lru_cache(maxsize=16)
+def _detection_constants(config: EnvConfig) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Per observer ``(K, 1)``: detection range [m], range noise std [m], bearing noise std [rad] (beacon first)."""
+    n_entities = config.n_robots + 1
+    max_range = np.full((n_entities, 1), config.sensors.range_max_m)
+    range_std = np.full((n_entities, 1), config.sensors.detection_range_noise_std_m)
+    bearing_std = np.full((n_entities, 1), config.sensors.detection_bearing_noise_std_rad)
+    max_range[BEACON] = config.beacon.range_m
+    range_std[BEACON] = config.beacon.range_noise_std_m
+    bearing_std[BEACON] = config.beacon.bearing_noise_std_rad
+    for array in (max_range, range_std, bearing_std):
+        array.flags.writeable = False  # shared by every call with this config
+    return max_range, range_std, bearing_std
+
+
 def detect_batch(config: EnvConfig, world: BatchWorld, poses: FloatArray, rngs: Sequence[np.random.Generator]) -> BatchDetections:
     """Detections in E envs at true ``poses (E, N, 3)``; env e's noise from ``rngs[e]``.
 
@@ -157,9 +173,8 @@ def detect_batch(config: EnvConfig, world: BatchWorld, poses: FloatArray, rngs: 
     dy = positions[:, None, :, 1] - positions[:, :, None, 1]
     true_range = np.hypot(dx, dy)
     true_bearing = wrap_angle(np.arctan2(dy, dx) - headings[:, :, None])
-    max_range = np.full(n_entities, config.sensors.range_max_m)
-    max_range[BEACON] = config.beacon.range_m
-    candidate = true_range <= max_range[:, None]
+    max_range, range_std, bearing_std = _detection_constants(config)
+    candidate = true_range <= max_range
     candidate[:, np.arange(n_entities), np.arange(n_entities)] = False
     candidate[:, 1:] &= in_field_of_view(true_bearing[:, 1:], config.sensors)
     env, observer, target = np.nonzero(candidate)
@@ -170,10 +185,6 @@ def detect_batch(config: EnvConfig, world: BatchWorld, poses: FloatArray, rngs: 
             positions[env, observer], angles, distance, env, world.los_geometry, backend=resolve_backend(config.backend)
         )
         candidate[env, observer, target] = clear >= distance - 1e-9
-    range_std = np.full((n_entities, 1), config.sensors.detection_range_noise_std_m)
-    bearing_std = np.full((n_entities, 1), config.sensors.detection_bearing_noise_std_rad)
-    range_std[BEACON] = config.beacon.range_noise_std_m
-    bearing_std[BEACON] = config.beacon.bearing_noise_std_rad
     noise = _draw_normals(rngs, (2, n_entities, n_entities))
     ranges = np.maximum(true_range + range_std * noise[:, 0], 0.0)
     bearings = wrap_angle(true_bearing + bearing_std * noise[:, 1])

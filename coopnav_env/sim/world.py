@@ -70,9 +70,25 @@ def _poses_from_records(records: FloatArray, robot_rows: NDArray[np.int64], out:
         out[i, 2] = math.atan2(math.sin(angle), math.cos(angle))
 
 
+def _box_segments_kernel(poses: FloatArray, half: FloatArray, out: FloatArray) -> None:
+    # The numpy formula of World.robot_box_segments, term for term (so bit for bit), into
+    # out (E, 4N, 4): corner j of robot i starts edge 4i + j and ends edge 4i + j - 1.
+    for e in range(poses.shape[0]):
+        for i in range(poses.shape[1]):
+            c, s = math.cos(poses[e, i, 2]), math.sin(poses[e, i, 2])
+            for j in range(4):
+                x = poses[e, i, 0] + c * half[j, 0] - s * half[j, 1]
+                y = poses[e, i, 1] + s * half[j, 0] + c * half[j, 1]
+                out[e, 4 * i + j, 0] = x
+                out[e, 4 * i + j, 1] = y
+                out[e, 4 * i + (j + 3) % 4, 2] = x
+                out[e, 4 * i + (j + 3) % 4, 3] = y
+
+
 if NUMBA_AVAILABLE:
     import numba
 
+    _box_segments_kernel = numba.njit(cache=True)(_box_segments_kernel)
     _drive_controls = numba.njit(cache=True)(_drive_controls)
     _poses_from_records = numba.njit(cache=True)(_poses_from_records)
 
@@ -217,6 +233,10 @@ class World:
         segments[..., 1] = poses[..., 1:2] + sin * half[:, 0] + cos * half[:, 1]
         segments[..., 2:] = segments[..., [1, 2, 3, 0], :2]  # each edge ends where the next begins
         return segments.reshape(*poses.shape[:-2], -1, 4)
+
+    def write_box_segments(self, poses: FloatArray, out: FloatArray) -> None:
+        """:meth:`robot_box_segments` of ``poses (E, N, 3)`` written into ``out (E, 4N, 4)`` (numba when installed)."""
+        _box_segments_kernel(poses, self._box_corners, out)
 
 
 def advance_worlds(worlds: Sequence[World], speed: FloatArray, steering: FloatArray, dt: float) -> None:
