@@ -14,7 +14,6 @@ batch of one.
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -143,9 +142,18 @@ class LaserScanner:
         return self._batch.scan(np.asarray(poses)[None], [rng])[0]
 
 
-@functools.lru_cache(maxsize=16)
-def _detection_constants(config: EnvConfig) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Per observer ``(K, 1)``: detection range [m], range noise std [m], bearing noise std [rad] (beacon first)."""
+_CONSTANTS: dict[int, tuple[EnvConfig, tuple[FloatArray, ...]]] = {}
+
+
+def _detection_constants(config: EnvConfig) -> tuple[FloatArray, ...]:
+    """Per observer ``(K, 1)``: detection range [m], range noise std [m], bearing noise std [rad]
+    (beacon first), and the ``(K, K)`` off-diagonal mask (no entity detects itself).
+
+    Cached by the config's identity: hashing a nested frozen config costs more than building these.
+    """
+    cached = _CONSTANTS.get(id(config))
+    if cached is not None and cached[0] is config:
+        return cached[1]
     n_entities = config.n_robots + 1
     max_range = np.full((n_entities, 1), config.sensors.range_max_m)
     range_std = np.full((n_entities, 1), config.sensors.detection_range_noise_std_m)
@@ -153,9 +161,14 @@ def _detection_constants(config: EnvConfig) -> tuple[FloatArray, FloatArray, Flo
     max_range[BEACON] = config.beacon.range_m
     range_std[BEACON] = config.beacon.range_noise_std_m
     bearing_std[BEACON] = config.beacon.bearing_noise_std_rad
-    for array in (max_range, range_std, bearing_std):
+    others = ~np.eye(n_entities, dtype=bool)
+    constants = (max_range, range_std, bearing_std, others)
+    for array in constants:
         array.flags.writeable = False  # shared by every call with this config
-    return max_range, range_std, bearing_std
+    if len(_CONSTANTS) > 64:
+        _CONSTANTS.clear()
+    _CONSTANTS[id(config)] = (config, constants)
+    return constants
 
 
 def detect_batch(config: EnvConfig, world: BatchWorld, poses: FloatArray, rngs: Sequence[np.random.Generator]) -> BatchDetections:
@@ -172,14 +185,14 @@ def detect_batch(config: EnvConfig, world: BatchWorld, poses: FloatArray, rngs: 
     dx = positions[:, None, :, 0] - positions[:, :, None, 0]
     dy = positions[:, None, :, 1] - positions[:, :, None, 1]
     true_range = np.hypot(dx, dy)
-    true_bearing = wrap_angle(np.arctan2(dy, dx) - headings[:, :, None])
-    max_range, range_std, bearing_std = _detection_constants(config)
-    candidate = true_range <= max_range
-    candidate[:, np.arange(n_entities), np.arange(n_entities)] = False
+    directions = np.arctan2(dy, dx)  # world frame [rad]: also the lines of sight's angles
+    true_bearing = wrap_angle(directions - headings[:, :, None])
+    max_range, range_std, bearing_std, others = _detection_constants(config)
+    candidate = (true_range <= max_range) & others
     candidate[:, 1:] &= in_field_of_view(true_bearing[:, 1:], config.sensors)
     env, observer, target = np.nonzero(candidate)
     if len(observer):
-        angles = np.arctan2(dy[env, observer, target], dx[env, observer, target])
+        angles = directions[env, observer, target]
         distance = true_range[env, observer, target]
         clear = cast_rays_batch(
             positions[env, observer], angles, distance, env, world.los_geometry, backend=resolve_backend(config.backend)
