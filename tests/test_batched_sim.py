@@ -184,3 +184,33 @@ def test_box_segment_kernel_equals_the_numpy_formula_bitwise() -> None:
     world.write_box_segments(poses, out[:, 2:14])  # a strided slot, as in the laser's geometry
     np.testing.assert_array_equal(out[:, 2:14], world.robot_box_segments(poses))
     assert np.isnan(out[:, :2]).all() and np.isnan(out[:, 14:]).all()
+
+
+def test_replacing_one_env_resets_it_and_leaves_the_others_running() -> None:
+    config = build_config(**CROWDED)
+    seeds = [[11, e] for e in range(3)]
+    batch_rngs = [np.random.default_rng(s) for s in seeds]
+    batch = BatchWorld.build(config, default_start_poses(config), batch_rngs)
+    laser = BatchLaserScanner(config, batch)
+    single_rngs = [np.random.default_rng(s) for s in seeds]
+    singles = [World(config, default_start_poses(config), r) for r in single_rngs]
+    speed, steering = drive_inputs(config, 3, 20, seed=3)
+    for k in range(20):
+        if k == 10:  # env 1 starts a new episode from a new generator
+            batch_rngs[1] = np.random.default_rng(99)
+            single_rngs[1] = np.random.default_rng(99)
+            batch.replace(1, World(config, default_start_poses(config), batch_rngs[1]))
+            singles[1] = World(config, default_start_poses(config), single_rngs[1])
+        batch.advance(speed[k], steering[k], config.dt_s)
+        poses = batch.robot_poses()
+        scans = laser.scan(poses, batch_rngs)
+        detections = detect_batch(config, batch, poses, batch_rngs)
+        for e, world in enumerate(singles):
+            world.advance(speed[k, e], steering[k, e], config.dt_s)
+            np.testing.assert_array_equal(poses[e], world.robot_poses())
+            np.testing.assert_array_equal(scans[e], LaserScanner(config, world).scan(world.robot_poses(), single_rngs[e]))
+            d = detect(config, world, world.robot_poses(), single_rngs[e])
+            np.testing.assert_array_equal(detections.bearings[e], d.bearings)
+    assert batch.worlds[1].obstacles == singles[1].obstacles != singles[0].obstacles
+    with pytest.raises(ValueError, match="out of range"):
+        batch.replace(3, singles[0])

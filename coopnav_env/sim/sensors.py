@@ -78,6 +78,11 @@ class BatchLaserScanner:
         self.world = world
         self.backend = resolve_backend(config.backend)
         self.relative_angles = laser_ray_angles(config.sensors)
+        self._build()
+
+    def _build(self) -> None:
+        world = self.world
+        self._version = world.version
         n_envs, n_robots, n_rays = world.n_envs, world.n_robots, len(self.relative_angles)
         # Robot boxes take the first 4N segment slots of every env, so one mask row per
         # ray (ignore your own box) serves all envs; walls and obstacles follow.
@@ -97,6 +102,8 @@ class BatchLaserScanner:
 
     def true_ranges(self, poses: FloatArray) -> FloatArray:
         """Noise-free ranges ``(E, N, n_rays)`` [m] from the robot centres at ``poses (E, N, 3)``."""
+        if self._version != self.world.version:  # an env was reset: new obstacles
+            self._build()
         n_envs, n_robots = poses.shape[:2]
         n_rays = len(self.relative_angles)
         origins = np.repeat(poses[..., :2], n_rays, axis=1).reshape(-1, 2)

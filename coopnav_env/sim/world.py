@@ -292,12 +292,33 @@ class BatchWorld:
         if any(w.config != config for w in worlds):
             raise ValueError("every world of a BatchWorld must share one EnvConfig")
         self.config = config
-        self.worlds: tuple[World, ...] = tuple(worlds)
-        self.beacon_xy: FloatArray = np.stack([w.beacon_xy for w in worlds])
-        """``(E, 2)`` beacon positions [m]."""
-        self.los_geometry = RayGeometry.stack([w.obstacle_segments for w in worlds], [w.obstacle_circles for w in worlds])
-        """Obstacles and walls of every env: what blocks a line of sight."""
+        self.worlds: list[World] = list(worlds)
+        self.version = 0
+        """Counts :meth:`replace` calls: sensors rebuild their per-env geometry when it changes."""
         self._poses = np.empty((len(worlds), worlds[0].n_robots, 3))
+        self._build_geometry()
+
+    def _build_geometry(self) -> None:
+        self.beacon_xy: FloatArray = np.stack([w.beacon_xy for w in self.worlds])
+        """``(E, 2)`` beacon positions [m]."""
+        self.los_geometry = RayGeometry.stack(
+            [w.obstacle_segments for w in self.worlds], [w.obstacle_circles for w in self.worlds]
+        )
+        """Obstacles and walls of every env: what blocks a line of sight."""
+
+    def replace(self, e: int, world: World) -> None:
+        """Put a new episode's ``world`` in slot ``e`` (a reset of env e; the others run on).
+
+        Raises:
+            ValueError: when ``world`` has another configuration or ``e`` is out of range.
+        """
+        if world.config != self.config:
+            raise ValueError("the new world must share the batch's EnvConfig")
+        if not 0 <= e < self.n_envs:
+            raise ValueError(f"env index {e} out of range for {self.n_envs} envs")
+        self.worlds[e] = world
+        self._build_geometry()
+        self.version += 1
 
     @classmethod
     def build(cls, config: EnvConfig, start_poses: FloatArray, rngs: Sequence[np.random.Generator]) -> BatchWorld:
