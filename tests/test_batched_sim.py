@@ -214,3 +214,20 @@ def test_replacing_one_env_resets_it_and_leaves_the_others_running() -> None:
     assert batch.worlds[1].obstacles == singles[1].obstacles != singles[0].obstacles
     with pytest.raises(ValueError, match="out of range"):
         batch.replace(3, singles[0])
+
+
+@pytest.mark.skipif(not NUMBA_AVAILABLE, reason="numba kernels")
+@pytest.mark.parametrize("full_circle", [False, True])
+def test_detection_kernels_equal_the_numpy_path_bitwise(full_circle: bool) -> None:
+    overrides = {**CROWDED, "sensors": {"full_circle": full_circle, "n_rays": 16, "range_max_m": 9.0}}
+    fast, reference = build_config(**overrides, backend="numba"), build_config(**overrides, backend="numpy")
+    batch = BatchWorld.build(fast, default_start_poses(fast), [np.random.default_rng([4, e]) for e in range(6)])
+    rng = np.random.default_rng(8)
+    poses = np.concatenate([rng.uniform(1, 19, (6, 4, 2)), rng.uniform(-np.pi, np.pi, (6, 4, 1))], axis=2)
+    poses[..., 0] += rng.uniform(0, 10, (6, 4))
+    got = detect_batch(fast, batch, poses, [np.random.default_rng([9, e]) for e in range(6)])
+    expected = detect_batch(reference, batch, poses, [np.random.default_rng([9, e]) for e in range(6)])
+    np.testing.assert_array_equal(got.visible, expected.visible)
+    np.testing.assert_array_equal(got.ranges, expected.ranges)
+    np.testing.assert_array_equal(got.bearings, expected.bearings)
+    assert 0 < got.visible.sum() < got.visible.size - 6 * 5  # some seen, some out of range, sector or sight

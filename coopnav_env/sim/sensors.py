@@ -24,6 +24,7 @@ from coopnav_env.backend import resolve_backend
 from coopnav_env.config import EnvConfig, SensorConfig
 from coopnav_env.filter.kinematics import FloatArray, wrap_angle
 from coopnav_env.filter.measurements import BEACON, Detections
+from coopnav_env.sim.detection_kernels import detection_geometry, noisy_detections
 from coopnav_env.sim.raycast import RayGeometry, cast_rays_batch
 from coopnav_env.sim.world import BatchWorld, World
 
@@ -187,27 +188,43 @@ def detect_batch(config: EnvConfig, world: BatchWorld, poses: FloatArray, rngs: 
     """
     n_envs, n_robots = poses.shape[:2]
     n_entities = n_robots + 1
+    shape = (n_envs, n_entities, n_entities)
+    backend = resolve_backend(config.backend)
     positions = np.concatenate([world.beacon_xy[:, None, :], poses[..., :2]], axis=1)
     headings = np.concatenate([np.zeros((n_envs, 1)), poses[..., 2]], axis=1)
     dx = positions[:, None, :, 0] - positions[:, :, None, 0]
     dy = positions[:, None, :, 1] - positions[:, :, None, 1]
-    true_range = np.hypot(dx, dy)
     directions = np.arctan2(dy, dx)  # world frame [rad]: also the lines of sight's angles
-    true_bearing = wrap_angle(directions - headings[:, :, None])
     max_range, range_std, bearing_std, others = _detection_constants(config)
-    candidate = (true_range <= max_range) & others
-    candidate[:, 1:] &= in_field_of_view(true_bearing[:, 1:], config.sensors)
-    env, observer, target = np.nonzero(candidate)
+    if backend == "numba":  # the same numbers as the numpy path below, in one compiled loop
+        true_range, true_bearing = np.empty(shape), np.empty(shape)
+        candidate = np.empty(shape, dtype=bool)
+        los = np.empty((n_envs * n_entities * n_entities, 6))
+        sensors = config.sensors
+        count = detection_geometry(
+            positions, headings, directions, max_range[:, 0], sensors.sector_half_width_rad, sensors.full_circle,
+            true_range, true_bearing, candidate, los,
+        )  # fmt: skip
+        env, observer, target = los[:count, :3].astype(np.int64).T
+        origins, distance = los[:count, 3:5], los[:count, 5]
+    else:
+        true_range = np.hypot(dx, dy)
+        true_bearing = wrap_angle(directions - headings[:, :, None])
+        candidate = (true_range <= max_range) & others
+        candidate[:, 1:] &= in_field_of_view(true_bearing[:, 1:], config.sensors)
+        env, observer, target = np.nonzero(candidate)
+        origins, distance = positions[env, observer], true_range[env, observer, target]
     if len(observer):
         angles = directions[env, observer, target]
-        distance = true_range[env, observer, target]
-        clear = cast_rays_batch(
-            positions[env, observer], angles, distance, env, world.los_geometry, backend=resolve_backend(config.backend)
-        )
+        clear = cast_rays_batch(origins, angles, distance, env, world.los_geometry, backend=backend)
         candidate[env, observer, target] = clear >= distance - 1e-9
     noise = _draw_normals(rngs, (2, n_entities, n_entities))
-    ranges = np.maximum(true_range + range_std * noise[:, 0], 0.0)
-    bearings = wrap_angle(true_bearing + bearing_std * noise[:, 1])
+    if backend == "numba":
+        ranges, bearings = np.empty(shape), np.empty(shape)
+        noisy_detections(true_range, true_bearing, range_std[:, 0], bearing_std[:, 0], noise, ranges, bearings)
+    else:
+        ranges = np.maximum(true_range + range_std * noise[:, 0], 0.0)
+        bearings = wrap_angle(true_bearing + bearing_std * noise[:, 1])
     return BatchDetections(visible=candidate, ranges=ranges, bearings=bearings)
 
 
