@@ -10,6 +10,7 @@ LAYERS: dict[str, tuple[str, ...]] = {
     "ground": ("config", "backend", "stats", "layers"),
     "filter": ("kinematics", "kernels", "measurements", "particle_filter", "likelihood", "recovery", "localization"),
     "sim": (
+        "ray_kernel",
         "raycast",
         "bodies",
         "arena",

@@ -15,6 +15,7 @@ numpy view on pymunk's own buffer, rebuilt if pymunk ever moves that buffer.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -23,6 +24,7 @@ import pymunk.batch as pmbatch
 from numpy.typing import NDArray
 from pymunk._chipmunk_cffi import ffi, lib
 
+from coopnav_env.backend import NUMBA_AVAILABLE
 from coopnav_env.filter.kinematics import FloatArray
 
 MOTION_FIELDS = pmbatch.BodyFields.ANGLE | pmbatch.BodyFields.VELOCITY | pmbatch.BodyFields.ANGULAR_VELOCITY
@@ -96,3 +98,33 @@ class BodyRecords:
         array.num = 0
         lib.cpSpaceEachBody(self._space, _SET, self._data)
         array.num = count
+
+
+def drive_controls(
+    records: FloatArray, robot_rows: NDArray[np.int64], control_rows: NDArray[np.int64], speed: FloatArray, yaw_rate: FloatArray
+) -> None:
+    # Each control body moves at the robot's speed along the robot's current heading
+    # (motion records: angle, vx, vy, angular velocity); math.cos is libm, as before batching.
+    for i in range(robot_rows.shape[0]):
+        angle = records[robot_rows[i], 0]
+        row = control_rows[i]
+        records[row, 1] = speed[i] * math.cos(angle)
+        records[row, 2] = speed[i] * math.sin(angle)
+        records[row, 3] = yaw_rate[i]
+
+
+def poses_from_records(records: FloatArray, robot_rows: NDArray[np.int64], out: FloatArray) -> None:
+    # Pose records: angle, x, y. Headings wrapped to (-pi, pi] by libm atan2 (as before batching).
+    for i in range(robot_rows.shape[0]):
+        row = robot_rows[i]
+        angle = records[row, 0]
+        out[i, 0] = records[row, 1]
+        out[i, 1] = records[row, 2]
+        out[i, 2] = math.atan2(math.sin(angle), math.cos(angle))
+
+
+if NUMBA_AVAILABLE:
+    import numba
+
+    drive_controls = numba.njit(cache=True)(drive_controls)
+    poses_from_records = numba.njit(cache=True)(poses_from_records)

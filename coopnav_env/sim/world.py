@@ -24,20 +24,13 @@ from numpy.typing import NDArray
 from coopnav_env.backend import NUMBA_AVAILABLE
 from coopnav_env.config import CircleObstacle, EnvConfig, Obstacle
 from coopnav_env.filter.kinematics import FloatArray
-from coopnav_env.sim.arena import default_start_poses, obstacle_bounding_circle, random_obstacles
-from coopnav_env.sim.bodies import MOTION_FIELDS, POSE_FIELDS, BodyRecords
+from coopnav_env.sim.arena import default_start_poses as default_start_poses  # re-exported: the env and tasks import them here
+from coopnav_env.sim.arena import obstacle_bounding_circle as obstacle_bounding_circle
+from coopnav_env.sim.arena import random_obstacles
+from coopnav_env.sim.bodies import MOTION_FIELDS, POSE_FIELDS, BodyRecords, drive_controls, poses_from_records
 from coopnav_env.sim.raycast import RayGeometry
 
 ROBOT_COLLISION_TYPE = 1
-__all__ = [
-    "BatchWorld",
-    "World",
-    "advance_worlds",
-    "default_start_poses",
-    "obstacle_bounding_circle",
-    "random_obstacles",
-    "read_poses",
-]
 
 
 def _count_collision(arbiter: pymunk.Arbiter, space: pymunk.Space, counts: NDArray[np.int64]) -> None:
@@ -45,29 +38,6 @@ def _count_collision(arbiter: pymunk.Arbiter, space: pymunk.Space, counts: NDArr
         body = shape.body
         if shape.collision_type == ROBOT_COLLISION_TYPE and body is not None and body.body_type == pymunk.Body.DYNAMIC:
             counts[shape.robot_index] += 1  # type: ignore[attr-defined]
-
-
-def _drive_controls(
-    records: FloatArray, robot_rows: NDArray[np.int64], control_rows: NDArray[np.int64], speed: FloatArray, yaw_rate: FloatArray
-) -> None:
-    # Each control body moves at the robot's speed along the robot's current heading
-    # (motion records: angle, vx, vy, angular velocity); math.cos is libm, as before batching.
-    for i in range(robot_rows.shape[0]):
-        angle = records[robot_rows[i], 0]
-        row = control_rows[i]
-        records[row, 1] = speed[i] * math.cos(angle)
-        records[row, 2] = speed[i] * math.sin(angle)
-        records[row, 3] = yaw_rate[i]
-
-
-def _poses_from_records(records: FloatArray, robot_rows: NDArray[np.int64], out: FloatArray) -> None:
-    # Pose records: angle, x, y. Headings wrapped to (-pi, pi] by libm atan2 (as before batching).
-    for i in range(robot_rows.shape[0]):
-        row = robot_rows[i]
-        angle = records[row, 0]
-        out[i, 0] = records[row, 1]
-        out[i, 1] = records[row, 2]
-        out[i, 2] = math.atan2(math.sin(angle), math.cos(angle))
 
 
 def _box_segments_kernel(poses: FloatArray, half: FloatArray, out: FloatArray) -> None:
@@ -89,8 +59,6 @@ if NUMBA_AVAILABLE:
     import numba
 
     _box_segments_kernel = numba.njit(cache=True)(_box_segments_kernel)
-    _drive_controls = numba.njit(cache=True)(_drive_controls)
-    _poses_from_records = numba.njit(cache=True)(_poses_from_records)
 
 
 class World:
@@ -261,7 +229,7 @@ def advance_worlds(worlds: Sequence[World], speed: FloatArray, steering: FloatAr
     for world, v, omega in zip(worlds, speed, yaw_rate):
         motion, robots, controls = world._motion, world._robot_rows, world._control_rows
         for _ in range(substeps):
-            _drive_controls(motion.read(), robots, controls, v, omega)
+            drive_controls(motion.read(), robots, controls, v, omega)
             motion.write()
             motion.step(h)
 
@@ -271,7 +239,7 @@ def read_poses(worlds: Sequence[World], out: FloatArray | None = None) -> FloatA
     if out is None:
         out = np.empty((len(worlds), worlds[0].n_robots if worlds else 0, 3))
     for world, poses in zip(worlds, out):
-        _poses_from_records(world._pose_records.read(), world._pose_rows, poses)
+        poses_from_records(world._pose_records.read(), world._pose_rows, poses)
     return out
 
 
