@@ -231,3 +231,16 @@ def test_detection_kernels_equal_the_numpy_path_bitwise(full_circle: bool) -> No
     np.testing.assert_array_equal(got.ranges, expected.ranges)
     np.testing.assert_array_equal(got.bearings, expected.bearings)
     assert 0 < got.visible.sum() < got.visible.size - 6 * 5  # some seen, some out of range, sector or sight
+
+
+def test_sensors_reject_poses_or_generators_that_do_not_fit_the_batch() -> None:
+    config = build_config()
+    batch = BatchWorld.build(config, default_start_poses(config), [np.random.default_rng(e) for e in range(2)])
+    laser = BatchLaserScanner(config, batch)
+    poses = batch.robot_poses()
+    with pytest.raises(ValueError, match="one generator per env"):
+        laser.scan(poses, [np.random.default_rng(0)])
+    with pytest.raises(ValueError, match="one generator per env"):
+        detect_batch(config, batch, poses, [np.random.default_rng(0)] * 3)
+    with pytest.raises(ValueError, match=r"shape \(n_envs, n_robots, 3\) = \(2, 3, 3\)"):
+        laser.true_ranges(poses[:1])

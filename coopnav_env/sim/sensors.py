@@ -63,6 +63,15 @@ class BatchDetections:
         return Detections(visible=self.visible[e], ranges=self.ranges[e], bearings=self.bearings[e])
 
 
+def _check_batch(world: BatchWorld, poses: FloatArray, rngs: Sequence[np.random.Generator] | None = None) -> None:
+    """Raise ValueError unless ``poses`` is ``(E, N, 3)`` for the batch and there is one generator per env."""
+    expected = (world.n_envs, world.n_robots, 3)
+    if np.shape(poses) != expected:
+        raise ValueError(f"poses must have shape (n_envs, n_robots, 3) = {expected}, got {np.shape(poses)}")
+    if rngs is not None and len(rngs) != world.n_envs:
+        raise ValueError(f"need one generator per env ({world.n_envs}), got {len(rngs)}")
+
+
 def _draw_normals(rngs: Sequence[np.random.Generator], shape: tuple[int, ...]) -> FloatArray:
     """``(E, *shape)`` standard normals, env e's drawn from ``rngs[e]`` alone (as a single env draws them)."""
     out = np.empty((len(rngs), *shape))
@@ -105,6 +114,7 @@ class BatchLaserScanner:
         """Noise-free ranges ``(E, N, n_rays)`` [m] from the robot centres at ``poses (E, N, 3)``."""
         if self._version != self.world.version:  # an env was reset: new obstacles
             self._build()
+        _check_batch(self.world, poses)
         n_envs, n_robots = poses.shape[:2]
         n_rays = len(self.relative_angles)
         origins = np.repeat(poses[..., :2], n_rays, axis=1).reshape(-1, 2)
@@ -126,6 +136,7 @@ class BatchLaserScanner:
 
     def scan(self, poses: FloatArray, rngs: Sequence[np.random.Generator]) -> FloatArray:
         """Noisy ranges ``(E, N, n_rays)`` [m], clipped to ``[0, range_max_m]``; env e's noise from ``rngs[e]``."""
+        _check_batch(self.world, poses, rngs)
         ranges = self.true_ranges(poses)
         noise = self.config.range_noise_std_m * _draw_normals(rngs, ranges.shape[1:])
         return np.clip(ranges + noise, 0.0, self.config.range_max_m)
@@ -186,6 +197,7 @@ def detect_batch(config: EnvConfig, world: BatchWorld, poses: FloatArray, rngs: 
     beacon sees 360 deg within ``beacon.range_m``. Obstacles block the line of
     sight (robots do not); all envs' lines of sight are one ray cast.
     """
+    _check_batch(world, poses, rngs)
     n_envs, n_robots = poses.shape[:2]
     n_entities = n_robots + 1
     shape = (n_envs, n_entities, n_entities)
