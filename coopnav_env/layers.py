@@ -9,13 +9,25 @@ from __future__ import annotations
 LAYERS: dict[str, tuple[str, ...]] = {
     "ground": ("config", "backend", "stats", "command_line", "layers"),
     "filter": ("kinematics", "kernels", "measurements", "particle_filter", "likelihood", "recovery", "localization"),
-    "sim": ("raycast", "world", "sensors", "observation", "rendering", "recording", "env"),
+    "sim": (
+        "ray_kernel",
+        "raycast",
+        "bodies",
+        "arena",
+        "world",
+        "detection_kernels",
+        "sensors",
+        "observation",
+        "rendering",
+        "recording",
+        "env",
+    ),
     "nav": ("paths", "splines", "progress", "navigation"),
     "tasks": (
         "scenarios", "teams", "guided", "episode", "task_env", "single_agent", "registry",
         "big_loop_v0", "short_loop_v0", "daisy_v0", "far_loop_v0", "tiny_loop_v0",
     ),
-    "api": ("__init__", "benchmark"),
+    "api": ("__init__", "benchmark", "sim_benchmark"),
 }
 """Layer name -> its modules in import order. ``ground`` and ``api`` modules sit at the package top."""
 

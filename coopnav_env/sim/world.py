@@ -6,112 +6,59 @@ dynamic boxes whose velocity is set from the bicycle model at every physics
 substep; pymunk resolves contacts, so a blocked robot really stops or slides
 while its odometry still reports the commanded motion.
 
-Ray casting is one batched numpy computation over all rays and all segments
-and circles (walls, obstacle edges, robot boxes, obstacle and beacon circles).
+:class:`BatchWorld` drives E such worlds (one space each) in one tight loop:
+velocities are written and poses read through :mod:`coopnav_env.sim.bodies`
+(one bulk call per space instead of an attribute write per body). A single
+:class:`World` runs the same code as a batch of one.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Sequence
 
 import numpy as np
 import pymunk
 from numpy.typing import NDArray
 
-from coopnav_env.config import CircleObstacle, EnvConfig, Obstacle, PolygonObstacle, WorldConfig
+from coopnav_env.backend import NUMBA_AVAILABLE
+from coopnav_env.config import CircleObstacle, EnvConfig, Obstacle
 from coopnav_env.filter.kinematics import FloatArray
+from coopnav_env.sim.arena import default_start_poses as default_start_poses  # re-exported: the env and tasks import them here
+from coopnav_env.sim.arena import obstacle_bounding_circle as obstacle_bounding_circle
+from coopnav_env.sim.arena import random_obstacles
+from coopnav_env.sim.bodies import MOTION_FIELDS, POSE_FIELDS, BodyRecords, drive_controls, poses_from_records
+from coopnav_env.sim.raycast import RayGeometry
 
 ROBOT_COLLISION_TYPE = 1
-_MAX_PLACEMENT_ATTEMPTS = 2000
 
 
-def default_start_poses(config: EnvConfig) -> FloatArray:
-    """A row of robots ``start_offset_m`` beside the beacon, facing away from it [m, rad]."""
-    if config.start_poses is not None:
-        return np.asarray(config.start_poses, dtype=np.float64)
-    bx, by = config.beacon.position_m
-    toward_center = 1.0 if bx <= config.world.width_m / 2 else -1.0
-    heading = 0.0 if toward_center > 0 else math.pi
-    offsets = (np.arange(config.n_robots) - (config.n_robots - 1) / 2) * config.start_spacing_m
-    poses = np.zeros((config.n_robots, 3))
-    poses[:, 0] = bx + toward_center * config.start_offset_m
-    poses[:, 1] = by + offsets
-    poses[:, 2] = heading
-    return poses
-
-
-def _polygon_vertices(center: FloatArray, radius: float, n_sides: int, rotation: float) -> tuple[tuple[float, float], ...]:
-    angles = rotation + 2 * np.pi * np.arange(n_sides) / n_sides
-    return tuple((float(center[0] + radius * np.cos(a)), float(center[1] + radius * np.sin(a))) for a in angles)
-
-
-def obstacle_bounding_circle(obstacle: Obstacle) -> tuple[FloatArray, float]:
-    """Center [m] and radius [m] of a circle enclosing the obstacle."""
-    if isinstance(obstacle, CircleObstacle):
-        return np.asarray(obstacle.center_m, dtype=np.float64), obstacle.radius_m
-    vertices = np.asarray(obstacle.vertices_m, dtype=np.float64)
-    center = vertices.mean(axis=0)
-    return center, float(np.max(np.linalg.norm(vertices - center, axis=1)))
-
-
-def random_obstacles(
-    world: WorldConfig,
-    keep_free: FloatArray,
-    rng: np.random.Generator,
-    keep_out: Callable[[FloatArray, float], bool] | None = None,
-    circles_only: bool = False,
-) -> tuple[Obstacle, ...]:
-    """Draw ``world.n_random_obstacles`` circles and regular polygons from ``rng``.
-
-    Each keeps ``world.start_clearance_m`` from every point in ``keep_free (K, 2)``,
-    a robot-length gap from the walls and from every other obstacle. ``keep_out(center,
-    radius)`` rejects more candidates (a scenario's path corridors); ``circles_only``
-    draws circles only (and no shape or rotation numbers from ``rng``).
-
-    Raises:
-        ValueError: when the obstacles cannot be placed (arena too crowded).
-    """
-    low, high = world.random_obstacle_size_m
-    placed: list[tuple[FloatArray, float]] = [obstacle_bounding_circle(o) for o in world.obstacles]
-    obstacles: list[Obstacle] = []
-    for _ in range(world.n_random_obstacles):
-        for _attempt in range(_MAX_PLACEMENT_ATTEMPTS):
-            radius = float(rng.uniform(low, high))
-            margin = radius + 1.0
-            if 2 * margin >= min(world.width_m, world.height_m):
-                raise ValueError(f"random obstacles of radius {radius:.2f} m do not fit the arena")
-            center = np.array([rng.uniform(margin, world.width_m - margin), rng.uniform(margin, world.height_m - margin)])
-            kind = 0 if circles_only else int(rng.integers(0, 4))  # 0: circle, 1-3: polygon with 3 + kind sides
-            rotation = 0.0 if circles_only else float(rng.uniform(0, 2 * np.pi))
-            if keep_out is not None and keep_out(center, radius):
-                continue
-            if np.any(np.linalg.norm(keep_free - center, axis=1) < world.start_clearance_m + radius):
-                continue
-            if any(np.linalg.norm(c - center) < r + radius + 1.0 for c, r in placed):
-                continue
-            obstacle: Obstacle = (
-                CircleObstacle((float(center[0]), float(center[1])), radius)
-                if kind == 0
-                else PolygonObstacle(_polygon_vertices(center, radius, kind + 3, rotation))
-            )
-            obstacles.append(obstacle)
-            placed.append((center, radius))
-            break
-        else:
-            raise ValueError(
-                f"could not place {world.n_random_obstacles} random obstacles in a "
-                f"{world.width_m} x {world.height_m} m arena; lower world.n_random_obstacles"
-            )
-    return tuple(obstacles)
-
-
-def _count_collision(arbiter: pymunk.Arbiter, space: pymunk.Space, counts: dict[int, int]) -> None:
+def _count_collision(arbiter: pymunk.Arbiter, space: pymunk.Space, counts: NDArray[np.int64]) -> None:
     for shape in arbiter.shapes:
         body = shape.body
         if shape.collision_type == ROBOT_COLLISION_TYPE and body is not None and body.body_type == pymunk.Body.DYNAMIC:
-            index = shape.robot_index  # type: ignore[attr-defined]
-            counts[index] = counts.get(index, 0) + 1
+            counts[shape.robot_index] += 1  # type: ignore[attr-defined]
+
+
+def _box_segments_kernel(poses: FloatArray, half: FloatArray, out: FloatArray) -> None:
+    # The numpy formula of World.robot_box_segments, term for term (so bit for bit), into
+    # out (E, 4N, 4): corner j of robot i starts edge 4i + j and ends edge 4i + j - 1.
+    for e in range(poses.shape[0]):
+        for i in range(poses.shape[1]):
+            c, s = math.cos(poses[e, i, 2]), math.sin(poses[e, i, 2])
+            for j in range(4):
+                x = poses[e, i, 0] + c * half[j, 0] - s * half[j, 1]
+                y = poses[e, i, 1] + s * half[j, 0] + c * half[j, 1]
+                out[e, 4 * i + j, 0] = x
+                out[e, 4 * i + j, 1] = y
+                out[e, 4 * i + (j + 3) % 4, 2] = x
+                out[e, 4 * i + (j + 3) % 4, 3] = y
+
+
+if NUMBA_AVAILABLE:
+    import numba
+
+    _box_segments_kernel = numba.njit(cache=True)(_box_segments_kernel)
 
 
 class World:
@@ -132,13 +79,32 @@ class World:
         self.beacon_xy = beacon_xy
         self.space = pymunk.Space()
         self.space.gravity = (0.0, 0.0)
-        self.collision_counts: dict[int, int] = {}
+        self.collision_counts: NDArray[np.int64] = np.zeros(len(start_poses), dtype=np.int64)
         self.space.on_collision(ROBOT_COLLISION_TYPE, None, begin=_count_collision, data=self.collision_counts)
         self._add_static_geometry()
         self.controls: list[pymunk.Body] = []
         self.bodies = [self._add_robot(i, pose) for i, pose in enumerate(start_poses)]
         self._check_start_free(start_poses)
         self._build_static_arrays()
+        self._attach_records()
+        self.batch = BatchWorld([self])
+        """This world as a batch of one (what :mod:`coopnav_env.sim.sensors` works on)."""
+
+    def _attach_records(self) -> None:
+        self._motion = BodyRecords(self.space, MOTION_FIELDS)
+        self._pose_records = BodyRecords(self.space, POSE_FIELDS)
+        self._robot_rows = self._motion.rows(self.bodies)
+        self._control_rows = self._motion.rows(self.controls)
+        self._pose_rows = self._pose_records.rows(self.bodies)
+
+    def __getstate__(self) -> dict[str, object]:
+        state = self.__dict__.copy()
+        del state["_motion"], state["_pose_records"]  # views on pymunk's native buffers: rebuilt on load
+        return state
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        self.__dict__.update(state)
+        self._attach_records()
 
     def _add_static_geometry(self) -> None:
         w, h = self.config.world.width_m, self.config.world.height_m
@@ -216,30 +182,138 @@ class World:
 
     def robot_poses(self) -> FloatArray:
         """True poses ``(N, 3)`` [m, rad] (ground truth: never for observations)."""
-        return np.array([[b.position.x, b.position.y, math.atan2(math.sin(b.angle), math.cos(b.angle))] for b in self.bodies])
+        return read_poses([self])[0]
 
     def collisions(self) -> NDArray[np.int64]:
         """Collisions begun so far per robot ``(N,)``."""
-        return np.array([self.collision_counts.get(i, 0) for i in range(self.n_robots)], dtype=np.int64)
+        return self.collision_counts.copy()
 
     def advance(self, speed: FloatArray, steering: FloatArray, dt: float) -> None:
         """Drive every robot with true inputs ``speed (N,)`` [m/s], ``steering (N,)`` [rad] for ``dt`` [s]."""
-        substeps = self.config.world.physics_substeps
-        h = dt / substeps
-        yaw_rate = speed * np.tan(steering) / self.config.robot.wheelbase_m
-        for _ in range(substeps):
-            for body, control, v, omega in zip(self.bodies, self.controls, speed, yaw_rate):
-                angle = body.angle
-                control.velocity = (float(v * math.cos(angle)), float(v * math.sin(angle)))
-                control.angular_velocity = float(omega)
-            self.space.step(h)
+        advance_worlds([self], np.asarray(speed)[None], np.asarray(steering)[None], dt)
 
     def robot_box_segments(self, poses: FloatArray) -> FloatArray:
-        """Edges ``(4N, 4)`` of the robot boxes at ``poses``, robot by robot (edges 4i..4i+3 are robot i's)."""
+        """Edges ``(..., 4N, 4)`` of the robot boxes at ``poses (..., N, 3)``, robot by robot (edges 4i..4i+3 are robot i's)."""
         half = self._box_corners
-        cos, sin = np.cos(poses[:, 2:3]), np.sin(poses[:, 2:3])
-        segments = np.empty((len(poses), 4, 4))
-        segments[..., 0] = poses[:, 0:1] + cos * half[:, 0] - sin * half[:, 1]
-        segments[..., 1] = poses[:, 1:2] + sin * half[:, 0] + cos * half[:, 1]
-        segments[..., 2:] = segments[:, [1, 2, 3, 0], :2]  # each edge ends where the next begins
-        return segments.reshape(-1, 4)
+        cos, sin = np.cos(poses[..., 2:3]), np.sin(poses[..., 2:3])
+        segments = np.empty((*poses.shape[:-1], 4, 4))
+        segments[..., 0] = poses[..., 0:1] + cos * half[:, 0] - sin * half[:, 1]
+        segments[..., 1] = poses[..., 1:2] + sin * half[:, 0] + cos * half[:, 1]
+        segments[..., 2:] = segments[..., [1, 2, 3, 0], :2]  # each edge ends where the next begins
+        return segments.reshape(*poses.shape[:-2], -1, 4)
+
+    def write_box_segments(self, poses: FloatArray, out: FloatArray) -> None:
+        """:meth:`robot_box_segments` of ``poses (E, N, 3)`` written into ``out (E, 4N, 4)`` (numba when installed)."""
+        _box_segments_kernel(poses, self._box_corners, out)
+
+
+def advance_worlds(worlds: Sequence[World], speed: FloatArray, steering: FloatArray, dt: float) -> None:
+    """Drive E worlds' robots (same config) with ``speed (E, N)`` [m/s], ``steering (E, N)`` [rad] for ``dt`` [s].
+
+    Each world's space is stepped ``physics_substeps`` times; before every substep
+    each control body gets its robot's speed along the robot's current heading and
+    the bicycle model's yaw rate, written for all bodies of the space in one call.
+    """
+    if len(worlds) == 0:
+        return
+    config = worlds[0].config
+    substeps = config.world.physics_substeps
+    h = dt / substeps
+    speed = np.asarray(speed, dtype=np.float64)
+    yaw_rate = speed * np.tan(steering) / config.robot.wheelbase_m
+    if speed.shape != (len(worlds), worlds[0].n_robots) or yaw_rate.shape != speed.shape:
+        raise ValueError(
+            f"speed and steering must have shape (n_envs, n_robots) = {(len(worlds), worlds[0].n_robots)}, "
+            f"got {speed.shape} and {np.shape(steering)}"
+        )
+    for world, v, omega in zip(worlds, speed, yaw_rate):
+        motion, robots, controls = world._motion, world._robot_rows, world._control_rows
+        for _ in range(substeps):
+            drive_controls(motion.read(), robots, controls, v, omega)
+            motion.write()
+            motion.step(h)
+
+
+def read_poses(worlds: Sequence[World], out: FloatArray | None = None) -> FloatArray:
+    """True poses ``(E, N, 3)`` [m, rad] of E worlds' robots, headings in (-pi, pi] (ground truth)."""
+    if out is None:
+        out = np.empty((len(worlds), worlds[0].n_robots if worlds else 0, 3))
+    for world, poses in zip(worlds, out):
+        poses_from_records(world._pose_records.read(), world._pose_rows, poses)
+    return out
+
+
+class BatchWorld:
+    """E worlds of one configuration (one ``pymunk.Space`` each), driven and read together.
+
+    Args:
+        worlds: the E worlds (same ``config``, so the same robot count).
+
+    Raises:
+        ValueError: when ``worlds`` is empty or their configurations differ.
+    """
+
+    def __init__(self, worlds: Sequence[World]) -> None:
+        if len(worlds) == 0:
+            raise ValueError("a BatchWorld needs at least one world")
+        config = worlds[0].config
+        if any(w.config != config for w in worlds):
+            raise ValueError("every world of a BatchWorld must share one EnvConfig")
+        self.config = config
+        self.worlds: list[World] = list(worlds)
+        self.version = 0
+        """Counts :meth:`replace` calls: sensors rebuild their per-env geometry when it changes."""
+        self._poses = np.empty((len(worlds), worlds[0].n_robots, 3))
+        self._build_geometry()
+
+    def _build_geometry(self) -> None:
+        self.beacon_xy: FloatArray = np.stack([w.beacon_xy for w in self.worlds])
+        """``(E, 2)`` beacon positions [m]."""
+        self.los_geometry = RayGeometry.stack(
+            [w.obstacle_segments for w in self.worlds], [w.obstacle_circles for w in self.worlds]
+        )
+        """Obstacles and walls of every env: what blocks a line of sight."""
+
+    def replace(self, e: int, world: World) -> None:
+        """Put a new episode's ``world`` in slot ``e`` (a reset of env e; the others run on).
+
+        Raises:
+            ValueError: when ``world`` has another configuration or ``e`` is out of range.
+        """
+        if world.config != self.config:
+            raise ValueError("the new world must share the batch's EnvConfig")
+        if not 0 <= e < self.n_envs:
+            raise ValueError(f"env index {e} out of range for {self.n_envs} envs")
+        self.worlds[e] = world
+        self._build_geometry()
+        self.version += 1
+
+    @classmethod
+    def build(cls, config: EnvConfig, start_poses: FloatArray, rngs: Sequence[np.random.Generator]) -> BatchWorld:
+        """One world per generator in ``rngs``, from ``start_poses (N, 3)`` or ``(E, N, 3)`` [m, rad]."""
+        starts = np.broadcast_to(np.asarray(start_poses, dtype=np.float64), (len(rngs), config.n_robots, 3))
+        return cls([World(config, starts[e], rng) for e, rng in enumerate(rngs)])
+
+    @property
+    def n_envs(self) -> int:
+        return len(self.worlds)
+
+    @property
+    def n_robots(self) -> int:
+        return self.worlds[0].n_robots
+
+    def advance(self, speed: FloatArray, steering: FloatArray, dt: float) -> None:
+        """Drive all robots with true inputs ``speed (E, N)`` [m/s], ``steering (E, N)`` [rad] for ``dt`` [s]."""
+        advance_worlds(self.worlds, speed, steering, dt)
+
+    def robot_poses(self) -> FloatArray:
+        """True poses ``(E, N, 3)`` [m, rad] (ground truth: never for observations)."""
+        return read_poses(self.worlds, self._poses).copy()
+
+    def collisions(self) -> NDArray[np.int64]:
+        """Collisions begun so far ``(E, N)`` per env and robot."""
+        return np.stack([w.collision_counts for w in self.worlds])
+
+    def robot_box_segments(self, poses: FloatArray) -> FloatArray:
+        """Edges ``(E, 4N, 4)`` of the robot boxes at ``poses (E, N, 3)``."""
+        return self.worlds[0].robot_box_segments(poses)

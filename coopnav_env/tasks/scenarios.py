@@ -38,7 +38,7 @@ import numpy as np
 
 from coopnav_env.config import CircleObstacle, Obstacle, WorldConfig
 from coopnav_env.nav.paths import Path, catmull_rom_closed, circle, ellipse
-from coopnav_env.sim.world import random_obstacles
+from coopnav_env.sim.arena import random_obstacles
 
 # Odometry bias per episode makes dead reckoning drift the way a real car's does
 # (a slightly wrong wheel radius and steering trim); the filter does not know it.
