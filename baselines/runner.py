@@ -24,6 +24,8 @@ class Trace:
     true_poses: list[FloatArray] = field(default_factory=list)  # (N, 3) each
     estimates: list[FloatArray] = field(default_factory=list)  # (N, 3) each
     errors: list[FloatArray] = field(default_factory=list)  # (N,) position error [m]
+    nees: list[FloatArray] = field(default_factory=list)  # (N,) normalized estimation error squared
+    teammate_terms: list[FloatArray] = field(default_factory=list)  # (N,) teammate terms fused this step
     particles: list[tuple[int, FloatArray]] = field(default_factory=list)  # (step, (N, K, 2)) snapshots
     collisions: FloatArray | None = None
     obstacles: tuple[Any, ...] = ()
@@ -60,6 +62,8 @@ def run_episode(
         trace.true_poses.append(np.array([infos[a]["true_pose"] for a in agents]))
         trace.estimates.append(np.array([infos[a]["estimate"] for a in agents]))
         trace.errors.append(np.array([infos[a]["position_error"] for a in agents]))
+        trace.nees.append(np.array([infos[a]["nees"] for a in agents]))
+        trace.teammate_terms.append(np.array([infos[a]["teammate_terms"] for a in agents]))
         if snapshot_every and step % snapshot_every == 0:
             particles = env.localizer.filter.particles[:, :: max(env.config.filter.n_particles // 60, 1), :2]
             trace.particles.append((step, particles.copy()))

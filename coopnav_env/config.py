@@ -18,6 +18,7 @@ from typing import Any, TypeVar
 LIKELIHOODS = ("gaussian", "paper")
 FUSION_RULES = ("beacon_first", "all", "beacon_only", "propagator", "scout", "none")
 RESAMPLERS = ("systematic", "stratified", "multinomial")
+TEAMMATE_FUSIONS = ("point", "belief")
 BACKENDS = ("auto", "numba", "numpy")
 
 
@@ -189,13 +190,21 @@ class FilterConfig:
 
     ``resample_threshold`` is a fraction of M: resample when ESS falls *below*
     it (the paper's text says "greater than", a typo).
+
+    ``preset`` names a set of fusion settings (:data:`FILTER_PRESETS`):
+    ``"consistent"`` (the defaults below) or ``"paper"`` (what the paper ran). It is
+    applied by :func:`build_config` (and ``parallel_env``) and by
+    :meth:`from_preset`, under any key given explicitly; constructing the
+    dataclass directly takes every field as given.
     """
 
+    preset: str = "consistent"
     n_particles: int = 1024
     init_position_std_m: float = 0.1
     init_heading_std_rad: float = 0.05
     speed_noise_frac: float = 0.1  # xi_v std, fraction of |v| (eq. 7)
     steering_noise_std_rad: float = 0.05  # xi_phi std (eq. 8)
+    steering_limit_rad: float = RobotConfig.max_steering_rad  # particle steering clipped like the true one; 0: no clip
     likelihood: str = "gaussian"  # "gaussian" or "paper" (eq. 11-13)
     range_sigma_m: float = 0.15  # Gaussian likelihood std of range
     bearing_sigma_rad: float = 0.06  # Gaussian likelihood std of bearing
@@ -205,22 +214,49 @@ class FilterConfig:
     paper_min_error_range_m: float = 0.01  # guards the division of eq. 11
     paper_min_error_bearing_rad: float = 0.005  # guards the division of eq. 12
     fusion: str = "beacon_first"  # default rule for every robot (eq. 24)
+    teammate_fusion: str = "belief"  # "point": teammate's estimate as exact (eq. 22-23); "belief": its particle density
+    teammate_samples: int = 32  # "belief": teammate particles drawn by weight as kernel centres
+    teammate_reuse_distance_m: float = 2.0  # same pair fused again only after this much travel (0: every step)
+    teammate_reuse_decay: float = 0.5  # "belief": k-th re-fusion of a pair tempered to decay**k (1: none)
     teammate_uncertainty: bool = False  # inflate teammate-term noise by the teammate's covariance
     update_only_when_moving: bool = False  # paper 4.1: reweight only while the robot moves
     resample_threshold: float = 0.5
     resampler: str = "systematic"
+    roughening_scale: float = 0.5  # jitter after resampling, times Musso's bandwidth (0: off)
+    roughening_min_std_m: float = 0.01  # floor of the roughening kernel's position std
+    roughening_min_std_rad: float = 0.005  # floor of the roughening kernel's heading std
     estimate_min_weight: float = 0.0  # w_min of eq. 4, on normalized weights
     injection: bool = False  # augmented MCL: inject poses drawn from beacon detections when lost
     injection_alpha_slow: float = 0.01  # rate of the slow likelihood average
     injection_alpha_fast: float = 0.2  # rate of the fast likelihood average
     injection_max_fraction: float = 0.25  # at most this share of particles replaced per step
 
+    @classmethod
+    def from_preset(cls, preset: str, **overrides: Any) -> FilterConfig:
+        """The preset's settings with ``overrides`` on top.
+
+        Raises:
+            ConfigError: for an unknown preset or key, or an impossible value.
+        """
+        return _from_mapping(cls, {"preset": preset, **overrides}, "filter")
+
     def __post_init__(self) -> None:
+        _require(self.preset in FILTER_PRESETS, f"filter.preset must be one of {tuple(FILTER_PRESETS)}, got {self.preset!r}")
         _require(
             isinstance(self.n_particles, int) and self.n_particles >= 1,
             f"filter.n_particles must be an int >= 1, got {self.n_particles!r}",
         )
-        for name in ("init_position_std_m", "init_heading_std_rad", "speed_noise_frac", "steering_noise_std_rad"):
+        for name in (
+            "init_position_std_m",
+            "init_heading_std_rad",
+            "speed_noise_frac",
+            "steering_noise_std_rad",
+            "steering_limit_rad",
+            "teammate_reuse_distance_m",
+            "roughening_scale",
+            "roughening_min_std_m",
+            "roughening_min_std_rad",
+        ):
             _non_negative(f"filter.{name}", getattr(self, name))
         for name in (
             "range_sigma_m",
@@ -233,6 +269,18 @@ class FilterConfig:
             _positive(f"filter.{name}", getattr(self, name))
         _require(self.likelihood in LIKELIHOODS, f"filter.likelihood must be one of {LIKELIHOODS}, got {self.likelihood!r}")
         _require(self.fusion in FUSION_RULES, f"filter.fusion must be one of {FUSION_RULES}, got {self.fusion!r}")
+        _require(
+            0 < self.teammate_reuse_decay <= 1,
+            f"filter.teammate_reuse_decay must be in (0, 1], got {self.teammate_reuse_decay!r}",
+        )
+        _require(
+            isinstance(self.teammate_samples, int) and self.teammate_samples >= 1,
+            f"filter.teammate_samples must be an int >= 1, got {self.teammate_samples!r}",
+        )
+        _require(
+            self.teammate_fusion in TEAMMATE_FUSIONS,
+            f"filter.teammate_fusion must be one of {TEAMMATE_FUSIONS}, got {self.teammate_fusion!r}",
+        )
         _require(self.resampler in RESAMPLERS, f"filter.resampler must be one of {RESAMPLERS}, got {self.resampler!r}")
         _require(
             0 < self.injection_alpha_slow < self.injection_alpha_fast <= 1,
@@ -249,6 +297,33 @@ class FilterConfig:
             ("estimate_min_weight", self.estimate_min_weight, 0.0, 1.0),
         ):
             _require(low <= value < high, f"filter.{name} must be in [{low}, {high:.0f}), got {value!r}")
+
+
+# Fusion settings of each preset; every other FilterConfig key keeps its default.
+# "paper": the teammate's point estimate as exact (eq. 22-23) at every step, the inverse-error
+# likelihood (eq. 11-13), updates only while moving (4.1), no roughening.
+# "consistent": the teammate's belief as a kernel density of its particles, the same pair fused again only after
+# travel (Fox et al. 2000), Gaussian likelihood, roughening after resampling (Musso et al. 2001).
+FILTER_PRESETS: dict[str, dict[str, Any]] = {
+    "paper": {
+        "likelihood": "paper",
+        "teammate_fusion": "point",
+        "teammate_reuse_distance_m": 0.0,
+        "teammate_reuse_decay": 1.0,
+        "teammate_uncertainty": False,
+        "update_only_when_moving": True,
+        "roughening_scale": 0.0,
+    },
+    "consistent": {
+        "likelihood": "gaussian",
+        "teammate_fusion": "belief",
+        "teammate_reuse_distance_m": 2.0,
+        "teammate_reuse_decay": 0.5,
+        "teammate_uncertainty": False,
+        "update_only_when_moving": False,
+        "roughening_scale": 0.5,
+    },
+}
 
 
 @dataclass(frozen=True)
@@ -327,6 +402,10 @@ def _from_mapping(cls: type[ConfigT], values: Mapping[str, Any], path: str) -> C
     if unknown:
         where = f" in section {path!r}" if path else ""
         raise ConfigError(f"unknown config key(s) {unknown}{where}; valid keys: {sorted(fields)}")
+    if cls is FilterConfig and "preset" in values:
+        preset = values["preset"]
+        _require(preset in FILTER_PRESETS, f"filter.preset must be one of {tuple(FILTER_PRESETS)}, got {preset!r}")
+        values = {**FILTER_PRESETS[preset], **values}
     kwargs: dict[str, Any] = {}
     for name, value in values.items():
         factory = fields[name].default_factory
@@ -361,6 +440,8 @@ def build_config(config: EnvConfig | None = None, **overrides: Any) -> EnvConfig
         current = getattr(config, name, None)
         if dataclasses.is_dataclass(current) and isinstance(value, Mapping):
             section = {f.name: getattr(current, f.name) for f in dataclasses.fields(current)}
+            if isinstance(current, FilterConfig) and value.get("preset", current.preset) != current.preset:
+                section.update(FILTER_PRESETS[value["preset"]])  # a new preset replaces the old one's settings
             section.update(value)
             merged[name] = section
         else:

@@ -44,12 +44,15 @@ def _predict(
     yaw_mode: int,
     wheelbase: float,
     dt: float,
+    second_limit: float,
 ) -> None:
+    # second_limit: |u1| is clipped to it (the steering stop; math.inf for none).
     n_filters, n_particles, _ = particles.shape
     for b in range(n_filters):
         for m in range(n_particles):
             speed = controls[b, 0] + control_std[b, 0] * rng.standard_normal()
             second = controls[b, 1] + control_std[b, 1] * rng.standard_normal()
+            second = min(max(second, -second_limit), second_limit)
             yaw_rate = speed * math.tan(second) / wheelbase if yaw_mode == YAW_FROM_STEERING else second
             half = 0.5 * yaw_rate * dt
             h2 = half * half
@@ -93,22 +96,18 @@ def _accumulate_log_likelihood(
     extra_bearing_var: np.ndarray,
     params: np.ndarray,
     kind: int,
+    pair_next: np.ndarray,
     out: np.ndarray,
 ) -> None:
+    # anchors (K, A, 3): A = 1 (one anchor pose per term) or A = M (one per particle, a teammate's drawn particle).
     n_terms, n_particles = robot_index.shape[0], particles.shape[1]
+    per_particle = anchors.shape[1] > 1
     sigma_r, sigma_b = params[0], params[1]
     k = 0
     while k < n_terms:
         b = robot_index[k]
-        ax, ay, atheta = anchors[k, 0], anchors[k, 1], anchors[k, 2]
         # Both directions of one observation (eq. 14) share the geometry: evaluate them in one pass.
-        pair = (
-            k + 1 < n_terms
-            and robot_index[k + 1] == b
-            and anchors[k + 1, 0] == ax
-            and anchors[k + 1, 1] == ay
-            and anchors[k + 1, 2] == atheta
-        )
+        pair = k + 1 < n_terms and pair_next[k]
         last = k + 1 if pair else k
         var_r0 = sigma_r * sigma_r + extra_range_var[k]
         var_b0 = sigma_b * sigma_b + extra_bearing_var[k]
@@ -117,6 +116,8 @@ def _accumulate_log_likelihood(
         norm0 = -0.5 * (math.log(var_r0) + math.log(var_b0)) - _LOG_2PI
         norm1 = -0.5 * (math.log(var_r1) + math.log(var_b1)) - _LOG_2PI
         for m in range(n_particles):
+            a = m if per_particle else 0
+            ax, ay, atheta = anchors[k, a, 0], anchors[k, a, 1], anchors[k, a, 2]
             dx = ax - particles[b, m, 0]
             dy = ay - particles[b, m, 1]
             direction = math.atan2(dy, dx)

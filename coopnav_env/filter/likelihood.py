@@ -1,7 +1,8 @@
 """Range-bearing measurement models for the particle filter (paper eq. 9-14, 22-23).
 
 A *term* is one measurement between a robot and an anchor (the fixed beacon, or
-a teammate at its communicated estimate). Either the robot observes the anchor
+a teammate: at its communicated estimate, or, per particle, at a particle drawn
+from the teammate's belief). Either the robot observes the anchor
 (``robot_observes=True``: bearing in the particle's frame) or the anchor
 observes the robot (bearing in the anchor's frame). :func:`term_log_likelihood`
 evaluates many terms over all particles in one call.
@@ -91,18 +92,20 @@ def simulated_range_bearing(
 
     Args:
         particles: ``(K, M, 3)`` particles of the robot each term belongs to.
-        anchors: ``(K, 3)`` anchor poses (beacon or communicated teammate estimate).
+        anchors: ``(K, 3)`` anchor poses (beacon or communicated teammate estimate),
+            or ``(K, M, 3)``: one anchor pose per particle (drawn teammate particles).
         robot_observes: ``(K,)`` True where the robot measures the anchor.
 
     Returns:
         ``range (K, M)`` [m] and ``bearing (K, M)`` [rad] in the observer's frame.
     """
-    dx = anchors[:, None, 0] - particles[..., 0]
-    dy = anchors[:, None, 1] - particles[..., 1]
+    per_particle = anchors if anchors.ndim == 3 else anchors[:, None, :]
+    dx = per_particle[..., 0] - particles[..., 0]
+    dy = per_particle[..., 1] - particles[..., 1]
     ranges = np.hypot(dx, dy)
     direction = np.arctan2(dy, dx)
     bearing_from_robot = direction - particles[..., 2]
-    bearing_from_anchor = direction + np.pi - anchors[:, None, 2]
+    bearing_from_anchor = direction + np.pi - per_particle[..., 2]
     bearings = wrap_angle(np.where(robot_observes[:, None], bearing_from_robot, bearing_from_anchor))
     return ranges, bearings
 
@@ -173,7 +176,8 @@ def accumulate_term_log_likelihood(
     """Sum of term log likelihoods per filter: ``(B, M)`` for ``particles (B, M, 3)``.
 
     Term k belongs to filter ``robot_index[k]``; the other arguments are as in
-    :func:`term_log_likelihood`. ``backend="numba"`` runs one fused kernel.
+    :func:`term_log_likelihood` (``anchors`` ``(K, 3)`` or per particle ``(K, M, 3)``).
+    ``backend="numba"`` runs one fused kernel.
     """
     total = np.zeros(particles.shape[:2])
     if backend != "numba":
@@ -204,10 +208,16 @@ def accumulate_term_log_likelihood(
         ]
     )
     kind = kernels.KIND_PAPER if model.kind == "paper" else kernels.KIND_GAUSSIAN
+    anchor_rows = np.ascontiguousarray(anchors if anchors.ndim == 3 else anchors[:, None, :], dtype=np.float64)
+    robot_index = np.ascontiguousarray(robot_index, dtype=np.int64)
+    # Adjacent terms of one robot with the same anchor poses are the two directions of one observation.
+    pair_next = np.zeros(len(robot_index), dtype=np.bool_)
+    if len(robot_index) > 1:
+        pair_next[:-1] = (robot_index[:-1] == robot_index[1:]) & np.all(anchor_rows[:-1] == anchor_rows[1:], axis=(1, 2))
     kernels.accumulate_log_likelihood(
         particles,
-        np.ascontiguousarray(robot_index, dtype=np.int64),
-        np.ascontiguousarray(anchors, dtype=np.float64),
+        robot_index,
+        anchor_rows,
         np.ascontiguousarray(robot_observes, dtype=np.bool_),
         np.ascontiguousarray(measured_range, dtype=np.float64),
         np.ascontiguousarray(measured_bearing, dtype=np.float64),
@@ -215,6 +225,7 @@ def accumulate_term_log_likelihood(
         bearing_var,
         params,
         kind,
+        pair_next,
         total,
     )
     return total

@@ -10,9 +10,32 @@ Fusion rules (which measurement terms reweight robot j's particles):
 - ``"all"``: every available term.
 - ``"none"``: no term (pure dead reckoning, a reference).
 
-Teammate terms use the teammate's *communicated estimate* (its last estimate
-advanced by its own odometry), never its true pose. Both directions of every
-observation count (eq. 14).
+Teammate terms never use the teammate's true pose. ``teammate_fusion="point"``
+(the paper, eq. 22-23) uses its *communicated estimate* (its last estimate
+advanced by its own odometry) as if it were exact. ``"belief"`` (Fox, Burgard,
+Kruppa and Thrun, 2000) uses its communicated *belief* as a density: S particles
+drawn from it by weight are the centres of Gaussian kernels of covariance
+``h^2 Sigma_mate`` (Musso et al.'s bandwidth h for S draws), and each of my
+particles x is weighted by ``(1/S) sum_s p(z | x, x'_s)``, a Monte Carlo estimate
+of ``integral p(z | x, x') Bel_mate(x') dx'`` (the kernel widens each measurement's
+noise as in :func:`~coopnav_env.filter.likelihood.extra_variances`). Pairing each
+particle with one drawn teammate particle instead is also unbiased but leaves a
+handful of matching pairs out of M in the 6-D joint space, so the cloud collapses;
+the kernel mixture keeps the marginal smooth. Both directions of an observation
+count (eq. 14) and share the draws.
+
+Re-use guard. A mutual detection tells the robots their *relative* pose; it
+cannot shrink the error they have in common, and once j fused n, n's belief (and,
+after n fused j, j's own) holds that information. Fusing the pair at every step
+would count it again and again (the paper's overconfidence). Two rules bound it:
+(1) Fox et al.'s rule, ``teammate_reuse_distance_m``: the ordered pair (j, n) is
+fused again only after the two robots together travelled that distance by
+odometry (new relative drift to measure); (2) with ``"belief"`` fusion, the k-th
+fusion of the pair since either robot last had a beacon term (independent,
+absolute information) is tempered to the power ``teammate_reuse_decay ** k``, so
+all the re-fusions of one belief together weigh at most ``1 / (1 - decay)`` full
+fusions (2 for 0.5), a covariance-intersection-style bound for correlations the
+filters do not track.
 """
 
 from __future__ import annotations
@@ -26,7 +49,7 @@ from coopnav_env.config import FUSION_RULES, FilterConfig
 from coopnav_env.filter.kinematics import FloatArray, MotionModel
 from coopnav_env.filter.likelihood import MeasurementModel, accumulate_term_log_likelihood
 from coopnav_env.filter.measurements import BEACON, Detections
-from coopnav_env.filter.particle_filter import ParticleFilter
+from coopnav_env.filter.particle_filter import ParticleFilter, regularization_bandwidth, sample_indexes
 from coopnav_env.filter.recovery import LikelihoodMonitor, beacon_poses
 
 
@@ -109,6 +132,11 @@ class CooperativeLocalizer:
         self.terms_used: NDArray[np.int64] = np.zeros((n_robots, 2), dtype=np.int64)
         self.monitor = LikelihoodMonitor(n_robots, config.injection_alpha_slow, config.injection_alpha_fast)
         self.injected: NDArray[np.int64] = np.zeros(n_robots, dtype=np.int64)
+        self.odometer: FloatArray = np.zeros(n_robots)  # distance travelled by odometry [m]
+        # odometer[j] + odometer[n] when j last fused n (-inf: never), for the re-use guard.
+        self.fused_at: FloatArray = np.full((n_robots, n_robots), -np.inf)
+        # fusions of the ordered pair (j, n) since either last had a beacon term (tempering exponent).
+        self.fusion_count: NDArray[np.int64] = np.zeros((n_robots, n_robots), dtype=np.int64)
 
     @property
     def n_robots(self) -> int:
@@ -122,6 +150,9 @@ class CooperativeLocalizer:
         self.terms_used[:] = 0
         self.monitor = LikelihoodMonitor(self.n_robots, self.config.injection_alpha_slow, self.config.injection_alpha_fast)
         self.injected[:] = 0
+        self.odometer[:] = 0.0
+        self.fused_at[:] = -np.inf
+        self.fusion_count[:] = 0
 
     def set_fusion_rule(self, robot: int, rule: str, propagator: int | None = None) -> None:
         """Set robot ``robot``'s fusion rule (``propagator`` is needed for ``"scout"``)."""
@@ -140,57 +171,141 @@ class CooperativeLocalizer:
         return std
 
     def step(self, controls: FloatArray, dt: float, detections: Detections) -> None:
-        """Predict with odometry ``controls (N, 2)`` over ``dt`` [s], then fuse ``detections``."""
+        """Predict with odometry ``controls (N, 2)`` over ``dt`` [s], then fuse ``detections``.
+
+        ``terms_used`` counts the beacon and teammate terms actually fused this step.
+        """
+        config = self.config
         controls = np.asarray(controls, dtype=np.float64)
-        self.filter.predict(self.motion_model, controls, self.control_std(controls), dt)
+        limit = config.steering_limit_rad if config.steering_limit_rad > 0 else None
+        self.filter.predict(self.motion_model, controls, self.control_std(controls), dt, limit)
+        self.odometer += np.abs(controls[:, 0]) * dt
+        updating = np.abs(controls[:, 0]) > 1e-9 if config.update_only_when_moving else np.ones(self.n_robots, dtype=bool)
         robots, anchors, observes = [], [], []
         self.terms_used[:] = 0
         flags = detections.visible.tolist()
-        for robot in range(self.n_robots):
-            terms = select_terms(flags, robot, self.fusion_rules[robot], self.propagators[robot])
-            # Adjacent directions of one observation share their geometry in the kernel.
+        for robot in np.flatnonzero(updating).tolist():
+            terms = [t for t in select_terms(flags, robot, self.fusion_rules[robot], self.propagators[robot])
+                     if t.anchor == BEACON or self._may_fuse(robot, t.anchor - 1)]
+            # Adjacent directions of one observation share their geometry (and teammate draw) in the kernel.
             for term in sorted(terms, key=lambda t: (t.anchor, t.robot_observes)):
                 robots.append(robot)
                 anchors.append(term.anchor)
                 observes.append(term.robot_observes)
                 self.terms_used[robot, 0 if term.anchor == BEACON else 1] += 1
-        moving = np.abs(controls[:, 0]) > 1e-9
+                if term.anchor != BEACON:
+                    self.fused_at[robot, term.anchor - 1] = self.odometer[robot] + self.odometer[term.anchor - 1]
         if robots:
             robot_idx = np.asarray(robots)
             anchor_idx = np.asarray(anchors)
             robot_observes = np.asarray(observes, dtype=bool)
-            anchor_poses = np.repeat(self.beacon_pose[None, :], len(anchor_idx), axis=0)
-            anchor_covariances = np.zeros((len(anchor_idx), 3, 3))
-            teammate = anchor_idx != BEACON
-            if teammate.any():
-                # What a teammate broadcasts: its last estimate advanced by its own odometry.
-                communicated = self.motion_model.step(self.estimates, controls[:, 0], controls[:, 1], dt)
-                anchor_poses[teammate] = communicated[anchor_idx[teammate] - 1]
-                anchor_covariances[teammate] = self.covariances[anchor_idx[teammate] - 1]
             observer = np.where(robot_observes, robot_idx + 1, anchor_idx)
             target = np.where(robot_observes, anchor_idx, robot_idx + 1)
-            total = accumulate_term_log_likelihood(
-                self.measurement_model,
-                self.filter.particles,
-                robot_idx,
-                anchor_poses,
-                robot_observes,
-                detections.ranges[observer, target],
-                detections.bearings[observer, target],
-                anchor_covariances if self.config.teammate_uncertainty else None,
-                backend=self.filter.backend,
-            )
+            ranges = detections.ranges[observer, target]
+            bearings = detections.bearings[observer, target]
+            belief = (anchor_idx != BEACON) & (config.teammate_fusion == "belief")
+            total = np.zeros(self.filter.log_weights.shape)
+            if belief.any():
+                total += self._belief_log_likelihood(
+                    robot_idx[belief], anchor_idx[belief] - 1, robot_observes[belief], ranges[belief], bearings[belief]
+                )
+            direct = ~belief
+            if direct.any():
+                anchor_poses, anchor_covariances = self._anchor_poses(anchor_idx[direct], controls, dt)
+                total += accumulate_term_log_likelihood(
+                    self.measurement_model,
+                    self.filter.particles,
+                    robot_idx[direct],
+                    anchor_poses,
+                    robot_observes[direct],
+                    ranges[direct],
+                    bearings[direct],
+                    anchor_covariances if config.teammate_uncertainty else None,
+                    backend=self.filter.backend,
+                )
             mask = np.zeros(self.n_robots, dtype=bool)
             mask[robot_idx] = True
-            if self.config.update_only_when_moving:
-                mask &= moving
-            if self.config.injection:
+            self._count_fusions(robot_idx, anchor_idx)
+            if config.injection:
                 self._observe_likelihood(total, mask)
             self.filter.update(total, mask)
-            self.filter.resample(self.config.resample_threshold)
-            if self.config.injection:
+            resampled = self.filter.resample(config.resample_threshold)
+            min_std = np.array([config.roughening_min_std_m, config.roughening_min_std_m, config.roughening_min_std_rad])
+            self.filter.roughen(resampled, config.roughening_scale, min_std)
+            if config.injection:
                 self._inject(detections, mask)
-        self.estimates, self.covariances = self.filter.estimate(self.config.estimate_min_weight)
+        self.estimates, self.covariances = self.filter.estimate(config.estimate_min_weight)
+
+    def _count_fusions(self, robot_idx: NDArray[np.int64], anchor_idx: NDArray[np.int64]) -> None:
+        teammate = anchor_idx != BEACON
+        pairs = np.unique(robot_idx[teammate] * self.n_robots + anchor_idx[teammate] - 1)
+        self.fusion_count[pairs // self.n_robots, pairs % self.n_robots] += 1
+        independent = np.unique(robot_idx[~teammate])
+        self.fusion_count[independent, :] = 0
+        self.fusion_count[:, independent] = 0
+
+    def _may_fuse(self, robot: int, mate: int) -> bool:
+        """Re-use guard: robot and mate travelled ``teammate_reuse_distance_m`` since robot last fused mate."""
+        travelled = self.odometer[robot] + self.odometer[mate] - self.fused_at[robot, mate]
+        return bool(travelled >= self.config.teammate_reuse_distance_m)
+
+    def _anchor_poses(self, anchor_idx: NDArray[np.int64], controls: FloatArray, dt: float) -> tuple[FloatArray, FloatArray]:
+        """Anchor poses ``(K, 3)`` (beacon, or a teammate's communicated estimate) and covariances ``(K, 3, 3)``."""
+        teammate = anchor_idx != BEACON
+        mates = anchor_idx[teammate] - 1
+        poses = np.repeat(self.beacon_pose[None, :], len(anchor_idx), axis=0)
+        covariances = np.zeros((len(anchor_idx), 3, 3))
+        if teammate.any():
+            # What a teammate broadcasts: its last estimate advanced by its own odometry.
+            communicated = self.motion_model.step(self.estimates, controls[:, 0], controls[:, 1], dt)
+            poses[teammate] = communicated[mates]
+            covariances[teammate] = self.covariances[mates]
+        return poses, covariances
+
+    def _belief_log_likelihood(
+        self,
+        robot_idx: NDArray[np.int64],
+        mates: NDArray[np.int64],
+        robot_observes: NDArray[np.bool_],
+        ranges: FloatArray,
+        bearings: FloatArray,
+    ) -> FloatArray:
+        """Teammate terms against the teammates' beliefs ``(N, M)``: ``log (1/S) sum_s p(z | x, x'_s)``.
+
+        Each (robot, teammate) pair gets S kernel centres drawn from the teammate's
+        particles; row ``p * S + s`` of a virtual batch holds the robot's particles
+        with centre s as anchor, so one fused likelihood call serves every pair and
+        draw, and both directions of an observation multiply before the mixture sum.
+        """
+        n, n_samples = self.n_robots, self.config.teammate_samples
+        pairs, inverse = np.unique(robot_idx * n + mates, return_inverse=True)
+        inverse = inverse.ravel()
+        pair_robot, pair_mate = pairs // n, pairs % n
+        drawn = sample_indexes(self.filter.weights[pair_mate], n_samples, self.filter.rng)
+        centres = self.filter.particles[pair_mate[:, None], drawn].reshape(-1, 3)  # (P * S, 3)
+        kernel = regularization_bandwidth(n_samples) ** 2 * self.covariances[pair_mate]  # (P, 3, 3)
+        rows = (inverse[:, None] * n_samples + np.arange(n_samples)[None, :]).ravel()  # (K * S,)
+        terms = np.repeat(np.arange(len(robot_idx)), n_samples)
+        order = np.argsort(rows, kind="stable")  # a row's terms adjacent, so the kernel pairs the two directions
+        rows, terms = rows[order], terms[order]
+        virtual = np.repeat(self.filter.particles[pair_robot], n_samples, axis=0)  # (P * S, M, 3)
+        total = accumulate_term_log_likelihood(
+            self.measurement_model,
+            virtual,
+            rows,
+            centres[rows],
+            robot_observes[terms],
+            ranges[terms],
+            bearings[terms],
+            kernel[inverse[terms]],
+            backend=self.filter.backend,
+        ).reshape(len(pairs), n_samples, -1)
+        peak = np.max(total, axis=1, keepdims=True)
+        mixture = peak[:, 0] + np.log(np.mean(np.exp(total - peak), axis=1))
+        mixture *= (self.config.teammate_reuse_decay ** self.fusion_count[pair_robot, pair_mate])[:, None]
+        out = np.zeros(self.filter.log_weights.shape)
+        np.add.at(out, pair_robot, mixture)
+        return out
 
     def _observe_likelihood(self, total: FloatArray, mask: NDArray[np.bool_]) -> None:
         # Per-term geometric mean, so one and two beacon terms give comparable averages.

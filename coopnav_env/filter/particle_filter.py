@@ -11,6 +11,7 @@ Resamplers are pure functions ``weights (B, M) -> indexes (B, M)``.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -61,6 +62,12 @@ def multinomial_resample(weights: FloatArray, rng: np.random.Generator) -> IntAr
     n_rows, m = weights.shape
     positions = np.sort(rng.random((n_rows, m)), axis=1)
     return _search_rows(_cumulative(weights), positions)
+
+
+def sample_indexes(weights: FloatArray, count: int, rng: np.random.Generator) -> IntArray:
+    """``count`` independent draws per row of ``weights (B, M)``, by weight: indexes ``(B, count)``."""
+    weights = np.atleast_2d(weights)
+    return _search_rows(_cumulative(weights), rng.random((weights.shape[0], count)))
 
 
 RESAMPLERS: dict[str, Callable[[FloatArray, np.random.Generator], IntArray]] = {
@@ -210,7 +217,12 @@ class ParticleFilter:
         self._ess = None
 
     def predict(
-        self, model: MotionModel, controls: FloatArray, control_std: FloatArray, dt: float
+        self,
+        model: MotionModel,
+        controls: FloatArray,
+        control_std: FloatArray,
+        dt: float,
+        second_limit: float | None = None,
     ) -> None:
         """Propagate every particle with its own noisy copy of the controls (eq. 7-8).
 
@@ -219,19 +231,22 @@ class ParticleFilter:
             controls: ``(B, 2)`` inputs of each filter's robot.
             control_std: ``(B, 2)`` std of the Gaussian input noise per filter.
             dt: step [s].
+            second_limit: clip each particle's noisy second input to ``[-limit, limit]``
+                (the steering stop [rad] of a bicycle, which the true steering obeys); None: no clip.
         """
         controls = np.asarray(controls, dtype=np.float64)
         control_std = np.asarray(control_std, dtype=np.float64)
+        limit = math.inf if second_limit is None else float(second_limit)
         if self.backend == "numba" and isinstance(model, (BicycleModel, UnicycleModel)):
             if isinstance(model, BicycleModel):
                 mode, wheelbase = kernels.YAW_FROM_STEERING, model.wheelbase_m
             else:
                 mode, wheelbase = kernels.YAW_FROM_RATE, 1.0
-            kernels.predict(self.particles, controls, control_std, self.rng, mode, wheelbase, dt)
+            kernels.predict(self.particles, controls, control_std, self.rng, mode, wheelbase, dt, limit)
             return
         noise = self.rng.standard_normal((*self.particles.shape[:2], 2)) * np.asarray(control_std)[:, None, :]
         u = controls[:, None, :] + noise
-        self.particles = model.step(self.particles, u[..., 0], u[..., 1], dt)
+        self.particles = model.step(self.particles, u[..., 0], np.clip(u[..., 1], -limit, limit), dt)
 
     def update(self, log_likelihood: FloatArray, mask: NDArray[np.bool_] | None = None) -> None:
         """Multiply the weights of filters in ``mask`` by ``exp(log_likelihood)``.
