@@ -1,14 +1,19 @@
 """The paper's experiments (Figs. 9-17) over many seeds, with tables, figures and findings.
 
-Run ``python -m baselines.experiments --seeds 20 --jobs 2 --out out/experiments``
-(``--quick`` for a CI-sized check). Odd seeds drive every path clockwise, even
-seeds anti-clockwise. Ground truth from ``info`` is used here for metrics
+Run ``python -m baselines.experiments --first-seed K --seeds N --preset P --jobs J --out DIR``
+(``--quick`` for a CI-sized check): seeds K .. K+N-1, the filter preset P
+(``paper`` or ``consistent``, see ``FilterConfig``). Odd seeds drive every path
+clockwise, even seeds anti-clockwise. Ground truth from ``info`` is used here for metrics
 only; the policies never see it.
 
 Metrics per run, over the measured loop of the tracked robots (see
 :attr:`baselines.policy.ScriptedPolicy.measure_loop`): mean and max position
 error [m], error at loop closure [m], loop time [s], loops completed (true),
-collisions (whole team) and whether the loop closed. A loop closes when the
+collisions (whole team), whether the loop closed, the median NEES of the tracked
+robots over the loop (``nees_median``) and over its steps with teammate terms
+(``nees_fusion_median``). Findings are judged by paired-by-seed differences
+(same seed: same direction, obstacles and noise stream) whose 95% Student-t
+interval excludes zero (:mod:`coopnav_env.stats`). A loop closes when the
 robot's *true* progress along its reference path reaches the loop length
 (minus 1 m), measured on the true pose with the same windowed projection the
 controller uses on its estimate.
@@ -31,11 +36,21 @@ import numpy as np
 
 from baselines import make_policy
 from baselines.runner import Trace, run_episode
+from coopnav_env.config import FILTER_PRESETS
 from coopnav_env.nav.paths import Path
+from coopnav_env.stats import Summary, paired_difference, summarize
 from coopnav_env.tasks.scenarios import get_scenario
 
 CLOSE_TOL_M = 1.0
-METRICS = ("mean_error_m", "max_error_m", "closure_error_m", "loop_time_s", "loops_completed", "collisions")
+METRICS = (
+    "mean_error_m", "max_error_m", "closure_error_m", "loop_time_s", "loops_completed", "collisions",
+    "nees_median", "nees_fusion_median",
+)
+CSV_FIELDS = (
+    "setting", "scenario", "policy", "seed", "closed", "mean_error_m", "max_error_m", "loop_time_s", "nees_median",
+    "nees_fusion_median", "closure_error_m", "final_error_m", "loops_completed", "collisions", "figure", "clockwise",
+    "preset", "steps", "wall_s",
+)
 
 
 @dataclass(frozen=True)
@@ -64,8 +79,6 @@ SETTINGS = (
     Setting("fig13", "big_loop", "opposite_directions"),
     Setting("fig13", "big_loop", "master_slaves", {"n_robots": 2}),
     Setting("fig13", "big_loop", "master_slaves", {"n_robots": 3}),
-    Setting("reference", "big_loop", "dead_reckoning"),
-    Setting("reference", "big_loop", "random"),
     Setting("fig15", "short_loop", "master_slaves", {"n_robots": 3}),
     Setting("fig15", "daisy", "master_slaves", {"n_robots": 3}),
     Setting("fig17", "far_loop", "single_robot"),
@@ -77,6 +90,7 @@ SETTINGS = (
 # Beyond the paper: the first strategy with the teammate's belief spread in the likelihood (DESIGN 3).
 _SPREAD: dict[str, Any] = {"filter": {"teammate_uncertainty": True}}
 EXTENSIONS = (
+    Setting("reference", "big_loop", "dead_reckoning"),
     Setting("extension", "big_loop", "opposite_directions", env_overrides=_SPREAD, suffix="+spread"),
     Setting("extension", "far_loop", "opposite_directions", env_overrides=_SPREAD, suffix="+spread"),
 )
@@ -100,6 +114,8 @@ def run_metrics(
     """Metrics of one run (ground truth from the trace; metrics only)."""
     true = np.asarray(trace.true_poses)
     errors = np.asarray(trace.errors)
+    nees = np.asarray(trace.nees)
+    fusing = np.asarray(trace.teammate_terms) > 0
     dt = trace.dt_s
     per_robot = []
     for i in tracked:
@@ -113,7 +129,10 @@ def run_metrics(
         lo = begin or 0
         hi = (end + 1) if end is not None else len(errors)
         window = errors[lo:hi, i]
+        fused = nees[lo:hi, i][fusing[lo:hi, i]]
         per_robot.append({
+            "nees": nees[lo:hi, i],
+            "nees_fused": fused,
             "closed": closed,
             "mean_error_m": float(window.mean()) if len(window) else math.nan,
             "max_error_m": float(window.max()) if len(window) else math.nan,
@@ -121,6 +140,8 @@ def run_metrics(
             "loop_time_s": float((hi - lo) * dt) if closed else math.nan,
             "loops_completed": int(np.floor((progress[-1] + CLOSE_TOL_M) / path.length)),
         })
+    loop_nees = np.concatenate([r.pop("nees") for r in per_robot])
+    fused_nees = np.concatenate([r.pop("nees_fused") for r in per_robot])
     return {
         "setting": setting.key,
         "figure": setting.figure,
@@ -134,19 +155,25 @@ def run_metrics(
         "closure_error_m": float(np.mean([r["closure_error_m"] for r in per_robot])),
         "loop_time_s": float(np.max([r["loop_time_s"] for r in per_robot])),
         "loops_completed": int(min(r["loops_completed"] for r in per_robot)),
+        "nees_median": float(np.median(loop_nees)) if len(loop_nees) else math.nan,
+        "nees_fusion_median": float(np.median(fused_nees)) if len(fused_nees) else math.nan,
+        "final_error_m": float(np.max(errors[-1, tracked])),
         "collisions": int(np.sum(trace.collisions)) if trace.collisions is not None else 0,
         "steps": len(errors),
         "per_robot": per_robot,
     }
 
 
-def _job(args: tuple[Setting, int, str, bool]) -> dict[str, Any]:
-    setting, seed, out, keep_trace = args
+def _job(args: tuple[Setting, int, str, bool, str]) -> dict[str, Any]:
+    setting, seed, out, keep_trace, preset = args
     scenario = get_scenario(setting.scenario, clockwise=bool(seed % 2))
     policy = make_policy(setting.policy, scenario, seed=seed, **setting.options)
+    overrides = dict(setting.env_overrides)
+    overrides["filter"] = {"preset": preset, **overrides.get("filter", {})}
     t0 = time.perf_counter()
-    trace = run_episode(policy, seed, snapshot_every=150 if keep_trace else 0, **setting.env_overrides)
+    trace = run_episode(policy, seed, snapshot_every=150 if keep_trace else 0, **overrides)
     result = run_metrics(setting, seed, trace, policy.reference_paths(), policy.tracked, policy.measure_loop)
+    result["preset"] = preset
     result["wall_s"] = time.perf_counter() - t0
     runs = FsPath(out) / "runs"
     (runs / f"{setting.key}__seed{seed}.json").write_text(json.dumps(result, indent=1))
@@ -155,91 +182,108 @@ def _job(args: tuple[Setting, int, str, bool]) -> dict[str, Any]:
             runs / f"{setting.key}__seed{seed}_trace.npz",
             true=np.asarray(trace.true_poses), est=np.asarray(trace.estimates), err=np.asarray(trace.errors),
             steps=np.array([s for s, _ in trace.particles]), particles=np.array([p for _, p in trace.particles]),
-            tracked=np.array(policy.tracked), dt=trace.dt_s,
+            tracked=np.array(policy.tracked), dt=trace.dt_s, seed=seed,
             obstacles=np.array([[*o.center_m, o.radius_m] for o in trace.obstacles if hasattr(o, "center_m")]).reshape(-1, 3),
         )
     return result
 
 
-# Student-t 0.975 quantiles by degrees of freedom (a lookup keeps scipy out of the dependencies).
-_T975 = {1: 12.71, 2: 4.30, 3: 3.18, 4: 2.78, 5: 2.57, 6: 2.45, 7: 2.36, 8: 2.31, 9: 2.26, 10: 2.23,
-         12: 2.18, 15: 2.13, 19: 2.09, 24: 2.06, 29: 2.05}
-
-
-def ci95(values: list[float]) -> tuple[float, float, float]:
-    """Mean and its 95% Student-t interval ``(mean, low, high)`` (NaNs dropped)."""
-    v = np.asarray([x for x in values if not math.isnan(x)], dtype=np.float64)
-    if len(v) == 0:
-        return math.nan, math.nan, math.nan
-    if len(v) == 1:
-        return float(v[0]), float(v[0]), float(v[0])
-    dof = len(v) - 1
-    t = next((_T975[k] for k in sorted(_T975) if k >= dof), 1.96)
-    half = t * float(v.std(ddof=1)) / math.sqrt(len(v))
-    return float(v.mean()), float(v.mean() - half), float(v.mean() + half)
-
-
-def summarize(results: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
-    """Per setting: every metric's (mean, low, high) and the loop closure rate."""
+def summarize_runs(results: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Per setting: every metric's :class:`~coopnav_env.stats.Summary` and the loop closure rate."""
     out: dict[str, dict[str, Any]] = {}
     for key in dict.fromkeys(r["setting"] for r in results):
         rows = [r for r in results if r["setting"] == key]
-        out[key] = {m: ci95([float(r[m]) for r in rows]) for m in METRICS}
+        out[key] = {m: summarize([float(r[m]) for r in rows]) for m in METRICS}
         out[key]["closure_rate"] = sum(r["closed"] for r in rows) / len(rows)
         out[key]["n"] = len(rows)
         out[key]["scenario"], out[key]["policy"] = rows[0]["scenario"], rows[0]["policy"]
     return out
 
 
-def _fmt(ci: tuple[float, float, float]) -> str:
-    m, lo, hi = ci
-    return "n/a" if math.isnan(m) else f"{m:.2f} [{lo:.2f}, {hi:.2f}]"
+def _fmt(summary: Summary) -> str:
+    if math.isnan(summary.mean):
+        return "n/a"
+    return f"{summary.mean:.2f} [{summary.ci_low:.2f}, {summary.ci_high:.2f}] ({summary.median:.2f})"
+
+
+TABLE_METRICS = ("mean_error_m", "max_error_m", "loop_time_s", "nees_median", "nees_fusion_median")
 
 
 def markdown_table(summary: dict[str, dict[str, Any]]) -> str:
-    """The results table (mean [95% CI]) as markdown."""
-    head = ("| scenario | strategy | n | closed | mean error [m] | max error [m] | error at closure [m] "
-            "| loop time [s] | loops | collisions |")
-    lines = [head, "|" + "---|" * 10]
+    """The results table, each cell ``mean [95% CI] (median)``, as markdown."""
+    head = ("| scenario | strategy | n | closed | mean error [m] | max error [m] | loop time [s] | NEES median "
+            "| NEES median, fusing |")
+    lines = [head, "|" + "---|" * 9]
     for s in summary.values():
-        cells = [s["scenario"], s["policy"], str(s["n"]), f"{100 * s['closure_rate']:.0f}%"] + [_fmt(s[m]) for m in METRICS]
+        cells = [s["scenario"], s["policy"], str(s["n"]), f"{100 * s['closure_rate']:.0f}%"] + [_fmt(s[m]) for m in TABLE_METRICS]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
-def _less(summary: dict[str, dict[str, Any]], a: str, b: str, metric: str = "mean_error_m") -> bool:
-    """a's metric is below b's with non-overlapping 95% intervals."""
-    if a not in summary or b not in summary:
-        return False
-    return bool(summary[a][metric][2] < summary[b][metric][1])
+def by_seed(results: list[dict[str, Any]], key: str, metric: str) -> dict[int, float]:
+    """``seed -> metric`` of one setting."""
+    return {int(r["seed"]): float(r[metric]) for r in results if r["setting"] == key}
 
 
-def check_findings(summary: dict[str, dict[str, Any]]) -> list[tuple[str, bool]]:
-    """DESIGN.md section 2's findings, each as (statement, holds with non-overlapping 95% CIs)."""
-    b, f = "big_loop__", "far_loop__"
-    ms3 = "master_slaves_3"
-    return [
-        ("1a big loop error: single > first > second(2) > second(3)",
-         _less(summary, b + "opposite_directions", b + "single_robot")
-         and _less(summary, b + "master_slaves_2", b + "opposite_directions")
-         and _less(summary, b + ms3, b + "master_slaves_2")),
-        ("1b big loop time grows with team size under the second strategy (2 < 3 robots)",
-         _less(summary, b + "master_slaves_2", b + ms3, "loop_time_s")),
-        ("2a second strategy (3 robots): big loop error > short loop error",
-         _less(summary, "short_loop__" + ms3, b + ms3)),
-        ("2b second strategy (3 robots): Daisy lowest (below short and big loop), max error bounded",
-         _less(summary, "daisy__" + ms3, "short_loop__" + ms3) and _less(summary, "daisy__" + ms3, b + ms3)
-         and _less(summary, "daisy__" + ms3, b + ms3, "max_error_m")),
-        ("3a far path error: first > single > third > second",
-         _less(summary, f + "single_robot", f + "opposite_directions") and _less(summary, f + "propagator", f + "single_robot")
-         and _less(summary, f + ms3, f + "propagator")),
-        ("3b far path: third closes the loop faster than second", _less(summary, f + "propagator", f + ms3, "loop_time_s")),
-    ]
+def compare(results: list[dict[str, Any]], lower: str, higher: str, metric: str = "mean_error_m") -> tuple[bool, str]:
+    """Does ``lower`` have the lower metric, by the paired-by-seed 95% interval of ``lower - higher``?"""
+    a, b = by_seed(results, lower, metric), by_seed(results, higher, metric)
+    seeds = sorted(set(a) & set(b))
+    if len(seeds) < 2:
+        return False, f"{lower} vs {higher}: fewer than 2 paired seeds"
+    paired = paired_difference([a[k] for k in seeds], [b[k] for k in seeds])
+    holds = paired.significant and paired.difference.mean < 0
+    d = paired.difference
+    text = (f"{lower} - {higher} ({metric}) = {d.mean:.2f} [{d.ci_low:.2f}, {d.ci_high:.2f}], median {d.median:.2f}, "
+            f"lower in {paired.a_better}/{d.n} seeds")
+    return holds, text
+
+
+FINDINGS: tuple[tuple[str, tuple[tuple[str, str, str], ...]], ...] = (
+    ("1a big loop error: single > first > second(2) > second(3)", (
+        ("big_loop__opposite_directions", "big_loop__single_robot", "mean_error_m"),
+        ("big_loop__master_slaves_2", "big_loop__opposite_directions", "mean_error_m"),
+        ("big_loop__master_slaves_3", "big_loop__master_slaves_2", "mean_error_m"))),
+    ("1b big loop time grows with team size under the second strategy (2 < 3 robots)", (
+        ("big_loop__master_slaves_2", "big_loop__master_slaves_3", "loop_time_s"),)),
+    ("2a second strategy (3 robots): big loop error > short loop error", (
+        ("short_loop__master_slaves_3", "big_loop__master_slaves_3", "mean_error_m"),)),
+    ("2b second strategy (3 robots): Daisy lowest (below short and big loop), max error bounded", (
+        ("daisy__master_slaves_3", "short_loop__master_slaves_3", "mean_error_m"),
+        ("daisy__master_slaves_3", "big_loop__master_slaves_3", "mean_error_m"),
+        ("daisy__master_slaves_3", "big_loop__master_slaves_3", "max_error_m"))),
+    ("3a far path error: first > single > third > second", (
+        ("far_loop__single_robot", "far_loop__opposite_directions", "mean_error_m"),
+        ("far_loop__propagator", "far_loop__single_robot", "mean_error_m"),
+        ("far_loop__master_slaves_3", "far_loop__propagator", "mean_error_m"))),
+    ("3b far path: third closes the loop faster than second", (
+        ("far_loop__propagator", "far_loop__master_slaves_3", "loop_time_s"),)),
+)
+# Acceptance of the consistent filter: every cooperative strategy below the lone robot on its scenario.
+COOPERATIVE_GAINS = tuple(
+    (f"{scenario}__{policy}", f"{scenario}__single_robot", "mean_error_m")
+    for scenario, policy in (
+        ("big_loop", "opposite_directions"), ("big_loop", "master_slaves_2"), ("big_loop", "master_slaves_3"),
+        ("far_loop", "opposite_directions"), ("far_loop", "propagator"), ("far_loop", "master_slaves_3"),
+    )
+)
+
+
+def check_findings(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """DESIGN.md section 2's findings: each holds when every inequality in it holds by its paired interval."""
+    out = []
+    for name, inequalities in (*FINDINGS, ("cooperative below single robot (every strategy)", COOPERATIVE_GAINS)):
+        checks = [compare(results, lower, higher, metric) for lower, higher, metric in inequalities]
+        out.append({"finding": name, "holds": all(ok for ok, _ in checks),
+                    "inequalities": [{"holds": ok, "paired": text} for ok, text in checks]})
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--first-seed", type=int, default=0, help="first seed; runs use seeds K .. K+N-1")
     parser.add_argument("--seeds", type=int, default=20)
+    parser.add_argument("--preset", default="consistent", choices=sorted(FILTER_PRESETS), help="filter preset")
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--out", default="out/experiments")
     parser.add_argument("--quick", action="store_true", help="2 seeds, the short settings only (a CI-time check)")
@@ -256,7 +300,9 @@ def main(argv: list[str] | None = None) -> int:
         settings = [s for s in settings if s.key in wanted or s.figure in wanted]
     out = FsPath(args.out)
     (out / "runs").mkdir(parents=True, exist_ok=True)
-    jobs = [(s, seed, str(out), seed == 0) for s in settings for seed in range(seeds)]
+    first = args.first_seed
+    seed_list = list(range(first, first + seeds))
+    jobs = [(s, seed, str(out), seed == first, args.preset) for s in settings for seed in seed_list]
     jobs.sort(key=lambda j: "master_slaves" not in j[0].policy)  # long runs first keeps both cores busy
     t0 = time.perf_counter()
     from tqdm import tqdm
@@ -267,24 +313,30 @@ def main(argv: list[str] | None = None) -> int:
     elapsed = time.perf_counter() - t0
     results.sort(key=lambda r: (r["setting"], r["seed"]))
     with open(out / "results.csv", "w", newline="") as fh:
-        fields = ["setting", "figure", "scenario", "policy", "seed", "clockwise", "closed", *METRICS, "steps", "wall_s"]
-        writer = csv.DictWriter(fh, fieldnames=fields, extrasaction="ignore")
+        writer = csv.DictWriter(fh, fieldnames=list(CSV_FIELDS), extrasaction="ignore")
         writer.writeheader()
         writer.writerows(results)
-    summary = summarize(results)
+    summary = summarize_runs(results)
     order = {s.key: i for i, s in enumerate(SETTINGS + EXTENSIONS)}
     summary = dict(sorted(summary.items(), key=lambda kv: order.get(kv[0], 99)))
-    findings = check_findings(summary)
-    text = [f"# Paper experiments\n\n{seeds} seeds per setting, {elapsed:.0f} s wall time with {args.jobs} jobs.\n",
-            markdown_table(summary), "\n## Findings (non-overlapping 95% intervals)\n"]
-    text += [f"- {'HOLDS' if ok else 'does not hold'}: {name}" for name, ok in findings]
+    findings = check_findings(results)
+    worst = max(results, key=lambda r: r["final_error_m"])
+    text = [f"# Paper experiments, preset `{args.preset}`\n\nSeeds {first}..{first + seeds - 1} per setting, "
+            f"{elapsed:.0f} s wall time with {args.jobs} jobs. Cells: mean [95% Student-t CI] (median).\n",
+            markdown_table(summary),
+            f"\nLargest final error: {worst['final_error_m']:.2f} m ({worst['setting']}, seed {worst['seed']}).",
+            "\n## Findings (paired by seed, 95% interval of the difference excludes 0)\n"]
+    for f in findings:
+        text.append(f"- {'HOLDS' if f['holds'] else 'does not hold'}: {f['finding']}")
+        text += [f"  - {'yes' if q['holds'] else 'no'}: {q['paired']}" for q in f["inequalities"]]
     (out / "tables.md").write_text("\n".join(text) + "\n")
-    (out / "summary.json").write_text(json.dumps({"summary": summary, "findings": findings, "wall_s": elapsed}, indent=1))
+    plain = {k: {m: (v.as_dict() if isinstance(v, Summary) else v) for m, v in s.items()} for k, s in summary.items()}
+    (out / "summary.json").write_text(json.dumps({"summary": plain, "findings": findings, "wall_s": elapsed}, indent=1))
     print("\n".join(text))
     try:
         from baselines.figures import make_figures
 
-        make_figures(out, settings)
+        make_figures(out, settings, first)
     except Exception as exc:  # figures are a convenience: never lose the numbers over a plot
         print(f"figures failed: {exc!r}")
     return 0

@@ -2,7 +2,7 @@
 
 Trajectories: reference dotted, true solid, estimated dashed, particle clouds
 every 15 s, beacon as an open circle with its range dashed. Error vs time:
-position error of the tracked robots (seed 0), one curve per strategy.
+position error of the tracked robots (the first seed of the run), one curve per strategy.
 """
 
 from __future__ import annotations
@@ -23,8 +23,9 @@ COLORS = ("tab:blue", "tab:red", "tab:green")
 
 
 def trajectory_figure(trace: Any, setting: Any, path_out: FsPath) -> None:
-    """One setting's seed-0 run: paths, particle clouds, obstacles, beacon."""
-    scenario = get_scenario(setting.scenario, clockwise=False)
+    """One setting's kept run: paths, particle clouds, obstacles, beacon."""
+    seed = int(trace["seed"]) if "seed" in trace else 0
+    scenario = get_scenario(setting.scenario, clockwise=bool(seed % 2))
     policy = make_policy(setting.policy, scenario, **setting.options)
     fig, ax = plt.subplots(figsize=(7.5, 5))
     for o in trace["obstacles"]:
@@ -48,7 +49,7 @@ def trajectory_figure(trace: Any, setting: Any, path_out: FsPath) -> None:
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    ax.set_title(f"{setting.scenario}: {setting.label} (seed 0)")
+    ax.set_title(f"{setting.scenario}: {setting.label} (seed {seed})")
     ax.legend(fontsize=6, loc="upper right", ncol=2)
     fig.tight_layout()
     fig.savefig(path_out, dpi=80)
@@ -71,13 +72,13 @@ def error_figure(traces: dict[str, Any], title: str, path_out: FsPath) -> None:
     plt.close(fig)
 
 
-def make_figures(out: FsPath, settings: list[Any]) -> None:
-    """Every figure from the seed-0 traces under ``out/runs``."""
+def make_figures(out: FsPath, settings: list[Any], seed: int = 0) -> None:
+    """Every figure from the traces of ``seed`` under ``out/runs``."""
     figs = FsPath(out) / "figures"
     figs.mkdir(parents=True, exist_ok=True)
     groups: dict[str, dict[str, Any]] = {}
     for setting in settings:
-        file = FsPath(out) / "runs" / f"{setting.key}__seed0_trace.npz"
+        file = FsPath(out) / "runs" / f"{setting.key}__seed{seed}_trace.npz"
         if not file.exists():
             continue
         trace = dict(np.load(file))

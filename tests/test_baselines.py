@@ -10,7 +10,7 @@ import pytest
 
 import coopnav_env
 from baselines import POLICIES, make_policy
-from baselines.experiments import Setting, check_findings, ci95, run_metrics, summarize
+from baselines.experiments import Setting, check_findings, run_metrics
 from baselines.policy import ScriptedPolicy
 from baselines.runner import run_episode
 from coopnav_env.nav.paths import catmull_rom_closed, ellipse
@@ -136,17 +136,15 @@ def test_bundled_scenarios_are_feasible_and_directed() -> None:
             coopnav_env.parallel_env(**kwargs).reset(seed=seed)  # start poses are free
 
 
-def test_ci_and_findings_logic() -> None:
-    mean, low, high = ci95([1.0, 2.0, 3.0])
-    assert mean == 2.0 and low < 1.0 and high > 3.0
+def test_findings_are_judged_by_paired_differences() -> None:
     rows = []
     for key, value in [("big_loop__single_robot", 5.0), ("big_loop__opposite_directions", 3.0),
                        ("big_loop__master_slaves_2", 2.0), ("big_loop__master_slaves_3", 1.0)]:
         for seed in range(5):
-            rows.append({"setting": key, "scenario": "big_loop", "policy": key.split("__")[1], "closed": True,
-                         "mean_error_m": value + 0.01 * seed, "max_error_m": value, "closure_error_m": value,
-                         "loop_time_s": 10.0 * value, "loops_completed": 1, "collisions": 0})
-    findings = dict(check_findings(summarize(rows)))
+            # A shared per-seed offset far larger than the gaps: only pairing by seed separates them.
+            rows.append({"setting": key, "seed": seed, "mean_error_m": value + 10.0 * seed, "max_error_m": value,
+                         "loop_time_s": 10.0 * value})
+    findings = {f["finding"]: f["holds"] for f in check_findings(rows)}
     assert findings["1a big loop error: single > first > second(2) > second(3)"]
     assert not findings["1b big loop time grows with team size under the second strategy (2 < 3 robots)"]
 
@@ -155,10 +153,13 @@ def test_ci_and_findings_logic() -> None:
 def test_experiment_cli_writes_results_table_and_figures(tmp_path: Any) -> None:
     from baselines.experiments import main
 
-    assert main(["--quick", "--seeds", "1", "--jobs", "1", "--only", "far_loop__single_robot", "--out", str(tmp_path)]) == 0
+    args = ["--quick", "--first-seed", "3", "--seeds", "1", "--preset", "paper", "--jobs", "1"]
+    assert main([*args, "--only", "far_loop__single_robot", "--out", str(tmp_path)]) == 0
     table = (tmp_path / "tables.md").read_text()
-    assert "far_loop | single_robot | 1 | 100%" in table
-    assert (tmp_path / "results.csv").read_text().count("\n") == 2
+    assert "far_loop | single_robot | 1 | 100%" in table and "preset `paper`" in table
+    lines = (tmp_path / "results.csv").read_text().splitlines()
+    assert len(lines) == 2 and lines[0].startswith("setting,scenario,policy,seed,closed,mean_error_m,max_error_m,loop_time_s,nees_median")
+    assert ",3," in lines[1] and ",paper," in lines[1]
     assert (tmp_path / "figures" / "traj_far_loop__single_robot.png").stat().st_size > 10_000
 
 

@@ -14,8 +14,11 @@ Teammate terms never use the teammate's true pose. ``teammate_fusion="point"``
 (the paper, eq. 22-23) uses its *communicated estimate* (its last estimate
 advanced by its own odometry) as if it were exact. ``"belief"`` (Fox, Burgard,
 Kruppa and Thrun, 2000) uses its communicated *belief* as a density: S particles
-drawn from it by weight are the centres of Gaussian kernels of covariance
-``h^2 Sigma_mate`` (Musso et al.'s bandwidth h for S draws), and each of my
+drawn from it by weight, shrunk toward its mean by ``sqrt(1 - h^2)``, are the
+centres of Gaussian kernels of covariance ``h^2 Sigma_mate`` (Musso et al.'s
+bandwidth h for S draws; the shrinkage keeps the mixture's covariance equal to
+the teammate's, so a leapfrogging chain of fusions does not inflate it hop after
+hop), and each of my
 particles x is weighted by ``(1/S) sum_s p(z | x, x'_s)``, a Monte Carlo estimate
 of ``integral p(z | x, x') Bel_mate(x') dx'`` (the kernel widens each measurement's
 noise as in :func:`~coopnav_env.filter.likelihood.extra_variances`). Pairing each
@@ -30,12 +33,14 @@ after n fused j, j's own) holds that information. Fusing the pair at every step
 would count it again and again (the paper's overconfidence). Two rules bound it:
 (1) Fox et al.'s rule, ``teammate_reuse_distance_m``: the ordered pair (j, n) is
 fused again only after the two robots together travelled that distance by
-odometry (new relative drift to measure); (2) with ``"belief"`` fusion, the k-th
-fusion of the pair since either robot last had a beacon term (independent,
-absolute information) is tempered to the power ``teammate_reuse_decay ** k``, so
-all the re-fusions of one belief together weigh at most ``1 / (1 - decay)`` full
-fusions (2 for 0.5), a covariance-intersection-style bound for correlations the
-filters do not track.
+odometry (new relative drift to measure); (2) with ``"belief"`` fusion, when j
+fuses n after n has already absorbed j's belief k times (since either robot last
+had a beacon term, independent absolute information), the term is tempered to the
+power ``teammate_reuse_decay ** k``: n's belief then echoes j's own, and the
+echoes together weigh at most ``1 / (1 - decay)`` full fusions (2 for 0.5), a
+covariance-intersection-style bound for correlations the filters do not track.
+A teammate that never fuses j (a stationary slave, a propagator on beacon terms)
+holds nothing of j's and is fused at full weight.
 """
 
 from __future__ import annotations
@@ -46,7 +51,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from coopnav_env.config import FUSION_RULES, FilterConfig
-from coopnav_env.filter.kinematics import FloatArray, MotionModel
+from coopnav_env.filter.kinematics import FloatArray, MotionModel, wrap_angle
 from coopnav_env.filter.likelihood import MeasurementModel, accumulate_term_log_likelihood
 from coopnav_env.filter.measurements import BEACON, Detections
 from coopnav_env.filter.particle_filter import ParticleFilter, regularization_bandwidth, sample_indexes
@@ -135,8 +140,8 @@ class CooperativeLocalizer:
         self.odometer: FloatArray = np.zeros(n_robots)  # distance travelled by odometry [m]
         # odometer[j] + odometer[n] when j last fused n (-inf: never), for the re-use guard.
         self.fused_at: FloatArray = np.full((n_robots, n_robots), -np.inf)
-        # fusions of the ordered pair (j, n) since either last had a beacon term (tempering exponent).
-        self.fusion_count: NDArray[np.int64] = np.zeros((n_robots, n_robots), dtype=np.int64)
+        # echoes[j, n]: times n fused j since either last had a beacon term (tempering exponent for j fusing n).
+        self.echoes: NDArray[np.int64] = np.zeros((n_robots, n_robots), dtype=np.int64)
 
     @property
     def n_robots(self) -> int:
@@ -152,7 +157,7 @@ class CooperativeLocalizer:
         self.injected[:] = 0
         self.odometer[:] = 0.0
         self.fused_at[:] = -np.inf
-        self.fusion_count[:] = 0
+        self.echoes[:] = 0
 
     def set_fusion_rule(self, robot: int, rule: str, propagator: int | None = None) -> None:
         """Set robot ``robot``'s fusion rule (``propagator`` is needed for ``"scout"``)."""
@@ -239,10 +244,10 @@ class CooperativeLocalizer:
     def _count_fusions(self, robot_idx: NDArray[np.int64], anchor_idx: NDArray[np.int64]) -> None:
         teammate = anchor_idx != BEACON
         pairs = np.unique(robot_idx[teammate] * self.n_robots + anchor_idx[teammate] - 1)
-        self.fusion_count[pairs // self.n_robots, pairs % self.n_robots] += 1
+        self.echoes[pairs % self.n_robots, pairs // self.n_robots] += 1  # j fused n: j's belief now echoes n's
         independent = np.unique(robot_idx[~teammate])
-        self.fusion_count[independent, :] = 0
-        self.fusion_count[:, independent] = 0
+        self.echoes[independent, :] = 0
+        self.echoes[:, independent] = 0
 
     def _may_fuse(self, robot: int, mate: int) -> bool:
         """Re-use guard: robot and mate travelled ``teammate_reuse_distance_m`` since robot last fused mate."""
@@ -282,8 +287,12 @@ class CooperativeLocalizer:
         inverse = inverse.ravel()
         pair_robot, pair_mate = pairs // n, pairs % n
         drawn = sample_indexes(self.filter.weights[pair_mate], n_samples, self.filter.rng)
-        centres = self.filter.particles[pair_mate[:, None], drawn].reshape(-1, 3)  # (P * S, 3)
-        kernel = regularization_bandwidth(n_samples) ** 2 * self.covariances[pair_mate]  # (P, 3, 3)
+        h2 = regularization_bandwidth(n_samples) ** 2
+        mean = self.estimates[pair_mate][:, None, :]
+        offsets = self.filter.particles[pair_mate[:, None], drawn] - mean
+        offsets[..., 2] = wrap_angle(offsets[..., 2])
+        centres = (mean + np.sqrt(1.0 - h2) * offsets).reshape(-1, 3)  # (P * S, 3)
+        kernel = h2 * self.covariances[pair_mate]  # (P, 3, 3)
         rows = (inverse[:, None] * n_samples + np.arange(n_samples)[None, :]).ravel()  # (K * S,)
         terms = np.repeat(np.arange(len(robot_idx)), n_samples)
         order = np.argsort(rows, kind="stable")  # a row's terms adjacent, so the kernel pairs the two directions
@@ -302,7 +311,7 @@ class CooperativeLocalizer:
         ).reshape(len(pairs), n_samples, -1)
         peak = np.max(total, axis=1, keepdims=True)
         mixture = peak[:, 0] + np.log(np.mean(np.exp(total - peak), axis=1))
-        mixture *= (self.config.teammate_reuse_decay ** self.fusion_count[pair_robot, pair_mate])[:, None]
+        mixture *= (self.config.teammate_reuse_decay ** self.echoes[pair_robot, pair_mate])[:, None]
         out = np.zeros(self.filter.log_weights.shape)
         np.add.at(out, pair_robot, mixture)
         return out
