@@ -55,3 +55,84 @@ def test_rule_errors() -> None:
         select_terms(visible, 0, "everything")
     with pytest.raises(ValueError, match="propagator"):
         select_terms(visible, 0, "scout")
+
+
+# CooperativeLocalizer.step on hand cases: robot 0 is the anchor, robot 1 is fused.
+from coopnav_env.config import FilterConfig  # noqa: E402
+from coopnav_env.filter import localization  # noqa: E402
+from coopnav_env.filter.kinematics import BicycleModel  # noqa: E402
+from coopnav_env.filter.localization import CooperativeLocalizer  # noqa: E402
+from coopnav_env.filter.measurements import Detections  # noqa: E402
+
+
+def two_robots(preset: str, **overrides: object) -> CooperativeLocalizer:
+    settings = {"n_particles": 2000, "likelihood": "gaussian", "init_position_std_m": 1.0, **overrides}
+    config = FilterConfig.from_preset(preset, **settings)
+    loc = CooperativeLocalizer(config, np.array([100.0, 100.0]), 2, BicycleModel(0.5), np.random.default_rng(0), 10.0)
+    loc.reset(np.array([[0.0, 0.0, 0.0], [5.0, 0.0, np.pi]]))
+    # Robot 0 believes it is at (0, 1) (its true pose is irrelevant: the filter never sees it), tightly.
+    loc.filter.particles[0] = [0.0, 1.0, 0.0] + np.random.default_rng(1).normal(0, [0.02, 0.02, 0.005], (2000, 3))
+    loc.estimates, loc.covariances = loc.filter.estimate()
+    return loc
+
+
+def robot0_sees_robot1(range_m: float = 5.0) -> Detections:
+    visible = np.zeros((3, 3), dtype=bool)
+    visible[1, 2] = True
+    ranges, bearings = np.zeros((3, 3)), np.zeros((3, 3))
+    ranges[1, 2] = range_m
+    return Detections(visible, ranges, bearings)
+
+
+@pytest.mark.parametrize("fusion", ["point", "belief"])
+def test_step_anchors_the_teammate_term_on_the_teammate_estimate(fusion: str) -> None:
+    loc = two_robots("consistent", teammate_fusion=fusion)
+    loc.step(np.array([[0.5, 0.0], [0.5, 0.0]]), 0.1, robot0_sees_robot1())
+    # Straight ahead of an anchor believed at (0.05, 1): robot 1 is pulled to y = 1, x = 5.05.
+    assert loc.estimates[1, 1] == pytest.approx(1.0, abs=0.1)
+    assert loc.estimates[1, 0] == pytest.approx(5.05, abs=0.15)
+    assert loc.terms_used.tolist() == [[0, 1], [0, 1]]  # one observation, a term for each robot
+
+
+def test_step_gates_stationary_robots_when_updating_only_while_moving() -> None:
+    loc = two_robots("paper")
+    before = loc.filter.log_weights[1].copy()
+    loc.step(np.array([[0.5, 0.0], [0.0, 0.0]]), 0.1, robot0_sees_robot1())
+    np.testing.assert_array_equal(loc.filter.log_weights[1], before)  # robot 1 stands still: no reweighting
+    assert loc.terms_used[1].sum() == 0
+    loc.step(np.array([[0.5, 0.0], [0.5, 0.0]]), 0.1, robot0_sees_robot1())
+    assert loc.terms_used[1, 1] == 1 and loc.estimates[1, 1] == pytest.approx(1.0, abs=0.1)
+
+
+def test_step_passes_the_teammate_covariance_to_the_likelihood(monkeypatch: pytest.MonkeyPatch) -> None:
+    loc = two_robots("paper", teammate_uncertainty=True)
+    seen: list[object] = []
+    real = localization.accumulate_term_log_likelihood
+
+    def spy(*args: object, **kwargs: object) -> object:
+        seen.append((np.asarray(args[2]), np.asarray(args[7])))
+        return real(*args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(localization, "accumulate_term_log_likelihood", spy)
+    expected = loc.covariances.copy()
+    loc.step(np.array([[0.5, 0.0], [0.5, 0.0]]), 0.1, robot0_sees_robot1())
+    assert len(seen) == 1
+    robots, covariances = seen[0]
+    np.testing.assert_allclose(covariances[robots == 1][0], expected[0])  # robot 1's term carries robot 0's spread
+    np.testing.assert_allclose(covariances[robots == 0][0], expected[1])
+
+
+def test_reuse_guard_waits_for_travel_and_tempers_echoes() -> None:
+    loc = two_robots("consistent", teammate_reuse_distance_m=0.95)
+    both = robot0_sees_robot1()
+    both.visible[2, 1] = True
+    both.ranges[2, 1] = 5.0
+    controls = np.array([[0.5, 0.0], [0.5, 0.0]])  # 0.1 m of joint travel per step
+    loc.step(controls, 0.1, both)
+    assert loc.terms_used[:, 1].tolist() == [2, 2]  # both directions, both robots
+    assert loc.echoes.tolist() == [[0, 1], [1, 0]]  # each now holds the other's belief
+    used = []
+    for _ in range(12):
+        loc.step(controls, 0.1, both)
+        used.append(int(loc.terms_used[1, 1]))
+    assert used.index(2) == 9  # fused again once the pair travelled 0.95 m (10 steps of 0.1 m), not before

@@ -60,24 +60,30 @@ def test_outlier_mixture_bounds_the_penalty_of_a_wild_range() -> None:
     assert robust.log_likelihood(wild, np.array([0.0]))[0] == pytest.approx(np.log(0.05 / (10.0 * 2 * np.pi)), rel=1e-6)
 
 
-def test_bearing_errors_are_wrapped() -> None:
-    # A measured bearing of +179 deg against a simulated -179 deg is a 2 deg error, not 358 deg.
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_bearing_errors_are_wrapped(backend: str) -> None:
+    # A measured bearing of +178 deg against a simulated -180 deg is a -2 deg error, not 358 deg.
     particles = np.array([[[0.0, 0.0, 0.0]]])
     anchors = np.array([[-1.0, -1e-9, 0.0]])  # straight behind: simulated bearing ~ -pi
     model = MeasurementModel(bearing_sigma_rad=0.1)
-    ll = term_log_likelihood(model, particles, anchors, np.array([True]), np.array([1.0]), np.array([np.pi - 0.0349]))
-    ll_exact = term_log_likelihood(model, particles, anchors, np.array([True]), np.array([1.0]), np.array([np.pi]))
-    assert ll[0, 0] > ll_exact[0, 0] - 0.1
+    measured = np.pi - 0.0349
+    ll = accumulate_term_log_likelihood(
+        model, particles, np.array([0]), anchors, np.array([True]), np.array([1.0]), np.array([measured]), backend=backend
+    )
+    expected = model.log_likelihood(np.array([0.0]), np.array([-0.0349]))[0]
+    assert ll[0, 0] == pytest.approx(expected, abs=1e-6)
 
 
 @pytest.mark.parametrize("kind", ["gaussian", "paper"])
 @pytest.mark.parametrize("with_covariance", [False, True])
 @pytest.mark.parametrize("with_extra_range_var", [False, True])
-def test_numba_kernel_matches_numpy_terms(kind: str, with_covariance: bool, with_extra_range_var: bool) -> None:
+@pytest.mark.parametrize("per_particle", [False, True])
+def test_numba_kernel_matches_numpy_terms(kind: str, with_covariance: bool, with_extra_range_var: bool, per_particle: bool) -> None:
     rng = np.random.default_rng(0)
     particles = rng.normal(0, 3, (3, 100, 3))
     robot_index = np.array([0, 0, 2, 1, 2])
-    anchors = rng.normal(0, 3, (5, 3))
+    anchors = rng.normal(0, 3, (5, 100, 3) if per_particle else (5, 3))
+    anchors[1] = anchors[0]  # two directions of one observation: the kernel pairs them
     observes = np.array([True, False, True, False, False])
     measured_range = rng.uniform(0.5, 6, 5)
     measured_bearing = rng.uniform(-np.pi, np.pi, 5)

@@ -195,3 +195,30 @@ def test_roughening_follows_the_cloud_shape() -> None:
 
 def test_regularization_bandwidth_matches_the_formula() -> None:
     assert regularization_bandwidth(1000, 3) == pytest.approx((4 / 5) ** (1 / 7) * 1000 ** (-1 / 7))
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_predict_spread_matches_eq_7_8(backend: str) -> None:
+    # One step straight ahead: distance v dt + xi_v dt, heading change v dt tan(xi_phi) / l (eq. 5, 7, 8).
+    speed, speed_std, steer_std, wheelbase, dt, m = 1.0, 0.2, 0.05, 0.5, 0.1, 40_000
+    pf = ParticleFilter(1, m, np.random.default_rng(1), backend=backend)
+    pf.initialize(np.zeros((1, 3)), np.zeros(3))
+    pf.predict(BicycleModel(wheelbase), np.array([[speed, 0.0]]), np.array([[speed_std, steer_std]]), dt)
+    x, theta = pf.particles[0, :, 0], pf.particles[0, :, 2]
+    assert np.mean(x) == pytest.approx(speed * dt, rel=1e-2)
+    assert np.std(x) == pytest.approx(speed_std * dt, rel=3e-2)
+    assert np.std(theta) == pytest.approx(speed * dt * np.tan(steer_std) / wheelbase, rel=3e-2)
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_particle_steering_is_clipped_like_the_true_one(backend: str) -> None:
+    wheelbase, dt, limit = 0.5, 0.1, 0.5
+    pf = ParticleFilter(1, 2000, np.random.default_rng(2), backend=backend)
+    pf.initialize(np.zeros((1, 3)), np.zeros(3))
+    controls, std = np.array([[1.0, limit]]), np.array([[0.0, 0.2]])
+    pf.predict(BicycleModel(wheelbase), controls, std, dt, second_limit=limit)
+    turn = pf.particles[0, :, 2]
+    assert turn.max() <= dt * np.tan(limit) / wheelbase + 1e-12
+    pf.initialize(np.zeros((1, 3)), np.zeros(3))
+    pf.predict(BicycleModel(wheelbase), controls, std, dt)
+    assert pf.particles[0, :, 2].max() > dt * np.tan(limit) / wheelbase + 1e-3  # without the limit they turn further
