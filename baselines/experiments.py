@@ -118,6 +118,8 @@ def run_metrics(
     fusing = np.asarray(trace.teammate_terms) > 0
     dt = trace.dt_s
     per_robot = []
+    loop_nees: list[np.ndarray] = []
+    fused_nees: list[np.ndarray] = []
     for i in tracked:
         path = paths[i]
         progress = true_progress(path, true[:, i, :2])
@@ -129,10 +131,9 @@ def run_metrics(
         lo = begin or 0
         hi = (end + 1) if end is not None else len(errors)
         window = errors[lo:hi, i]
-        fused = nees[lo:hi, i][fusing[lo:hi, i]]
+        loop_nees.append(nees[lo:hi, i])
+        fused_nees.append(nees[lo:hi, i][fusing[lo:hi, i]])
         per_robot.append({
-            "nees": nees[lo:hi, i],
-            "nees_fused": fused,
             "closed": closed,
             "mean_error_m": float(window.mean()) if len(window) else math.nan,
             "max_error_m": float(window.max()) if len(window) else math.nan,
@@ -140,8 +141,7 @@ def run_metrics(
             "loop_time_s": float((hi - lo) * dt) if closed else math.nan,
             "loops_completed": int(np.floor((progress[-1] + CLOSE_TOL_M) / path.length)),
         })
-    loop_nees = np.concatenate([r.pop("nees") for r in per_robot])
-    fused_nees = np.concatenate([r.pop("nees_fused") for r in per_robot])
+    all_nees, all_fused = np.concatenate(loop_nees), np.concatenate(fused_nees)
     return {
         "setting": setting.key,
         "figure": setting.figure,
@@ -155,8 +155,8 @@ def run_metrics(
         "closure_error_m": float(np.mean([r["closure_error_m"] for r in per_robot])),
         "loop_time_s": float(np.max([r["loop_time_s"] for r in per_robot])),
         "loops_completed": int(min(r["loops_completed"] for r in per_robot)),
-        "nees_median": float(np.median(loop_nees)) if len(loop_nees) else math.nan,
-        "nees_fusion_median": float(np.median(fused_nees)) if len(fused_nees) else math.nan,
+        "nees_median": float(np.median(all_nees)) if len(all_nees) else math.nan,
+        "nees_fusion_median": float(np.median(all_fused)) if len(all_fused) else math.nan,
         "final_error_m": float(np.max(errors[-1, tracked])),
         "collisions": int(np.sum(trace.collisions)) if trace.collisions is not None else 0,
         "steps": len(errors),

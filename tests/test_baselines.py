@@ -158,7 +158,8 @@ def test_experiment_cli_writes_results_table_and_figures(tmp_path: Any) -> None:
     table = (tmp_path / "tables.md").read_text()
     assert "far_loop | single_robot | 1 | 100%" in table and "preset `paper`" in table
     lines = (tmp_path / "results.csv").read_text().splitlines()
-    assert len(lines) == 2 and lines[0].startswith("setting,scenario,policy,seed,closed,mean_error_m,max_error_m,loop_time_s,nees_median")
+    head = "setting,scenario,policy,seed,closed,mean_error_m,max_error_m,loop_time_s,nees_median"
+    assert len(lines) == 2 and lines[0].startswith(head)
     assert ",3," in lines[1] and ",paper," in lines[1]
     assert (tmp_path / "figures" / "traj_far_loop__single_robot.png").stat().st_size > 10_000
 

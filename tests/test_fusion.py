@@ -71,7 +71,7 @@ def two_robots(preset: str, **overrides: object) -> CooperativeLocalizer:
     loc = CooperativeLocalizer(config, np.array([100.0, 100.0]), 2, BicycleModel(0.5), np.random.default_rng(0), 10.0)
     loc.reset(np.array([[0.0, 0.0, 0.0], [5.0, 0.0, np.pi]]))
     # Robot 0 believes it is at (0, 1) (its true pose is irrelevant: the filter never sees it), tightly.
-    loc.filter.particles[0] = [0.0, 1.0, 0.0] + np.random.default_rng(1).normal(0, [0.02, 0.02, 0.005], (2000, 3))
+    loc.filter.particles[0] = np.array([0.0, 1.0, 0.0]) + np.random.default_rng(1).normal(0, [0.02, 0.02, 0.005], (2000, 3))
     loc.estimates, loc.covariances = loc.filter.estimate()
     return loc
 
@@ -136,3 +136,15 @@ def test_reuse_guard_waits_for_travel_and_tempers_echoes() -> None:
         loc.step(controls, 0.1, both)
         used.append(int(loc.terms_used[1, 1]))
     assert used.index(2) == 9  # fused again once the pair travelled 0.95 m (10 steps of 0.1 m), not before
+
+
+def test_presets_apply_under_explicit_keys_and_reject_unknown_names() -> None:
+    from coopnav_env.config import ConfigError, build_config
+
+    paper = build_config(filter={"preset": "paper", "n_particles": 64, "likelihood": "gaussian"}).filter
+    assert (paper.teammate_fusion, paper.update_only_when_moving, paper.roughening_scale) == ("point", True, 0.0)
+    assert paper.likelihood == "gaussian" and paper.n_particles == 64  # explicit keys win
+    back = build_config(build_config(filter={"preset": "paper"}), filter={"preset": "consistent"}).filter
+    assert back == FilterConfig()  # switching preset replaces the old preset's settings
+    with pytest.raises(ConfigError, match=r"filter\.preset"):
+        build_config(filter={"preset": "faithful"})

@@ -78,7 +78,9 @@ def test_bearing_errors_are_wrapped(backend: str) -> None:
 @pytest.mark.parametrize("with_covariance", [False, True])
 @pytest.mark.parametrize("with_extra_range_var", [False, True])
 @pytest.mark.parametrize("per_particle", [False, True])
-def test_numba_kernel_matches_numpy_terms(kind: str, with_covariance: bool, with_extra_range_var: bool, per_particle: bool) -> None:
+def test_numba_kernel_matches_numpy_terms(
+    kind: str, with_covariance: bool, with_extra_range_var: bool, per_particle: bool
+) -> None:
     rng = np.random.default_rng(0)
     particles = rng.normal(0, 3, (3, 100, 3))
     robot_index = np.array([0, 0, 2, 1, 2])
