@@ -217,7 +217,7 @@ class FilterConfig:
     teammate_fusion: str = "belief"  # "point": teammate's estimate as exact (eq. 22-23); "belief": its particle density
     teammate_samples: int = 32  # "belief": teammate particles drawn by weight as kernel centres
     teammate_reuse_distance_m: float = 2.0  # same pair fused again only after this much travel (0: every step)
-    teammate_reuse_decay: float = 0.5  # "belief": k-th re-fusion of a pair tempered to decay**k (1: none)
+    teammate_reuse_decay: float = 0.5  # "belief": fusing a mate that absorbed my belief k times: decay**k (1: none)
     teammate_uncertainty: bool = False  # inflate teammate-term noise by the teammate's covariance
     update_only_when_moving: bool = False  # paper 4.1: reweight only while the robot moves
     resample_threshold: float = 0.5

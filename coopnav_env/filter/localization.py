@@ -34,11 +34,14 @@ would count it again and again (the paper's overconfidence). Two rules bound it:
 (1) Fox et al.'s rule, ``teammate_reuse_distance_m``: the ordered pair (j, n) is
 fused again only after the two robots together travelled that distance by
 odometry (new relative drift to measure); (2) with ``"belief"`` fusion, when j
-fuses n after n has already absorbed j's belief k times (since either robot last
-had a beacon term, independent absolute information), the term is tempered to the
-power ``teammate_reuse_decay ** k``: n's belief then echoes j's own, and the
-echoes together weigh at most ``1 / (1 - decay)`` full fusions (2 for 0.5), a
-covariance-intersection-style bound for correlations the filters do not track.
+fuses n after n absorbed j's belief k times, the term is tempered to the power
+``teammate_reuse_decay ** k``: n's belief then partly echoes j's own, so j takes
+only part of it (covariance-intersection style, for correlations the filters do
+not track). In a mutual exchange (both fuse each other, as at a meeting of the
+first strategy) k keeps growing, so all the re-fusions together weigh at most
+``1 / (1 - decay)`` full fusions (2 for 0.5); after a one-way fusion (j fused n,
+n did not fuse j, as in leapfrogging) k restarts at 0. A beacon term of either
+robot (independent, absolute information) resets k.
 A teammate that never fuses j (a stationary slave, a propagator on beacon terms)
 holds nothing of j's and is fused at full weight.
 """
@@ -140,7 +143,7 @@ class CooperativeLocalizer:
         self.odometer: FloatArray = np.zeros(n_robots)  # distance travelled by odometry [m]
         # odometer[j] + odometer[n] when j last fused n (-inf: never), for the re-use guard.
         self.fused_at: FloatArray = np.full((n_robots, n_robots), -np.inf)
-        # echoes[j, n]: times n fused j since either last had a beacon term (tempering exponent for j fusing n).
+        # echoes[j, n]: how often n absorbed j's belief, see the module docstring (tempering exponent).
         self.echoes: NDArray[np.int64] = np.zeros((n_robots, n_robots), dtype=np.int64)
 
     @property
@@ -243,8 +246,13 @@ class CooperativeLocalizer:
 
     def _count_fusions(self, robot_idx: NDArray[np.int64], anchor_idx: NDArray[np.int64]) -> None:
         teammate = anchor_idx != BEACON
-        pairs = np.unique(robot_idx[teammate] * self.n_robots + anchor_idx[teammate] - 1)
-        self.echoes[pairs % self.n_robots, pairs // self.n_robots] += 1  # j fused n: j's belief now echoes n's
+        fused = np.zeros((self.n_robots, self.n_robots), dtype=bool)
+        fused[robot_idx[teammate], anchor_idx[teammate] - 1] = True
+        mutual = fused & fused.T
+        # One-way (j fused n, n did not fuse j): what n held of j is now counted, the chain starts afresh.
+        # Mutual: each fusion feeds straight back, so the count keeps growing and the weights decay geometrically.
+        self.echoes[fused & ~mutual] = 0
+        self.echoes += fused.T.astype(np.int64)  # j fused n: j's belief now echoes n's
         independent = np.unique(robot_idx[~teammate])
         self.echoes[independent, :] = 0
         self.echoes[:, independent] = 0
