@@ -42,6 +42,8 @@ class Trace:
     estimates: list[FloatArray] = field(default_factory=list)  # (N, 3) each
     errors: list[FloatArray] = field(default_factory=list)  # (N,) position error [m]
     rewards: list[FloatArray] = field(default_factory=list)  # (N,) reward of the step
+    nees: list[FloatArray] = field(default_factory=list)  # (N,) normalized estimation error squared
+    teammate_terms: list[FloatArray] = field(default_factory=list)  # (N,) teammate terms fused this step
     particles: list[tuple[int, FloatArray]] = field(default_factory=list)  # (step, (N, K, 2)) snapshots
     collisions: FloatArray | None = None
     obstacles: tuple[Any, ...] = ()  # CircleObstacle and PolygonObstacle
@@ -105,6 +107,8 @@ def run_episode(
         trace.estimates.append(np.array([infos[a]["estimate"] for a in agents]))
         trace.errors.append(np.array([infos[a]["position_error"] for a in agents]))
         trace.rewards.append(np.array([rewards.get(a, 0.0) for a in agents]))
+        trace.nees.append(np.array([infos[a]["nees"] for a in agents]))
+        trace.teammate_terms.append(np.array([infos[a]["teammate_terms"] for a in agents]))
         if snapshot_every and step % snapshot_every == 0:
             stride = max(env.config.filter.n_particles // N_SNAPSHOT_PARTICLES, 1)
             trace.particles.append((step, env.localizer.filter.particles[:, ::stride, :2].copy()))
