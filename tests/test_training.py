@@ -32,7 +32,7 @@ def test_truncation_sets_time_limit_flag_and_terminal_observation() -> None:
             assert not dones.any() and all("terminal_observation" not in i for i in infos)
     assert dones.all()
     assert all(i["TimeLimit.truncated"] is True for i in infos)
-    time_index = venv.observation_space.shape[0] - 5  # first route feature: time fraction in [-1, 1]
+    time_index = venv.get_attr("observation_layout")[0].slices["route"].start  # time fraction in [-1, 1]
     for slot, info in enumerate(infos):
         assert info["terminal_observation"][time_index] == pytest.approx(1.0)  # last step of the episode
         assert obs[slot, time_index] == pytest.approx(-1.0)  # already the next episode's first observation

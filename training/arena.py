@@ -1,62 +1,47 @@
 """Arena: every policy on the same scenarios, held-out seeds and competition reward.
 
     python -m training.arena --scenario tiny_loop --policies random still route_follower \\
-        models/tiny_loop/model.zip --episodes 20 --out docs/arena
+        runs/tiny/model.zip runs/tiny/checkpoints/ppo_50000_steps.zip all-scripted --episodes 20 --out docs/arena
 
-Writes ``leaderboard.md`` and ``leaderboard.csv``: per (scenario, policy) the
-mean return, mean and max localization error [m], loop time [s], route
-completion (fraction of routed robots that closed their loop), collisions, each
-with the mean, its 95% Student-t interval (``coopnav_env.stats``, scipy quantiles) and the median
-over episodes. Every episode runs through the shared runner (``coopnav_env.run_episode``) on the
-task env (``coopnav_env.CoopNavTaskEnv``) with the controller's team. Evaluation seeds
-start at ``--first-seed`` (default 100000) and must not overlap a model's
-training reset seeds (checked).
+Writes ``leaderboard.md``, ``leaderboard.csv``, ``paired.csv`` and ``episodes.json``
+(:mod:`training.leaderboard`): per (scenario, policy) the mean return, mean and max localization
+error [m], loop time [s], route completion (fraction of routed robots that closed their loop),
+collisions, each with the mean, its 95% Student-t interval (``coopnav_env.stats``, scipy
+quantiles) and the median over episodes; and every learned or reference policy against every
+scripted strategy, paired by seed. Every episode runs through the shared runner
+(``coopnav_env.run_episode``) on the task env with the controller's team, and is one team
+episode (one sample, whatever the team's size).
+
+A saved model (``model.zip`` or any checkpoint) is scored on the task its ``model.json`` names
+(beside it or in its run folder), with its algorithm, observation version and ``VecNormalize``
+statistics (:class:`training.policies.SB3Controller`). Evaluation seeds start at ``--first-seed``
+(default 100000) and must not touch a model's training reset seeds, its validation seeds or the
+range training episodes draw their seeds from (``DERIVED_SEEDS``): checked, refused with the overlap.
 """
 
 from __future__ import annotations
 
-import csv
-import dataclasses
-import json
-import math
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from coopnav_env import SCENARIOS, CoopNavTaskEnv, Team, get_scenario, make_parser, make_team, run_episode, stats
+from coopnav_env import SCENARIOS, CoopNavTaskEnv, Team, get_scenario, make_parser, make_team, run_episode
+from coopnav_env.tasks.task_env import DERIVED_SEEDS
+from training.leaderboard import Entry, load_entries, write_leaderboard
+from training.metrics import METRICS, EpisodeStats
 from training.policies import Controller, SB3Controller, make_controller
 
-METRICS = ("return", "mean_error_m", "max_error_m", "loop_time_s", "route_completion", "collisions")
+__all__ = ["METRICS", "Entry", "episode_metrics", "evaluate", "held_out_violations", "load_entries", "task_for", "team_for",
+           "write_leaderboard"]
 
 
 def episode_metrics(task: CoopNavTaskEnv, controller: Controller, seed: int) -> dict[str, float]:
-    """One episode by the shared runner; the metrics of :data:`METRICS` (return is the mean per robot)."""
+    """One team episode by the shared runner; the metrics of :data:`METRICS` (return is the mean per robot)."""
     trace = run_episode(task, controller, seed)
-    routed = [i for i, required in enumerate(task.team.required) if required]
-    infos = trace.final_infos
-    loop_times = np.array([infos[task.possible_agents[i]]["loop_time_s"] or math.nan for i in routed])
-    completed = ~np.isnan(loop_times)
-    errors = np.asarray(trace.errors)
-    return {
-        "return": float(np.sum(trace.rewards, axis=0).mean()),
-        "mean_error_m": float(errors.mean()),
-        "max_error_m": float(errors.max()),
-        "loop_time_s": float(loop_times.max()) if completed.all() else math.nan,
-        "route_completion": float(completed.mean()) if routed else 1.0,
-        "collisions": float(np.sum(trace.collisions)) if trace.collisions is not None else 0.0,
-    }
-
-
-@dataclass
-class Entry:
-    scenario: str
-    policy: str
-    team: int
-    episodes: list[dict[str, float]]
-    seconds: float
+    episode = EpisodeStats(len(task.possible_agents))
+    for errors, rewards in zip(trace.errors, trace.rewards, strict=True):
+        episode.add(errors, rewards)
+    return episode.result(trace.final_infos, task.possible_agents, task.team.required)
 
 
 def team_for(controller: Controller, scenario_name: str) -> Team | None:
@@ -73,82 +58,79 @@ def team_for(controller: Controller, scenario_name: str) -> Team | None:
         return None
 
 
+def task_for(controller: Controller, scenario_name: str, **kwargs: Any) -> CoopNavTaskEnv | None:
+    """The task env ``controller`` plays on ``scenario_name`` (None: it does not apply), checked against a model.
+
+    Raises:
+        ValueError: when a saved model's observation or action size does not fit the task (names both sizes).
+    """
+    team = team_for(controller, scenario_name)
+    if team is None:
+        return None
+    task = CoopNavTaskEnv(scenario_name, team=team, action_mode=controller.action_mode,
+                          **{**getattr(controller, "task_kwargs", {}), **kwargs})
+    if isinstance(controller, SB3Controller):
+        controller.check_task(task)
+    return task
+
+
+def held_out_violations(meta: dict[str, Any], seeds: list[int]) -> list[str]:
+    """Why ``seeds`` are not held out from a model with metadata ``meta`` (empty: they are)."""
+    problems = []
+    low, high = meta.get("train_reset_seeds") or [None, None]
+    if low is not None:
+        used = [s for s in seeds if low <= s <= high]
+        if used:
+            problems.append(f"seeds {used[0]}..{used[-1]} overlap the training reset seeds {low}..{high}")
+    validation = sorted(set(seeds) & set(meta.get("validation_seeds") or []))
+    if validation:
+        problems.append(f"seeds {validation} were used to select the model (validation_seeds)")
+    derived = [s for s in seeds if DERIVED_SEEDS[0] <= s < DERIVED_SEEDS[1]]
+    if derived:
+        problems.append(f"seeds {derived[0]}..{derived[-1]} lie in [{DERIVED_SEEDS[0]}, {DERIVED_SEEDS[1]}), "
+                        "where training episodes draw their seeds")
+    return problems
+
+
 def check_held_out(controller: Controller, seeds: list[int]) -> None:
-    meta = getattr(controller, "meta", {})
-    low, high = meta.get("train_reset_seeds", [None, None])
-    if low is not None and any(low <= s <= high for s in seeds):
-        raise ValueError(f"evaluation seeds overlap the training reset seeds {low}..{high} of {controller.name}")
+    """Refuse evaluation seeds a learned controller saw in training or selection.
+
+    Raises:
+        ValueError: naming the overlap.
+    """
+    if not isinstance(controller, SB3Controller):
+        return
+    problems = held_out_violations(controller.meta, seeds)
+    if problems:
+        raise ValueError(f"{controller.name}: " + "; ".join(problems) + "; pick another --first-seed")
 
 
 def evaluate(controllers: list[Controller], scenarios: list[str], seeds: list[int]) -> list[Entry]:
+    """Every controller on every scenario it applies to, one team episode per seed."""
+    for controller in controllers:
+        check_held_out(controller, seeds)
     entries = []
     for scenario_name in scenarios:
         for controller in controllers:
-            check_held_out(controller, seeds)
-            team = team_for(controller, scenario_name)
-            if team is None:
+            task = task_for(controller, scenario_name)
+            if task is None:
                 continue
-            task = CoopNavTaskEnv(scenario_name, team=team, action_mode=controller.action_mode)
             start = time.perf_counter()
             episodes = [episode_metrics(task, controller, seed) for seed in seeds]
-            entries.append(Entry(scenario_name, controller.name, team.n_robots, episodes, time.perf_counter() - start))
+            kind = getattr(controller, "kind", "reference")
+            entries.append(Entry(scenario_name, controller.name, task.team.n_robots, episodes, time.perf_counter() - start,
+                                 list(seeds), kind))
     return entries
-
-
-def _fmt(summary: stats.Summary) -> str:
-    if summary.n == 0:
-        return "n/a"
-    if summary.n == 1:
-        return f"{summary.mean:.3f}"
-    return f"{summary.mean:.3f} [{summary.ci_low:.3f}, {summary.ci_high:.3f}] (median {summary.median:.3f})"
-
-
-def write_leaderboard(entries: list[Entry], out: Path) -> str:
-    """Write ``leaderboard.csv`` and ``leaderboard.md`` into ``out``; returns the markdown."""
-    out.mkdir(parents=True, exist_ok=True)
-    rows: list[dict[str, Any]] = []
-    summaries: dict[tuple[str, str], dict[str, stats.Summary]] = {}
-    for entry in entries:
-        row: dict[str, Any] = {"scenario": entry.scenario, "policy": entry.policy, "team": entry.team}
-        row["episodes"] = len(entry.episodes)
-        per_metric = {m: stats.summarize([e[m] for e in entry.episodes]) for m in METRICS}
-        summaries[(entry.scenario, entry.policy)] = per_metric
-        for metric, summary in per_metric.items():
-            row[metric], row[f"{metric}_median"] = summary.mean, summary.median
-            row[f"{metric}_ci_low"], row[f"{metric}_ci_high"], row[f"{metric}_n"] = summary.ci_low, summary.ci_high, summary.n
-        rows.append(row)
-    rows.sort(key=lambda r: (r["scenario"], -r["return"] if math.isfinite(r["return"]) else math.inf))
-    with (out / "leaderboard.csv").open("w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
-    header = "| scenario | policy | robots | return | mean error [m] | max error [m] | loop time [s] | completion | collisions |"
-    lines = [header, "|" + "---|" * 9]
-    for r in rows:
-        cells = [_fmt(summaries[(r["scenario"], r["policy"])][m]) for m in METRICS]
-        if r["loop_time_s_n"] < r["episodes"]:
-            cells[3] += f" (n={r['loop_time_s_n']})"
-        lines.append(f"| {r['scenario']} | {r['policy']} | {r['team']} | " + " | ".join(cells) + " |")
-    markdown = "\n".join(lines) + "\n"
-    (out / "leaderboard.md").write_text(markdown)
-    raw = [dataclasses.asdict(e) for e in entries]
-    (out / "episodes.json").write_text(json.dumps(raw))
-    return markdown
-
-
-def load_entries(directory: Path) -> list[Entry]:
-    """Entries saved by an earlier run (``episodes.json``), to merge into one leaderboard."""
-    raw = json.loads((directory / "episodes.json").read_text())
-    return [Entry(r["scenario"], r["policy"], r["team"], r["episodes"], r["seconds"]) for r in raw]
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = make_parser("arena", __doc__)
     parser.add_argument("--scenario", nargs="+", default=["tiny_loop"], choices=sorted(SCENARIOS), help="scenarios to score on")
-    policies_help = "random, still, route_follower, scripted:<name>, all-scripted, or path/model.zip"
+    policies_help = "random, still, route_follower, scripted:<name>, all-scripted, or a saved model / checkpoint .zip"
     parser.add_argument("--policies", nargs="+", default=["random", "still", "route_follower"], help=policies_help)
     parser.add_argument("--episodes", type=int, default=20, help="episodes (seeds) per policy and scenario")
-    parser.add_argument("--first-seed", type=int, default=100_000, help="first evaluation seed (must not overlap training seeds)")
+    parser.add_argument("--first-seed", type=int, default=100_000,
+                        help="first evaluation seed (refused if it overlaps a model's training or validation seeds)")
     parser.add_argument("--out", type=Path, default=Path("runs/arena"), help="folder for the leaderboard (md, csv) and episodes")
     parser.add_argument("--include", type=Path, nargs="*", default=[], help="merge rows of earlier runs (their --out dirs)")
     args = parser.parse_args(argv)
@@ -162,6 +144,11 @@ def main(argv: list[str] | None = None) -> None:
             specs.append(spec)
     controllers = [make_controller(spec) for spec in specs]
     seeds = list(range(args.first_seed, args.first_seed + args.episodes))
+    for controller in controllers:  # before any episode runs: a refused seed range costs nothing
+        try:
+            check_held_out(controller, seeds)
+        except ValueError as error:
+            parser.error(str(error))
     start = time.perf_counter()
     entries = evaluate(controllers, args.scenario, seeds)
     done = {(e.scenario, e.policy) for e in entries}

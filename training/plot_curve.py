@@ -43,8 +43,7 @@ def checkpoint_scores(run_dir: Path, offset: int, meta: dict, episodes: int, fir
     """(agent-steps, mean error [m], return) of each checkpoint on held-out seeds."""
     out = []
     for path in sorted((run_dir / "checkpoints").glob("ppo_*_steps.zip"), key=lambda p: int(p.stem.split("_")[1])):
-        controller = SB3Controller(path, name=path.stem)
-        controller.meta, controller.action_mode = meta, meta["action_mode"]
+        controller = SB3Controller(path, name=path.stem, meta=meta)
         entry = evaluate([controller], [meta["scenario"]], list(range(first_seed, first_seed + episodes)))[0]
         error = stats.summarize([e["mean_error_m"] for e in entry.episodes]).mean
         ret = stats.summarize([e["return"] for e in entry.episodes]).mean

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import functools
 import json
+import pickle
+import re
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +19,8 @@ import numpy as np
 
 from coopnav_env import ConstantController, Controller, Team, get_scenario, make_team, route_follower, still
 
-__all__ = ["ConstantController", "Controller", "RandomController", "SB3Controller", "ScriptedController", "make_controller"]
+__all__ = ["ConstantController", "Controller", "RandomController", "SB3Controller", "ScriptedController", "find_metadata",
+           "find_vecnormalize", "make_controller"]
 
 
 class RandomController:
@@ -41,6 +44,7 @@ class ScriptedController:
     """
 
     action_mode = "direct"
+    kind = "scripted"
 
     def __init__(self, name: str, strategy: str, **options: Any) -> None:
         self.name, self._strategy, self._options = name, strategy, options
@@ -61,29 +65,133 @@ class ScriptedController:
 
 
 class SB3Controller:
-    """A saved PPO model (``model.zip`` + ``model.json``), acting deterministically on task observations."""
+    """A saved SB3 model (``model.zip`` or a checkpoint), acting deterministically on task observations.
 
-    def __init__(self, path: str | Path, name: str | None = None, deterministic: bool = True) -> None:
+    The task comes from ``model.json`` (:func:`find_metadata`): scenario, team, action mode,
+    observation version, algorithm (default ``PPO``; any of ``stable_baselines3`` or ``sb3_contrib``,
+    recurrent ones keep their hidden state over an episode). Saved ``VecNormalize`` statistics
+    (:func:`find_vecnormalize`) normalize the observations as in training. A centralized-critic
+    policy gets zeros for the state, which its actor never reads.
+
+    Raises:
+        FileNotFoundError: without a ``model.json``, or when it names ``VecNormalize`` statistics that are missing.
+        ValueError: for an unknown algorithm.
+    """
+
+    kind = "learned"
+
+    def __init__(self, path: str | Path, name: str | None = None, deterministic: bool = True,
+                 meta: dict[str, Any] | None = None) -> None:
         import torch
-        from stable_baselines3 import PPO
 
         torch.set_num_threads(1)  # tiny MLP: extra threads only spin against the env on a shared machine
         path = Path(path)
-        self.model = PPO.load(path, device="cpu")
-        meta_path = path.with_suffix(".json")
-        self.meta: dict[str, Any] = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+        self.path = path
+        self.meta: dict[str, Any] = meta if meta is not None else json.loads(find_metadata(path).read_text())
+        self.algorithm = str(self.meta.get("algorithm", "PPO"))
+        self.model = _algorithm(self.algorithm).load(path, device="cpu")
         self.action_mode = self.meta.get("action_mode", "guided")
+        stats = find_vecnormalize(path, self.meta)
+        self.normalizer: Any = None
+        if stats is not None:
+            with stats.open("rb") as handle:
+                self.normalizer = pickle.load(handle)  # VecNormalize without its venv: normalize_obs needs only the stats
+            self.normalizer.training = False
         run = path.parent.parent.name if path.parent.name == "checkpoints" else path.parent.name
-        self.name = name or (f"ppo:{run}" if path.stem == "model" else f"ppo:{run}/{path.stem}")
+        label = self.algorithm.lower()
+        self.name = name or (f"{label}:{run}" if path.stem == "model" else f"{label}:{run}/{path.stem}")
         self.deterministic = deterministic
+        self._hidden: Any = None
+        self._starts: np.ndarray | None = None
+
+    @property
+    def task_kwargs(self) -> dict[str, Any]:
+        """Task arguments beyond scenario, team and mode: the observation version (models without one in
+        ``model.json`` predate version 1) and the mode's options (e.g. ``min_hold_s``)."""
+        return {"observation_version": int(self.meta.get("observation_version", 0)), **self.meta.get("task_kwargs", {})}
+
+    def check_task(self, task: Any) -> None:
+        """Raise a ``ValueError`` naming the sizes when ``task``'s observations or actions do not fit the model."""
+        space = self.model.observation_space
+        expected = (space["obs"] if hasattr(space, "spaces") else space).shape
+        agent = task.possible_agents[0]
+        got = task.observation_space(agent).shape
+        if expected != got:
+            raise ValueError(
+                f"{self.name}: the model expects observations of size {expected[0]}, the task {task.metadata['name']} "
+                f"(team {task.team.name}, {len(task.possible_agents)} robots, observation_version "
+                f"{task.observation_version}) gives size {got[0]}; record the model's observation_version in its model.json"
+            )
+        if self.model.action_space.shape != task.action_space(agent).shape:
+            raise ValueError(f"{self.name}: the model acts with shape {self.model.action_space.shape}, "
+                             f"the task's mode {task.action_mode!r} takes {task.action_space(agent).shape}")
 
     def reset(self, env: Any, seed: int, observations: dict[str, np.ndarray]) -> None:
-        pass
+        self._hidden, self._starts = None, np.ones(len(env.possible_agents), dtype=bool)
 
     def act(self, env: Any, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        batch = np.stack([observations[a] for a in env.agents])
-        actions, _ = self.model.predict(batch, deterministic=self.deterministic)
+        from training.central_critic import actor_observation
+
+        batch = actor_observation(self.model.observation_space, np.stack([observations[a] for a in env.agents]))
+        if self.normalizer is not None:
+            batch = self.normalizer.normalize_obs(batch)
+        actions, self._hidden = self.model.predict(batch, state=self._hidden, episode_start=self._starts,
+                                                   deterministic=self.deterministic)
+        self._starts = np.zeros(len(env.agents), dtype=bool)
         return {a: actions[i] for i, a in enumerate(env.agents)}
+
+
+def find_metadata(path: Path) -> Path:
+    """``model.json`` of a saved model: beside it (``<stem>.json`` or ``model.json``) or, for a
+    checkpoint in ``RUN/checkpoints/``, the run's ``RUN/model.json``.
+
+    Raises:
+        FileNotFoundError: naming every place looked at.
+    """
+    candidates = [path.with_suffix(".json"), path.parent / "model.json"]
+    if path.parent.name == "checkpoints":
+        candidates.append(path.parent.parent / "model.json")
+    for candidate in candidates:
+        if candidate.exists():
+            return candidate
+    looked = ", ".join(str(c) for c in dict.fromkeys(candidates))
+    raise FileNotFoundError(f"no model.json for {path} (looked at {looked}); it names the task the model plays")
+
+
+def find_vecnormalize(path: Path, meta: dict[str, Any]) -> Path | None:
+    """The ``VecNormalize`` statistics saved with a model, or None if it was trained without.
+
+    A checkpoint ``<prefix>_<steps>_steps.zip`` has ``<prefix>_vecnormalize_<steps>_steps.pkl`` beside it
+    (SB3's ``CheckpointCallback``); a final model the file ``model.json`` names (``vecnormalize``).
+    """
+    match = re.fullmatch(r"(.+)_(\d+)_steps", path.stem)
+    if match:
+        candidate = path.with_name(f"{match[1]}_vecnormalize_{match[2]}_steps.pkl")
+    else:
+        candidate = path.with_name(meta.get("vecnormalize") or "vecnormalize.pkl")
+    if candidate.exists():
+        return candidate
+    if meta.get("vecnormalize"):
+        raise FileNotFoundError(f"{path} was trained with VecNormalize but its statistics {candidate} are missing")
+    return None
+
+
+def _algorithm(name: str) -> Any:
+    """The SB3 algorithm class called ``name`` (``stable_baselines3``, then ``sb3_contrib``)."""
+    import stable_baselines3
+
+    modules = [stable_baselines3]
+    try:
+        import sb3_contrib
+
+        modules.append(sb3_contrib)
+    except ImportError:
+        pass
+    for module in modules:
+        algorithm = getattr(module, name, None)
+        if isinstance(algorithm, type) and hasattr(algorithm, "load"):
+            return algorithm
+    raise ValueError(f"unknown SB3 algorithm {name!r} in model.json (stable_baselines3 and sb3_contrib have none)")
 
 
 # Arena names of the scripted strategies: name -> (strategy, options of make_policy).

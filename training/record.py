@@ -14,8 +14,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from coopnav_env import SCENARIOS, CoopNavTaskEnv, make_parser, record_episode
-from training.arena import team_for
+from coopnav_env import SCENARIOS, make_parser, record_episode
+from training.arena import task_for
 from training.policies import make_controller
 
 
@@ -28,10 +28,9 @@ def record(
         ValueError: if the policy cannot play on the scenario (e.g. a model trained on another task).
     """
     controller = make_controller(policy)
-    team = team_for(controller, scenario)
-    if team is None:
+    env = task_for(controller, scenario, render_mode="rgb_array")
+    if env is None:
         raise ValueError(f"policy {policy!r} does not play on scenario {scenario!r}")
-    env = CoopNavTaskEnv(scenario, team=team, action_mode=controller.action_mode, render_mode="rgb_array")
 
     def on_reset(parallel_env: Any, observations: dict[str, Any]) -> None:
         controller.reset(parallel_env, seed, observations)

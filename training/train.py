@@ -1,11 +1,18 @@
-"""PPO training with parameter sharing over all robots.
+"""PPO training with parameter sharing over all robots, with an optional centralized critic.
 
     python -m training.train --scenario tiny_loop --action-mode guided --timesteps 50000 \\
         --n-envs 2 --seed 0 --out runs/tiny
 
-Writes ``DIR/model.zip`` (final weights), ``DIR/model.json`` (scenario, mode,
-seeds: what the arena needs to rebuild the task and keep its seeds held out),
-``DIR/checkpoints/`` and tensorboard logs under ``DIR/tb/``.
+``--critic local`` (default) is plain parameter sharing: actor and critic read the robot's own
+observation. ``--critic central`` is MAPPO-style: the shared actor reads the robot's observation,
+the critic also the task's privileged ``state()`` (:mod:`training.central_critic`).
+``--normalize`` wraps the env in SB3's ``VecNormalize`` (observations and rewards) and saves its
+statistics beside every checkpoint, which the arena applies.
+
+Writes ``DIR/model.zip`` (final weights), ``DIR/model.json`` (task, team, mode, algorithm, critic,
+observation version, training seeds, reward, code version: what the arena needs to rebuild the
+task and keep its seeds held out), ``DIR/vecnormalize.pkl`` (with ``--normalize``),
+``DIR/checkpoints/`` and tensorboard logs under ``DIR/tb/`` (SB3's and the team metrics, ``team/``).
 """
 
 from __future__ import annotations
@@ -13,16 +20,21 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import subprocess
 import time
 from pathlib import Path
 from typing import Any
 
 import torch
 from stable_baselines3 import PPO
-from stable_baselines3.common.callbacks import CheckpointCallback
-from stable_baselines3.common.vec_env import VecMonitor
+from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
+import coopnav_env
 from coopnav_env import ACTION_MODES, SCENARIOS, TEAMS, RewardConfig, make_parser
+from coopnav_env.tasks.task_env import OBSERVATION_VERSION
+from training.central_critic import CentralCriticPolicy
+from training.metrics import AgentStepProgressBar, TeamMetricsCallback
 from training.vec_env import MultiAgentVecEnv
 
 # Small MLP, short rollouts: the env costs ~1 ms per team step, so PPO updates should stay cheap.
@@ -37,15 +49,21 @@ PPO_DEFAULTS: dict[str, Any] = {
     "clip_range": 0.2,
     "policy_kwargs": {"net_arch": [64, 64]},
 }
+CRITICS = ("local", "central")
+VECNORMALIZE_FILE = "vecnormalize.pkl"  # beside model.zip; checkpoints: ppo_vecnormalize_<steps>_steps.pkl
 
 
 def task_arguments(
     scenario_name: str, action_mode: str, n_robots: int | None = None, team: str | None = None,
-    reward: RewardConfig | None = None,
+    reward: RewardConfig | None = None, **overrides: Any,
 ) -> dict[str, Any]:
-    """Arguments of :class:`coopnav_env.CoopNavTaskEnv`; the default team is ``single`` (``convoy`` for n > 1)."""
+    """Arguments of :class:`coopnav_env.CoopNavTaskEnv`; the default team is ``single`` (``convoy`` for n > 1).
+
+    ``overrides`` are further task arguments (``max_cycles``, ``min_hold_s``, env sections).
+    """
     team = team or ("convoy" if (n_robots or 1) > 1 else "single")
-    return {"scenario": scenario_name, "team": team, "n_robots": n_robots, "action_mode": action_mode, "reward": reward}
+    return {"scenario": scenario_name, "team": team, "n_robots": n_robots, "action_mode": action_mode, "reward": reward,
+            **overrides}
 
 
 def make_model(
@@ -59,40 +77,71 @@ def make_model(
     tensorboard_log: str | None = None,
     reward: RewardConfig | None = None,
     init_from: str | Path | None = None,
+    critic: str = "local",
+    normalize: bool = False,
+    task_overrides: dict[str, Any] | None = None,
     **ppo_overrides: Any,
 ) -> PPO:
     """A seeded PPO model on a fresh :class:`MultiAgentVecEnv` (env seeds ``seed .. seed + n_envs - 1``).
 
     ``reward`` shapes the *training* reward only (the arena always scores with the default
-    :class:`RewardConfig`); ``init_from`` continues from saved weights.
+    :class:`RewardConfig`); ``init_from`` continues from saved weights (and its ``VecNormalize``
+    statistics beside it, if any); ``critic`` is ``local`` or ``central`` (see the module docstring).
     """
+    if critic not in CRITICS:
+        raise ValueError(f"critic must be one of {CRITICS}, got {critic!r}")
     torch.set_num_threads(1)
-    task_kwargs = task_arguments(scenario_name, action_mode, n_robots, team, reward)
-    venv = VecMonitor(MultiAgentVecEnv(task_kwargs, n_copies=n_envs, subprocess=subprocess))
-    kwargs = {**PPO_DEFAULTS, **ppo_overrides}
+    task_kwargs = task_arguments(scenario_name, action_mode, n_robots, team, reward, **(task_overrides or {}))
+    central = critic == "central"
+    venv: Any = VecMonitor(MultiAgentVecEnv(task_kwargs, n_copies=n_envs, subprocess=subprocess, central_state=central))
+    if normalize:
+        stats = None if init_from is None else Path(init_from).with_name(VECNORMALIZE_FILE)
+        venv = VecNormalize.load(str(stats), venv) if stats is not None and stats.exists() else VecNormalize(venv)
     if init_from is not None:
         model = PPO.load(init_from, env=venv, device="cpu", tensorboard_log=tensorboard_log, seed=seed)
         model.set_random_seed(seed)
         return model
-    return PPO("MlpPolicy", venv, seed=seed, verbose=0, device="cpu", tensorboard_log=tensorboard_log, **kwargs)
+    kwargs = {**PPO_DEFAULTS, **ppo_overrides}
+    policy: Any = CentralCriticPolicy if central else "MlpPolicy"
+    return PPO(policy, venv, seed=seed, verbose=0, device="cpu", tensorboard_log=tensorboard_log, **kwargs)
+
+
+def code_version() -> dict[str, str | None]:
+    """The package version and, in a git checkout, the commit (``+dirty`` with uncommitted changes)."""
+    root = Path(coopnav_env.__file__).resolve().parents[1]
+    try:
+        commit = subprocess.run(["git", "describe", "--always", "--dirty=+dirty"], cwd=root, capture_output=True,
+                                text=True, timeout=10, check=True).stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        commit = None
+    return {"package": coopnav_env.__version__, "commit": commit}
 
 
 def metadata(args: argparse.Namespace, model: PPO, seconds: float) -> dict[str, Any]:
+    """``model.json``: everything the arena needs to rebuild the task and keep its seeds held out."""
     venv = model.get_env()
     assert venv is not None
+    task = {"min_hold_s": args.min_hold_s, "hold_threshold": args.hold_threshold} if args.action_mode == "guided_hold" else {}
     return {
         "scenario": args.scenario,
         "n_robots": venv.get_attr("team")[0].n_robots,
         "team": venv.get_attr("team")[0].name,
         "action_mode": args.action_mode,
+        "task_kwargs": task,
+        "observation_version": OBSERVATION_VERSION,
+        "algorithm": "PPO",
+        "critic": args.critic,
+        "vecnormalize": VECNORMALIZE_FILE if args.normalize else None,
         "seed": args.seed,
         "n_envs": args.n_envs,
         "train_reset_seeds": [args.seed, args.seed + args.n_envs - 1],  # later episodes continue these RNG streams
+        "validation_seeds": [],  # seeds a selection among checkpoints used (training.arena refuses them too)
         "timesteps": int(model.num_timesteps),
         "wall_time_s": round(seconds, 1),
         "training_reward": dataclasses.asdict(RewardConfig(error_weight_per_m=args.error_weight)),
         "init_from": None if args.init_from is None else str(args.init_from),
         "ppo": {k: v for k, v in PPO_DEFAULTS.items() if k != "policy_kwargs"},
+        "code_version": code_version(),
     }
 
 
@@ -102,6 +151,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--n-robots", type=int, default=None, help="team size (default: the scenario's)")
     parser.add_argument("--team", default=None, choices=sorted(TEAMS), help="team layout (default: the scenario's)")
     parser.add_argument("--action-mode", choices=ACTION_MODES, default="guided")
+    parser.add_argument("--critic", choices=CRITICS, default="local", help="local: parameter sharing; central: MAPPO")
+    parser.add_argument("--normalize", action="store_true", help="VecNormalize observations and rewards")
+    parser.add_argument("--min-hold-s", type=float, default=3.0, help="guided_hold: shortest beacon hold [s]")
+    parser.add_argument("--hold-threshold", type=float, default=0.5, help="guided_hold: a_hold above this holds")
     parser.add_argument("--timesteps", type=int, default=50_000, help="agent-steps (all slots) to train")
     parser.add_argument("--n-envs", type=int, default=2, help="task copies")
     parser.add_argument("--seed", type=int, default=0, help="seed of PPO and of the training reset seeds")
@@ -112,32 +165,31 @@ def main(argv: list[str] | None = None) -> None:
     default_weight = RewardConfig.error_weight_per_m
     parser.add_argument("--error-weight", type=float, default=default_weight, help="training reward only [1/m/step]")
     parser.add_argument("--init-from", type=Path, default=None, help="continue from this model.zip")
+    parser.add_argument("--n-steps", type=int, default=PPO_DEFAULTS["n_steps"], help="PPO rollout steps per slot")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
-    tb = str(args.out / "tb")
     reward = RewardConfig(error_weight_per_m=args.error_weight)
+    hold = {"min_hold_s": args.min_hold_s, "hold_threshold": args.hold_threshold} if args.action_mode == "guided_hold" else {}
     model = make_model(
-        args.scenario,
-        args.action_mode,
-        args.n_envs,
-        args.seed,
-        args.n_robots,
-        args.team,
-        args.subprocess,
-        tb,
-        reward,
-        args.init_from,
+        args.scenario, args.action_mode, args.n_envs, args.seed, args.n_robots, args.team, args.subprocess,
+        str(args.out / "tb"), reward, args.init_from, critic=args.critic, normalize=args.normalize, task_overrides=hold,
+        n_steps=args.n_steps, batch_size=min(PPO_DEFAULTS["batch_size"], args.n_steps * args.n_envs),
     )
     venv = model.get_env()
     assert venv is not None
     every = max(args.checkpoint_every // venv.num_envs, 1)
-    checkpoint = CheckpointCallback(every, str(args.out / "checkpoints"), name_prefix="ppo")
+    checkpoint = CheckpointCallback(every, str(args.out / "checkpoints"), name_prefix="ppo", save_vecnormalize=args.normalize)
+    callbacks: list[Any] = [checkpoint, TeamMetricsCallback()]
+    if not args.no_progress_bar:
+        callbacks.append(AgentStepProgressBar())
     # Written before learning too, so checkpoints of an interrupted run can still be evaluated.
     (args.out / "model.json").write_text(json.dumps(metadata(args, model, 0.0), indent=2))
     start = time.perf_counter()
-    model.learn(args.timesteps, callback=checkpoint, progress_bar=not args.no_progress_bar, tb_log_name="ppo")
+    model.learn(args.timesteps, callback=CallbackList(callbacks), tb_log_name="ppo")
     seconds = time.perf_counter() - start
     model.save(args.out / "model.zip")
+    if isinstance(venv, VecNormalize):
+        venv.save(str(args.out / VECNORMALIZE_FILE))
     meta = metadata(args, model, seconds)
     (args.out / "model.json").write_text(json.dumps(meta, indent=2))
     venv.close()

@@ -13,6 +13,13 @@ task ends for the whole team), and the copy is reset automatically:
 With ``team_reward`` (default) every slot of a copy gets the team's mean
 reward: the task is cooperative. ``seed(s)`` (called by SB3) seeds copy k with ``s + k`` at the next ``reset``.
 Copies run in-process, or in subprocesses with ``subprocess=True``.
+
+With ``central_state=True`` the observation is a ``Dict``: ``"obs"`` the robot's own observation and
+``"state"`` the task's privileged :meth:`~coopnav_env.CoopNavTaskEnv.state` (the same for every slot of
+a copy), for a centralized critic (:mod:`training.central_critic`); the actor must read ``"obs"`` only.
+
+When a copy's team episode ends, its first slot's info holds ``"team_episode"``: the team's
+metrics (:class:`training.metrics.EpisodeStats`, *training* reward), once per team episode.
 """
 
 from __future__ import annotations
@@ -26,7 +33,9 @@ import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn, tile_images
 
 from coopnav_env import CoopNavTaskEnv
+from training.metrics import TEAM_EPISODE_KEY, EpisodeStats
 
+Observation = np.ndarray | dict[str, np.ndarray]
 INFO_KEYS = ("position_error", "collisions", "route_laps", "loop_time_s")
 
 
@@ -37,38 +46,62 @@ class TaskRunner:
         task_kwargs: arguments of :class:`coopnav_env.CoopNavTaskEnv` (``scenario``, ``team``,
             ``n_robots``, ``action_mode``, ``reward``, env sections); a plain dict so it pickles.
         team_reward: every slot gets the team's mean reward (cooperative).
+        central_state: observations are ``{"obs": (n_agents, D), "state": (n_agents, S)}``.
     """
 
-    def __init__(self, task_kwargs: dict[str, Any], team_reward: bool = True) -> None:
+    def __init__(self, task_kwargs: dict[str, Any], team_reward: bool = True, central_state: bool = False) -> None:
         self.task = CoopNavTaskEnv(**task_kwargs)
         self.team_reward = team_reward
+        self.central_state = central_state
         self.agents = self.task.possible_agents
+        self.stats = EpisodeStats(len(self.agents))
 
-    def reset(self, seed: int | None) -> np.ndarray:
-        obs, _ = self.task.reset(seed=seed)
-        return np.stack([obs[a] for a in self.agents])
-
-    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
-        obs, rewards, terminations, truncations, infos = self.task.step({a: actions[i] for i, a in enumerate(self.agents)})
+    def _observe(self, obs: dict[str, np.ndarray]) -> Observation:
         stacked = np.stack([obs[a] for a in self.agents])
+        if not self.central_state:
+            return stacked
+        return {"obs": stacked, "state": np.tile(self.task.state(), (len(self.agents), 1))}
+
+    def reset(self, seed: int | None) -> Observation:
+        obs, _ = self.task.reset(seed=seed)
+        self.stats.reset()
+        return self._observe(obs)
+
+    def step(self, actions: np.ndarray) -> tuple[Observation, np.ndarray, np.ndarray, list[dict[str, Any]]]:
+        obs, rewards, terminations, truncations, infos = self.task.step({a: actions[i] for i, a in enumerate(self.agents)})
+        observed = self._observe(obs)
         done = bool(any(terminations.values()) or any(truncations.values()))
         truncated = bool(any(truncations.values()))
+        self.stats.add([infos[a]["position_error"] for a in self.agents], [rewards[a] for a in self.agents])
         slot_infos: list[dict[str, Any]] = []
         for i, agent in enumerate(self.agents):
             info = {key: infos[agent][key] for key in INFO_KEYS}
             if done:
                 info["TimeLimit.truncated"] = truncated
-                info["terminal_observation"] = stacked[i]
+                info["terminal_observation"] = _slot(observed, i)
             slot_infos.append(info)
         if done:
-            stacked = self.reset(None)  # continues the copy's own RNG stream: reproducible from the first seed
+            slot_infos[0][TEAM_EPISODE_KEY] = self.stats.result(infos, self.agents, self.task.team.required)
+            observed = self.reset(None)  # continues the copy's own RNG stream: reproducible from the first seed
         reward = np.array([rewards[a] for a in self.agents], dtype=np.float32)
         if self.team_reward:  # cooperative: a robot that stops to serve as a beacon shares the others' gain
             reward[:] = reward.mean()
-        return stacked, reward, np.full(len(self.agents), done), slot_infos
+        return observed, reward, np.full(len(self.agents), done), slot_infos
 
 
-def _worker(remote: Any, args: tuple[dict[str, Any], bool]) -> None:
+def _slot(observed: Observation, i: int) -> Observation:
+    """Slot ``i``'s observation of a copy's stacked ones."""
+    return {key: value[i] for key, value in observed.items()} if isinstance(observed, dict) else observed[i]
+
+
+def _concat(parts: list[Observation]) -> Observation:
+    """The copies' stacked observations as one batch (float32)."""
+    if isinstance(parts[0], dict):
+        return {key: np.concatenate([p[key] for p in parts]).astype(np.float32) for key in parts[0]}  # type: ignore[index]
+    return np.concatenate(parts).astype(np.float32)  # type: ignore[arg-type]
+
+
+def _worker(remote: Any, args: tuple[dict[str, Any], bool, bool]) -> None:
     import torch
 
     torch.set_num_threads(1)
@@ -94,15 +127,17 @@ def _worker(remote: Any, args: tuple[dict[str, Any], bool]) -> None:
 
 
 class MultiAgentVecEnv(VecEnv):
-    """Parameter-sharing VecEnv: ``n_copies`` task copies x ``n_agents`` slots."""
+    """Parameter-sharing VecEnv: ``n_copies`` task copies x ``n_agents`` slots (see the module docstring)."""
 
     def __init__(
-        self, task_kwargs: dict[str, Any], n_copies: int = 1, subprocess: bool = False, team_reward: bool = True
+        self, task_kwargs: dict[str, Any], n_copies: int = 1, subprocess: bool = False, team_reward: bool = True,
+        central_state: bool = False,
     ) -> None:
         self.n_copies = n_copies
         self.subprocess = subprocess
+        self.central_state = central_state
         self.task_kwargs = dict(task_kwargs)
-        args = (self.task_kwargs, team_reward)
+        args = (self.task_kwargs, team_reward, central_state)
         if subprocess:
             ctx: Any = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
             self._remotes, self._processes = [], []
@@ -122,7 +157,10 @@ class MultiAgentVecEnv(VecEnv):
         self.action_mode = probe.action_mode
         self.max_cycles = probe.max_cycles
         agent = probe.possible_agents[0]
-        super().__init__(n_copies * self.n_agents, probe.observation_space(agent), probe.action_space(agent))
+        space: gymnasium.spaces.Space = probe.observation_space(agent)
+        if central_state:
+            space = gymnasium.spaces.Dict({"obs": space, "state": probe.state_space})
+        super().__init__(n_copies * self.n_agents, space, probe.action_space(agent))
         self._copy_seeds: list[int | None] = [None] * n_copies
         self._actions: np.ndarray | None = None
 
@@ -167,7 +205,7 @@ class MultiAgentVecEnv(VecEnv):
         self._copy_seeds = [None if seed is None else seed + k for k in range(self.n_copies)]
         return [s for s in self._copy_seeds for _ in range(self.n_agents)]
 
-    def reset(self) -> np.ndarray:
+    def reset(self) -> Observation:  # type: ignore[override]
         seeds, self._copy_seeds = self._copy_seeds, [None] * self.n_copies
         if self.subprocess:
             for remote, seed in zip(self._remotes, seeds, strict=True):
@@ -176,7 +214,7 @@ class MultiAgentVecEnv(VecEnv):
         else:
             parts = [runner.reset(seed) for runner, seed in zip(self._runners, seeds, strict=True)]
         self._reset_seeds()
-        return np.concatenate(parts).astype(np.float32)
+        return _concat(parts)
 
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = np.asarray(actions, dtype=np.float64).reshape(self.n_copies, self.n_agents, -1)
@@ -189,7 +227,7 @@ class MultiAgentVecEnv(VecEnv):
             results = [self._answer(remote) for remote in self._remotes]
         else:
             results = [runner.step(action) for runner, action in zip(self._runners, self._actions, strict=True)]
-        obs = np.concatenate([r[0] for r in results]).astype(np.float32)
+        obs = _concat([r[0] for r in results])
         rewards = np.concatenate([r[1] for r in results])
         dones = np.concatenate([r[2] for r in results])
         infos = [info for r in results for info in r[3]]

@@ -1,4 +1,4 @@
-"""Guided action mode: the policy picks speed and a lateral offset, navigation steers.
+"""Guided action modes: the policy picks speed, a lateral offset and (``guided_hold``) a beacon hold.
 
 A guided action ``a = [a_speed, a_offset]`` in ``[-1, 1]^2`` means speed
 fraction ``(a_speed + 1) / 2`` in [0, 1] (mode ``guided_stop``: ``clip(a_speed, 0, 1)``;
@@ -9,9 +9,21 @@ the direction of travel). Steering is the paper's navigation,
 avoidance), run on the robot's *estimated* pose and measured laser ranges decoded
 from its observation, never on ground truth.
 
+Mode ``guided_hold`` adds a third component ``a_hold`` in [-1, 1]: above
+``hold_threshold`` a free robot starts a *hold*, standing still as a beacon for at
+least ``min_hold_s`` [s] whatever its other actions say; a hold that ends while
+``a_hold`` still asks for one continues for another ``min_hold_s``. Taking turns at being
+the beacon is one decision per hold instead of one per step, which is what exploring
+policies find (a per-step stop, ``guided_stop``, mostly learned to crawl).
+
 The offset is applied by handing the follower the estimated pose shifted by
 ``-offset`` along the path normal: pure pursuit then converges to the path
 displaced by ``+offset``, and the follower's progress stays on the path.
+
+What a robot broadcasts to its teammates each step (:func:`broadcast_rows`): its
+commanded speed and steering, whether it holds and for how much longer, and its
+estimated position along its route. All of it is known to the robot itself (commands,
+its own estimate), none of it is ground truth.
 """
 
 from __future__ import annotations
@@ -28,24 +40,51 @@ from coopnav_env.sim.observation import ObservationView
 from coopnav_env.sim.sensors import laser_ray_angles
 
 STOP_FRACTION = 0.05  # speed fractions below this stop the robot outright (no reversing manoeuvres)
-GUIDED_MODES = ("guided", "guided_stop")
+GUIDED_MODES = ("guided", "guided_stop", "guided_hold")
+ACTION_SIZES = {"direct": 2, "guided": 2, "guided_stop": 2, "guided_hold": 3}  # action components per mode
+MIN_HOLD_S = 3.0  # a hold lasts at least this long [s]: long enough for a mover to gain from the beacon
+HOLD_THRESHOLD = 0.5  # a_hold above this starts a hold (an untrained Gaussian policy asks in ~31 % of free steps)
+BROADCAST_SIZE = 5  # per robot: speed, steering, holding, hold left, route position
 
 
 class GuidedController:
-    """Turns a guided action into a direct ``[speed, steering]`` action for one robot."""
+    """Turns a guided action into a direct ``[speed, steering]`` action for one robot; keeps its hold timer.
 
-    def __init__(self, path: Path, config: EnvConfig, max_offset_m: float = 1.0, gains: NavigationGains | None = None) -> None:
+    Args:
+        path: the robot's reference path.
+        config: the env config (robot, laser and ``dt_s``).
+        max_offset_m: lateral offset at ``a_offset = 1`` [m].
+        gains: navigation gains (default: the paper's).
+        min_hold_s: shortest hold in ``guided_hold`` [s].
+        hold_threshold: ``a_hold`` above this starts a hold.
+    """
+
+    def __init__(self, path: Path, config: EnvConfig, max_offset_m: float = 1.0, gains: NavigationGains | None = None,
+                 min_hold_s: float = MIN_HOLD_S, hold_threshold: float = HOLD_THRESHOLD) -> None:
+        if not (math.isfinite(min_hold_s) and min_hold_s > 0):
+            raise ValueError(f"min_hold_s must be > 0 [s], got {min_hold_s!r}")
+        if not -1.0 <= hold_threshold < 1.0:
+            raise ValueError(f"hold_threshold must be in [-1, 1), got {hold_threshold!r}")
         self.path = path
         self.max_offset_m = max_offset_m
         self.follower = PathFollower(path, config.robot, laser_ray_angles(config.sensors), config.sensors.range_max_m, gains)
+        self.min_hold_steps = max(math.ceil(min_hold_s / config.dt_s - 1e-9), 1)
+        self.hold_threshold = hold_threshold
+        self.hold_left = 0  # steps of the current hold still to stand, this one included
 
     def reset(self, estimate: FloatArray) -> None:
         self.follower.reset(estimate)
+        self.hold_left = 0
 
     @property
     def s_m(self) -> float:
         """Estimated arc length along the path [m]."""
         return float(self.follower.progress_s or 0.0)
+
+    @property
+    def holding(self) -> bool:
+        """Whether the robot stood as a beacon in the last commanded step."""
+        return self.hold_left > 0
 
     def _shifted(self, estimate: FloatArray, offset_m: float) -> FloatArray:
         heading = float(self.path.heading(self.s_m))
@@ -54,16 +93,48 @@ class GuidedController:
         shifted[:2] -= offset_m * normal
         return shifted
 
-    def command(self, view: ObservationView, action: FloatArray, stop_half: bool = False) -> FloatArray:
+    def command(self, view: ObservationView, action: FloatArray, mode: str = "guided") -> FloatArray:
         """Direct action ``[speed, steering]`` in [-1, 1] from a guided ``action`` and the robot's observation.
 
-        ``stop_half`` (mode ``guided_stop``): speed fraction ``clip(a_speed, 0, 1)``, so half of the
-        action range stops the robot and an exploring policy tries being a beacon often.
+        Call once per robot and step: in ``guided_hold`` it advances the hold timer.
+        ``guided_stop``: speed fraction ``clip(a_speed, 0, 1)``, so half of the action range stops
+        the robot. ``guided_hold``: see the module docstring.
+
+        Raises:
+            ValueError: for an unknown mode or an action of the wrong size.
         """
-        action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
-        speed = float(np.clip(action[0], 0.0, 1.0) if stop_half else np.clip((action[0] + 1.0) / 2.0, 0.0, 1.0))
+        if mode not in GUIDED_MODES:
+            raise ValueError(f"guided mode must be one of {GUIDED_MODES}, got {mode!r}")
+        action = np.clip(np.asarray(action, dtype=np.float64).ravel(), -1.0, 1.0)
+        if action.shape != (ACTION_SIZES[mode],):
+            raise ValueError(f"mode {mode!r} takes {ACTION_SIZES[mode]} action components, got shape {action.shape}")
+        if mode == "guided_hold":
+            self.hold_left = max(self.hold_left - 1, 0)
+            if self.hold_left == 0 and action[2] > self.hold_threshold:
+                self.hold_left = self.min_hold_steps
+        speed = float(np.clip(action[0], 0.0, 1.0) if mode == "guided_stop" else np.clip((action[0] + 1.0) / 2.0, 0.0, 1.0))
+        if self.holding:
+            speed = 0.0
         offset = float(action[1]) * self.max_offset_m
         direct = self.follower.command(self._shifted(view.pose, offset), view.ranges_m, speed_frac=speed)
         if speed < STOP_FRACTION:
             return np.array([0.0, float(direct[1])])
         return np.asarray(direct, dtype=np.float64)
+
+    def broadcast(self, direct: FloatArray) -> list[float]:
+        """What this robot tells its teammates after commanding ``direct`` (see :func:`broadcast_rows`)."""
+        speed, steering = np.clip(np.asarray(direct, dtype=np.float64)[:2], -1.0, 1.0)
+        hold_left = (self.hold_left - 1) / self.min_hold_steps if self.holding else 0.0  # of the steps still to come
+        return [float(speed), float(steering), float(self.holding), hold_left, 2.0 * self.s_m / self.path.length - 1.0]
+
+
+def broadcast_rows(rows: FloatArray) -> FloatArray:
+    """Per robot, its teammates' broadcasts in agent order (self skipped), flattened: ``(N, 5 (N - 1))``.
+
+    ``rows`` is ``(N, BROADCAST_SIZE)``: commanded speed and steering fractions in [-1, 1], holding
+    (0/1), hold steps still to come / the minimum hold in [0, 1), estimated route position
+    ``2 s / L - 1`` in [-1, 1].
+    """
+    n = len(rows)
+    _, other = np.nonzero(~np.eye(n, dtype=bool))  # row-major: teammates in index order, self skipped
+    return np.asarray(rows)[other].reshape(n, -1) if n > 1 else np.zeros((n, 0))

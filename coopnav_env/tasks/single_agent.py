@@ -16,7 +16,7 @@ import gymnasium
 import numpy as np
 
 from coopnav_env.tasks.episode import Controller
-from coopnav_env.tasks.task_env import CoopNavTaskEnv
+from coopnav_env.tasks.task_env import CoopNavTaskEnv, action_space_for
 
 
 class ConstantController:
@@ -48,7 +48,7 @@ class SingleAgentTaskEnv(gymnasium.Env):  # type: ignore[misc]
 
     Args:
         learner: index of the learning robot.
-        action_mode: the learner's action mode.
+        action_mode: the learner's action mode (``guided_hold``: a 3-component action).
         teammates: controller of the other robots (default: :func:`route_follower`).
         **task_kwargs: arguments of :class:`CoopNavTaskEnv` (``scenario``, ``team``, ``n_robots``, sections).
     """
@@ -68,7 +68,7 @@ class SingleAgentTaskEnv(gymnasium.Env):  # type: ignore[misc]
         self._index = learner
         self.teammates = teammates or route_follower()
         self.observation_space = self.task.observation_space(self.learner)
-        self.action_space = self.task.action_space(self.learner)
+        self.action_space = action_space_for(action_mode)
         self._obs: dict[str, np.ndarray] = {}
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:

@@ -35,7 +35,15 @@ from coopnav_env.nav.progress import ProgressTracker
 from coopnav_env.sim.env import INFO_KEYS, CoopNavEnv
 from coopnav_env.sim.observation import ObservationLayout
 from coopnav_env.sim.rendering import ReferencePaths
-from coopnav_env.tasks.guided import GUIDED_MODES, GuidedController
+from coopnav_env.tasks.guided import (
+    ACTION_SIZES,
+    BROADCAST_SIZE,
+    GUIDED_MODES,
+    HOLD_THRESHOLD,
+    MIN_HOLD_S,
+    GuidedController,
+    broadcast_rows,
+)
 from coopnav_env.tasks.scenarios import Scenario, get_scenario
 from coopnav_env.tasks.teams import Team, make_team
 
@@ -46,6 +54,29 @@ ROUTE_CORRIDOR_M = 2.5  # progress counts within this distance of the route [m]
 CROSS_TRACK_SCALE_M = 3.0  # the cross-track feature saturates at this distance [m]
 N_ROUTE_FEATURES = 5
 TASK_INFO_KEYS = (*INFO_KEYS, "route_laps", "loop_time_s")  # the env's info plus the route's
+# 0: agent id and route features; 1: also the robot's own hold and its teammates' broadcasts (guided.py).
+OBSERVATION_VERSION = 1
+
+
+def task_parts(version: int, n_robots: int) -> list[tuple[str, int, float, float]]:
+    """The observation parts a task appends to the env's, ``(name, width, low, high)``, for ``version``.
+
+    Raises:
+        ValueError: for an unknown version.
+    """
+    if version not in (0, 1):
+        raise ValueError(f"observation_version must be 0 or 1, got {version!r}")
+    parts = [("agent_id", n_robots, 0.0, 1.0), ("route", N_ROUTE_FEATURES, -1.0, 1.0)]
+    if version >= 1:
+        parts += [("hold", 2, 0.0, 1.0), ("teammate_broadcast", BROADCAST_SIZE * (n_robots - 1), -1.0, 1.0)]
+    return parts
+
+
+def action_space_for(mode: str) -> gymnasium.spaces.Box:
+    """The action space of ``mode``: ``[-1, 1]^k`` with k = 2 (``guided_hold``: 3)."""
+    if mode not in ACTION_SIZES:
+        raise ValueError(f"action_mode must be one of {tuple(ACTION_SIZES)}, got {mode!r}")
+    return gymnasium.spaces.Box(-1.0, 1.0, (ACTION_SIZES[mode],), dtype=np.float32)
 
 
 @dataclass(frozen=True)
@@ -67,11 +98,16 @@ class CoopNavTaskEnv(ParallelEnv):  # type: ignore[misc]
         scenario: a bundled scenario name or a :class:`Scenario`.
         team: a :func:`make_team` name (learned layouts, every scripted strategy's team) or a :class:`Team`.
         n_robots: team size where the team allows a choice.
-        action_mode: ``direct`` (env actions), ``guided`` or ``guided_stop`` (:mod:`coopnav_env.tasks.guided`).
+        action_mode: ``direct`` (env actions), ``guided``, ``guided_stop`` or ``guided_hold``
+            (:mod:`coopnav_env.tasks.guided`).
         render_mode: None, ``rgb_array`` or ``human``.
         reward: competition reward weights.
         clockwise: drive the scenario's paths clockwise.
         name: ``metadata["name"]`` (the task module's name).
+        observation_version: 1 (default) adds the robot's hold and its teammates' broadcasts;
+            0 is the layout of models trained before (agent id and route features only).
+        min_hold_s: shortest beacon hold in ``guided_hold`` [s].
+        hold_threshold: ``a_hold`` above this starts a hold.
         **overrides: env config entries and sections (``filter={...}``, ``dt_s``, ...) over the team's.
     """
 
@@ -87,6 +123,9 @@ class CoopNavTaskEnv(ParallelEnv):  # type: ignore[misc]
         reward: RewardConfig | None = None,
         clockwise: bool = False,
         name: str | None = None,
+        observation_version: int = OBSERVATION_VERSION,
+        min_hold_s: float = MIN_HOLD_S,
+        hold_threshold: float = HOLD_THRESHOLD,
         **overrides: Any,
     ) -> None:
         if action_mode not in ACTION_MODES:
@@ -97,6 +136,8 @@ class CoopNavTaskEnv(ParallelEnv):  # type: ignore[misc]
             raise ValueError(f"team {self.team.name!r} has {self.team.n_robots} robots, got n_robots={n_robots}")
         self.metadata = {**self.metadata, "name": name or f"{world.name}_v0"}
         self.action_mode = action_mode
+        self.observation_version = observation_version
+        self._hold = {"min_hold_s": min_hold_s, "hold_threshold": hold_threshold}
         self.reward = reward or RewardConfig()
         self.render_mode = render_mode
         self._overrides = {**overrides, "render_mode": render_mode}
@@ -106,13 +147,11 @@ class CoopNavTaskEnv(ParallelEnv):  # type: ignore[misc]
         self.possible_agents = list(self.env.possible_agents)
         self.agents: list[str] = []
         n = len(self.possible_agents)
-        self.observation_layout: ObservationLayout = self.env.observation_layout.extended(
-            [("agent_id", n, 0.0, 1.0), ("route", N_ROUTE_FEATURES, -1.0, 1.0)]
-        )
+        self.observation_layout: ObservationLayout = self.env.observation_layout.extended(task_parts(observation_version, n))
         layout = self.observation_layout
         self._observation_space = gymnasium.spaces.Box(layout.low, layout.high, dtype=np.float32)
         self.observation_spaces = {a: self._observation_space for a in self.possible_agents}
-        self.action_spaces = {a: self.env.action_space(a) for a in self.possible_agents}
+        self.action_spaces = {a: action_space_for(action_mode) for a in self.possible_agents}
         # Privileged (true poses and errors), for centralized critics only; see :meth:`state`.
         low = np.append(np.tile([-1, -1, -1, -1, -2, -2, -1, -1, 0, -1, 0], n), -1.0).astype(np.float32)
         high = np.append(np.tile([1, 1, 1, 1, 2, 2, 1, 1, 2, 1, 1], n), 1.0).astype(np.float32)
@@ -160,7 +199,7 @@ class CoopNavTaskEnv(ParallelEnv):  # type: ignore[misc]
             ProgressTracker(p, window_m=max(3.0, 4 * max_step), max_step_m=max_step, corridor_m=ROUTE_CORRIDOR_M)
             for p in self.team.paths
         ]
-        self._guides = [GuidedController(p, config) for p in self.team.paths]
+        self._guides = [GuidedController(p, config, **self._hold) for p in self.team.paths]
 
     # -- episode -----------------------------------------------------------
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -185,18 +224,24 @@ class CoopNavTaskEnv(ParallelEnv):  # type: ignore[misc]
         layout = self.env.observation_layout
         for i, agent in enumerate(self.possible_agents):
             self._trackers[i].reset(infos[agent]["true_pose"][:2])
-            self._guides[i].reset(layout.decode(obs[agent]).pose)
+            pose = layout.decode(obs[agent]).pose
+            self._guides[i].reset(pose)
+            self._guides[i].follower.update_progress(pose)
+        self._broadcast = np.array([g.broadcast(np.zeros(2)) for g in self._guides])
         self._raw_obs = obs
         self._last_infos = infos
         return self._features(obs), self._task_infos(infos)
 
     def to_direct(self, index: int, action: Any, mode: str | None = None) -> FloatArray:
-        """The direct action of robot ``index`` for ``action`` in ``mode`` (default: the task's)."""
+        """The direct action of robot ``index`` for ``action`` in ``mode`` (default: the task's).
+
+        Once per robot and step: a guided mode advances the robot's hold timer.
+        """
         mode = mode or self.action_mode
         if mode == "direct":
             return np.asarray(action, dtype=np.float64)
         view = self.env.observation_layout.decode(self._raw_obs[self.possible_agents[index]])
-        return self._guides[index].command(view, action, stop_half=mode == "guided_stop")
+        return self._guides[index].command(view, action, mode)
 
     def step(
         self, actions: dict[str, Any]
@@ -207,6 +252,8 @@ class CoopNavTaskEnv(ParallelEnv):  # type: ignore[misc]
         if missing:
             raise ValueError(f"missing actions for agents {missing}")
         direct = {a: self.to_direct(i, actions[a]) for i, a in enumerate(self.possible_agents)}
+        # Communicated with this step's commands, read by teammates from the next observation on.
+        self._broadcast = np.array([g.broadcast(direct[a]) for g, a in zip(self._guides, self.possible_agents, strict=True)])
         obs, _, _, env_truncations, infos = self.env.step(direct)
         self.t += 1
         rewards = self._rewards(infos)
@@ -256,10 +303,12 @@ class CoopNavTaskEnv(ParallelEnv):  # type: ignore[misc]
         return infos
 
     def _features(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """Raw observation + agent one-hot + route features (from the estimate only)."""
+        """Raw observation + agent one-hot + route features (from the estimate only) + (version 1) own hold
+        and teammates' broadcasts (communicated commands and hold flags, never ground truth)."""
         out = {}
         n = len(self.possible_agents)
         layout = self.env.observation_layout
+        teammates = broadcast_rows(self._broadcast)
         for i, agent in enumerate(self.possible_agents):
             agent_id = np.zeros(n, dtype=np.float32)
             agent_id[i] = 1.0
@@ -273,7 +322,10 @@ class CoopNavTaskEnv(ParallelEnv):  # type: ignore[misc]
             cross = float(np.linalg.norm(path.point(s) - pose[:2]))
             route = [2.0 * self.t / self.max_cycles - 1.0, 2 * s / path.length - 1, math.cos(bearing), math.sin(bearing),
                      min(cross / CROSS_TRACK_SCALE_M, 1.0)]
-            full = np.concatenate([observations[agent], agent_id, np.asarray(route, dtype=np.float32)])
+            parts = [observations[agent], agent_id, np.asarray(route, dtype=np.float32)]
+            if self.observation_version >= 1:
+                parts += [self._broadcast[i, 2:4].astype(np.float32), teammates[i].astype(np.float32)]
+            full = np.concatenate(parts)
             out[agent] = np.clip(full, self._observation_space.low, self._observation_space.high).astype(np.float32)
         return out
 
