@@ -122,3 +122,65 @@ def test_single_agent_form_passes_gymnasium_and_sb3_checks(n_robots: int) -> Non
     gym_check_env(coopnav_env.SingleAgentTaskEnv(scenario="tiny_loop", team=team, n_robots=n_robots), skip_render_check=True)
     sb3 = pytest.importorskip("stable_baselines3.common.env_checker")
     sb3.check_env(coopnav_env.SingleAgentTaskEnv(scenario="tiny_loop", team=team, n_robots=n_robots), warn=True)
+
+
+def _hold_env(**kwargs):
+    return tiny_loop_v0.parallel_env(n_robots=3, action_mode="guided_hold", **FAST, **kwargs)
+
+
+def test_hold_stands_still_for_the_minimum_time_and_is_broadcast() -> None:
+    env = _hold_env(min_hold_s=1.0)  # 10 steps at dt 0.1 s
+    obs, _ = env.reset(seed=0)
+    layout = env.observation_layout
+    go, hold = np.array([1.0, 0.0, -1.0]), np.array([1.0, 0.0, 1.0])
+    held, poses = [], []
+    for step in range(25):
+        actions = {"robot_0": go, "robot_1": hold if step == 3 else go, "robot_2": go}  # one request, then "go"
+        obs, _, _, _, infos = env.step(actions)
+        held.append(bool(obs["robot_1"][layout.slices["hold"]][0]))
+        poses.append(infos["robot_1"]["true_pose"][:2].copy())
+        seen_by_0 = obs["robot_0"][layout.slices["teammate_broadcast"]].reshape(2, 5)[0]  # robot 1, as robot 0 hears it
+        own = obs["robot_1"][layout.slices["last_command"]]
+        np.testing.assert_allclose(seen_by_0[:2], own, atol=1e-6)  # the broadcast command is robot 1's own command
+        assert seen_by_0[2] == held[-1]
+    assert held == [False] * 3 + [True] * 10 + [False] * 12  # exactly the minimum hold, then free again
+    assert np.allclose(poses[3], poses[12]) and not np.allclose(poses[12], poses[14])  # still while held
+
+
+def test_a_continued_hold_request_chains_holds_and_bad_hold_input_is_named() -> None:
+    env = _hold_env(min_hold_s=0.5)
+    obs, _ = env.reset(seed=1)
+    part = env.observation_layout.slices["hold"]
+    for _ in range(12):
+        obs, *_ = env.step({a: np.array([1.0, 0.0, 1.0]) for a in env.agents})
+        assert obs["robot_2"][part][0] == 1.0
+    with pytest.raises(ValueError, match="takes 3 action components"):
+        env.step({a: np.array([1.0, 0.0]) for a in env.agents})
+    with pytest.raises(ValueError, match="min_hold_s must be > 0"):
+        _hold_env(min_hold_s=0.0).reset(seed=0)
+    with pytest.raises(ValueError, match="observation_version must be 0 or 1"):
+        _hold_env(observation_version=2)
+
+
+def test_observation_versions_and_the_broadcast_parts() -> None:
+    new, old = small(tiny_loop_v0), small(tiny_loop_v0, observation_version=0)
+    base = new.env.observation_layout.size
+    assert old.observation_space("robot_0").shape == (base + 2 + 5,)  # agent id, route: the committed model's layout
+    assert new.observation_space("robot_0").shape == (base + 2 + 5 + 2 + 5,)  # + own hold, one teammate's broadcast
+    obs, _ = new.reset(seed=0)
+    extras = new.observation_layout.decode(obs["robot_0"]).extras
+    assert set(extras) == {"agent_id", "route", "hold", "teammate_broadcast"}
+    assert not extras["hold"].any() and not extras["teammate_broadcast"][:4].any()  # nobody commanded anything yet
+    obs_old, _ = old.reset(seed=0)
+    np.testing.assert_array_equal(obs_old["robot_0"], obs["robot_0"][: old.observation_layout.size])
+
+
+def test_single_agent_learner_may_hold() -> None:
+    from gymnasium.utils.env_checker import check_env as gym_check_env
+
+    env = coopnav_env.SingleAgentTaskEnv(scenario="tiny_loop", team="convoy", n_robots=2, action_mode="guided_hold")
+    assert env.action_space.shape == (3,)
+    gym_check_env(env, skip_render_check=True)
+    obs, _ = env.reset(seed=0)
+    obs, *_ = env.step(np.array([1.0, 0.0, 1.0]))
+    assert obs[env.task.observation_layout.slices["hold"]][0] == 1.0

@@ -83,9 +83,11 @@ class CentralCriticPolicy(ActorCriticPolicy):
         super().__init__(observation_space, *args, **kwargs)
 
     def make_features_extractor(self) -> BaseFeaturesExtractor:
-        # SB3 builds the actor's extractor first and the critic's second (share_features_extractor=False).
-        keys = CRITIC_KEYS if hasattr(self, "features_extractor") else ACTOR_KEYS
-        return KeysExtractor(self.observation_space, keys)  # type: ignore[arg-type]
+        # SB3 builds the actor's extractor first and the critic's second (share_features_extractor=False);
+        # BaseModel sets ``features_extractor = None`` before, so an attribute check cannot tell them apart.
+        made = getattr(self, "_extractors_made", 0)
+        self._extractors_made = made + 1
+        return KeysExtractor(self.observation_space, ACTOR_KEYS if made == 0 else CRITIC_KEYS)  # type: ignore[arg-type]
 
     def _build_mlp_extractor(self) -> None:
         arch = self.net_arch
