@@ -65,7 +65,7 @@ def test_one_team_episode_is_one_sample(run: Path) -> None:
 def test_missing_model_json_and_statistics_are_named(run: Path, tmp_path: Path) -> None:
     lone = tmp_path / "lone.zip"
     shutil.copy(run / "model.zip", lone)
-    with pytest.raises(FileNotFoundError, match="no model.json for .*lone.zip"):
+    with pytest.raises(FileNotFoundError, match=r"no model.json for .*lone\.zip"):
         SB3Controller(lone)
     shutil.copy(run / "model.json", tmp_path / "model.json")  # it names vecnormalize.pkl, which is not there
     with pytest.raises(FileNotFoundError, match="trained with VecNormalize but its statistics"):

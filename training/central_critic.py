@@ -33,7 +33,8 @@ class KeysExtractor(BaseFeaturesExtractor):
         missing = [k for k in keys if k not in observation_space.spaces]
         if missing:
             raise ValueError(f"observation space has no entries {missing}; it has {list(observation_space.spaces)}")
-        super().__init__(observation_space, sum(int(np.prod(observation_space[k].shape)) for k in keys))
+        sizes = [int(np.prod(observation_space[k].shape or ())) for k in keys]
+        super().__init__(observation_space, sum(sizes))
         self.keys = keys
 
     def forward(self, observations: dict[str, th.Tensor]) -> th.Tensor:
@@ -102,5 +103,5 @@ def actor_observation(observation_space: gymnasium.spaces.Space, observations: n
     centralized-critic policy ``{"obs": batch, "state": zeros}`` (the actor never reads the state)."""
     if not isinstance(observation_space, gymnasium.spaces.Dict):
         return observations
-    state = observation_space["state"]
-    return {"obs": observations, "state": np.zeros((len(observations), *state.shape), dtype=np.float32)}
+    state_shape = tuple(observation_space["state"].shape or ())
+    return {"obs": observations, "state": np.zeros((len(observations), *state_shape), dtype=np.float32)}

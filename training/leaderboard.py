@@ -56,7 +56,8 @@ def paired_rows(entries: list[Entry]) -> list[dict[str, Any]]:
                 rows.append({
                     "scenario": entry.scenario, "policy": entry.policy, "versus": other.policy, "metric": metric,
                     "better": better, "n": d.n, "difference": d.mean, "ci_low": d.ci_low, "ci_high": d.ci_high,
-                    "median": d.median, "policy_better": wins, "strategy_better": comparison.a_better + comparison.b_better - wins,
+                    "median": d.median, "policy_better": wins,
+                    "strategy_better": comparison.a_better + comparison.b_better - wins,
                     "separated": comparison.significant,
                 })
     return rows
@@ -136,7 +137,9 @@ def load_entries(directory: Path) -> list[Entry]:
     raw = json.loads((directory / "episodes.json").read_text())
     entries = []
     for r in raw:
-        kind = r.get("kind") or ("scripted" if r["policy"] in SCRIPTED else "learned" if ":" in r["policy"] and "@" not in r["policy"] else "reference")
+        name = r["policy"]
+        learned = ":" in name and "@" not in name  # e.g. ppo:run, not route_follower@convoy:3
+        kind = r.get("kind") or ("scripted" if name in SCRIPTED else "learned" if learned else "reference")
         entries.append(Entry(r["scenario"], r["policy"], r["team"], r["episodes"], r["seconds"], r.get("seeds"), kind,
                              r.get("extra", {})))
     return entries

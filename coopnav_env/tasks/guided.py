@@ -23,13 +23,16 @@ displaced by ``+offset``, and the follower's progress stays on the path.
 What a robot broadcasts to its teammates each step (:func:`broadcast_rows`): its
 commanded speed and steering, whether it holds and for how much longer, and its
 estimated position along its route. All of it is known to the robot itself (commands,
-its own estimate), none of it is ground truth.
+its own estimate), none of it is ground truth. :func:`task_parts` lists the observation parts a
+task appends to the env's (agent id, route features and, from observation version 1, the robot's
+own hold and its teammates' broadcasts); :func:`action_space_for` gives each mode's action space.
 """
 
 from __future__ import annotations
 
 import math
 
+import gymnasium
 import numpy as np
 
 from coopnav_env.config import EnvConfig
@@ -45,6 +48,32 @@ ACTION_SIZES = {"direct": 2, "guided": 2, "guided_stop": 2, "guided_hold": 3}  #
 MIN_HOLD_S = 3.0  # a hold lasts at least this long [s]: long enough for a mover to gain from the beacon
 HOLD_THRESHOLD = 0.5  # a_hold above this starts a hold (an untrained Gaussian policy asks in ~31 % of free steps)
 BROADCAST_SIZE = 5  # per robot: speed, steering, holding, hold left, route position
+N_ROUTE_FEATURES = 5
+# 0: agent id and route features; 1: also the robot's own hold and its teammates' broadcasts (guided.py).
+OBSERVATION_VERSION = 1
+
+
+def task_parts(version: int, n_robots: int) -> list[tuple[str, int, float, float]]:
+    """The observation parts a task appends to the env's, ``(name, width, low, high)``, for ``version``.
+
+    Raises:
+        ValueError: for an unknown version.
+    """
+    if version not in (0, 1):
+        raise ValueError(f"observation_version must be 0 or 1, got {version!r}")
+    parts = [("agent_id", n_robots, 0.0, 1.0), ("route", N_ROUTE_FEATURES, -1.0, 1.0)]
+    if version >= 1:
+        parts += [("hold", 2, 0.0, 1.0), ("teammate_broadcast", BROADCAST_SIZE * (n_robots - 1), -1.0, 1.0)]
+    return parts
+
+
+def action_space_for(mode: str) -> gymnasium.spaces.Box:
+    """The action space of ``mode``: ``[-1, 1]^k`` with k = 2 (``guided_hold``: 3)."""
+    if mode not in ACTION_SIZES:
+        raise ValueError(f"action_mode must be one of {tuple(ACTION_SIZES)}, got {mode!r}")
+    return gymnasium.spaces.Box(-1.0, 1.0, (ACTION_SIZES[mode],), dtype=np.float32)
+
+
 
 
 class GuidedController:

@@ -36,13 +36,15 @@ from coopnav_env.sim.env import INFO_KEYS, CoopNavEnv
 from coopnav_env.sim.observation import ObservationLayout
 from coopnav_env.sim.rendering import ReferencePaths
 from coopnav_env.tasks.guided import (
-    ACTION_SIZES,
-    BROADCAST_SIZE,
     GUIDED_MODES,
     HOLD_THRESHOLD,
     MIN_HOLD_S,
+    N_ROUTE_FEATURES,
+    OBSERVATION_VERSION,
     GuidedController,
+    action_space_for,
     broadcast_rows,
+    task_parts,
 )
 from coopnav_env.tasks.scenarios import Scenario, get_scenario
 from coopnav_env.tasks.teams import Team, make_team
@@ -52,33 +54,9 @@ DERIVED_SEEDS = (2**30, 2**31)  # episode seeds drawn after an explicit reset se
 LAP_FRACTION = 0.95  # credited progress that closes a lap: leaves room for detours around obstacles
 ROUTE_CORRIDOR_M = 2.5  # progress counts within this distance of the route [m]
 CROSS_TRACK_SCALE_M = 3.0  # the cross-track feature saturates at this distance [m]
-N_ROUTE_FEATURES = 5
 TASK_INFO_KEYS = (*INFO_KEYS, "route_laps", "loop_time_s")  # the env's info plus the route's
-# 0: agent id and route features; 1: also the robot's own hold and its teammates' broadcasts (guided.py).
-OBSERVATION_VERSION = 1
-
-
-def task_parts(version: int, n_robots: int) -> list[tuple[str, int, float, float]]:
-    """The observation parts a task appends to the env's, ``(name, width, low, high)``, for ``version``.
-
-    Raises:
-        ValueError: for an unknown version.
-    """
-    if version not in (0, 1):
-        raise ValueError(f"observation_version must be 0 or 1, got {version!r}")
-    parts = [("agent_id", n_robots, 0.0, 1.0), ("route", N_ROUTE_FEATURES, -1.0, 1.0)]
-    if version >= 1:
-        parts += [("hold", 2, 0.0, 1.0), ("teammate_broadcast", BROADCAST_SIZE * (n_robots - 1), -1.0, 1.0)]
-    return parts
-
-
-def action_space_for(mode: str) -> gymnasium.spaces.Box:
-    """The action space of ``mode``: ``[-1, 1]^k`` with k = 2 (``guided_hold``: 3)."""
-    if mode not in ACTION_SIZES:
-        raise ValueError(f"action_mode must be one of {tuple(ACTION_SIZES)}, got {mode!r}")
-    return gymnasium.spaces.Box(-1.0, 1.0, (ACTION_SIZES[mode],), dtype=np.float32)
-
-
+__all__ = ["ACTION_MODES", "N_ROUTE_FEATURES", "OBSERVATION_VERSION", "TASK_INFO_KEYS", "CoopNavTaskEnv", "RewardConfig",
+           "action_space_for", "task_parts"]
 @dataclass(frozen=True)
 class RewardConfig:
     """Weights of the competition reward (see the module docstring)."""
@@ -137,7 +115,7 @@ class CoopNavTaskEnv(ParallelEnv):  # type: ignore[misc]
         self.metadata = {**self.metadata, "name": name or f"{world.name}_v0"}
         self.action_mode = action_mode
         self.observation_version = observation_version
-        self._hold = {"min_hold_s": min_hold_s, "hold_threshold": hold_threshold}
+        self._hold = (min_hold_s, hold_threshold)
         self.reward = reward or RewardConfig()
         self.render_mode = render_mode
         self._overrides = {**overrides, "render_mode": render_mode}
@@ -199,7 +177,8 @@ class CoopNavTaskEnv(ParallelEnv):  # type: ignore[misc]
             ProgressTracker(p, window_m=max(3.0, 4 * max_step), max_step_m=max_step, corridor_m=ROUTE_CORRIDOR_M)
             for p in self.team.paths
         ]
-        self._guides = [GuidedController(p, config, **self._hold) for p in self.team.paths]
+        min_hold_s, threshold = self._hold
+        self._guides = [GuidedController(p, config, min_hold_s=min_hold_s, hold_threshold=threshold) for p in self.team.paths]
 
     # -- episode -----------------------------------------------------------
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
