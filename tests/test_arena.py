@@ -26,10 +26,12 @@ COMMITTED = ROOT / "models" / "short_loop_convoy3" / "model.zip"
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A tiny run as ``coopnav train`` writes it: 256 agent-steps, 2 robots, hold mode, central critic, VecNormalize."""
+    """A tiny run as ``coopnav train`` writes it: 256 agent-steps, 2 robots, hold mode, central critic, VecNormalize,
+    filters that update only while moving."""
     out = tmp_path_factory.mktemp("run") / "tiny"
     train.main(["--scenario", "tiny_loop", "--n-robots", "2", "--action-mode", "guided_hold", "--critic", "central",
-                "--normalize", "--timesteps", "256", "--n-envs", "1", "--n-steps", "64", "--checkpoint-every", "128",
+                "--normalize", "--update-only-when-moving",
+                "--timesteps", "256", "--n-envs", "1", "--n-steps", "64", "--checkpoint-every", "128",
                 "--out", str(out), "--no-progress-bar"])
     return out
 
@@ -45,6 +47,8 @@ def test_checkpoint_reads_its_run_model_json_and_vecnormalize(run: Path) -> None
     assert not np.allclose(controller.normalizer.obs_rms["obs"].mean, final.normalizer.obs_rms["obs"].mean)
     task = arena.task_for(controller, "tiny_loop")
     assert task is not None and task.team.n_robots == 2 and task.action_space("robot_0").shape == (3,)
+    observations, _ = task.reset(seed=100_000)
+    assert task.config.filter.update_only_when_moving  # the training task's filter, from model.json
     observations, _ = task.reset(seed=100_000)
     controller.reset(task, 100_000, observations)
     acted = controller.act(task, observations)

@@ -32,7 +32,7 @@ from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
 import coopnav_env
 from coopnav_env import ACTION_MODES, SCENARIOS, TEAMS, RewardConfig, make_parser
-from coopnav_env.tasks.task_env import OBSERVATION_VERSION
+from coopnav_env.tasks.guided import HOLD_THRESHOLD, MIN_HOLD_S, OBSERVATION_VERSION
 from training.central_critic import CentralCriticPolicy
 from training.metrics import AgentStepProgressBar, TeamMetricsCallback
 from training.vec_env import MultiAgentVecEnv
@@ -121,13 +121,12 @@ def metadata(args: argparse.Namespace, model: PPO, seconds: float) -> dict[str, 
     """``model.json``: everything the arena needs to rebuild the task and keep its seeds held out."""
     venv = model.get_env()
     assert venv is not None
-    task = {"min_hold_s": args.min_hold_s, "hold_threshold": args.hold_threshold} if args.action_mode == "guided_hold" else {}
     return {
         "scenario": args.scenario,
         "n_robots": venv.get_attr("team")[0].n_robots,
         "team": venv.get_attr("team")[0].name,
         "action_mode": args.action_mode,
-        "task_kwargs": task,
+        "task_kwargs": model_task_kwargs(args),
         "observation_version": OBSERVATION_VERSION,
         "algorithm": "PPO",
         "critic": args.critic,
@@ -145,6 +144,16 @@ def metadata(args: argparse.Namespace, model: PPO, seconds: float) -> dict[str, 
     }
 
 
+def model_task_kwargs(args: argparse.Namespace) -> dict[str, Any]:
+    """Task arguments beyond scenario, team and mode that the arena must rebuild too (``model.json``)."""
+    overrides: dict[str, Any] = {}
+    if args.action_mode == "guided_hold":
+        overrides.update(min_hold_s=args.min_hold_s, hold_threshold=args.hold_threshold)
+    if args.update_only_when_moving:  # part of the team: a holding robot's belief stays put
+        overrides["filter"] = {"update_only_when_moving": True}
+    return overrides
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = make_parser("train", __doc__)
     parser.add_argument("--scenario", default="tiny_loop", choices=sorted(SCENARIOS), help="task scenario")
@@ -153,8 +162,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--action-mode", choices=ACTION_MODES, default="guided")
     parser.add_argument("--critic", choices=CRITICS, default="local", help="local: parameter sharing; central: MAPPO")
     parser.add_argument("--normalize", action="store_true", help="VecNormalize observations and rewards")
-    parser.add_argument("--min-hold-s", type=float, default=3.0, help="guided_hold: shortest beacon hold [s]")
-    parser.add_argument("--hold-threshold", type=float, default=0.5, help="guided_hold: a_hold above this holds")
+    parser.add_argument("--min-hold-s", type=float, default=MIN_HOLD_S, help="guided_hold: shortest beacon hold [s]")
+    parser.add_argument("--hold-threshold", type=float, default=HOLD_THRESHOLD, help="guided_hold: a_hold above this holds")
+    parser.add_argument("--update-only-when-moving", action="store_true",
+                        help="filters reweight only while their robot moves (a held beacon's belief stays put)")
     parser.add_argument("--timesteps", type=int, default=50_000, help="agent-steps (all slots) to train")
     parser.add_argument("--n-envs", type=int, default=2, help="task copies")
     parser.add_argument("--seed", type=int, default=0, help="seed of PPO and of the training reset seeds")
@@ -169,10 +180,10 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     reward = RewardConfig(error_weight_per_m=args.error_weight)
-    hold = {"min_hold_s": args.min_hold_s, "hold_threshold": args.hold_threshold} if args.action_mode == "guided_hold" else {}
     model = make_model(
         args.scenario, args.action_mode, args.n_envs, args.seed, args.n_robots, args.team, args.subprocess,
-        str(args.out / "tb"), reward, args.init_from, critic=args.critic, normalize=args.normalize, task_overrides=hold,
+        str(args.out / "tb"), reward, args.init_from, critic=args.critic, normalize=args.normalize,
+        task_overrides=model_task_kwargs(args),
         n_steps=args.n_steps, batch_size=min(PPO_DEFAULTS["batch_size"], args.n_steps * args.n_envs),
     )
     venv = model.get_env()
