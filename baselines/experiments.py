@@ -36,7 +36,7 @@ import numpy as np
 from baselines import make_policy
 from baselines.runner import Trace, run_episode
 from coopnav_env import FILTER_PRESETS, Path, ProgressTracker, get_scenario, make_parser
-from coopnav_env.stats import Summary, paired_difference, summarize
+from coopnav_env.stats import Summary, bootstrap_summary, paired_difference
 
 CLOSE_TOL_M = 1.0
 METRICS = (
@@ -179,7 +179,8 @@ def summarize_runs(results: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
     out: dict[str, dict[str, Any]] = {}
     for key in dict.fromkeys(r["setting"] for r in results):
         rows = [r for r in results if r["setting"] == key]
-        out[key] = {m: summarize([float(r[m]) for r in rows]) for m in METRICS}
+        # Every metric is nonnegative: bootstrap intervals stay in the physical range (a t interval can go below 0).
+        out[key] = {m: bootstrap_summary([float(r[m]) for r in rows]) for m in METRICS}
         out[key]["closure_rate"] = sum(r["closed"] for r in rows) / len(rows)
         out[key]["n"] = len(rows)
         out[key]["scenario"], out[key]["policy"] = rows[0]["scenario"], rows[0]["policy"]

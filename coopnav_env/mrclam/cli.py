@@ -173,8 +173,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         from coopnav_env.mrclam.plots import plot_errors, plot_trajectories
 
         for mode in modes:
-            plot_trajectories(dataset, results[(mode, seeds[0])], args.out / f"trajectories_{mode}.png")
-            plot_errors(dataset, results[(mode, seeds[0])], args.out / f"errors_{mode}.png")
+            plot_trajectories(dataset, results[(mode, seeds[0])], args.out / f"trajectories_{mode}.png", seeds[0])
+            plot_errors(dataset, results[(mode, seeds[0])], args.out / f"errors_{mode}.png", seeds[0])
     if args.json:
         print(json.dumps({"summary": summary, "load_s": report["load_s"]}, indent=1))
     else:

@@ -15,8 +15,8 @@ from coopnav_env.mrclam.metrics import groundtruth_at
 from coopnav_env.mrclam.replay import ReplayResult
 
 
-def plot_trajectories(dataset: MrclamDataset, result: ReplayResult, path: Path, dpi: int = 70) -> Path:
-    """Ground truth, PF estimate and landmarks, one panel per robot [m]."""
+def plot_trajectories(dataset: MrclamDataset, result: ReplayResult, path: Path, seed: int, dpi: int = 70) -> Path:
+    """Ground truth, PF estimate and landmarks, one panel per robot [m]; ``seed`` is the filter's, for the title."""
     n = len(dataset.robots)
     fig, axes = plt.subplots(1, n, figsize=(3.0 * n, 4.6), sharex=True, sharey=True)
     for b, (ax, log) in enumerate(zip(np.atleast_1d(axes), dataset.robots, strict=True)):
@@ -29,15 +29,18 @@ def plot_trajectories(dataset: MrclamDataset, result: ReplayResult, path: Path, 
         ax.set_xlabel("x [m]")
     np.atleast_1d(axes)[0].set_ylabel("y [m]")
     np.atleast_1d(axes)[0].legend(loc="lower left", fontsize=7)
-    fig.suptitle(f"MRCLAM replay, mode {result.mode}")
+    fig.suptitle(f"MRCLAM replay, mode {result.mode}, filter seed {seed} [m]")
     fig.tight_layout()
     fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path
 
 
-def plot_errors(dataset: MrclamDataset, result: ReplayResult, path: Path, dpi: int = 70) -> Path:
-    """Position error [m] against time [s] with the filter's own 2-sigma, one row per robot.
+ERROR_AXIS_TOP_M = 0.8  # shared y limit of the error rows [m]; larger errors are marked on the top edge
+
+
+def plot_errors(dataset: MrclamDataset, result: ReplayResult, path: Path, seed: int, dpi: int = 70) -> Path:
+    """Position error [m] against time [s] with the filter's own 2-sigma, one row per robot (``seed``: the filter's).
 
     Ticks along the bottom of each row mark landmark measurements (gaps are blind stretches).
     """
@@ -51,11 +54,17 @@ def plot_errors(dataset: MrclamDataset, result: ReplayResult, path: Path, dpi: i
         ax.plot(result.times, error, color="tab:blue", lw=0.7, label="PF error")
         landmark_times = log.meas_time[log.meas_subject >= 6]
         ax.plot(landmark_times, np.full(landmark_times.shape, -0.03), "|", color="tab:red", ms=3, alpha=0.5)
-        ax.set_ylim(-0.06, 0.8)
+        ax.set_ylim(-0.06, ERROR_AXIS_TOP_M)
+        clipped = error > ERROR_AXIS_TOP_M
+        if np.any(clipped):  # a spike above the shared axis: mark where, and say how high it went
+            ax.plot(result.times[clipped], np.full(int(clipped.sum()), ERROR_AXIS_TOP_M * 0.97), "^", color="tab:orange",
+                    ms=3, label="above axis")
+            ax.annotate(f"max {np.nanmax(error):.2f} m", (float(result.times[np.nanargmax(error)]), ERROR_AXIS_TOP_M * 0.97),
+                        xytext=(4, -10), textcoords="offset points", fontsize=7, color="tab:orange")
         ax.set_ylabel(f"R{log.subject} [m]")
     np.atleast_1d(axes)[0].legend(loc="upper right", fontsize=7, ncol=2)
     np.atleast_1d(axes)[-1].set_xlabel("time [s]")
-    fig.suptitle(f"Position error, mode {result.mode} (red ticks: landmark seen)")
+    fig.suptitle(f"MRCLAM position error, mode {result.mode}, filter seed {seed} (red ticks: landmark seen)")
     fig.tight_layout()
     fig.savefig(path, dpi=dpi)
     plt.close(fig)
