@@ -77,6 +77,15 @@ def test_train_arena_and_benchmarks_run_on_a_tiny_budget(tmp_path: Path, capsys:
     assert status == 0 and (tmp_path / "arena" / "leaderboard.csv").exists()
     status, out = run(["bench", "--steps", "20", "--sweep-steps", "10"], capsys)
     assert status == 0 and json.loads(out)["default_config"]["steps_per_s"] > 0
+    status, out = run(["train-bench", "--scenario", "tiny_loop", "--n-robots", "1", "--timesteps", "128", "--n-envs", "1"], capsys)
+    assert status == 0 and "steps_per_s" in out
+    curve = tmp_path / "curve.png"
+    status, _ = run(["plot-curve", str(curve), str(run_dir)], capsys)
+    assert status == 0 and curve.stat().st_size > 0
+    experiments = tmp_path / "experiments"
+    status, _ = run(["experiments", "--quick", "--seeds", "1", "--jobs", "1", "--only", "short_loop__master_slaves_3",
+                     "--out", str(experiments)], capsys)
+    assert status == 0 and (experiments / "results.csv").read_text().startswith("setting,scenario,policy,seed,closed")
 
 
 @pytest.mark.skipif(not MRCLAM.exists(), reason="MRCLAM data not found")
@@ -85,3 +94,13 @@ def test_mrclam_runs_on_a_stretch_of_the_data(tmp_path: Path, capsys: pytest.Cap
                        "--no-plots", "--json", "--quiet", "--out", str(tmp_path)], capsys)
     assert status == 0
     assert 0 < json.loads(out)["summary"]["landmarks"]["rmse_m"] < 1.0
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not MRCLAM.exists(), reason="MRCLAM data not found")
+def test_mrclam_kidnap_and_calibration_run_on_few_particles(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    status, out = run(["mrclam-kidnap", "--data", str(MRCLAM), "--particles", "50", "--out", str(tmp_path)], capsys)
+    assert status == 0 and "with recovery" in json.loads(out) and (tmp_path / "mrclam_recovery.png").exists()
+    status, out = run(["mrclam-calibrate", "--data", str(MRCLAM), "--modes", "landmarks", "--seeds", "0", "--particles", "50"],
+                      capsys)
+    assert status == 0 and len(json.loads(out)["folds"]) == 2

@@ -47,10 +47,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--data", type=Path, default=None, help=DATA_HELP)
     parser.add_argument("--dataset", type=int, default=6, help="dataset number when --data holds several")
     parser.add_argument("--seed", type=int, default=0, help="filter seed")
+    parser.add_argument("--particles", type=int, default=500, help="particles per robot")
     parser.add_argument("--out", type=Path, default=Path("out/mrclam"), help="folder for the figure")
     args = parser.parse_args(argv)
     dataset = load_dataset(resolve_dataset_dir(args.data if args.data is not None else default_data_dir(), args.dataset))
-    results = episode(dataset, DEFAULT_KIDNAP, args.seed)
+    results = episode(dataset, DEFAULT_KIDNAP, args.seed, args.particles)
     windows = {"before (-20..0 s)": (-20.0, 0.0), "0..5 s": (0.0, 5.0), "5..20 s": (5.0, 20.0), "20..60 s": (20.0, 60.0)}
     table = {
         label: {name: round(error_after(dataset, r, DEFAULT_KIDNAP, *w), 3) for name, w in windows.items()}
