@@ -77,7 +77,8 @@ def test_train_arena_and_benchmarks_run_on_a_tiny_budget(tmp_path: Path, capsys:
     assert status == 0 and (tmp_path / "arena" / "leaderboard.csv").exists()
     status, out = run(["bench", "--steps", "20", "--sweep-steps", "10"], capsys)
     assert status == 0 and json.loads(out)["default_config"]["steps_per_s"] > 0
-    status, out = run(["train-bench", "--scenario", "tiny_loop", "--n-robots", "1", "--timesteps", "128", "--n-envs", "1"], capsys)
+    bench = ["train-bench", "--scenario", "tiny_loop", "--n-robots", "1", "--timesteps", "128", "--n-envs", "1"]
+    status, out = run(bench, capsys)
     assert status == 0 and "steps_per_s" in out
     curve = tmp_path / "curve.png"
     status, _ = run(["plot-curve", str(curve), str(run_dir)], capsys)
