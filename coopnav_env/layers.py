@@ -18,9 +18,12 @@ LAYERS: dict[str, tuple[str, ...]] = {
         "detection_kernels",
         "sensors",
         "observation",
+        "engine",
         "rendering",
         "recording",
         "env",
+        "vector_env",
+        "gym_vector",
     ),
     "nav": ("paths", "splines", "progress", "navigation"),
     "tasks": (

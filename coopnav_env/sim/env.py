@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import warnings
 from collections import deque
 from typing import Any
 
@@ -12,19 +11,15 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
 from coopnav_env.config import EnvConfig, build_config
-from coopnav_env.filter.kinematics import BicycleModel, FloatArray, wrap_angle
+from coopnav_env.filter.kinematics import BicycleModel, FloatArray
 from coopnav_env.filter.localization import CooperativeLocalizer
-from coopnav_env.filter.measurements import BEACON, Detections
-from coopnav_env.sim.observation import ObservationLayout, build_observations
+from coopnav_env.filter.measurements import Detections
+from coopnav_env.sim.engine import BatchEngine, check_actions, per_agent_infos
+from coopnav_env.sim.observation import ObservationLayout
 from coopnav_env.sim.rendering import ExtraRender, render_fps
-from coopnav_env.sim.sensors import LaserScanner, detect
-from coopnav_env.sim.world import World, default_start_poses
+from coopnav_env.sim.world import World
 
-# Every key of each agent's info dict (documented in docs/env.md, checked by tests/test_docs.py).
-INFO_KEYS = (
-    "true_pose", "estimate", "covariance", "position_error", "heading_error", "nees", "ess", "sees_beacon",
-    "seen_by_beacon", "sees_teammates", "beacon_terms", "teammate_terms", "injected", "collisions",
-)
+from coopnav_env.sim.engine import INFO_KEYS as INFO_KEYS  # re-exported: docs, tasks and tests import it here
 
 
 class CoopNavEnv(ParallelEnv):  # type: ignore[misc]
@@ -145,47 +140,45 @@ class CoopNavEnv(ParallelEnv):  # type: ignore[misc]
         Raises:
             RuntimeError: before the first ``reset``.
         """
-        localizer: CooperativeLocalizer | None = self.__dict__.get("_localizer")
-        if localizer is None:
+        engine: BatchEngine | None = self.__dict__.get("_engine")
+        if engine is None or not engine.localizers:
             raise RuntimeError("env.localizer exists after reset(); call env.reset() first")
-        return localizer
+        return engine.localizers[0]
+
+    @property
+    def engine(self) -> BatchEngine:
+        """The batch of one this env is a view on (built by ``reset``)."""
+        engine: BatchEngine | None = self.__dict__.get("_engine")
+        if engine is None:
+            raise RuntimeError("env.engine exists after reset(); call env.reset() first")
+        return engine
 
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
         if seed is not None:
             self.np_random, self.np_random_seed = seeding.np_random(seed)
         self._apply_options(options or {})
         config = self.config
-        rng = self.np_random
-        start_poses = default_start_poses(config)
-        self.world = World(config, start_poses, rng)
-        self.laser = LaserScanner(config, self.world)
-        robot = config.robot
-        self._speed_scale = 1.0 + robot.speed_bias_std_frac * rng.standard_normal(config.n_robots)
-        self._steering_offset = robot.steering_bias_std_rad * rng.standard_normal(config.n_robots)
-        self._localizer = CooperativeLocalizer(
-            config.filter,
-            self.world.beacon_xy,
-            config.n_robots,
-            self.motion_model,
-            rng,
-            outlier_range_max_m=max(config.sensors.range_max_m, config.beacon.range_m),
-            backend=config.backend,
-        )
-        for index, (rule, propagator) in enumerate(config.fusion_roles or ()):
-            self._localizer.set_fusion_rule(index, rule, propagator)
-        self._localizer.reset(start_poses)
+        engine: BatchEngine | None = self.__dict__.get("_engine")
+        if engine is None or engine.config is not config:
+            engine = self._engine = BatchEngine(config, 1)
+        engine.reset_env(0, self.np_random)
+        self.world = engine.worlds[0]
         self.agents = list(self.possible_agents)
-        self.num_cycles = 0
-        self._last_actions = np.zeros((config.n_robots, 2))
-        self._collisions = np.zeros(config.n_robots, dtype=np.int64)
-        poses = self.world.robot_poses()
-        self._sense(poses)
+        self._sync()
+        poses = engine.poses[0]
         # Trails for render() only, bounded so a long (continuing) episode keeps constant memory.
         self.true_paths: deque[FloatArray] = deque([poses[:, :2].copy()], maxlen=config.render_trail_steps)
         self.estimated_paths: deque[FloatArray] = deque(
-            [self._localizer.estimates[:, :2].copy()], maxlen=config.render_trail_steps
+            [engine.estimates[0, :, :2].copy()], maxlen=config.render_trail_steps
         )
-        return self._observations(), self._infos(poses)
+        return self._observations(), self._infos()
+
+    def _sync(self) -> None:
+        """This env's view of the engine's state after a reset or step."""
+        engine = self._engine
+        self.num_cycles = int(engine.num_cycles[0])
+        self.last_scan: FloatArray = engine.scan[0]
+        self.last_detections: Detections = engine.env_detections(0)
 
     def _apply_options(self, options: dict[str, Any]) -> None:
         """``reset(options=...)``: ``fusion_roles`` replaces the config's (kept for later resets too).
@@ -194,11 +187,6 @@ class CoopNavEnv(ParallelEnv):  # type: ignore[misc]
         """
         if "fusion_roles" in options:
             self.config = build_config(self.config, fusion_roles=options["fusion_roles"])
-
-    def _sense(self, poses: FloatArray) -> None:
-        assert self.world is not None
-        self.last_scan = self.laser.scan(poses, self.np_random)
-        self.last_detections: Detections = detect(self.config, self.world, poses, self.np_random)
 
     def _parse_actions(self, actions: dict[str, Any]) -> FloatArray:
         unknown = set(actions) - set(self.agents)
@@ -216,15 +204,7 @@ class CoopNavEnv(ParallelEnv):  # type: ignore[misc]
                 shape = np.shape(actions[agent])
                 if shape != (2,):
                     raise ValueError(f"action of {agent} must have shape (2,), got {shape}")
-        finite = np.isfinite(parsed).all(axis=1)
-        if not finite.all():
-            agent = self.possible_agents[int(np.argmin(finite))]
-            raise ValueError(f"action of {agent} is not finite: {parsed[int(np.argmin(finite))].tolist()}")
-        if np.any(np.abs(parsed) > 1.0):
-            if not self._warned_clip:
-                warnings.warn("actions outside [-1, 1] are clipped (warned once per env)", stacklevel=3)
-                self._warned_clip = True
-            parsed = np.clip(parsed, -1.0, 1.0)
+        parsed, self._warned_clip = check_actions(parsed, self.possible_agents, self._warned_clip)
         return parsed
 
     def step(
@@ -233,34 +213,17 @@ class CoopNavEnv(ParallelEnv):  # type: ignore[misc]
         if not self.agents or self.world is None:
             raise RuntimeError("step() called without reset() or after the episode ended; call reset()")
         parsed = self._parse_actions(actions)
-        config, rng = self.config, self.np_random
-        commands = parsed * [config.robot.max_speed_mps, config.robot.max_steering_rad]
-        noise = rng.standard_normal((config.n_robots, 2))
-        true_speed = commands[:, 0] * (self._speed_scale + config.robot.speed_noise_frac * noise[:, 0])
-        true_steering = np.clip(
-            commands[:, 1] + self._steering_offset + config.robot.steering_noise_std_rad * noise[:, 1],
-            -config.robot.max_steering_rad,
-            config.robot.max_steering_rad,
-        )
-        self.world.advance(true_speed, true_steering, config.dt_s)
-        poses = self.world.robot_poses()
-        self._sense(poses)
-        self._localizer.step(commands, config.dt_s, self.last_detections)
-        self._last_actions = parsed
-        self.num_cycles += 1
-        self.true_paths.append(poses[:, :2].copy())
-        self.estimated_paths.append(self._localizer.estimates[:, :2].copy())
-        collisions = self.world.collisions()
-        new_collisions = collisions - self._collisions
-        self._collisions = collisions
-        errors = np.linalg.norm(self._localizer.estimates[:, :2] - poses[:, :2], axis=1)
-        reward = -config.error_reward_weight * errors - config.collision_penalty * new_collisions
+        engine = self._engine
+        reward = engine.step(parsed[None])[0]
+        self._sync()
+        self.true_paths.append(engine.poses[0, :, :2].copy())
+        self.estimated_paths.append(engine.estimates[0, :, :2].copy())
         observations = self._observations()
-        infos = self._infos(poses)
+        infos = self._infos()
         agents = self.agents
-        rewards = {a: float(reward[i]) for i, a in enumerate(agents)}
+        rewards = dict(zip(agents, reward.tolist()))
         terminations = dict.fromkeys(agents, False)
-        truncated = self.num_cycles >= config.max_cycles
+        truncated = self.num_cycles >= self.config.max_cycles
         truncations = dict.fromkeys(agents, truncated)
         if truncated:
             self.agents = []
@@ -269,52 +232,10 @@ class CoopNavEnv(ParallelEnv):  # type: ignore[misc]
         return observations, rewards, terminations, truncations, infos
 
     def _observations(self) -> dict[str, Any]:
-        localizer = self._localizer
-        obs = build_observations(
-            self.config,
-            self.observation_layout,
-            self.last_scan,
-            self.last_detections,
-            localizer.estimates,
-            localizer.covariances,
-            localizer.filter.effective_sample_size() / localizer.filter.n_particles,
-            self._last_actions,
-        )
-        return {a: obs[i] for i, a in enumerate(self.possible_agents)}
+        return dict(zip(self.possible_agents, self._engine.observations()[0]))
 
-    def _infos(self, poses: FloatArray) -> dict[str, Any]:
-        localizer = self._localizer
-        estimates = localizer.estimates
-        errors = np.linalg.norm(estimates[:, :2] - poses[:, :2], axis=1)
-        heading_errors = np.abs(wrap_angle(estimates[:, 2] - poses[:, 2]))
-        ess = localizer.filter.effective_sample_size()
-        visible = self.last_detections.visible
-        residuals = poses - estimates
-        residuals[:, 2] = wrap_angle(residuals[:, 2])
-        # NEES: residual' P^-1 residual; the jitter keeps a collapsed cloud's P invertible.
-        solved = np.linalg.solve(localizer.covariances + 1e-9 * np.eye(3), residuals[..., None])[..., 0]
-        nees = np.einsum("ni,ni->n", residuals, solved)
-        # Terms that reweighted the particles: none for a robot the filter did not update (e.g. stopped).
-        applied = localizer.terms_used * localizer.updated[:, None]
-        infos = {}
-        for i, agent in enumerate(self.possible_agents):
-            infos[agent] = {
-                "true_pose": poses[i].copy(),
-                "estimate": estimates[i].copy(),
-                "covariance": localizer.covariances[i].copy(),
-                "position_error": float(errors[i]),
-                "heading_error": float(heading_errors[i]),
-                "nees": float(nees[i]),
-                "ess": float(ess[i]),
-                "sees_beacon": bool(visible[i + 1, BEACON]),
-                "seen_by_beacon": bool(visible[BEACON, i + 1]),
-                "sees_teammates": [a for j, a in enumerate(self.possible_agents) if j != i and visible[i + 1, j + 1]],
-                "beacon_terms": int(applied[i, 0]),
-                "teammate_terms": int(applied[i, 1]),
-                "injected": int(localizer.injected[i]),
-                "collisions": int(self._collisions[i]),
-            }
-        return infos
+    def _infos(self) -> dict[str, Any]:
+        return per_agent_infos(self._engine.info_arrays(), 0, self.possible_agents)
 
     def render(self) -> np.ndarray | None:
         """An ``(H, W, 3)`` uint8 frame (``rgb_array``), or draw a window (``human``)."""

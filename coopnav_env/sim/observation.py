@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 from coopnav_env.config import EnvConfig
 from coopnav_env.filter.kinematics import FloatArray
 from coopnav_env.filter.measurements import BEACON, Detections
+from coopnav_env.sim.sensors import BatchDetections
 
 Float32Array = NDArray[np.float32]
 
@@ -171,63 +172,83 @@ def build_observations(
     config: EnvConfig,
     layout: ObservationLayout,
     scan: FloatArray,
-    detections: Detections,
+    detections: Detections | BatchDetections,
     estimates: FloatArray,
     covariances: FloatArray,
     ess_fraction: FloatArray,
     last_actions: FloatArray,
 ) -> Float32Array:
-    """Observations ``(N, layout.size)`` from sensor readings and beliefs only.
+    """Observations ``(..., N, layout.size)`` from sensor readings and beliefs only.
+
+    Every argument may carry a leading env axis E (then the result is ``(E, N, size)``);
+    each env's rows are computed by the same element-wise formulas, so env e of a batch
+    gets the bits a batch of one gets.
 
     Args:
-        scan: ``(N, n_rays)`` measured ranges [m].
-        detections: this step's detections.
-        estimates: ``(N, 3)`` belief means (robot n's own, and what it communicates).
-        covariances: ``(N, 3, 3)`` belief covariances.
-        ess_fraction: ``(N,)`` ESS / M.
-        last_actions: ``(N, 2)`` last normalized (clipped) actions.
+        scan: ``([E,] N, n_rays)`` measured ranges [m].
+        detections: this step's detections (``visible``, ``ranges`` [m], ``bearings`` [rad] as ``([E,] K, K)``).
+        estimates: ``([E,] N, 3)`` belief means (robot n's own, and what it communicates).
+        covariances: ``([E,] N, 3, 3)`` belief covariances.
+        ess_fraction: ``([E,] N)`` ESS / M.
+        last_actions: ``([E,] N, 2)`` last normalized (clipped) actions.
     """
-    n = config.n_robots
+    batched = np.ndim(scan) == 3
+    if not batched:
+        scan, estimates, covariances = scan[None], estimates[None], covariances[None]
+        ess_fraction, last_actions = np.asarray(ess_fraction)[None], last_actions[None]
+    visible, ranges, bearings = (np.asarray(a) if batched else np.asarray(a)[None]
+                                 for a in (detections.visible, detections.ranges, detections.bearings))
+    n_envs, n = scan.shape[:2]
     width, height = config.world.width_m, config.world.height_m
     diagonal = float(np.hypot(width, height))
     range_max = config.sensors.range_max_m
-    obs = np.zeros((n, layout.size), dtype=np.float64)
+    obs = np.zeros((n_envs, n, layout.size))
     s = {name: part.start for name, part in layout.slices.items()}
-    obs[:, layout.slices["laser"]] = scan / range_max
-    obs[:, s["belief_position"]] = 2 * estimates[:, 0] / width - 1
-    obs[:, s["belief_position"] + 1] = 2 * estimates[:, 1] / height - 1
-    obs[:, s["belief_heading"]] = np.cos(estimates[:, 2])
-    obs[:, s["belief_heading"] + 1] = np.sin(estimates[:, 2])
-    position_std = np.sqrt(np.maximum(0.5 * (covariances[:, 0, 0] + covariances[:, 1, 1]), 0.0))
-    obs[:, s["belief_spread"]] = position_std / diagonal
-    obs[:, s["belief_spread"] + 1] = np.sqrt(np.maximum(covariances[:, 2, 2], 0.0)) / np.pi
-    obs[:, s["belief_ess"]] = ess_fraction
-    visible = detections.visible
-    robots = np.arange(1, n + 1)
-    sees_beacon = visible[robots, BEACON]
+    obs[..., layout.slices["laser"]] = scan / range_max
+    obs[..., s["belief_position"]] = 2 * estimates[..., 0] / width - 1
+    obs[..., s["belief_position"] + 1] = 2 * estimates[..., 1] / height - 1
+    obs[..., s["belief_heading"]] = np.cos(estimates[..., 2])
+    obs[..., s["belief_heading"] + 1] = np.sin(estimates[..., 2])
+    position_std = np.sqrt(np.maximum(0.5 * (covariances[..., 0, 0] + covariances[..., 1, 1]), 0.0))
+    obs[..., s["belief_spread"]] = position_std / diagonal
+    obs[..., s["belief_spread"] + 1] = np.sqrt(np.maximum(covariances[..., 2, 2], 0.0)) / np.pi
+    obs[..., s["belief_ess"]] = ess_fraction
+    sees_beacon = visible[:, 1:, BEACON]
     column = s["beacon_detection"]
-    obs[:, column] = sees_beacon
-    obs[:, column + 1] = np.where(sees_beacon, detections.ranges[robots, BEACON] / range_max, 0.0)
-    obs[:, column + 2] = np.where(sees_beacon, detections.bearings[robots, BEACON] / np.pi, 0.0)
-    obs[:, column + 3] = visible[BEACON, robots]
+    obs[..., column] = sees_beacon
+    obs[..., column + 1] = np.where(sees_beacon, ranges[:, 1:, BEACON] / range_max, 0.0)
+    obs[..., column + 2] = np.where(sees_beacon, bearings[:, 1:, BEACON] / np.pi, 0.0)
+    obs[..., column + 3] = visible[:, BEACON, 1:]
     if n > 1:
-        me, other = np.nonzero(~np.eye(n, dtype=bool))  # row-major: teammates in index order, self skipped
-        sees = visible[me + 1, other + 1]
-        part = np.empty((n * (n - 1), 4))
-        part[:, 0] = sees
-        part[:, 1] = np.where(sees, detections.ranges[me + 1, other + 1] / range_max, 0.0)
-        part[:, 2] = np.where(sees, detections.bearings[me + 1, other + 1] / np.pi, 0.0)
-        part[:, 3] = visible[other + 1, me + 1]
-        obs[:, layout.slices["teammate_detections"]] = part.reshape(n, -1)
-        delta = estimates[other, :2] - estimates[me, :2]
-        cos, sin = np.cos(estimates[me, 2]), np.sin(estimates[me, 2])
-        relative_heading = estimates[other, 2] - estimates[me, 2]
-        part = np.empty((n * (n - 1), 5))
-        part[:, 0] = (cos * delta[:, 0] + sin * delta[:, 1]) / diagonal
-        part[:, 1] = (-sin * delta[:, 0] + cos * delta[:, 1]) / diagonal
-        part[:, 2] = np.cos(relative_heading)
-        part[:, 3] = np.sin(relative_heading)
-        part[:, 4] = position_std[other] / diagonal
-        obs[:, layout.slices["teammate_estimates"]] = part.reshape(n, -1)
-    obs[:, layout.slices["last_command"]] = last_actions
-    return np.clip(obs, layout.low, layout.high).astype(np.float32)
+        me, other = _pairs(n)  # row-major: teammates in index order, self skipped
+        sees = visible[:, me + 1, other + 1]
+        part = np.empty((n_envs, n * (n - 1), 4))
+        part[..., 0] = sees
+        part[..., 1] = np.where(sees, ranges[:, me + 1, other + 1] / range_max, 0.0)
+        part[..., 2] = np.where(sees, bearings[:, me + 1, other + 1] / np.pi, 0.0)
+        part[..., 3] = visible[:, other + 1, me + 1]
+        obs[..., layout.slices["teammate_detections"]] = part.reshape(n_envs, n, -1)
+        delta = estimates[:, other, :2] - estimates[:, me, :2]
+        cos, sin = np.cos(estimates[:, me, 2]), np.sin(estimates[:, me, 2])
+        relative_heading = estimates[:, other, 2] - estimates[:, me, 2]
+        part = np.empty((n_envs, n * (n - 1), 5))
+        part[..., 0] = (cos * delta[..., 0] + sin * delta[..., 1]) / diagonal
+        part[..., 1] = (-sin * delta[..., 0] + cos * delta[..., 1]) / diagonal
+        part[..., 2] = np.cos(relative_heading)
+        part[..., 3] = np.sin(relative_heading)
+        part[..., 4] = position_std[:, other] / diagonal
+        obs[..., layout.slices["teammate_estimates"]] = part.reshape(n_envs, n, -1)
+    obs[..., layout.slices["last_command"]] = last_actions
+    np.clip(obs, layout.low, layout.high, out=obs)
+    result = obs.astype(np.float32)
+    return result if batched else result[0]
+
+
+_PAIRS: dict[int, tuple[NDArray[np.intp], NDArray[np.intp]]] = {}
+
+
+def _pairs(n: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """``(me, other)`` over every ordered pair of distinct robots, row-major (cached per team size)."""
+    if n not in _PAIRS:
+        _PAIRS[n] = np.nonzero(~np.eye(n, dtype=bool))
+    return _PAIRS[n]

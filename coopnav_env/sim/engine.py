@@ -1,0 +1,261 @@
+"""The simulation engine of E envs: worlds, sensors, filters and rewards as arrays.
+
+One :class:`BatchEngine` holds E envs of one configuration. A step drives every
+env's robots (one :class:`~coopnav_env.sim.world.BatchWorld`), casts every
+laser ray and line of sight in one kernel call
+(:class:`~coopnav_env.sim.sensors.BatchLaserScanner`,
+:func:`~coopnav_env.sim.sensors.detect_batch`), runs each env's particle filters
+and returns rewards, observations and infos as ``(E, N, ...)`` arrays.
+
+Env e draws every random number from its own generator ``rngs[e]``, in the order
+a single env draws them, so env e of a batch equals a batch of one with that
+generator bit for bit. :class:`~coopnav_env.sim.env.CoopNavEnv` is the batch of
+one; :class:`~coopnav_env.sim.vector_env.VectorCoopNavEnv` adds autoreset.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from coopnav_env.config import EnvConfig
+from coopnav_env.filter.kinematics import BicycleModel, FloatArray, wrap_angle
+from coopnav_env.filter.localization import CooperativeLocalizer
+from coopnav_env.filter.measurements import BEACON, Detections
+from coopnav_env.sim.observation import Float32Array, ObservationLayout, build_observations
+from coopnav_env.sim.sensors import BatchDetections, BatchLaserScanner, LaserScanner, _draw_normals, detect, detect_batch
+from coopnav_env.sim.world import BatchWorld, World, default_start_poses
+
+BoolArray = NDArray[np.bool_]
+IntArray = NDArray[np.int64]
+
+# Every key of each agent's info dict (documented in docs/env.md, checked by tests/test_docs.py).
+INFO_KEYS = (
+    "true_pose", "estimate", "covariance", "position_error", "heading_error", "nees", "ess", "sees_beacon",
+    "seen_by_beacon", "sees_teammates", "beacon_terms", "teammate_terms", "injected", "collisions",
+)
+_ARRAY_KEYS = ("true_pose", "estimate", "covariance")
+
+
+def check_actions(parsed: FloatArray, agents: Sequence[str], warned: bool, stacklevel: int = 4) -> tuple[FloatArray, bool]:
+    """Reject non-finite actions ``(..., N, 2)`` (naming the agent) and clip to [-1, 1], warning once.
+
+    Returns:
+        the clipped actions and whether the warning has been given (pass it back next time).
+
+    Raises:
+        ValueError: for a NaN or infinite entry.
+    """
+    finite = np.isfinite(parsed).all(axis=-1)
+    if not finite.all():
+        where = np.argwhere(~finite)[0]
+        env = f"env {int(where[0])}: " if len(where) > 1 else ""
+        raise ValueError(f"{env}action of {agents[int(where[-1])]} is not finite: {parsed[tuple(where)].tolist()}")
+    if np.any(np.abs(parsed) > 1.0):
+        if not warned:
+            warnings.warn("actions outside [-1, 1] are clipped (warned once per env)", stacklevel=stacklevel)
+            warned = True
+        parsed = np.clip(parsed, -1.0, 1.0)
+    return parsed, warned
+
+
+def per_agent_infos(arrays: dict[str, np.ndarray], e: int, agents: Sequence[str]) -> dict[str, dict[str, Any]]:
+    """Env ``e``'s infos as PettingZoo's dict per agent (``sees_teammates`` as agent names)."""
+    scalars = {key: arrays[key][e].tolist() for key in INFO_KEYS if key not in _ARRAY_KEYS}
+    rows = [arrays[key][e] for key in _ARRAY_KEYS]
+    infos = {}
+    for i, agent in enumerate(agents):
+        info: dict[str, Any] = {key: row[i] for key, row in zip(_ARRAY_KEYS, rows)}
+        for key, values in scalars.items():
+            info[key] = values[i]
+        info["sees_teammates"] = [a for a, seen in zip(agents, scalars["sees_teammates"][i]) if seen]
+        infos[agent] = {key: info[key] for key in INFO_KEYS}  # the documented key order
+    return infos
+
+
+class BatchEngine:
+    """E envs of one configuration, stepped together.
+
+    Args:
+        config: the configuration every env shares.
+        n_envs: E.
+
+    Each env must be started with :meth:`reset_env` before the first :meth:`step`.
+    State (``(E, N, ...)`` unless noted): ``poses`` (ground truth), ``scan``, ``detections``,
+    ``estimates``, ``covariances``, ``ess``, ``last_actions``, ``collisions``, ``num_cycles (E,)``.
+    """
+
+    def __init__(self, config: EnvConfig, n_envs: int) -> None:
+        if n_envs < 1:
+            raise ValueError(f"n_envs must be >= 1, got {n_envs}")
+        self.config = config
+        self.n_envs = n_envs
+        n, k = config.n_robots, config.n_robots + 1
+        self.layout = ObservationLayout.for_config(config)
+        self.motion_model = BicycleModel(config.robot.wheelbase_m)
+        self.rngs: list[np.random.Generator] = [np.random.default_rng(0)] * n_envs  # replaced by reset_env
+        self.worlds: list[World] = []
+        self.localizers: list[CooperativeLocalizer] = []
+        self._started = np.zeros(n_envs, dtype=bool)
+        self.speed_scale = np.ones((n_envs, n))
+        self.steering_offset = np.zeros((n_envs, n))
+        self.last_actions = np.zeros((n_envs, n, 2))
+        self.collisions: IntArray = np.zeros((n_envs, n), dtype=np.int64)
+        self.num_cycles: IntArray = np.zeros(n_envs, dtype=np.int64)
+        self.poses = np.zeros((n_envs, n, 3))
+        self.scan = np.zeros((n_envs, n, config.sensors.n_rays))
+        self.detections = BatchDetections(np.zeros((n_envs, k, k), dtype=bool), np.zeros((n_envs, k, k)),
+                                          np.zeros((n_envs, k, k)))
+        self.estimates = np.zeros((n_envs, n, 3))
+        self.covariances = np.zeros((n_envs, n, 3, 3))
+        self.ess = np.zeros((n_envs, n))  # effective sample size (not / M)
+        self.terms_used: IntArray = np.zeros((n_envs, n, 2), dtype=np.int64)
+        self.updated: BoolArray = np.zeros((n_envs, n), dtype=bool)
+        self.injected: IntArray = np.zeros((n_envs, n), dtype=np.int64)
+        self._batch: BatchWorld | None = None
+        self._laser: BatchLaserScanner | None = None
+        self._scales = np.array([config.robot.max_speed_mps, config.robot.max_steering_rad])
+
+    # -- episodes -------------------------------------------------------------
+    def reset_env(self, e: int, rng: np.random.Generator) -> None:
+        """Start a new episode in env ``e``; every draw of it comes from ``rng`` (kept as ``rngs[e]``)."""
+        config = self.config
+        start_poses = default_start_poses(config)
+        world = World(config, start_poses, rng)
+        robot = config.robot
+        self.speed_scale[e] = 1.0 + robot.speed_bias_std_frac * rng.standard_normal(config.n_robots)
+        self.steering_offset[e] = robot.steering_bias_std_rad * rng.standard_normal(config.n_robots)
+        localizer = CooperativeLocalizer(
+            config.filter,
+            world.beacon_xy,
+            config.n_robots,
+            self.motion_model,
+            rng,
+            outlier_range_max_m=max(config.sensors.range_max_m, config.beacon.range_m),
+            backend=config.backend,
+        )
+        for index, (rule, propagator) in enumerate(config.fusion_roles or ()):
+            localizer.set_fusion_rule(index, rule, propagator)
+        localizer.reset(start_poses)
+        if len(self.worlds) < self.n_envs:  # the first start fills the slots in order
+            if e != len(self.worlds):
+                raise ValueError(f"start envs in order: env {len(self.worlds)} before env {e}")
+            self.worlds.append(world)
+            self.localizers.append(localizer)
+        else:
+            self.worlds[e], self.localizers[e] = world, localizer
+        self.rngs[e] = rng
+        self._started[e] = True
+        self._batch = self._laser = None  # new obstacles: rebuilt (once) at the next step
+        self.last_actions[e] = 0.0
+        self.collisions[e] = 0
+        self.num_cycles[e] = 0
+        self.terms_used[e] = 0
+        self.updated[e] = False
+        # The first sensing of an episode, as a single env does it (its own world, its own draws).
+        poses = world.robot_poses()
+        self.poses[e] = poses
+        self.scan[e] = LaserScanner(config, world).scan(poses, rng)
+        sensed = detect(config, world, poses, rng)
+        self.detections.visible[e], self.detections.ranges[e] = sensed.visible, sensed.ranges
+        self.detections.bearings[e] = sensed.bearings
+        self._read_filter(e)
+
+    def _world_batch(self) -> tuple[BatchWorld, BatchLaserScanner]:
+        if self._batch is None or self._laser is None:
+            if not self._started.all():
+                raise RuntimeError(f"envs {np.flatnonzero(~self._started).tolist()} were never reset")
+            self._batch = self.worlds[0].batch if self.n_envs == 1 else BatchWorld(self.worlds)
+            self._laser = BatchLaserScanner(self.config, self._batch)
+        return self._batch, self._laser
+
+    def _read_filter(self, e: int) -> None:
+        localizer = self.localizers[e]
+        self.estimates[e] = localizer.estimates
+        self.covariances[e] = localizer.covariances
+        self.ess[e] = localizer.filter.effective_sample_size()
+        self.terms_used[e] = localizer.terms_used
+        self.updated[e] = localizer.updated
+        self.injected[e] = localizer.injected
+
+    # -- stepping -------------------------------------------------------------
+    def step(self, actions: FloatArray) -> FloatArray:
+        """Advance every env one step with normalized ``actions (E, N, 2)`` in [-1, 1] (already checked).
+
+        Returns:
+            rewards ``(E, N)``: ``-error_reward_weight * position error - collision_penalty * new collisions``.
+        """
+        config = self.config
+        robot = config.robot
+        batch, laser = self._world_batch()
+        commands = actions * self._scales
+        noise = _draw_normals(self.rngs, (config.n_robots, 2))
+        true_speed = commands[..., 0] * (self.speed_scale + robot.speed_noise_frac * noise[..., 0])
+        true_steering = np.clip(
+            commands[..., 1] + self.steering_offset + robot.steering_noise_std_rad * noise[..., 1],
+            -robot.max_steering_rad,
+            robot.max_steering_rad,
+        )
+        batch.advance(true_speed, true_steering, config.dt_s)
+        poses = batch.robot_poses()
+        self.poses = poses
+        self.scan = laser.scan(poses, self.rngs)
+        self.detections = detect_batch(config, batch, poses, self.rngs)
+        for e, localizer in enumerate(self.localizers):
+            localizer.step(commands[e], config.dt_s, self.detections.env(e))
+            self._read_filter(e)
+        self.last_actions = np.array(actions, dtype=np.float64)
+        self.num_cycles += 1
+        collisions = batch.collisions()
+        new_collisions = collisions - self.collisions
+        self.collisions = collisions
+        errors = np.linalg.norm(self.estimates[..., :2] - poses[..., :2], axis=-1)
+        return -config.error_reward_weight * errors - config.collision_penalty * new_collisions
+
+    # -- outputs --------------------------------------------------------------
+    def observations(self) -> Float32Array:
+        """Observations ``(E, N, D)`` float32 (a new array; sensor readings and beliefs only)."""
+        return build_observations(
+            self.config, self.layout, self.scan, self.detections, self.estimates, self.covariances,
+            self.ess / self.config.filter.n_particles, self.last_actions,
+        )  # fmt: skip
+
+    def env_detections(self, e: int) -> Detections:
+        """Env ``e``'s current detections (views)."""
+        return self.detections.env(e)
+
+    def info_arrays(self) -> dict[str, np.ndarray]:
+        """Every info key of :data:`coopnav_env.sim.env.INFO_KEYS` as an ``(E, N, ...)`` array.
+
+        ``sees_teammates`` is ``(E, N, N)`` bool (robot i sees robot j; the diagonal is False).
+        ``true_pose`` and the errors are ground truth: for metrics and critics, never for actors.
+        """
+        poses, estimates, covariances = self.poses, self.estimates, self.covariances
+        errors = np.linalg.norm(estimates[..., :2] - poses[..., :2], axis=-1)
+        residuals = poses - estimates
+        residuals[..., 2] = wrap_angle(residuals[..., 2])
+        # NEES: residual' P^-1 residual; the jitter keeps a collapsed cloud's P invertible.
+        solved = np.linalg.solve(covariances + 1e-9 * np.eye(3), residuals[..., None])[..., 0]
+        visible = self.detections.visible
+        # Terms that reweighted the particles: none for a robot the filter did not update (e.g. stopped).
+        applied = self.terms_used * self.updated[..., None]
+        return {
+            "true_pose": poses.copy(),
+            "estimate": estimates.copy(),
+            "covariance": covariances.copy(),
+            "position_error": errors,
+            "heading_error": np.abs(wrap_angle(estimates[..., 2] - poses[..., 2])),
+            "nees": np.einsum("...i,...i->...", residuals, solved),
+            "ess": self.ess.copy(),
+            "sees_beacon": visible[:, 1:, BEACON].copy(),
+            "seen_by_beacon": visible[:, BEACON, 1:].copy(),
+            "sees_teammates": visible[:, 1:, 1:].copy(),
+            "beacon_terms": applied[..., 0],
+            "teammate_terms": applied[..., 1],
+            "injected": self.injected.copy(),
+            "collisions": self.collisions.copy(),
+        }
