@@ -17,6 +17,7 @@ LAYERS: dict[str, tuple[str, ...]] = {
         "world",
         "detection_kernels",
         "sensors",
+        "observation_kernel",
         "observation",
         "engine",
         "rendering",

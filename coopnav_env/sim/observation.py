@@ -14,9 +14,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from coopnav_env.backend import resolve_backend
 from coopnav_env.config import EnvConfig
 from coopnav_env.filter.kinematics import FloatArray
 from coopnav_env.filter.measurements import BEACON, Detections
+from coopnav_env.sim.observation_kernel import fill_observations
 from coopnav_env.sim.sensors import BatchDetections
 
 Float32Array = NDArray[np.float32]
@@ -202,6 +204,17 @@ def build_observations(
     width, height = config.world.width_m, config.world.height_m
     diagonal = float(np.hypot(width, height))
     range_max = config.sensors.range_max_m
+    if resolve_backend(config.backend) == "numba":  # the same bits as the numpy lines below, in one pass
+        out = np.zeros((n_envs, n, layout.size), dtype=np.float32)
+        starts = np.array([layout.slices[name].start for name in BASE_PARTS])
+        fill_observations(
+            np.asarray(scan, dtype=np.float64), visible, np.asarray(ranges, dtype=np.float64),
+            np.asarray(bearings, dtype=np.float64), np.asarray(estimates, dtype=np.float64),
+            np.asarray(covariances, dtype=np.float64), np.asarray(ess_fraction, dtype=np.float64),
+            np.asarray(last_actions, dtype=np.float64), starts, np.array([width, height, diagonal, range_max]),
+            layout.low, layout.high, out,
+        )  # fmt: skip
+        return out if batched else out[0]
     obs = np.zeros((n_envs, n, layout.size))
     s = {name: part.start for name, part in layout.slices.items()}
     obs[..., layout.slices["laser"]] = scan / range_max
