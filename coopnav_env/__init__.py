@@ -1,7 +1,8 @@
 """coopnav_env: PettingZoo environments for cooperative localization of car-like robots.
 
 - ``coopnav_env.parallel_env(**config)``: the plain env (sensors, filters, reward ``-error``), and
-  ``env(**config)`` its AEC form.
+  ``env(**config)`` its AEC form; ``vector_env(n_envs, **config)``: E of them stepped together as
+  arrays (``SlotVectorEnv`` makes that a ``gymnasium.vector.VectorEnv``).
 - ``from coopnav_env.tasks import short_loop_v0``: the competition tasks (routes, competition
   reward, termination at loop closure, guided actions, ``state()``), one module per scenario.
 
@@ -26,10 +27,12 @@ from coopnav_env.nav.paths import Path, catmull_rom_closed, circle, ellipse, res
 from coopnav_env.nav.progress import ProgressTracker
 from coopnav_env.nav.splines import plan_to_pose
 from coopnav_env.sim.env import INFO_KEYS, CoopNavEnv
+from coopnav_env.sim.gym_vector import SlotVectorEnv
 from coopnav_env.sim.observation import ObservationLayout, ObservationView
 from coopnav_env.sim.recording import record_episode
 from coopnav_env.sim.rendering import Polyline, ReferencePaths
 from coopnav_env.sim.sensors import laser_ray_angles
+from coopnav_env.sim.vector_env import VectorCoopNavEnv, env_seed
 from coopnav_env.tasks import registry as _task_registry
 from coopnav_env.tasks.episode import Controller, Trace, load_obstacles, run_episode
 from coopnav_env.tasks.registry import TASKS
@@ -66,13 +69,16 @@ __all__ = [
     "RewardConfig",
     "Scenario",
     "SingleAgentTaskEnv",
+    "SlotVectorEnv",
     "Team",
     "Trace",
+    "VectorCoopNavEnv",
     "build_config",
     "catmull_rom_closed",
     "circle",
     "ellipse",
     "env",
+    "env_seed",
     "get_scenario",
     "laser_ray_angles",
     "load_obstacles",
@@ -88,6 +94,7 @@ __all__ = [
     "run_episode",
     "stats",
     "still",
+    "vector_env",
     "wrap_angle",
 ]
 __version__ = "0.1.0"
@@ -97,6 +104,11 @@ PLAIN_ENV_ID = "coopnav/coopnav_v0"  # equals CoopNavEnv.metadata["name"] after 
 def parallel_env(**config: Any) -> CoopNavEnv:
     """The plain parallel environment; keyword arguments as in :class:`EnvConfig`."""
     return CoopNavEnv(**config)
+
+
+def vector_env(n_envs: int, **config: Any) -> VectorCoopNavEnv:
+    """E = ``n_envs`` plain envs stepped together as arrays (:mod:`coopnav_env.sim.vector_env`); config as ``parallel_env``."""
+    return VectorCoopNavEnv(n_envs, **config)
 
 
 def raw_env(**config: Any) -> AECEnv:

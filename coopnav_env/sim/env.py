@@ -14,12 +14,11 @@ from coopnav_env.config import EnvConfig, build_config
 from coopnav_env.filter.kinematics import BicycleModel, FloatArray
 from coopnav_env.filter.localization import CooperativeLocalizer
 from coopnav_env.filter.measurements import Detections
+from coopnav_env.sim.engine import INFO_KEYS as INFO_KEYS  # re-exported: docs, tasks and tests import it here
 from coopnav_env.sim.engine import BatchEngine, check_actions, per_agent_infos
 from coopnav_env.sim.observation import ObservationLayout
 from coopnav_env.sim.rendering import ExtraRender, render_fps
 from coopnav_env.sim.world import World
-
-from coopnav_env.sim.engine import INFO_KEYS as INFO_KEYS  # re-exported: docs, tasks and tests import it here
 
 
 class CoopNavEnv(ParallelEnv):  # type: ignore[misc]

@@ -198,8 +198,10 @@ def build_observations(
     if not batched:
         scan, estimates, covariances = scan[None], estimates[None], covariances[None]
         ess_fraction, last_actions = np.asarray(ess_fraction)[None], last_actions[None]
-    visible, ranges, bearings = (np.asarray(a) if batched else np.asarray(a)[None]
-                                 for a in (detections.visible, detections.ranges, detections.bearings))
+    lead = (...,) if batched else (None,)
+    visible = np.asarray(detections.visible, dtype=bool)[lead]
+    ranges = np.asarray(detections.ranges, dtype=np.float64)[lead]
+    bearings = np.asarray(detections.bearings, dtype=np.float64)[lead]
     n_envs, n = scan.shape[:2]
     width, height = config.world.width_m, config.world.height_m
     diagonal = float(np.hypot(width, height))
@@ -208,8 +210,7 @@ def build_observations(
         out = np.zeros((n_envs, n, layout.size), dtype=np.float32)
         starts = np.array([layout.slices[name].start for name in BASE_PARTS])
         fill_observations(
-            np.asarray(scan, dtype=np.float64), visible, np.asarray(ranges, dtype=np.float64),
-            np.asarray(bearings, dtype=np.float64), np.asarray(estimates, dtype=np.float64),
+            np.asarray(scan, dtype=np.float64), visible, ranges, bearings, np.asarray(estimates, dtype=np.float64),
             np.asarray(covariances, dtype=np.float64), np.asarray(ess_fraction, dtype=np.float64),
             np.asarray(last_actions, dtype=np.float64), starts, np.array([width, height, diagonal, range_max]),
             layout.low, layout.high, out,
@@ -257,10 +258,10 @@ def build_observations(
     return result if batched else result[0]
 
 
-_PAIRS: dict[int, tuple[NDArray[np.intp], NDArray[np.intp]]] = {}
+_PAIRS: dict[int, tuple[NDArray[np.intp], ...]] = {}
 
 
-def _pairs(n: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+def _pairs(n: int) -> tuple[NDArray[np.intp], ...]:
     """``(me, other)`` over every ordered pair of distinct robots, row-major (cached per team size)."""
     if n not in _PAIRS:
         _PAIRS[n] = np.nonzero(~np.eye(n, dtype=bool))

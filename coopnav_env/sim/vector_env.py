@@ -121,7 +121,7 @@ class VectorCoopNavEnv:
         engine = self.engine
         rewards = engine.step(self._parse(actions))
         observations = engine.observations()
-        infos = engine.info_arrays()
+        infos: dict[str, Any] = dict(engine.info_arrays())
         ended = engine.num_cycles >= self.config.max_cycles
         shape = (self.n_envs, self.n_agents)
         terminations = np.zeros(shape, dtype=bool)
@@ -131,7 +131,8 @@ class VectorCoopNavEnv:
             for e in np.flatnonzero(ended):
                 engine.reset_env(int(e), engine.rngs[e])
             observations = engine.observations()
-            infos = {**engine.info_arrays(), "final_observation": final_observation, "final_info": final_info}
+            infos = {**engine.info_arrays(), "final_observation": final_observation}
+            infos["final_info"] = final_info
         infos["_final"] = ended
         return observations, rewards, terminations, truncations, infos
 

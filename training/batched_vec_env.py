@@ -1,0 +1,97 @@
+"""SB3 ``VecEnv`` over a batched env (``coopnav_env.vector_env``): one slot per agent, parameters shared.
+
+``num_envs = E * N``; slot ``k * N + i`` is agent i of env k. The conventions are
+:class:`training.vec_env.MultiAgentVecEnv`'s, computed on arrays (no dict per step
+except SB3's list of info dicts, built from ``.tolist()`` rows):
+
+- ``dones[slot]`` is True at termination *or* truncation; the env is reset in the same
+  step (the batched env's same-step autoreset);
+- ``infos[slot]["TimeLimit.truncated"]`` is True only for truncation (SB3 then bootstraps);
+- ``infos[slot]["terminal_observation"]`` is the last observation before the reset.
+
+With ``team_reward`` every slot of an env gets the team's mean reward. ``seed(s)`` makes
+the next :meth:`reset` seed env k from ``(s, k)`` (:func:`coopnav_env.env_seed`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium
+import numpy as np
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
+
+from coopnav_env import VectorCoopNavEnv
+
+INFO_KEYS = ("position_error", "collisions")  # per slot and step (more cost more list work)
+
+
+class BatchedVecEnv(VecEnv):  # type: ignore[misc]
+    """Parameter-sharing VecEnv over ``env`` (see the module docstring).
+
+    Args:
+        env: a batched env, e.g. ``coopnav_env.vector_env(16, n_robots=3)``.
+        team_reward: every slot of an env gets the team's mean reward (cooperative).
+        info_keys: info arrays copied into each slot's dict every step.
+    """
+
+    def __init__(self, env: VectorCoopNavEnv, team_reward: bool = True, info_keys: Sequence[str] = INFO_KEYS) -> None:
+        self.env = env
+        self.n_agents = env.n_agents
+        self.team_reward = team_reward
+        self.info_keys = tuple(info_keys)
+        super().__init__(env.n_envs * env.n_agents, env.single_observation_space, env.single_action_space)
+        self._seed: int | None = None
+        self._actions: np.ndarray | None = None
+
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        """The next :meth:`reset` seeds env k from ``(seed, k)``; returns the seed per slot."""
+        self._seed = seed
+        if seed is None:
+            return [None] * self.num_envs
+        from coopnav_env import env_seed
+
+        return [env_seed(seed, k) for k in range(self.env.n_envs) for _ in range(self.n_agents)]
+
+    def reset(self) -> np.ndarray:
+        seed, self._seed = self._seed, None
+        observations, _ = self.env.reset(seed=seed)
+        self._reset_seeds()
+        return observations.reshape(self.num_envs, -1)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions, dtype=np.float64).reshape(self.env.n_envs, self.n_agents, -1)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        assert self._actions is not None, "step_wait without step_async"
+        observations, rewards, terminations, truncations, infos = self.env.step(self._actions)
+        n = self.num_envs
+        if self.team_reward:  # cooperative: a robot that stops to serve as a beacon shares the others' gain
+            rewards = np.repeat(rewards.mean(axis=1), self.n_agents)
+        dones = (terminations | truncations).reshape(n)
+        columns = {key: np.asarray(infos[key]).reshape(n).tolist() for key in self.info_keys}
+        slot_infos: list[dict[str, Any]] = [dict(zip(columns, row)) for row in zip(*columns.values())] \
+            if columns else [{} for _ in range(n)]
+        if dones.any():
+            final = infos["final_observation"].reshape(n, -1) if "final_observation" in infos else observations.reshape(n, -1)
+            truncated = truncations.reshape(n) & ~terminations.reshape(n)
+            for slot in np.flatnonzero(dones):
+                slot_infos[slot]["TimeLimit.truncated"] = bool(truncated[slot])
+                slot_infos[slot]["terminal_observation"] = final[slot]
+        return observations.reshape(n, -1), np.asarray(rewards, dtype=np.float32).reshape(n), dones, slot_infos
+
+    def close(self) -> None:
+        self.env.close()
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        return [getattr(self.env, attr_name) for _ in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        raise NotImplementedError("BatchedVecEnv does not set attributes on its envs")
+
+    def env_method(self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any) -> list[Any]:
+        raise NotImplementedError("BatchedVecEnv's envs are one batched engine: call methods on .env")
+
+    def env_is_wrapped(self, wrapper_class: type[gymnasium.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
