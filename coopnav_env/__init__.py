@@ -20,7 +20,7 @@ from pettingzoo.utils.env import AECEnv
 
 from coopnav_env import stats
 from coopnav_env.command_line import make_parser
-from coopnav_env.config import CircleObstacle, ConfigError, EnvConfig, PolygonObstacle, build_config
+from coopnav_env.config import FILTER_PRESETS, CircleObstacle, ConfigError, EnvConfig, PolygonObstacle, build_config
 from coopnav_env.filter.kinematics import FloatArray, wrap_angle
 from coopnav_env.nav.navigation import NavigationGains, PathFollower
 from coopnav_env.nav.paths import Path, catmull_rom_closed, circle, ellipse, resample
@@ -43,6 +43,7 @@ from coopnav_env.tasks.teams import PROPAGATOR_ROLES, TEAMS, Team, make_team
 
 __all__ = [
     "ACTION_MODES",
+    "FILTER_PRESETS",
     "INFO_KEYS",
     "PROPAGATOR_ROLES",
     "SCENARIOS",
