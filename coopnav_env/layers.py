@@ -8,7 +8,8 @@ from __future__ import annotations
 
 LAYERS: dict[str, tuple[str, ...]] = {
     "ground": ("config", "backend", "stats", "command_line", "layers"),
-    "filter": ("kinematics", "kernels", "measurements", "particle_filter", "likelihood", "recovery", "localization"),
+    "filter": ("kinematics", "kernels", "measurements", "particle_filter", "likelihood", "recovery", "localization",
+               "filter_bank"),
     "sim": (
         "ray_kernel",
         "raycast",

@@ -19,8 +19,14 @@ try:
     import numba
 
     AVAILABLE = True
+    prange = numba.prange
 except ImportError:  # pragma: no cover - numba is a core dependency; this keeps numpy usable without it
     AVAILABLE = False
+    prange = range
+
+# Rows x particles from which the ``*_parallel`` kernels (rows threaded with prange) pay off. They
+# draw nothing at random and rows are independent, so results do not depend on the thread count.
+PARALLEL_MIN_PARTICLES = 16384
 
 _TWO_PI = 2.0 * math.pi
 _LOG_2PI = math.log(2.0 * math.pi)
@@ -40,18 +46,20 @@ def _predict(
     particles: np.ndarray,
     controls: np.ndarray,
     control_std: np.ndarray,
-    rng: np.random.Generator,
+    noise: np.ndarray,
     yaw_mode: int,
     wheelbase: float,
     dt: float,
     second_limit: float,
 ) -> None:
+    # noise (B, M, 2): standard normals drawn by the caller from each filter's generator (bulk
+    # draws give the stream per-particle draws would, and leave the threaded rows free of RNG state).
     # second_limit: |u1| is clipped to it (the steering stop; math.inf for none).
     n_filters, n_particles, _ = particles.shape
-    for b in range(n_filters):
+    for b in prange(n_filters):
         for m in range(n_particles):
-            speed = controls[b, 0] + control_std[b, 0] * rng.standard_normal()
-            second = controls[b, 1] + control_std[b, 1] * rng.standard_normal()
+            speed = controls[b, 0] + control_std[b, 0] * noise[b, m, 0]
+            second = controls[b, 1] + control_std[b, 1] * noise[b, m, 1]
             second = min(max(second, -second_limit), second_limit)
             yaw_rate = speed * math.tan(second) / wheelbase if yaw_mode == YAW_FROM_STEERING else second
             half = 0.5 * yaw_rate * dt
@@ -159,7 +167,7 @@ def _add_and_normalize(log_weights: np.ndarray, log_likelihood: np.ndarray, mask
 
 def _weighted_pose_mean(particles: np.ndarray, weights: np.ndarray, min_weight: float, mean: np.ndarray, cov: np.ndarray) -> None:
     n_filters, n_particles, _ = particles.shape
-    for b in range(n_filters):
+    for b in prange(n_filters):
         total = 0.0
         for m in range(n_particles):
             if weights[b, m] > min_weight:
@@ -230,15 +238,17 @@ if AVAILABLE:
     _wrap = numba.njit(cache=True, inline="always")(_wrap)
     _term_value = numba.njit(cache=True, inline="always")(_term_value)
     predict = numba.njit(cache=True)(_predict)
+    predict_parallel = numba.njit(cache=True, parallel=True)(_predict)
     accumulate_log_likelihood = numba.njit(cache=True)(_accumulate_log_likelihood)
     weighted_pose_mean = numba.njit(cache=True)(_weighted_pose_mean)
+    weighted_pose_mean_parallel = numba.njit(cache=True, parallel=True)(_weighted_pose_mean)
     add_and_normalize = numba.njit(cache=True)(_add_and_normalize)
     systematic_resample_rows = numba.njit(cache=True)(_systematic_resample_rows)
     gather_rows = numba.njit(cache=True)(_gather_rows)
 else:  # pragma: no cover
     systematic_resample_rows = _systematic_resample_rows  # type: ignore[assignment]
     gather_rows = _gather_rows  # type: ignore[assignment]
-    predict = _predict  # type: ignore[assignment]
+    predict = predict_parallel = _predict  # type: ignore[assignment]
     accumulate_log_likelihood = _accumulate_log_likelihood  # type: ignore[assignment]
-    weighted_pose_mean = _weighted_pose_mean  # type: ignore[assignment]
+    weighted_pose_mean = weighted_pose_mean_parallel = _weighted_pose_mean  # type: ignore[assignment]
     add_and_normalize = _add_and_normalize  # type: ignore[assignment]

@@ -180,15 +180,24 @@ class CooperativeLocalizer:
         std[:, 1] = self.config.steering_noise_std_rad
         return std
 
-    def step(self, controls: FloatArray, dt: float, detections: Detections) -> None:
+    @property
+    def steering_limit(self) -> float | None:
+        """The predict step's clip of each particle's noisy steering [rad] (None: no clip)."""
+        return self.config.steering_limit_rad if self.config.steering_limit_rad > 0 else None
+
+    def step(
+        self, controls: FloatArray, dt: float, detections: Detections, predicted: bool = False, estimate: bool = True
+    ) -> None:
         """Predict with odometry ``controls (N, 2)`` over ``dt`` [s], then fuse ``detections``.
 
         ``terms_used`` counts the beacon and teammate terms actually fused this step.
+        ``predicted``: the caller already ran this predict (a batched engine, one kernel call for
+        many envs); ``estimate=False``: the caller sets ``estimates`` and ``covariances`` afterwards.
         """
         config = self.config
         controls = np.asarray(controls, dtype=np.float64)
-        limit = config.steering_limit_rad if config.steering_limit_rad > 0 else None
-        self.filter.predict(self.motion_model, controls, self.control_std(controls), dt, limit)
+        if not predicted:
+            self.filter.predict(self.motion_model, controls, self.control_std(controls), dt, self.steering_limit)
         self.odometer += np.abs(controls[:, 0]) * dt
         updating = np.abs(controls[:, 0]) > 1e-9 if config.update_only_when_moving else np.ones(self.n_robots, dtype=bool)
         robots, anchors, observes = [], [], []
@@ -246,7 +255,8 @@ class CooperativeLocalizer:
             self.filter.roughen(resampled, config.roughening_scale, min_std)
             if config.injection:
                 self._inject(detections, mask)
-        self.estimates, self.covariances = self.filter.estimate(config.estimate_min_weight)
+        if estimate:
+            self.estimates, self.covariances = self.filter.estimate(config.estimate_min_weight)
 
     def _count_fusions(self, robot_idx: NDArray[np.int64], anchor_idx: NDArray[np.int64]) -> None:
         teammate = anchor_idx != BEACON

@@ -12,6 +12,7 @@ Resamplers are pure functions ``weights (B, M) -> indexes (B, M)``.
 from __future__ import annotations
 
 import math
+from typing import Any
 from collections.abc import Callable
 
 import numpy as np
@@ -162,6 +163,20 @@ def roughening_jitter(
     return scale * regularization_bandwidth(n_particles) * np.einsum("bij,bmj->bmi", factor, draws)
 
 
+def _parallel(particles: FloatArray) -> bool:
+    return int(particles.shape[0]) * int(particles.shape[1]) >= kernels.PARALLEL_MIN_PARTICLES
+
+
+def predict_kernel(particles: FloatArray) -> Any:
+    """The serial or row-threaded predict kernel for ``particles (B, M, 3)`` (same results)."""
+    return kernels.predict_parallel if _parallel(particles) else kernels.predict
+
+
+def mean_kernel(particles: FloatArray) -> Any:
+    """The serial or row-threaded estimate kernel for ``particles (B, M, 3)`` (same results)."""
+    return kernels.weighted_pose_mean_parallel if _parallel(particles) else kernels.weighted_pose_mean
+
+
 class ParticleFilter:
     """``B`` particle filters over poses ``(x, y, theta)``, updated in one call each.
 
@@ -242,7 +257,8 @@ class ParticleFilter:
                 mode, wheelbase = kernels.YAW_FROM_STEERING, model.wheelbase_m
             else:
                 mode, wheelbase = kernels.YAW_FROM_RATE, 1.0
-            kernels.predict(self.particles, controls, control_std, self.rng, mode, wheelbase, dt, limit)
+            noise = self.rng.standard_normal((*self.particles.shape[:2], 2))
+            predict_kernel(self.particles)(self.particles, controls, control_std, noise, mode, wheelbase, dt, limit)
             return
         noise = self.rng.standard_normal((*self.particles.shape[:2], 2)) * np.asarray(control_std)[:, None, :]
         u = controls[:, None, :] + noise
@@ -330,6 +346,6 @@ class ParticleFilter:
         if self.backend == "numba":
             mean = np.empty((self.n_filters, 3))
             covariance = np.empty((self.n_filters, 3, 3))
-            kernels.weighted_pose_mean(self.particles, self.weights, float(min_weight), mean, covariance)
+            mean_kernel(self.particles)(self.particles, self.weights, float(min_weight), mean, covariance)
             return mean, covariance
         return weighted_pose_mean(self.particles, self.weights, min_weight)

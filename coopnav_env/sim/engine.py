@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 
 from coopnav_env.config import EnvConfig
 from coopnav_env.filter.kinematics import BicycleModel, FloatArray, wrap_angle
+from coopnav_env.filter.filter_bank import FilterBank
 from coopnav_env.filter.localization import CooperativeLocalizer
 from coopnav_env.filter.measurements import BEACON, Detections
 from coopnav_env.sim.observation import Float32Array, ObservationLayout, build_observations
@@ -116,6 +117,8 @@ class BatchEngine:
         self.terms_used: IntArray = np.zeros((n_envs, n, 2), dtype=np.int64)
         self.updated: BoolArray = np.zeros((n_envs, n), dtype=bool)
         self.injected: IntArray = np.zeros((n_envs, n), dtype=np.int64)
+        self.bank = FilterBank(n_envs, n, config.filter.n_particles)
+        """Every env's particles in one array: predict and estimate are one kernel call each."""
         self._batch: BatchWorld | None = None
         self._laser: BatchLaserScanner | None = None
         self._scales = np.array([config.robot.max_speed_mps, config.robot.max_steering_rad])
@@ -205,9 +208,7 @@ class BatchEngine:
         self.poses = poses
         self.scan = laser.scan(poses, self.rngs)
         self.detections = detect_batch(config, batch, poses, self.rngs)
-        for e, localizer in enumerate(self.localizers):
-            localizer.step(commands[e], config.dt_s, self.detections.env(e))
-            self._read_filter(e)
+        self._filter_step(commands)
         self.last_actions = np.array(actions, dtype=np.float64)
         self.num_cycles += 1
         collisions = batch.collisions()
@@ -215,6 +216,21 @@ class BatchEngine:
         self.collisions = collisions
         errors = np.linalg.norm(self.estimates[..., :2] - poses[..., :2], axis=-1)
         return -config.error_reward_weight * errors - config.collision_penalty * new_collisions
+
+    def _filter_step(self, commands: FloatArray) -> None:
+        """Every env's localizer step, with predict and estimate batched over all E*N filters."""
+        config, localizers, bank = self.config, self.localizers, self.bank
+        filters = [loc.filter for loc in localizers]
+        controls = commands.reshape(-1, 2)
+        first = localizers[0]
+        bank.predict(filters, self.motion_model, controls, first.control_std(controls), config.dt_s, first.steering_limit)
+        for e, localizer in enumerate(localizers):
+            localizer.step(commands[e], config.dt_s, self.detections.env(e), predicted=True, estimate=False)
+        mean, covariance = bank.estimate(filters, config.filter.estimate_min_weight)
+        n = config.n_robots
+        for e, localizer in enumerate(localizers):
+            localizer.estimates, localizer.covariances = mean[e * n : (e + 1) * n], covariance[e * n : (e + 1) * n]
+            self._read_filter(e)
 
     # -- outputs --------------------------------------------------------------
     def observations(self) -> Float32Array:
