@@ -12,8 +12,8 @@ Resamplers are pure functions ``weights (B, M) -> indexes (B, M)``.
 from __future__ import annotations
 
 import math
-from typing import Any
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray

@@ -23,8 +23,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from coopnav_env.config import EnvConfig
-from coopnav_env.filter.kinematics import BicycleModel, FloatArray, wrap_angle
 from coopnav_env.filter.filter_bank import FilterBank
+from coopnav_env.filter.kinematics import BicycleModel, FloatArray, wrap_angle
 from coopnav_env.filter.localization import CooperativeLocalizer
 from coopnav_env.filter.measurements import BEACON, Detections
 from coopnav_env.sim.observation import Float32Array, ObservationLayout, build_observations
