@@ -2,15 +2,20 @@
 
 ``python -m coopnav_env.benchmark`` measures the default configuration (3 robots,
 1024 particles, 64 rays), sweeps particles (256, 1024, 4096) and robots
-(1, 2, 3, 4, 8), and, when ``mpe2`` is installed, MPE2 simple_spread with random
-actions in the same run. Actions are pre-drawn so their sampling is not timed.
+(1, 2, 3, 4, 8), the batched env (``coopnav_env.vector_env``) for E = 1, 16, 64, 256
+at the default configuration and at 256 particles with its memory per env, and,
+when ``mpe2`` is installed (the ``bench`` extra), MPE2 simple_spread with random
+actions in the same run. Actions are pre-drawn so their sampling is not timed;
+times are this process's CPU time, and the load average is reported beside them.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import platform
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -52,6 +57,54 @@ def _steps_per_second(steps: int, seed: int, clock: Any, **config: Any) -> float
     return steps / elapsed
 
 
+def vector_env_steps_per_second(n_envs: int, env_steps: int, seed: int = 0, **config: Any) -> float:
+    """Env-steps/s (E x steps per CPU second) of ``vector_env(n_envs, **config)`` under random actions.
+
+    ``env_steps`` is the total over all envs (at least 3 batched steps); 3 warm-up steps are not timed.
+    """
+    env = coopnav_env.vector_env(n_envs, **config)
+    env.reset(seed=seed)
+    steps = max(3, env_steps // n_envs)
+    actions = np.random.default_rng(seed).uniform(-1, 1, (steps, n_envs, env.n_agents, 2))
+    for k in range(3):
+        env.step(actions[k])
+    start = time.process_time()
+    for k in range(steps):
+        env.step(actions[k])
+    return steps * n_envs / (time.process_time() - start)
+
+
+def _rss_mb() -> float:
+    """Resident set size of this process [MB] (Linux /proc; 0 elsewhere)."""
+    statm = Path("/proc/self/statm")
+    if not statm.exists():
+        return 0.0
+    return int(statm.read_text().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def memory_per_env_mb(n_envs: int = 64, **config: Any) -> float:
+    """RSS growth [MB] per env while building, resetting and stepping ``vector_env(n_envs)`` once."""
+    before = _rss_mb()
+    env = coopnav_env.vector_env(n_envs, **config)
+    env.reset(seed=0)
+    env.step(np.zeros((n_envs, env.n_agents, 2)))
+    after = _rss_mb()
+    del env
+    return (after - before) / n_envs
+
+
+def batched(env_steps: int, n_envs: tuple[int, ...] = (1, 16, 64, 256)) -> dict[str, Any]:
+    """The batched env's env-steps/s per E at the default config and at 256 particles, and memory per env."""
+    return {
+        "env_steps_per_point": env_steps,
+        "default_config": {str(e): round(vector_env_steps_per_second(e, env_steps), 1) for e in n_envs},
+        "particles_256": {
+            str(e): round(vector_env_steps_per_second(e, env_steps, filter={"n_particles": 256}), 1) for e in n_envs
+        },
+        "memory_per_env_mb_at_64": round(memory_per_env_mb(64), 2),
+    }
+
+
 def mpe2_steps_per_second(steps: int, seed: int = 0) -> float | None:
     """Steps/s of MPE2 simple_spread (3 agents, continuous) or None without mpe2."""
     try:
@@ -71,11 +124,13 @@ def mpe2_steps_per_second(steps: int, seed: int = 0) -> float | None:
     return steps / (time.process_time() - start)
 
 
-def run(steps: int, sweep_steps: int) -> dict[str, Any]:
+def run(steps: int, sweep_steps: int, vector_steps: int = 2000, n_envs: tuple[int, ...] = (1, 16, 64, 256)) -> dict[str, Any]:
     """All figures of the benchmark as a dict."""
+    load_before = os.getloadavg()
+    mpe2_first = mpe2_steps_per_second(steps)
     default = env_steps_per_second(steps)
     result: dict[str, Any] = {
-        "machine": {"python": platform.python_version(), "processor": platform.machine()},
+        "machine": {"python": platform.python_version(), "processor": platform.machine(), "cpus": os.cpu_count()},
         "clock": "process CPU time (wall-clock figure beside it)",
         "default_config": {
             "n_robots": 3,
@@ -91,20 +146,58 @@ def run(steps: int, sweep_steps: int) -> dict[str, Any]:
             str(n): round(env_steps_per_second(sweep_steps, n_robots=n), 1) for n in (1, 2, 3, 4, 8)
         },
         "numpy_backend_default_config": round(env_steps_per_second(sweep_steps, backend="numpy"), 1),
+        "batched": batched(vector_steps, n_envs),
     }
-    mpe2 = mpe2_steps_per_second(steps)
-    if mpe2 is not None:
-        result["mpe2_simple_spread_steps_per_s"] = round(mpe2, 1)
+    mpe2_last = mpe2_steps_per_second(steps)
+    if mpe2_first is not None and mpe2_last is not None:
+        mpe2 = 0.5 * (mpe2_first + mpe2_last)  # measured first and last: the load drifts during the run
+        result["mpe2_simple_spread_steps_per_s"] = {"first": round(mpe2_first, 1), "last": round(mpe2_last, 1)}
         result["ratio_to_mpe2"] = round(default / mpe2, 3)
+        result["batched"]["ratio_to_mpe2"] = {
+            name: {e: round(v / mpe2, 3) for e, v in figures.items()}
+            for name, figures in result["batched"].items() if name in ("default_config", "particles_256")
+        }
+    result["load_average_1_5_15_min"] = {"before": [round(x, 2) for x in load_before],
+                                         "after": [round(x, 2) for x in os.getloadavg()]}
     return result
+
+
+def plot_throughput(result: dict[str, Any], path: str) -> None:
+    """Env-steps/s against E (log-log) for both batched configurations, MPE2's single env as a line."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name, label in (("default_config", "coopnav, 1024 particles"), ("particles_256", "coopnav, 256 particles")):
+        figures = result["batched"][name]
+        ax.plot([int(e) for e in figures], list(figures.values()), marker="o", label=label)
+    mpe2 = result.get("mpe2_simple_spread_steps_per_s")
+    if mpe2:
+        ax.axhline(0.5 * (mpe2["first"] + mpe2["last"]), color="grey", linestyle="--", label="MPE2 simple_spread, 1 env")
+    ax.set_xscale("log", base=2)
+    ax.set_yscale("log")
+    ax.set_xlabel("envs per batch E")
+    ax.set_ylabel("env-steps / CPU second")
+    load = result["load_average_1_5_15_min"]["before"][0]
+    ax.set_title(f"vector_env throughput (3 robots, 64 rays; load {load:.1f} on {os.cpu_count()} cores)", fontsize=9)
+    ax.legend(fontsize=8)
+    ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = make_parser("bench", __doc__)
     parser.add_argument("--steps", type=int, default=3000, help="steps for the default configuration")
     parser.add_argument("--sweep-steps", type=int, default=1000, help="steps for each sweep point")
+    parser.add_argument("--vector-steps", type=int, default=2000, help="env-steps (all envs) per batched point")
+    parser.add_argument("--envs", type=int, nargs="+", default=[1, 16, 64, 256], help="batch sizes E")
+    parser.add_argument("--plot", default=None, help="write the env-steps/s against E plot here (matplotlib)")
     args = parser.parse_args(argv)
-    print(json.dumps(run(args.steps, args.sweep_steps), indent=2))
+    result = run(args.steps, args.sweep_steps, args.vector_steps, tuple(args.envs))
+    print(json.dumps(result, indent=2))
+    if args.plot:
+        plot_throughput(result, args.plot)
 
 
 if __name__ == "__main__":
