@@ -14,6 +14,8 @@ from __future__ import annotations
 import json
 import os
 import platform
+import subprocess
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -83,14 +85,21 @@ def _rss_mb() -> float:
 
 
 def memory_per_env_mb(n_envs: int = 64, **config: Any) -> float:
-    """RSS growth [MB] per env while building, resetting and stepping ``vector_env(n_envs)`` once."""
-    before = _rss_mb()
-    env = coopnav_env.vector_env(n_envs, **config)
-    env.reset(seed=0)
-    env.step(np.zeros((n_envs, env.n_agents, 2)))
-    after = _rss_mb()
-    del env
-    return (after - before) / n_envs
+    """RSS growth [MB] per env while building, resetting and stepping ``vector_env(n_envs)`` (default config).
+
+    Measured in a fresh interpreter: in this process, memory freed by earlier figures would be reused.
+    """
+    if config:
+        raise ValueError("memory_per_env_mb measures the default configuration only")
+    code = (
+        "import numpy as np, coopnav_env\n"
+        "from coopnav_env.benchmark import _rss_mb\n"
+        "coopnav_env.vector_env(1).reset(seed=1)\n"  # imports and kernels loaded before the baseline
+        f"before = _rss_mb()\nenv = coopnav_env.vector_env({n_envs})\nenv.reset(seed=0)\n"
+        f"env.step(np.zeros(({n_envs}, env.n_agents, 2)))\nprint((_rss_mb() - before) / {n_envs})"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return float(done.stdout.strip().splitlines()[-1])
 
 
 def batched(env_steps: int, n_envs: tuple[int, ...] = (1, 16, 64, 256)) -> dict[str, Any]:

@@ -10,6 +10,7 @@ import pytest
 
 import coopnav_env
 from coopnav_env.backend import NUMBA_AVAILABLE
+from coopnav_env.filter import kernels
 from coopnav_env.sim.gym_vector import SlotVectorEnv
 from coopnav_env.sim.observation import build_observations
 from coopnav_env.sim.vector_env import env_seed
@@ -92,10 +93,12 @@ def test_env_k_of_a_batch_equals_a_single_env_with_its_seed_bitwise() -> None:
 def test_results_do_not_depend_on_the_numba_thread_count() -> None:
     import numba
 
-    # 24 envs x 3 robots x 64 rays = 4608 rays: above PARALLEL_MIN_RAYS, so the threaded ray cast runs.
-    config = {**CONFIG, "sensors": {"n_rays": 64}, "filter": {"n_particles": 32}}
+    # 24 envs x 3 robots x 64 rays = 4608 rays and 72 filters x 256 particles: above PARALLEL_MIN_RAYS
+    # and PARALLEL_MIN_PARTICLES, so the threaded ray cast, predict and estimate kernels run.
+    config = {**CONFIG, "sensors": {"n_rays": 64}, "filter": {"n_particles": 256}}
     n_envs = 24
-    actions = random_actions(n_envs, 60)
+    assert n_envs * 3 * 256 >= kernels.PARALLEL_MIN_PARTICLES
+    actions = random_actions(n_envs, 40)
     before = numba.get_num_threads()
     results = {}
     try:

@@ -22,7 +22,7 @@ try:
     prange = numba.prange
 except ImportError:  # pragma: no cover - numba is a core dependency; this keeps numpy usable without it
     AVAILABLE = False
-    prange = range  # type: ignore[assignment]
+    prange = range  # type: ignore[assignment,misc]
 
 # Rows x particles from which the ``*_parallel`` kernels (rows threaded with prange) pay off. They
 # draw nothing at random and rows are independent, so results do not depend on the thread count.
