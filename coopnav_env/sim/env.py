@@ -170,7 +170,7 @@ class CoopNavEnv(ParallelEnv):  # type: ignore[misc]
         self.estimated_paths: deque[FloatArray] = deque(
             [engine.estimates[0, :, :2].copy()], maxlen=config.render_trail_steps
         )
-        return self._observations(), self._infos()
+        return self._observations(), self._infos(poses)
 
     def _sync(self) -> None:
         """This env's view of the engine's state after a reset or step."""
@@ -218,7 +218,7 @@ class CoopNavEnv(ParallelEnv):  # type: ignore[misc]
         self.true_paths.append(engine.poses[0, :, :2].copy())
         self.estimated_paths.append(engine.estimates[0, :, :2].copy())
         observations = self._observations()
-        infos = self._infos()
+        infos = self._infos(engine.poses[0])
         agents = self.agents
         rewards = dict(zip(agents, reward.tolist()))
         terminations = dict.fromkeys(agents, False)
@@ -233,7 +233,8 @@ class CoopNavEnv(ParallelEnv):  # type: ignore[misc]
     def _observations(self) -> dict[str, Any]:
         return dict(zip(self.possible_agents, self._engine.observations()[0]))
 
-    def _infos(self) -> dict[str, Any]:
+    def _infos(self, poses: FloatArray) -> dict[str, Any]:
+        """Infos per agent at true ``poses (N, 3)`` (the engine's; tests wrap this method to corrupt them)."""
         return per_agent_infos(self._engine.info_arrays(), 0, self.possible_agents)
 
     def render(self) -> np.ndarray | None:
