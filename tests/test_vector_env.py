@@ -140,8 +140,8 @@ def test_bad_actions_and_arguments_raise_precise_errors() -> None:
         env.step(np.full((2, 3, 2), 3.0))
     with pytest.raises(ValueError, match="n_envs"):
         coopnav_env.vector_env(0)
-    with pytest.raises(ValueError, match="render"):
-        coopnav_env.vector_env(2, render_mode="rgb_array")
+    with pytest.raises(ValueError, match="renders 'rgb_array' only"):
+        coopnav_env.vector_env(2, render_mode="human")
 
 
 def test_spaces_and_attributes() -> None:

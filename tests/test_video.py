@@ -68,3 +68,24 @@ def test_sb3_vec_video_recorder_on_the_vec_env_adapter(tmp_path: Path) -> None:
     assert len(videos) == 1
     frames = video_frames(videos[0])
     assert len(frames) >= 5 and frames.shape[1:3] == (2 * single.shape[0], single.shape[1])  # two copies tiled
+
+
+def test_vector_env_renders_its_chosen_env_to_a_video(tmp_path: Path) -> None:
+    from coopnav_env.sim.recording import write_video
+
+    vector = coopnav_env.vector_env(3, render_mode="rgb_array", render_env=1, n_robots=2, max_cycles=4)
+    single = coopnav_env.parallel_env(render_mode="rgb_array", n_robots=2, max_cycles=4)
+    vector.reset(seed=0)
+    single.reset(seed=coopnav_env.env_seed(0, 1))
+    assert np.array_equal(vector.render(), single.render())  # env 1 of the batch is that single env
+
+    def frames():
+        yield vector.render()
+        for _ in range(6):  # across the autoreset at step 4: the trails restart with the new episode
+            vector.step(np.full((3, 2, 2), 0.5, dtype=np.float32))
+            yield vector.render()
+
+    assert write_video(frames(), tmp_path / "vector.gif", fps=10) == 7
+    assert len(video_frames(tmp_path / "vector.gif")) == 7
+    with pytest.raises(ValueError, match="render_env"):
+        coopnav_env.vector_env(2, render_mode="rgb_array", render_env=2)

@@ -20,6 +20,8 @@ Conventions (Gymnasium's vector API, ``autoreset_mode`` *same-step*):
 
 from __future__ import annotations
 
+from collections import deque
+from dataclasses import dataclass, field
 from typing import Any
 
 import gymnasium
@@ -28,8 +30,12 @@ from gymnasium.utils import seeding
 
 from coopnav_env.config import EnvConfig, build_config
 from coopnav_env.filter.kinematics import FloatArray
+from coopnav_env.filter.localization import CooperativeLocalizer
+from coopnav_env.filter.measurements import Detections
 from coopnav_env.sim.engine import BatchEngine, check_actions
 from coopnav_env.sim.observation import Float32Array, ObservationLayout
+from coopnav_env.sim.rendering import ExtraRender, render_fps
+from coopnav_env.sim.world import World
 
 AUTORESET_MODE = "same_step"
 
@@ -42,6 +48,32 @@ def env_seed(seed: int, k: int) -> int:
 
 
 StepResult = tuple[Float32Array, FloatArray, np.ndarray, np.ndarray, dict[str, Any]]
+
+
+@dataclass
+class RenderedEnv:
+    """What the renderer reads of one env of the batch (the single env's attributes of the same names)."""
+
+    config: EnvConfig
+    metadata: dict[str, Any]
+    trail_steps: int
+    world: World | None = None
+    localizer: CooperativeLocalizer | None = None
+    last_detections: Detections | None = None
+    num_cycles: int = 0
+    extra_render: ExtraRender | None = None
+    true_paths: deque[FloatArray] = field(default_factory=deque)
+    estimated_paths: deque[FloatArray] = field(default_factory=deque)
+
+    def follow(self, engine: BatchEngine, e: int, new_episode: bool) -> None:
+        """Take env ``e``'s state after a step (``new_episode``: after its reset, the trails restart)."""
+        self.world, self.localizer = engine.worlds[e], engine.localizers[e]
+        self.last_detections, self.num_cycles = engine.env_detections(e), int(engine.num_cycles[e])
+        if new_episode:
+            self.true_paths = deque(maxlen=self.trail_steps)
+            self.estimated_paths = deque(maxlen=self.trail_steps)
+        self.true_paths.append(engine.poses[e, :, :2].copy())
+        self.estimated_paths.append(engine.estimates[e, :, :2].copy())
 
 
 class VectorCoopNavEnv:
@@ -58,12 +90,19 @@ class VectorCoopNavEnv:
 
     metadata: dict[str, Any] = {"name": "coopnav_vector_v0", "autoreset_mode": AUTORESET_MODE}  # noqa: RUF012
 
-    def __init__(self, n_envs: int, config: EnvConfig | None = None, **overrides: Any) -> None:
+    def __init__(self, n_envs: int, config: EnvConfig | None = None, render_env: int = 0, **overrides: Any) -> None:
         self.config: EnvConfig = build_config(config, **overrides)
-        if self.config.render_mode is not None:
-            raise ValueError("the vector env does not render; render a single env (coopnav_env.parallel_env)")
         if not isinstance(n_envs, int) or n_envs < 1:
             raise ValueError(f"n_envs must be an int >= 1, got {n_envs!r}")
+        if self.config.render_mode not in (None, "rgb_array"):
+            raise ValueError(f"the vector env renders 'rgb_array' only, got render_mode={self.config.render_mode!r}")
+        if not 0 <= render_env < n_envs:
+            raise ValueError(f"render_env must be in [0, {n_envs}), got {render_env}")
+        self.render_mode = self.config.render_mode
+        self.render_env = render_env
+        self.metadata = {**self.metadata, "render_modes": ["rgb_array"], "render_fps": render_fps(self.config)}
+        self._rendered = RenderedEnv(self.config, self.metadata, self.config.render_trail_steps)
+        self._renderer: Any = None
         self.n_envs = n_envs
         self.n_agents = self.config.n_robots
         self.possible_agents = [f"robot_{i}" for i in range(self.n_agents)]
@@ -104,6 +143,8 @@ class VectorCoopNavEnv:
         for e, rng in enumerate(rngs):
             self.engine.reset_env(e, rng)
         self._started = True
+        if self.render_mode is not None:
+            self._rendered.follow(self.engine, self.render_env, new_episode=True)
         return self.engine.observations(), self.engine.info_arrays()
 
     def _parse(self, actions: Any) -> FloatArray:
@@ -134,7 +175,34 @@ class VectorCoopNavEnv:
             infos = {**engine.info_arrays(), "final_observation": final_observation}
             infos["final_info"] = final_info
         infos["_final"] = ended
+        if self.render_mode is not None:
+            self._rendered.follow(engine, self.render_env, new_episode=bool(ended[self.render_env]))
         return observations, rewards, terminations, truncations, infos
 
+    @property
+    def extra_render(self) -> ExtraRender | None:
+        """VMAS-style hook drawn over the rendered env's frames (as ``CoopNavEnv.extra_render``)."""
+        return self._rendered.extra_render
+
+    @extra_render.setter
+    def extra_render(self, hook: ExtraRender | None) -> None:
+        self._rendered.extra_render = hook
+
+    def render(self) -> np.ndarray | None:
+        """An ``(H, W, 3)`` uint8 frame of env ``render_env`` (``None`` without ``render_mode="rgb_array"``)."""
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() called with render_mode=None; pass render_mode='rgb_array'")
+            return None
+        if self._rendered.world is None:
+            raise RuntimeError("render() before reset()")
+        if self._renderer is None:
+            from coopnav_env.sim.rendering import Renderer
+
+            self._renderer = Renderer(self.config, self.render_mode)
+        return self._renderer.draw(self._rendered)  # type: ignore[no-any-return]
+
     def close(self) -> None:
-        """Nothing to release (no window); kept for the vector API."""
+        """Release the renderer, if any."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
