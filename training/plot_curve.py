@@ -1,6 +1,6 @@
 """Learning curve of one or more consecutive runs (a run may continue another's checkpoint).
 
-    python -m training.plot_curve docs/figures/learning_curve_short_loop.png \\
+    coopnav plot-curve docs/figures/learning_curve_short_loop.png \\
         runs/short_loop_convoy3:0 runs/short_loop_convoy3_err1:300000 --eval-episodes 3
 
 Each ``RUN:OFFSET`` adds ``OFFSET`` agent-steps to that run's x axis. Panels:
