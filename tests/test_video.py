@@ -89,3 +89,21 @@ def test_vector_env_renders_its_chosen_env_to_a_video(tmp_path: Path) -> None:
     assert len(video_frames(tmp_path / "vector.gif")) == 7
     with pytest.raises(ValueError, match="render_env"):
         coopnav_env.vector_env(2, render_mode="rgb_array", render_env=2)
+
+
+def test_sb3_vec_video_recorder_on_the_batched_adapter(tmp_path: Path) -> None:
+    from stable_baselines3.common.vec_env import VecVideoRecorder
+
+    from training.batched_vec_env import BatchedVecEnv
+
+    venv = BatchedVecEnv(coopnav_env.vector_env(2, render_mode="rgb_array", render_env=1, n_robots=2))
+    assert venv.render_mode == "rgb_array"
+    recorder = VecVideoRecorder(venv, str(tmp_path), record_video_trigger=lambda step: step == 0, video_length=4)
+    recorder.reset()
+    images = venv.get_images()
+    assert images[0] is None and images[2] is not None and images[2] is images[3]  # env 1's slots
+    for _ in range(4):
+        recorder.step(np.zeros((venv.num_envs, 2), dtype=np.float32))
+    recorder.close()
+    videos = sorted(tmp_path.glob("*.mp4"))
+    assert len(videos) == 1 and len(video_frames(videos[0])) >= 4

@@ -87,6 +87,17 @@ class BatchedVecEnv(VecEnv):  # type: ignore[misc]
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
         return [getattr(self.env, attr_name) for _ in self._get_indices(indices)]
 
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        """The batched env renders one env (``render_env``): its frame for that env's slots, None for the others."""
+        frame = self.env.render()
+        return [frame if slot // self.n_agents == self.env.render_env else None for slot in range(self.num_envs)]
+
+    def render(self, mode: str | None = None) -> np.ndarray | None:
+        """The rendered env's frame (SB3's ``VecVideoRecorder`` records it)."""
+        if (mode or self.render_mode) != "rgb_array":
+            return super().render(mode)  # type: ignore[no-any-return]
+        return self.env.render()
+
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
         raise NotImplementedError("BatchedVecEnv does not set attributes on its envs")
 
