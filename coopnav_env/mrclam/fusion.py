@@ -95,13 +95,14 @@ class Fuser:
         args = (anchors, plan.robot_observes[rows], measured_range, plan.measured_bearing[rows], covariances)
         mixture, best, gated = self._evaluate(pf, robot, args, range_var, bearing_var)
         keep = ~gated
-        np.add.at(self.gated, robot[gated], 1)
+        self.gated += np.bincount(robot[gated], minlength=pf.n_filters)
         # Per robot: log of the weighted mean likelihood of its fused terms (the update's normalizer)...
         log_mean = np.zeros(pf.n_filters)
         if keep.any():
-            np.add.at(self.terms_used, (robot[keep], (~landmark[keep]).astype(np.int64)), 1)
-            total = np.zeros(pf.log_weights.shape)
-            np.add.at(total, robot[keep], mixture[keep])
+            kinds = 2 * robot[keep] + (~landmark[keep]).astype(np.int64)  # terms_used[robot, kind] as a flat index
+            self.terms_used += np.bincount(kinds, minlength=self.terms_used.size).reshape(self.terms_used.shape)
+            # Sum each robot's terms: a one-hot (B, K) matrix product is one BLAS call instead of np.add.at.
+            total = (robot[keep][None, :] == np.arange(pf.n_filters)[:, None]).astype(np.float64) @ mixture[keep]
             mask = np.zeros(pf.n_filters, dtype=bool)
             mask[robot[keep]] = True
             before = pf.log_weights[:, 0].copy()
@@ -111,7 +112,7 @@ class Fuser:
             pf.roughen(resampled, self.config.roughening_scale, self.min_std)
         if self.config.injection:
             # ... plus, for each gated term, its best particle's likelihood (an upper bound of the mean).
-            np.add.at(log_mean, robot[gated], best[gated])
+            log_mean += np.bincount(robot[gated], weights=best[gated], minlength=pf.n_filters)
             counts = np.bincount(robot, minlength=pf.n_filters)
             self.monitor.observe(log_mean / np.maximum(counts, 1), counts > 0)
             suspicious = np.unique(robot[landmark & gated])
