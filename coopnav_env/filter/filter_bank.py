@@ -17,9 +17,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from coopnav_env.filter import kernels
-from coopnav_env.filter.kinematics import BicycleModel, FloatArray, MotionModel, UnicycleModel
-from coopnav_env.filter.particle_filter import ParticleFilter, mean_kernel, predict_kernel
+from coopnav_env.filter.kinematics import FloatArray, MotionModel
+from coopnav_env.filter.particle_filter import ParticleFilter, kernel_motion, mean_kernel, predict_kernel
 
 
 class FilterBank:
@@ -62,8 +61,8 @@ class FilterBank:
     ) -> None:
         """:meth:`ParticleFilter.predict` of every filter, ``controls`` and ``control_std`` as ``(E*B, 2)``."""
         self.sync(filters)
-        fused = all(pf.backend == "numba" for pf in filters) and isinstance(model, (BicycleModel, UnicycleModel))
-        if not fused:  # the numpy reference, filter by filter
+        motion = kernel_motion(model)
+        if motion is None or not all(pf.backend == "numba" for pf in filters):  # the numpy reference, filter by filter
             for e, pf in enumerate(filters):
                 rows = self._rows(e)
                 pf.predict(model, controls[rows], control_std[rows], dt, second_limit)
@@ -71,14 +70,10 @@ class FilterBank:
             return
         for e, pf in enumerate(filters):
             pf.rng.standard_normal(out=self._noise[self._rows(e)])
-        if isinstance(model, BicycleModel):
-            mode, wheelbase = kernels.YAW_FROM_STEERING, model.wheelbase_m
-        else:
-            mode, wheelbase = kernels.YAW_FROM_RATE, 1.0
         limit = math.inf if second_limit is None else float(second_limit)
         predict_kernel(self.particles)(
             self.particles, np.ascontiguousarray(controls, dtype=np.float64),
-            np.ascontiguousarray(control_std, dtype=np.float64), self._noise, mode, wheelbase, dt, limit,
+            np.ascontiguousarray(control_std, dtype=np.float64), self._noise, *motion, dt, limit,
         )  # fmt: skip
 
     def estimate(self, filters: Sequence[ParticleFilter], min_weight: float = 0.0) -> tuple[FloatArray, FloatArray]:

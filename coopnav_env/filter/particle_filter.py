@@ -168,6 +168,15 @@ def _parallel(particles: FloatArray) -> bool:
     return int(particles.shape[0]) * int(particles.shape[1]) >= kernels.PARALLEL_MIN_PARTICLES
 
 
+def kernel_motion(model: MotionModel) -> tuple[int, float] | None:
+    """``(yaw mode, wheelbase [m])`` the predict kernel needs for ``model``; None for a model it has no form of."""
+    if isinstance(model, BicycleModel):
+        return kernels.YAW_FROM_STEERING, model.wheelbase_m
+    if isinstance(model, UnicycleModel):
+        return kernels.YAW_FROM_RATE, 1.0
+    return None
+
+
 def predict_kernel(particles: FloatArray) -> Any:
     """The serial or row-threaded predict kernel for ``particles (B, M, 3)`` (same results)."""
     return kernels.predict_parallel if _parallel(particles) else kernels.predict
@@ -253,13 +262,10 @@ class ParticleFilter:
         controls = np.asarray(controls, dtype=np.float64)
         control_std = np.asarray(control_std, dtype=np.float64)
         limit = math.inf if second_limit is None else float(second_limit)
-        if self.backend == "numba" and isinstance(model, (BicycleModel, UnicycleModel)):
-            if isinstance(model, BicycleModel):
-                mode, wheelbase = kernels.YAW_FROM_STEERING, model.wheelbase_m
-            else:
-                mode, wheelbase = kernels.YAW_FROM_RATE, 1.0
+        motion = kernel_motion(model)
+        if self.backend == "numba" and motion is not None:
             noise = self.rng.standard_normal((*self.particles.shape[:2], 2))
-            predict_kernel(self.particles)(self.particles, controls, control_std, noise, mode, wheelbase, dt, limit)
+            predict_kernel(self.particles)(self.particles, controls, control_std, noise, *motion, dt, limit)
             return
         noise = self.rng.standard_normal((*self.particles.shape[:2], 2)) * np.asarray(control_std)[:, None, :]
         u = controls[:, None, :] + noise
