@@ -18,8 +18,9 @@ def package_version() -> str:
         return "unknown"
 
 
-def make_parser(subcommand: str, description: str | None) -> argparse.ArgumentParser:
-    """An argument parser for ``coopnav <subcommand>``: defaults in help, ``--version``."""
-    parser = argparse.ArgumentParser(prog=f"coopnav {subcommand}", description=description, formatter_class=HelpFormatter)
+def make_parser(subcommand: str | None, description: str | None) -> argparse.ArgumentParser:
+    """A parser for ``coopnav <subcommand>`` (``None``: ``coopnav`` itself): defaults in help, ``--version``."""
+    prog = "coopnav" if subcommand is None else f"coopnav {subcommand}"
+    parser = argparse.ArgumentParser(prog=prog, description=description, formatter_class=HelpFormatter)
     parser.add_argument("--version", action="version", version=f"coopnav_env {package_version()}")
     return parser

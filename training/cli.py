@@ -37,8 +37,7 @@ def _entry(subcommand: str) -> Callable[[list[str]], object]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Dispatch ``coopnav <subcommand> [options]``; returns the subcommand's exit status."""
-    parser = make_parser("", __doc__)
-    parser.prog = "coopnav"
+    parser = make_parser(None, __doc__)
     commands = parser.add_subparsers(dest="subcommand", metavar="subcommand", required=True)
     for name, (_, summary) in SUBCOMMANDS.items():
         commands.add_parser(name, help=summary, add_help=False)
