@@ -101,8 +101,8 @@ class Fuser:
         if keep.any():
             kinds = 2 * robot[keep] + (~landmark[keep]).astype(np.int64)  # terms_used[robot, kind] as a flat index
             self.terms_used += np.bincount(kinds, minlength=self.terms_used.size).reshape(self.terms_used.shape)
-            # Sum each robot's terms: a one-hot (B, K) matrix product is one BLAS call instead of np.add.at.
-            total = (robot[keep][None, :] == np.arange(pf.n_filters)[:, None]).astype(np.float64) @ mixture[keep]
+            total = np.zeros(pf.log_weights.shape)
+            np.add.at(total, robot[keep], mixture[keep])  # not a one-hot matmul: 0 * -inf would be NaN
             mask = np.zeros(pf.n_filters, dtype=bool)
             mask[robot[keep]] = True
             before = pf.log_weights[:, 0].copy()
