@@ -14,7 +14,6 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from scipy import stats as _scipy_stats
 
 CONFIDENCE = 0.95
 
@@ -96,7 +95,10 @@ def t_quantile(confidence: float, dof: int) -> float:
         raise ValueError(f"confidence must be in (0, 1), got {confidence}")
     if dof < 1:
         raise ValueError(f"need dof >= 1, got {dof}")
-    return float(_scipy_stats.t.ppf(0.5 + confidence / 2, dof))
+    # Imported here: scipy.stats costs ~0.9 s at import, which every env user (and each worker process) would pay.
+    from scipy import stats as scipy_stats
+
+    return float(scipy_stats.t.ppf(0.5 + confidence / 2, dof))
 
 
 def _finite(values: Sequence[float] | np.ndarray) -> np.ndarray:
