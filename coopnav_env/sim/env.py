@@ -11,7 +11,7 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
 from coopnav_env.config import EnvConfig, build_config
-from coopnav_env.filter.kinematics import BicycleModel, FloatArray
+from coopnav_env.filter.kinematics import FloatArray
 from coopnav_env.filter.localization import CooperativeLocalizer
 from coopnav_env.filter.measurements import Detections
 from coopnav_env.sim.engine import INFO_KEYS as INFO_KEYS  # re-exported: docs, tasks and tests import it here
@@ -118,7 +118,6 @@ class CoopNavEnv(ParallelEnv):  # type: ignore[misc]
         self._action_space = gymnasium.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
         self.observation_spaces = {a: self._observation_space for a in self.possible_agents}
         self.action_spaces = {a: self._action_space for a in self.possible_agents}
-        self.motion_model = BicycleModel(self.config.robot.wheelbase_m)
         self.np_random, self.np_random_seed = seeding.np_random(None)
         self._warned_clip = False
         self._renderer: Any = None
