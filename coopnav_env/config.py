@@ -19,6 +19,7 @@ LIKELIHOODS = ("gaussian", "paper")
 FUSION_RULES = ("beacon_first", "all", "beacon_only", "propagator", "scout", "none")
 RESAMPLERS = ("systematic", "stratified", "multinomial")
 TEAMMATE_FUSIONS = ("point", "belief")
+TEAMMATE_COMBINATIONS = ("product", "intersection", "adaptive")
 BACKENDS = ("auto", "numba", "numpy")
 
 
@@ -223,11 +224,14 @@ class FilterConfig:
     paper_min_error_range_m: float = 0.01  # guards the division of eq. 11
     paper_min_error_bearing_rad: float = 0.005  # guards the division of eq. 12
     fusion: str = "beacon_first"  # default rule for every robot (eq. 24)
-    teammate_fusion: str = "belief"  # "point": teammate's estimate as exact (eq. 22-23); "belief": its particle density
+    teammate_fusion: str = "point"  # "point": teammate's communicated estimate (eq. 22-23); "belief": its particle density
+    # "product": terms times the prior (eq. 13); "intersection": covariance intersection with it; "adaptive":
+    # the product while the two beliefs share no information, CI once they do (see filter.localization)
+    teammate_combination: str = "adaptive"
     teammate_samples: int = 32  # "belief": teammate particles drawn by weight as kernel centres
-    teammate_reuse_distance_m: float = 2.0  # same pair fused again only after this much travel (0: every step)
-    teammate_reuse_decay: float = 0.5  # "belief": fusing a mate that absorbed my belief k times: decay**k (1: none)
-    teammate_uncertainty: bool = False  # inflate teammate-term noise by the teammate's covariance
+    teammate_reuse_distance_m: float = 0.0  # same pair fused again only after this much travel (0: every step)
+    teammate_reuse_decay: float = 1.0  # "belief": fusing a mate that absorbed my belief k times: decay**k (1: none)
+    teammate_uncertainty: bool = True  # widen teammate-term noise by the teammate's covariance (its Gaussian density)
     update_only_when_moving: bool = False  # paper 4.1: reweight only while the robot moves
     resample_threshold: float = 0.5
     resampler: str = "systematic"
@@ -290,6 +294,10 @@ class FilterConfig:
             self.teammate_fusion in TEAMMATE_FUSIONS,
             f"filter.teammate_fusion must be one of {TEAMMATE_FUSIONS}, got {self.teammate_fusion!r}",
         )
+        _require(
+            self.teammate_combination in TEAMMATE_COMBINATIONS,
+            f"filter.teammate_combination must be one of {TEAMMATE_COMBINATIONS}, got {self.teammate_combination!r}",
+        )
         _require(self.resampler in RESAMPLERS, f"filter.resampler must be one of {RESAMPLERS}, got {self.resampler!r}")
         _require(
             0 < self.injection_alpha_slow < self.injection_alpha_fast <= 1,
@@ -317,6 +325,7 @@ FILTER_PRESETS: dict[str, dict[str, Any]] = {
     "paper": {
         "likelihood": "paper",
         "teammate_fusion": "point",
+        "teammate_combination": "product",
         "teammate_reuse_distance_m": 0.0,
         "teammate_reuse_decay": 1.0,
         "teammate_uncertainty": False,
@@ -325,10 +334,11 @@ FILTER_PRESETS: dict[str, dict[str, Any]] = {
     },
     "consistent": {
         "likelihood": "gaussian",
-        "teammate_fusion": "belief",
-        "teammate_reuse_distance_m": 2.0,
-        "teammate_reuse_decay": 0.5,
-        "teammate_uncertainty": False,
+        "teammate_fusion": "point",
+        "teammate_combination": "adaptive",
+        "teammate_reuse_distance_m": 0.0,
+        "teammate_reuse_decay": 1.0,
+        "teammate_uncertainty": True,
         "update_only_when_moving": False,
         "roughening_scale": 0.5,
     },

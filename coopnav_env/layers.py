@@ -8,8 +8,8 @@ from __future__ import annotations
 
 LAYERS: dict[str, tuple[str, ...]] = {
     "ground": ("config", "backend", "stats", "command_line", "layers"),
-    "filter": ("kinematics", "kernels", "measurements", "particle_filter", "likelihood", "recovery", "localization",
-               "filter_bank"),
+    "filter": ("kinematics", "kernels", "measurements", "particle_filter", "likelihood", "recovery", "intersection",
+               "provenance", "localization", "filter_bank"),
     "sim": (
         "ray_kernel",
         "raycast",

@@ -123,7 +123,10 @@ def test_step_passes_the_teammate_covariance_to_the_likelihood(monkeypatch: pyte
 
 
 def test_reuse_guard_waits_for_travel_and_tempers_echoes() -> None:
-    loc = two_robots("consistent", teammate_reuse_distance_m=0.95)
+    loc = two_robots(
+        "consistent", teammate_fusion="belief", teammate_combination="product", teammate_reuse_distance_m=0.95,
+        teammate_reuse_decay=0.5,
+    )
     both = robot0_sees_robot1()
     both.visible[2, 1] = True
     both.ranges[2, 1] = 5.0

@@ -12,7 +12,21 @@ Fusion rules (which measurement terms reweight robot j's particles):
 
 Teammate terms never use the teammate's true pose. ``teammate_fusion="point"``
 (the paper, eq. 22-23) uses its *communicated estimate* (its last estimate
-advanced by its own odometry) as if it were exact. ``"belief"`` (Fox, Burgard,
+advanced by its own odometry): as if it were exact, or, with
+``teammate_uncertainty``, as a Gaussian of the communicated covariance, linearized
+into the measurement noise (both directions of one observation share the
+teammate's error, so each carries it times the number of the pair's terms).
+
+How a teammate term meets the prior, ``teammate_combination``:
+
+- ``"product"``: multiplied in (eq. 13), exact only if the two beliefs are independent.
+- ``"intersection"``: covariance intersection (:mod:`~coopnav_env.filter.intersection`),
+  consistent for any correlation, at the price of gaining nothing from two
+  independent estimates of equal spread.
+- ``"adaptive"`` (the ``consistent`` preset): the product while the two beliefs
+  share no information, intersection once they do
+  (:class:`~coopnav_env.filter.provenance.SharedInformation`). Intersection makes
+  re-fusing at every step safe, so the preset needs no re-use guard. ``"belief"`` (Fox, Burgard,
 Kruppa and Thrun, 2000) uses its communicated *belief* as a density: S particles
 drawn from it by weight, shrunk toward its mean by ``sqrt(1 - h^2)``, are the
 centres of Gaussian kernels of covariance ``h^2 Sigma_mate`` (Musso et al.'s
@@ -27,23 +41,22 @@ handful of matching pairs out of M in the 6-D joint space, so the cloud collapse
 the kernel mixture keeps the marginal smooth. Both directions of an observation
 count (eq. 14) and share the draws.
 
-Re-use guard. A mutual detection tells the robots their *relative* pose; it
-cannot shrink the error they have in common, and once j fused n, n's belief (and,
-after n fused j, j's own) holds that information. Fusing the pair at every step
-would count it again and again (the paper's overconfidence). Two rules bound it:
-(1) Fox et al.'s rule, ``teammate_reuse_distance_m``: the ordered pair (j, n) is
-fused again only after the two robots together travelled that distance by
-odometry (new relative drift to measure); (2) with ``"belief"`` fusion, when j
-fuses n after n absorbed j's belief k times, the term is tempered to the power
-``teammate_reuse_decay ** k``: n's belief then partly echoes j's own, so j takes
-only part of it (covariance-intersection style, for correlations the filters do
-not track). In a mutual exchange (both fuse each other, as at a meeting of the
-first strategy) k keeps growing, so all the re-fusions together weigh at most
-``1 / (1 - decay)`` full fusions (2 for 0.5); after a one-way fusion (j fused n,
-n did not fuse j, as in leapfrogging) k restarts at 0. A beacon term of either
-robot (independent, absolute information) resets k.
-A teammate that never fuses j (a stationary slave, a propagator on beacon terms)
-holds nothing of j's and is fused at full weight.
+Re-use guard (for the product; the ``consistent`` preset does not need it). A mutual
+detection tells the robots their *relative* pose; it cannot shrink the error they have
+in common, and once j fused n, n's belief (and, after n fused j, j's own) holds that
+information. Fusing the pair at every step would count it again and again (the paper's
+overconfidence). Two rules bound it: (1) Fox et al.'s rule,
+``teammate_reuse_distance_m``: the ordered pair (j, n) is fused again only after the two
+robots together travelled that distance by odometry (new relative drift to measure); (2)
+with ``"belief"`` fusion, when j fuses n after n absorbed j's belief k times, the term
+is tempered to the power ``teammate_reuse_decay ** k``: n's belief then partly echoes
+j's own, so j takes only part of it (covariance-intersection style, for correlations the
+filters do not track). In a mutual exchange (both fuse each other, as at a meeting of
+the first strategy) k keeps growing, so all the re-fusions together weigh at most ``1 /
+(1 - decay)`` full fusions (2 for 0.5); after a one-way fusion (j fused n, n did not
+fuse j, as in leapfrogging) k restarts at 0. A beacon term of either robot (independent,
+absolute information) resets k. A teammate that never fuses j (a stationary slave, a
+propagator on beacon terms) holds nothing of j's and is fused at full weight.
 """
 
 from __future__ import annotations
@@ -54,10 +67,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from coopnav_env.config import FUSION_RULES, FilterConfig
+from coopnav_env.filter.intersection import intersection_weight, spread_about_mean, tempered
 from coopnav_env.filter.kinematics import FloatArray, MotionModel, wrap_angle
 from coopnav_env.filter.likelihood import MeasurementModel, accumulate_term_log_likelihood
 from coopnav_env.filter.measurements import BEACON, Detections
 from coopnav_env.filter.particle_filter import ParticleFilter, regularization_bandwidth, sample_indexes
+from coopnav_env.filter.provenance import SharedInformation
 from coopnav_env.filter.recovery import LikelihoodMonitor, beacon_poses
 
 
@@ -67,6 +82,21 @@ class Term:
 
     anchor: int  # entity index: 0 beacon, n + 1 robot n (n + n_beacons with several beacons)
     robot_observes: bool  # True: the robot measured the anchor; False: the anchor measured the robot
+
+
+@dataclass(frozen=True)
+class TermBatch:
+    """K measurement terms as arrays: robot fused, anchor entity, direction, measured range [m] and bearing [rad]."""
+
+    robots: NDArray[np.int64]
+    anchors: NDArray[np.int64]  # entity index, as in Term
+    robot_observes: NDArray[np.bool_]
+    ranges: FloatArray
+    bearings: FloatArray
+
+    def select(self, mask: NDArray[np.bool_]) -> TermBatch:
+        """The terms where ``mask (K,)`` is True."""
+        return TermBatch(self.robots[mask], self.anchors[mask], self.robot_observes[mask], self.ranges[mask], self.bearings[mask])
 
 
 def select_terms(
@@ -147,6 +177,9 @@ class CooperativeLocalizer:
         self.fused_at: FloatArray = np.full((n_robots, n_robots), -np.inf)
         # echoes[j, n]: how often n absorbed j's belief, see the module docstring (tempering exponent).
         self.echoes: NDArray[np.int64] = np.zeros((n_robots, n_robots), dtype=np.int64)
+        # Prior weight omega of the last covariance intersection per robot (1: the teammate term changed nothing).
+        self.intersection_omegas: FloatArray = np.ones(n_robots)
+        self.shared_information = SharedInformation(n_robots)
 
     @property
     def n_robots(self) -> int:
@@ -163,6 +196,8 @@ class CooperativeLocalizer:
         self.odometer[:] = 0.0
         self.fused_at[:] = -np.inf
         self.echoes[:] = 0
+        self.intersection_omegas[:] = 1.0
+        self.shared_information.reset()
 
     def set_fusion_rule(self, robot: int, rule: str, propagator: int | None = None) -> None:
         """Set robot ``robot``'s fusion rule (``propagator`` is needed for ``"scout"``)."""
@@ -223,30 +258,22 @@ class CooperativeLocalizer:
             target = np.where(robot_observes, anchor_idx, robot_idx + 1)
             ranges = detections.ranges[observer, target]
             bearings = detections.bearings[observer, target]
-            belief = (anchor_idx != BEACON) & (config.teammate_fusion == "belief")
+            teammate = anchor_idx != BEACON
+            batch = TermBatch(robot_idx, anchor_idx, robot_observes, ranges, bearings)
             total = np.zeros(self.filter.log_weights.shape)
-            if belief.any():
-                total += self._belief_log_likelihood(
-                    robot_idx[belief], anchor_idx[belief] - 1, robot_observes[belief], ranges[belief], bearings[belief]
-                )
-            direct = ~belief
-            if direct.any():
-                anchor_poses, anchor_covariances = self._anchor_poses(anchor_idx[direct], controls, dt)
-                total += accumulate_term_log_likelihood(
-                    self.measurement_model,
-                    self.filter.particles,
-                    robot_idx[direct],
-                    anchor_poses,
-                    robot_observes[direct],
-                    ranges[direct],
-                    bearings[direct],
-                    anchor_covariances if config.teammate_uncertainty else None,
-                    backend=self.filter.backend,
-                )
+            shared = teammate & self._intersected(robot_idx, anchor_idx)
+            if shared.any():
+                total = self._intersect(batch.select(shared), controls, dt)
+            multiplied = teammate & ~shared
+            if multiplied.any():
+                total = total + self._teammate_log_likelihood(batch.select(multiplied), controls, dt)
+            if (~teammate).any():
+                total = total + self._direct_log_likelihood(batch.select(~teammate), controls, dt)
             mask = np.zeros(self.n_robots, dtype=bool)
             mask[robot_idx] = True
             self.updated = mask
             self._count_fusions(robot_idx, anchor_idx)
+            self.shared_information.record(robot_idx[teammate], anchor_idx[teammate] - 1, self.covariances)
             if config.injection:
                 self._observe_likelihood(total, mask)
             self.filter.update(total, mask)
@@ -257,6 +284,62 @@ class CooperativeLocalizer:
                 self._inject(detections, mask)
         if estimate:
             self.estimates, self.covariances = self.filter.estimate(config.estimate_min_weight)
+
+    def _teammate_log_likelihood(
+        self, terms: TermBatch, controls: FloatArray, dt: float, mate_particles: FloatArray | None = None
+    ) -> FloatArray:
+        """Teammate terms ``(N, M)`` at the current particles, by the configured ``teammate_fusion``.
+
+        ``mate_particles``: the teammates' beliefs to draw from (default: the current particles).
+        """
+        if self.config.teammate_fusion == "belief":
+            return self._belief_log_likelihood(
+                terms.robots, terms.anchors - 1, terms.robot_observes, terms.ranges, terms.bearings, mate_particles
+            )
+        return self._direct_log_likelihood(terms, controls, dt)
+
+    def _direct_log_likelihood(self, terms: TermBatch, controls: FloatArray, dt: float) -> FloatArray:
+        """Terms ``(N, M)`` against one anchor pose each: the beacon, or a teammate's communicated estimate."""
+        anchor_poses, anchor_covariances = self._anchor_poses(terms.robots, terms.anchors, controls, dt)
+        return accumulate_term_log_likelihood(
+            self.measurement_model,
+            self.filter.particles,
+            terms.robots,
+            anchor_poses,
+            terms.robot_observes,
+            terms.ranges,
+            terms.bearings,
+            anchor_covariances if self.config.teammate_uncertainty else None,
+            backend=self.filter.backend,
+        )
+
+    def _intersect(self, terms: TermBatch, controls: FloatArray, dt: float) -> FloatArray:
+        """Covariance-intersect each robot's prior with its teammate terms (see :mod:`.intersection`).
+
+        Moves the particles of robots whose prior weight omega < 1 (widened by ``1 / sqrt(omega)``)
+        and returns their tempered teammate terms at the new poses.
+        """
+        rows = np.unique(terms.robots)
+        at_prior = self._teammate_log_likelihood(terms, controls, dt)
+        omegas = intersection_weight(self.filter.particles[rows], self.filter.log_weights[rows], at_prior[rows])
+        self.intersection_omegas[rows] = omegas
+        widened = rows[omegas < 1.0]
+        if len(widened) == 0:
+            return np.zeros_like(at_prior)
+        factor = 1.0 / np.sqrt(omegas[omegas < 1.0])
+        beliefs = self.filter.particles.copy() if self.config.teammate_fusion == "belief" else None  # before widening
+        self.filter.particles[widened] = spread_about_mean(self.filter.particles[widened], self.filter.weights[widened], factor)
+        at_new_poses = self._teammate_log_likelihood(terms.select(np.isin(terms.robots, widened)), controls, dt, beliefs)
+        omega = np.ones(self.n_robots)
+        omega[rows] = omegas
+        return tempered(at_new_poses, omega)
+
+    def _intersected(self, robot_idx: NDArray[np.int64], anchor_idx: NDArray[np.int64]) -> NDArray[np.bool_]:
+        """Which terms ``(K,)`` are covariance-intersected rather than multiplied, by ``teammate_combination``."""
+        combination = self.config.teammate_combination
+        if combination != "adaptive":
+            return np.full(len(robot_idx), combination == "intersection")
+        return self.shared_information.shared(robot_idx, np.clip(anchor_idx - 1, 0, self.n_robots - 1), self.covariances)
 
     def _count_fusions(self, robot_idx: NDArray[np.int64], anchor_idx: NDArray[np.int64]) -> None:
         teammate = anchor_idx != BEACON
@@ -276,8 +359,15 @@ class CooperativeLocalizer:
         travelled = self.odometer[robot] + self.odometer[mate] - self.fused_at[robot, mate]
         return bool(travelled >= self.config.teammate_reuse_distance_m)
 
-    def _anchor_poses(self, anchor_idx: NDArray[np.int64], controls: FloatArray, dt: float) -> tuple[FloatArray, FloatArray]:
-        """Anchor poses ``(K, 3)`` (beacon, or a teammate's communicated estimate) and covariances ``(K, 3, 3)``."""
+    def _anchor_poses(
+        self, robot_idx: NDArray[np.int64], anchor_idx: NDArray[np.int64], controls: FloatArray, dt: float
+    ) -> tuple[FloatArray, FloatArray]:
+        """Anchor poses ``(K, 3)`` (beacon, or a teammate's communicated estimate) and covariances ``(K, 3, 3)``.
+
+        Both directions of one observation (robot sees mate, mate sees robot) share the
+        mate's error: each term gets the mate's covariance times the number of the pair's
+        terms, so the two together carry its uncertainty once rather than halve it.
+        """
         teammate = anchor_idx != BEACON
         mates = anchor_idx[teammate] - 1
         poses = np.repeat(self.beacon_pose[None, :], len(anchor_idx), axis=0)
@@ -286,7 +376,9 @@ class CooperativeLocalizer:
             # What a teammate broadcasts: its last estimate advanced by its own odometry.
             communicated = self.motion_model.step(self.estimates, controls[:, 0], controls[:, 1], dt)
             poses[teammate] = communicated[mates]
-            covariances[teammate] = self.covariances[mates]
+            pair = robot_idx[teammate] * self.n_robots + mates
+            _, inverse, counts = np.unique(pair, return_inverse=True, return_counts=True)
+            covariances[teammate] = self.covariances[mates] * counts[inverse.ravel()][:, None, None]
         return poses, covariances
 
     def _belief_log_likelihood(
@@ -296,6 +388,7 @@ class CooperativeLocalizer:
         robot_observes: NDArray[np.bool_],
         ranges: FloatArray,
         bearings: FloatArray,
+        mate_particles: FloatArray | None = None,
     ) -> FloatArray:
         """Teammate terms against the teammates' beliefs ``(N, M)``: ``log (1/S) sum_s p(z | x, x'_s)``.
 
@@ -311,7 +404,8 @@ class CooperativeLocalizer:
         drawn = sample_indexes(self.filter.weights[pair_mate], n_samples, self.filter.rng)
         h2 = regularization_bandwidth(n_samples) ** 2
         mean = self.estimates[pair_mate][:, None, :]
-        offsets = self.filter.particles[pair_mate[:, None], drawn] - mean
+        beliefs = self.filter.particles if mate_particles is None else mate_particles
+        offsets = beliefs[pair_mate[:, None], drawn] - mean
         offsets[..., 2] = wrap_angle(offsets[..., 2])
         centres = (mean + np.sqrt(1.0 - h2) * offsets).reshape(-1, 3)  # (P * S, 3)
         kernel = h2 * self.covariances[pair_mate]  # (P, 3, 3)

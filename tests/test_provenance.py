@@ -1,0 +1,64 @@
+"""Which beliefs share information (coopnav_env.filter.provenance) and how the adaptive rule uses it."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from coopnav_env.filter.provenance import SharedInformation
+
+
+def covariances(*position_std: float) -> np.ndarray:
+    return np.array([np.diag([s**2, s**2, 0.01]) for s in position_std])
+
+
+def test_links_are_made_by_fusion_and_passed_on() -> None:
+    info = SharedInformation(3)
+    cov = covariances(0.5, 0.5, 0.5)
+    pair = (np.array([0, 0, 1]), np.array([1, 2, 2]))
+    assert not info.shared(*pair, cov).any()  # independent initial beliefs
+    info.record(np.array([0]), np.array([1]), cov)  # robot 0 fused robot 1
+    assert info.shared(*pair, cov).tolist() == [True, False, False]
+    assert info.shared(np.array([1]), np.array([0]), cov).tolist() == [True]  # symmetric
+    info.record(np.array([2]), np.array([0]), cov)  # robot 2 fused robot 0, which held robot 1's information
+    assert info.shared(*pair, cov).tolist() == [True, True, True]
+
+
+def test_a_third_robots_information_held_by_both_counts_as_shared() -> None:
+    info = SharedInformation(3)
+    cov = covariances(0.5, 0.5, 0.5)
+    info.record(np.array([0, 1]), np.array([2, 2]), cov)  # both fused robot 2, not each other
+    assert info.shared(np.array([0]), np.array([1]), cov).tolist() == [True]
+
+
+def test_a_link_is_forgotten_only_when_both_spreads_doubled_since_its_renewal() -> None:
+    info = SharedInformation(2)
+    info.record(np.array([0]), np.array([1]), covariances(0.5, 0.5))
+    query = (np.array([0]), np.array([1]))
+    assert info.shared(*query, covariances(1.0, 0.5)).tolist() == [True]  # only robot 0 drifted: a stationary anchor
+    info.record(np.array([0]), np.array([1]), covariances(0.6, 0.5))  # renewed at a spread of 2 * 0.36 m^2
+    assert info.shared(*query, covariances(0.8, 0.8)).tolist() == [True]  # 1.28 < 2 * 0.72: not yet
+    assert info.shared(*query, covariances(0.9, 0.9)).tolist() == [False]  # both at 1.62 >= 1.44
+    assert not info.links.any()
+
+
+def test_the_adaptive_rule_multiplies_the_first_exchange_and_intersects_the_next() -> None:
+    from coopnav_env.config import FilterConfig
+    from coopnav_env.filter.kinematics import BicycleModel
+    from coopnav_env.filter.localization import CooperativeLocalizer
+    from coopnav_env.filter.measurements import Detections
+
+    visible = np.zeros((3, 3), dtype=bool)
+    visible[1, 2] = visible[2, 1] = True
+    ranges = np.where(visible, 5.0, 0.0)
+    detections = Detections(visible, ranges, np.zeros((3, 3)))  # face to face, 5 m apart
+    config = FilterConfig(n_particles=4000, init_position_std_m=0.5, roughening_scale=0.0)
+    loc = CooperativeLocalizer(config, np.array([100.0, 100.0]), 2, BicycleModel(0.5), np.random.default_rng(0), 10.0)
+    loc.reset(np.array([[0.0, 0.0, 0.0], [5.0, 0.0, np.pi]]))
+    before = np.trace(loc.covariances[0][:2, :2])
+    loc.step(np.zeros((2, 2)), 0.1, detections)
+    first = np.trace(loc.covariances[0][:2, :2])
+    assert first < 0.8 * before  # independent beliefs: the product gains information
+    assert loc.shared_information.links.tolist() == [[False, True], [True, False]]
+    for _ in range(20):
+        loc.step(np.zeros((2, 2)), 0.1, detections)
+    assert np.trace(loc.covariances[0][:2, :2]) > 0.8 * first  # the same exchange again gains (almost) nothing
