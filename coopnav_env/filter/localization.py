@@ -260,10 +260,11 @@ class CooperativeLocalizer:
             bearings = detections.bearings[observer, target]
             teammate = anchor_idx != BEACON
             batch = TermBatch(robot_idx, anchor_idx, robot_observes, ranges, bearings)
-            total = np.zeros(self.filter.log_weights.shape)
+            # Intersected terms update the weights themselves, a teammate at a time; ``total`` gathers the products.
             shared = teammate & self._intersected(robot_idx, anchor_idx)
             if shared.any():
-                total = self._intersect(batch.select(shared), controls, dt)
+                self._intersect(batch.select(shared), controls, dt)
+            total = np.zeros(self.filter.log_weights.shape)
             multiplied = teammate & ~shared
             if multiplied.any():
                 total = total + self._teammate_log_likelihood(batch.select(multiplied), controls, dt)
@@ -313,26 +314,41 @@ class CooperativeLocalizer:
             backend=self.filter.backend,
         )
 
-    def _intersect(self, terms: TermBatch, controls: FloatArray, dt: float) -> FloatArray:
-        """Covariance-intersect each robot's prior with its teammate terms (see :mod:`.intersection`).
+    def _intersect(self, terms: TermBatch, controls: FloatArray, dt: float) -> None:
+        """Covariance-intersect each robot's belief with its teammate terms, one teammate at a time.
 
-        Moves the particles of robots whose prior weight omega < 1 (widened by ``1 / sqrt(omega)``)
-        and returns their tempered teammate terms at the new poses.
+        One teammate per round (see :mod:`.intersection`): two teammates' terms multiplied into one
+        would be overconfident whenever their beliefs share information (one fused the other), and
+        CI of a consistent belief with a consistent term stays consistent, round after round. Each
+        round widens the particles of robots with omega < 1 by ``1 / sqrt(omega)`` and applies the
+        tempered term at their new poses to the weights.
         """
-        rows = np.unique(terms.robots)
-        at_prior = self._teammate_log_likelihood(terms, controls, dt)
-        omegas = intersection_weight(self.filter.particles[rows], self.filter.log_weights[rows], at_prior[rows])
-        self.intersection_omegas[rows] = omegas
-        widened = rows[omegas < 1.0]
-        if len(widened) == 0:
-            return np.zeros_like(at_prior)
-        factor = 1.0 / np.sqrt(omegas[omegas < 1.0])
+        pair = terms.robots * (self.n_robots + 1) + terms.anchors
+        unique_pairs, pair_of_term = np.unique(pair, return_inverse=True)
+        pair_robot = unique_pairs // (self.n_robots + 1)
+        first_of_robot = np.searchsorted(pair_robot, pair_robot)  # pairs are sorted by robot
+        round_of_term = (np.arange(len(unique_pairs)) - first_of_robot)[pair_of_term.ravel()]
         beliefs = self.filter.particles.copy() if self.config.teammate_fusion == "belief" else None  # before widening
-        self.filter.particles[widened] = spread_about_mean(self.filter.particles[widened], self.filter.weights[widened], factor)
-        at_new_poses = self._teammate_log_likelihood(terms.select(np.isin(terms.robots, widened)), controls, dt, beliefs)
-        omega = np.ones(self.n_robots)
-        omega[rows] = omegas
-        return tempered(at_new_poses, omega)
+        for round_number in range(int(round_of_term.max()) + 1):
+            this_round = terms.select(round_of_term == round_number)
+            rows = np.unique(this_round.robots)
+            at_prior = self._teammate_log_likelihood(this_round, controls, dt, beliefs)
+            omegas = intersection_weight(self.filter.particles[rows], self.filter.log_weights[rows], at_prior[rows])
+            self.intersection_omegas[rows] = omegas
+            moved = omegas < 1.0
+            if not moved.any():
+                continue
+            widened = rows[moved]
+            self.filter.particles[widened] = spread_about_mean(
+                self.filter.particles[widened], self.filter.weights[widened], 1.0 / np.sqrt(omegas[moved])
+            )
+            retained = this_round.select(np.isin(this_round.robots, widened))
+            at_new_poses = self._teammate_log_likelihood(retained, controls, dt, beliefs)
+            omega = np.ones(self.n_robots)
+            omega[rows] = omegas
+            mask = np.zeros(self.n_robots, dtype=bool)
+            mask[widened] = True
+            self.filter.update(tempered(at_new_poses, omega), mask)
 
     def _intersected(self, robot_idx: NDArray[np.int64], anchor_idx: NDArray[np.int64]) -> NDArray[np.bool_]:
         """Which terms ``(K,)`` are covariance-intersected rather than multiplied, by ``teammate_combination``."""
