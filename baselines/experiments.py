@@ -174,6 +174,16 @@ def _job(args: tuple[Setting, int, str, bool, str]) -> dict[str, Any]:
     return result
 
 
+def _finished_run(out: FsPath, job: tuple[Setting, int, str, bool, str]) -> dict[str, Any] | None:
+    """The saved result of ``job`` if an earlier run of the same preset left it in ``out/runs``."""
+    setting, seed, _, keep_trace, preset = job
+    path = out / "runs" / f"{setting.key}__seed{seed}.json"
+    if not path.exists() or (keep_trace and not path.with_name(f"{setting.key}__seed{seed}_trace.npz").exists()):
+        return None
+    result: dict[str, Any] = json.loads(path.read_text())
+    return result if result.get("preset") == preset else None
+
+
 def summarize_runs(results: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
     """Per setting: every metric's :class:`~coopnav_env.stats.Summary` and the loop closure rate."""
     out: dict[str, dict[str, Any]] = {}
@@ -276,6 +286,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="2 seeds, the short settings only (a CI-time check)")
     parser.add_argument("--extensions", action="store_true", help="also run the settings beyond the paper")
     parser.add_argument("--only", default="", help="comma-separated setting keys or figure names to run")
+    parser.add_argument("--resume", action="store_true", help="reuse the runs already in DIR/runs with the same preset")
     args = parser.parse_args(argv)
     settings = list(SETTINGS) + (list(EXTENSIONS) if args.extensions else [])
     seeds = args.seeds
@@ -291,12 +302,15 @@ def main(argv: list[str] | None = None) -> int:
     seed_list = list(range(first, first + seeds))
     jobs = [(s, seed, str(out), seed == first, args.preset) for s in settings for seed in seed_list]
     jobs.sort(key=lambda j: "master_slaves" not in j[0].policy)  # long runs first keeps both cores busy
+    done = [r for r in (_finished_run(out, job) for job in jobs) if r is not None] if args.resume else []
+    finished = {(r["setting"], r["seed"]) for r in done}
+    jobs = [j for j in jobs if (j[0].key, j[1]) not in finished]
     t0 = time.perf_counter()
     from tqdm import tqdm
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     with multiprocessing.get_context("spawn").Pool(args.jobs) as pool:
-        results = list(tqdm(pool.imap_unordered(_job, jobs), total=len(jobs), desc="runs"))
+        results = done + list(tqdm(pool.imap_unordered(_job, jobs), total=len(jobs), desc="runs"))
     elapsed = time.perf_counter() - t0
     results.sort(key=lambda r: (r["setting"], r["seed"]))
     with open(out / "results.csv", "w", newline="") as fh:
@@ -309,7 +323,9 @@ def main(argv: list[str] | None = None) -> int:
     findings = check_findings(results)
     worst = max(results, key=lambda r: r["final_error_m"])
     text = [f"# Paper experiments, preset `{args.preset}`\n\nSeeds {first}..{first + seeds - 1} per setting, "
-            f"{elapsed:.0f} s wall time with {args.jobs} jobs. Cells: mean [95% Student-t CI] (median).\n",
+            f"{elapsed:.0f} s wall time with {args.jobs} jobs"
+            + (f" ({len(done)} runs reused from an earlier invocation)" if done else "")
+            + ". Cells: mean [95% Student-t CI] (median).\n",
             markdown_table(summary),
             f"\nLargest final error: {worst['final_error_m']:.2f} m ({worst['setting']}, seed {worst['seed']}).",
             "\n## Findings (paired by seed, 95% interval of the difference excludes 0)\n"]

@@ -162,6 +162,12 @@ def test_experiment_cli_writes_results_table_and_figures(tmp_path: Any) -> None:
     assert len(lines) == 2 and lines[0].startswith(head)
     assert ",3," in lines[1] and ",paper," in lines[1]
     assert (tmp_path / "figures" / "traj_far_loop__single_robot.png").stat().st_size > 10_000
+    # --resume reuses the saved run (same preset) instead of running it again; another preset is run afresh.
+    assert main([*args, "--only", "far_loop__single_robot", "--out", str(tmp_path), "--resume"]) == 0
+    assert "1 runs reused" in (tmp_path / "tables.md").read_text()
+    consistent = [a if a != "paper" else "consistent" for a in args]
+    assert main([*consistent, "--only", "far_loop__single_robot", "--out", str(tmp_path), "--resume"]) == 0
+    assert "reused" not in (tmp_path / "tables.md").read_text()
 
 
 def test_loop_ends_only_back_home_with_the_beacon(monkeypatch) -> None:
