@@ -298,6 +298,11 @@ class FilterConfig:
             self.teammate_combination in TEAMMATE_COMBINATIONS,
             f"filter.teammate_combination must be one of {TEAMMATE_COMBINATIONS}, got {self.teammate_combination!r}",
         )
+        _require(
+            self.teammate_combination == "product" or self.teammate_fusion == "point",
+            f"filter.teammate_combination={self.teammate_combination!r} splits the communicated estimate's covariance from"
+            f" the measurement noise and needs teammate_fusion='point', got {self.teammate_fusion!r}",
+        )
         _require(self.resampler in RESAMPLERS, f"filter.resampler must be one of {RESAMPLERS}, got {self.resampler!r}")
         _require(
             0 < self.injection_alpha_slow < self.injection_alpha_fast <= 1,

@@ -1,151 +1,126 @@
-"""Covariance intersection of a particle belief with a teammate term of unknown correlation.
+"""Split covariance intersection of a particle belief with a teammate term of partly unknown correlation.
 
-A teammate's measurement tells a robot where it is *relative to the teammate*;
-turned into a density over the robot's pose it carries the teammate's belief, and
-that belief may already hold the robot's own earlier information (the robot
-fused it before, or a third robot passed it along). Multiplying such a term into
-the prior counts the shared part twice, and repeating it every step counts it
-again each time: the overconfidence of point-estimate fusion. Covariance
-intersection (Julier and Uhlmann, 1997) fuses two estimates whose correlation is
-unknown without ever being overconfident, by a weighted geometric mean of the two
-densities (Chernoff fusion; Hurley, 2002):
+A teammate's range-bearing measurement tells a robot where it is *relative to the
+teammate*. Its error has two parts. The measurement noise is new at every step
+and independent of everything. The teammate's own error is not: the teammate's
+belief may already hold the robot's earlier information (the robot fused it
+before, or a third robot passed it along), and while the teammate stands still
+its error is the same at every step. Multiplying the term in as independent
+counts that shared error once per step: the overconfidence of point-estimate
+fusion. Covariance intersection (Julier and Uhlmann, 1997) is consistent for any
+correlation but would also discount the independent measurement noise, so a
+robot beside a stationary teammate could never average its measurements over
+time. *Split* covariance intersection (Julier and Uhlmann, 2001; Li and
+Nashashibi, 2013) discounts only the parts that may be correlated: the prior
+(all of it, since which part came from the teammate is unknown) and the
+teammate's covariance, never the measurement noise. For a weight omega in
+(0, 1]:
 
-``p_fused(x)  oc  p_prior(x) ** omega * L(x) ** (1 - omega)``, omega in [OMEGA_MIN, 1].
+- the prior's covariance is divided by omega;
+- the term's noise is ``R + C / (1 - omega)``, with ``R`` the measurement noise and
+  ``C`` the teammate's covariance projected into range and bearing
+  (:func:`~coopnav_env.filter.likelihood.extra_variances`);
 
-Fusing the same information twice gives it back unchanged (p ** omega *
-p ** (1 - omega) = p), so the term may be used at every step with no re-use
-bookkeeping; a term much sharper than the prior (a mover beside a stationary
-teammate) is adopted almost entirely (omega small), and one much wider (a
-stationary robot beside a mover whose belief came from it) changes nothing
-(omega = 1).
+and omega maximises the determinant of the fused information (the usual CI
+criterion: the smallest fused covariance), :func:`split_intersection_weight`,
+from the linearized measurement at the prior mean. omega = 1 leaves the prior as
+it is (a term wider than the prior: a stationary robot beside a mover whose
+belief came from it); small omega adopts the term (a mover beside a stationary,
+well-localized teammate), while repeated measurements still average their noise.
 
-**Choice of omega** (:func:`intersection_weight`): the one that maximises the
-determinant of the fused information ``omega I_prior + (1 - omega) I_term`` (the
-usual CI criterion: the smallest fused covariance). ``I_prior`` is the inverse of
-the cloud's covariance; ``I_term`` is what the product update would add,
-``inverse(posterior covariance) - I_prior`` from the cloud reweighted by the term
-(clipped to positive semi-definite: a range-bearing term carries no information
-along some directions). Information matrices need no inverse of that rank-deficient
-term.
-
-**On particles** (:func:`spread_about_mean`): ``p ** omega`` is, for a Gaussian
-prior, the prior widened by ``1 / sqrt(omega)``. So each particle's offset from
-the cloud's mean is scaled by that factor and the particles are then weighted by
-``L ** (1 - omega)`` at their new poses: importance weights no more extreme than a
-product update's. Reweighting the unmoved cloud by ``p ** (omega - 1)`` instead
-would have to represent a wider density by boosting a few tail particles, and the
-cloud collapses onto them. ``OMEGA_MIN`` bounds the widening (3.2x).
+**On particles** (:func:`spread_about_mean`): dividing a Gaussian prior's
+covariance by omega is moving each particle's offset from the cloud's mean by
+``1 / sqrt(omega)``; the particles are then weighted by the term with the
+inflated teammate covariance, at their new poses. Importance weights stay those
+of an ordinary product update, which a reweighting of the unmoved cloud towards a
+wider density could not achieve. ``OMEGA_GRID`` starts at 0.1 (3.2x widening).
 """
 
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import NDArray
 
 from coopnav_env.filter.kinematics import FloatArray, wrap_angle
 from coopnav_env.filter.particle_filter import weighted_pose_mean
 
-OMEGA_MIN = 0.1
-"""Smallest prior weight: the prior is widened by at most ``1 / sqrt(OMEGA_MIN)``."""
-
-OMEGA_GRID: FloatArray = np.linspace(OMEGA_MIN, 1.0, 10)
+OMEGA_GRID: FloatArray = np.linspace(0.1, 1.0, 10)
 """Candidate prior weights (1: the teammate term changes nothing)."""
 
-DETERMINANT_TOLERANCE = 0.05
-"""Fused determinants within this fraction of the best count as equal (sampling error of a cloud's spread)."""
+DETERMINANT_TOLERANCE = 0.02
+"""Fused determinants within this fraction of the best count as equal; the largest such omega wins (least widening)."""
 
 _JITTER = np.diag([1e-8, 1e-8, 1e-10])  # keeps a collapsed cloud's covariance invertible
 
 
-def intersection_weight(
-    particles: FloatArray, log_weights: FloatArray, term_log_likelihood: FloatArray, omegas: FloatArray = OMEGA_GRID
+def split_intersection_weight(
+    prior_covariance: FloatArray,
+    jacobians: FloatArray,
+    term_rows: NDArray[np.int64],
+    measurement_variance: FloatArray,
+    teammate_variance: FloatArray,
+    omegas: FloatArray = OMEGA_GRID,
 ) -> FloatArray:
-    """Prior weight ``omega (B,)`` of the covariance intersection of each prior with its term.
+    """Prior weight ``omega (B,)`` of the split covariance intersection of each prior with its terms.
 
     Args:
-        particles: ``(B, M, 3)`` poses ([m], [m], [rad]) drawn from the priors.
-        log_weights: ``(B, M)`` normalized log weights of the priors.
-        term_log_likelihood: ``(B, M)`` log of the teammate term at each particle (``-inf``: impossible).
+        prior_covariance: ``(B, 3, 3)`` covariances of the priors ([m], [m], [rad]).
+        jacobians: ``(K, 2, 3)`` range and bearing of each term differentiated by the robot's pose.
+        term_rows: ``(K,)`` which prior each term belongs to.
+        measurement_variance: ``(K, 2)`` range [m^2] and bearing [rad^2] noise: independent.
+        teammate_variance: ``(K, 2)`` the teammate's covariance projected likewise: maybe correlated.
         omegas: candidate prior weights in (0, 1].
 
     Returns:
-        The candidate maximising the fused information's determinant; among those within
-        ``DETERMINANT_TOLERANCE`` of it, the nearest to 0.5 (with equal spreads every omega
-        gives the same determinant and CI is indeterminate; 0.5 treats both alike). 1 when
-        no particle survives the term.
+        For each prior, the candidate maximising ``det(omega P^-1 + sum_k J_k^T (R_k + C_k / (1 - omega))^-1 J_k)``;
+        among those within ``DETERMINANT_TOLERANCE`` of the best, the largest (the least widening).
 
     Raises:
         ValueError: for shapes that do not match, or an omega outside (0, 1].
     """
-    particles, log_weights, term, omegas = _checked(particles, log_weights, term_log_likelihood, omegas)
-    prior_weights = np.exp(log_weights)
-    prior_information = np.linalg.inv(_covariance(particles, prior_weights) + _JITTER)
-    combined = log_weights + term
-    peak = np.max(combined, axis=-1, keepdims=True)
-    possible = np.isfinite(peak[:, 0])
-    posterior = np.exp(combined - np.where(np.isfinite(peak), peak, 0.0))
-    posterior /= np.maximum(np.sum(posterior, axis=-1, keepdims=True), 1e-300)
-    posterior = np.where(possible[:, None], posterior, prior_weights)
-    term_information = _positive_part(np.linalg.inv(_covariance(particles, posterior) + _JITTER) - prior_information)
-    fused = omegas[:, None, None, None] * prior_information[None] + (1.0 - omegas)[:, None, None, None] * term_information[None]
+    prior_covariance = np.asarray(prior_covariance, dtype=np.float64)
+    jacobians = np.asarray(jacobians, dtype=np.float64)
+    term_rows = np.asarray(term_rows, dtype=np.int64)
+    measurement_variance = np.asarray(measurement_variance, dtype=np.float64)
+    teammate_variance = np.asarray(teammate_variance, dtype=np.float64)
+    omegas = np.asarray(omegas, dtype=np.float64)
+    n_priors, n_terms = len(prior_covariance), len(jacobians)
+    if prior_covariance.shape != (n_priors, 3, 3) or jacobians.shape != (n_terms, 2, 3):
+        raise ValueError(
+            f"need prior_covariance (B, 3, 3) and jacobians (K, 2, 3), got {prior_covariance.shape}, {jacobians.shape}"
+        )
+    if term_rows.shape != (n_terms,) or measurement_variance.shape != (n_terms, 2) or teammate_variance.shape != (n_terms, 2):
+        raise ValueError("term_rows (K,), measurement_variance (K, 2) and teammate_variance (K, 2) must match the jacobians")
+    if n_terms and (term_rows.min() < 0 or term_rows.max() >= n_priors):
+        raise ValueError(f"term_rows must index the {n_priors} priors, got {term_rows!r}")
+    if omegas.ndim != 1 or len(omegas) == 0 or np.any((omegas <= 0) | (omegas > 1)):
+        raise ValueError(f"omegas must be a non-empty 1-D array in (0, 1], got {omegas!r}")
+    prior_information = np.linalg.inv(prior_covariance + _JITTER)
+    with np.errstate(divide="ignore"):
+        inflation = np.where(omegas < 1.0, 1.0 / (1.0 - omegas), np.inf)  # (C,)
+    # (C, K, 2): noise of each term at each candidate; an infinite teammate part carries no information.
+    shared = teammate_variance[None] * inflation[:, None, None]
+    variance = measurement_variance[None] + np.where(teammate_variance[None] > 0, shared, 0.0)
+    precision = 1.0 / variance
+    per_term = np.einsum("kai,cka,kaj->ckij", jacobians, precision, jacobians)  # (C, K, 3, 3)
+    one_hot = (term_rows[None, :] == np.arange(n_priors)[:, None]).astype(np.float64)  # (B, K)
+    term_information = np.einsum("bk,ckij->cbij", one_hot, per_term)
+    fused = omegas[:, None, None, None] * prior_information[None] + term_information
     determinant = np.linalg.det(fused)  # (C, B)
     near_best = determinant >= (1.0 - DETERMINANT_TOLERANCE) * np.max(determinant, axis=0, keepdims=True)
-    best = np.argmin(np.where(near_best, np.abs(omegas - 0.5)[:, None], np.inf), axis=0)
-    return np.where(possible, omegas[best], 1.0)
+    best = len(omegas) - 1 - np.argmax(near_best[::-1], axis=0)  # the largest near-best omega
+    return omegas[best]
 
 
 def spread_about_mean(particles: FloatArray, weights: FloatArray, factor: FloatArray) -> FloatArray:
     """Particles ``(B, M, 3)`` moved away from their weighted mean by ``factor (B,)`` (heading wrapped).
 
-    For a Gaussian cloud of density ``p`` and ``factor = 1 / sqrt(omega)`` the result has
-    density ``p ** omega`` (normalized).
+    For a Gaussian cloud of covariance ``P`` the result has covariance ``factor^2 P``
+    (``factor = 1 / sqrt(omega)``: the prior term of split CI).
     """
-    offsets = _offsets(particles, weights)
-    mean = particles - offsets
-    spread = mean + np.asarray(factor, dtype=np.float64)[:, None, None] * offsets
-    spread[..., 2] = wrap_angle(spread[..., 2])
-    return spread
-
-
-def tempered(term_log_likelihood: FloatArray, omega: FloatArray) -> FloatArray:
-    """``(1 - omega) * log L`` per row, ``-inf`` kept where omega < 1 and 0 where omega = 1 (never NaN)."""
-    keep = (1.0 - np.asarray(omega, dtype=np.float64))[:, None]
-    term = np.asarray(term_log_likelihood, dtype=np.float64)
-    out = keep * np.where(np.isfinite(term), term, 0.0)
-    return np.where((keep > 0) & ~np.isfinite(term), -np.inf, out)
-
-
-def _checked(
-    particles: FloatArray, log_weights: FloatArray, term: FloatArray, omegas: FloatArray
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    particles = np.asarray(particles, dtype=np.float64)
-    log_weights = np.asarray(log_weights, dtype=np.float64)
-    term = np.asarray(term, dtype=np.float64)
-    omegas = np.asarray(omegas, dtype=np.float64)
-    if particles.ndim != 3 or particles.shape[-1] != 3:
-        raise ValueError(f"particles must have shape (B, M, 3), got {particles.shape}")
-    if log_weights.shape != particles.shape[:2] or term.shape != particles.shape[:2]:
-        raise ValueError(
-            f"log_weights {log_weights.shape} and term_log_likelihood {term.shape} must match particles {particles.shape[:2]}"
-        )
-    if omegas.ndim != 1 or len(omegas) == 0 or np.any((omegas <= 0) | (omegas > 1)):
-        raise ValueError(f"omegas must be a non-empty 1-D array in (0, 1], got {omegas!r}")
-    return particles, log_weights, term, omegas
-
-
-def _offsets(particles: FloatArray, weights: FloatArray) -> FloatArray:
-    """Residuals ``(B, M, 3)`` from the weighted mean (circular mean and wrapped residual in heading)."""
     mean, _ = weighted_pose_mean(particles, weights)
     offsets = particles - mean[:, None, :]
     offsets[..., 2] = wrap_angle(offsets[..., 2])
-    return offsets
-
-
-def _covariance(particles: FloatArray, weights: FloatArray) -> FloatArray:
-    return weighted_pose_mean(particles, weights)[1]
-
-
-def _positive_part(matrices: FloatArray) -> FloatArray:
-    """Symmetric matrices ``(B, 3, 3)`` with negative eigenvalues set to zero."""
-    symmetric = 0.5 * (matrices + np.swapaxes(matrices, -1, -2))
-    values, vectors = np.linalg.eigh(symmetric)
-    return np.matmul(vectors * np.maximum(values, 0.0)[:, None, :], np.swapaxes(vectors, -1, -2))
+    spread = mean[:, None, :] + np.asarray(factor, dtype=np.float64)[:, None, None] * offsets
+    spread[..., 2] = wrap_angle(spread[..., 2])
+    return spread

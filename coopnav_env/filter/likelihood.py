@@ -110,6 +110,26 @@ def simulated_range_bearing(
     return ranges, bearings
 
 
+def range_bearing_jacobian(poses: FloatArray, anchors: FloatArray, robot_observes: NDArray[np.bool_]) -> FloatArray:
+    """Range and bearing of each term differentiated by the robot's pose, ``(K, 2, 3)``.
+
+    Rows: range [m], bearing [rad]; columns: x [m], y [m], heading [rad] of the robot
+    at ``poses (K, 3)``, against ``anchors (K, 3)``, as in :func:`simulated_range_bearing`.
+    """
+    dx = anchors[:, 0] - poses[:, 0]
+    dy = anchors[:, 1] - poses[:, 1]
+    range_sq = np.maximum(dx * dx + dy * dy, 1e-6)
+    distance = np.sqrt(range_sq)
+    jacobian = np.zeros((len(poses), 2, 3))
+    jacobian[:, 0, 0] = -dx / distance
+    jacobian[:, 0, 1] = -dy / distance
+    # The direction anchor - robot turns the same way whoever observes; only the robot's own heading enters.
+    jacobian[:, 1, 0] = dy / range_sq
+    jacobian[:, 1, 1] = -dx / range_sq
+    jacobian[:, 1, 2] = np.where(robot_observes, -1.0, 0.0)
+    return jacobian
+
+
 def extra_variances(
     n_terms: int,
     robot_observes: NDArray[np.bool_],

@@ -20,9 +20,10 @@ teammate's error, so each carries it times the number of the pair's terms).
 How a teammate term meets the prior, ``teammate_combination``:
 
 - ``"product"``: multiplied in (eq. 13), exact only if the two beliefs are independent.
-- ``"intersection"``: covariance intersection (:mod:`~coopnav_env.filter.intersection`),
-  consistent for any correlation, at the price of gaining nothing from two
-  independent estimates of equal spread.
+- ``"intersection"``: split covariance intersection (:mod:`~coopnav_env.filter.intersection`):
+  the prior and the teammate's covariance discounted as possibly correlated, the
+  measurement noise not; consistent for any correlation, at the price of gaining
+  little from two independent estimates of equal spread.
 - ``"adaptive"`` (the ``consistent`` preset): the product while the two beliefs
   share no information, intersection once they do
   (:class:`~coopnav_env.filter.provenance.SharedInformation`). Intersection makes
@@ -67,11 +68,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from coopnav_env.config import FUSION_RULES, FilterConfig
-from coopnav_env.filter.intersection import intersection_weight, spread_about_mean, tempered
+from coopnav_env.filter.intersection import split_intersection_weight, spread_about_mean
 from coopnav_env.filter.kinematics import FloatArray, MotionModel, wrap_angle
-from coopnav_env.filter.likelihood import MeasurementModel, accumulate_term_log_likelihood
+from coopnav_env.filter.likelihood import (
+    MeasurementModel,
+    accumulate_term_log_likelihood,
+    extra_variances,
+    range_bearing_jacobian,
+)
 from coopnav_env.filter.measurements import BEACON, Detections
-from coopnav_env.filter.particle_filter import ParticleFilter, regularization_bandwidth, sample_indexes
+from coopnav_env.filter.particle_filter import ParticleFilter, regularization_bandwidth, sample_indexes, weighted_pose_mean
 from coopnav_env.filter.provenance import SharedInformation
 from coopnav_env.filter.recovery import LikelihoodMonitor, beacon_poses
 
@@ -287,15 +293,12 @@ class CooperativeLocalizer:
             self.estimates, self.covariances = self.filter.estimate(config.estimate_min_weight)
 
     def _teammate_log_likelihood(
-        self, terms: TermBatch, controls: FloatArray, dt: float, mate_particles: FloatArray | None = None
+        self, terms: TermBatch, controls: FloatArray, dt: float
     ) -> FloatArray:
-        """Teammate terms ``(N, M)`` at the current particles, by the configured ``teammate_fusion``.
-
-        ``mate_particles``: the teammates' beliefs to draw from (default: the current particles).
-        """
+        """Teammate terms ``(N, M)`` at the current particles, by the configured ``teammate_fusion``."""
         if self.config.teammate_fusion == "belief":
             return self._belief_log_likelihood(
-                terms.robots, terms.anchors - 1, terms.robot_observes, terms.ranges, terms.bearings, mate_particles
+                terms.robots, terms.anchors - 1, terms.robot_observes, terms.ranges, terms.bearings
             )
         return self._direct_log_likelihood(terms, controls, dt)
 
@@ -315,40 +318,55 @@ class CooperativeLocalizer:
         )
 
     def _intersect(self, terms: TermBatch, controls: FloatArray, dt: float) -> None:
-        """Covariance-intersect each robot's belief with its teammate terms, one teammate at a time.
+        """Split-covariance-intersect each robot's belief with its teammate terms, one teammate a round.
 
-        One teammate per round (see :mod:`.intersection`): two teammates' terms multiplied into one
+        See :mod:`.intersection`. One teammate per round: two teammates' terms multiplied into one
         would be overconfident whenever their beliefs share information (one fused the other), and
-        CI of a consistent belief with a consistent term stays consistent, round after round. Each
-        round widens the particles of robots with omega < 1 by ``1 / sqrt(omega)`` and applies the
-        tempered term at their new poses to the weights.
+        a consistent belief intersected with a consistent term stays consistent, round after round.
+        Each round widens the particles of robots with omega < 1 by ``1 / sqrt(omega)`` and weights
+        them by the terms with the teammate's covariance inflated by ``1 / (1 - omega)``.
         """
         pair = terms.robots * (self.n_robots + 1) + terms.anchors
         unique_pairs, pair_of_term = np.unique(pair, return_inverse=True)
         pair_robot = unique_pairs // (self.n_robots + 1)
         first_of_robot = np.searchsorted(pair_robot, pair_robot)  # pairs are sorted by robot
         round_of_term = (np.arange(len(unique_pairs)) - first_of_robot)[pair_of_term.ravel()]
-        beliefs = self.filter.particles.copy() if self.config.teammate_fusion == "belief" else None  # before widening
+        model = self.measurement_model
         for round_number in range(int(round_of_term.max()) + 1):
             this_round = terms.select(round_of_term == round_number)
-            rows = np.unique(this_round.robots)
-            at_prior = self._teammate_log_likelihood(this_round, controls, dt, beliefs)
-            omegas = intersection_weight(self.filter.particles[rows], self.filter.log_weights[rows], at_prior[rows])
+            rows, term_rows = np.unique(this_round.robots, return_inverse=True)
+            term_rows = term_rows.ravel()
+            anchors, covariances = self._anchor_poses(this_round.robots, this_round.anchors, controls, dt)
+            mean, prior_covariance = weighted_pose_mean(self.filter.particles[rows], self.filter.weights[rows])
+            range_var, bearing_var = extra_variances(len(anchors), this_round.robot_observes, this_round.ranges, covariances)
+            measurement_var = np.tile([model.range_sigma_m**2, model.bearing_sigma_rad**2], (len(anchors), 1))
+            jacobians = range_bearing_jacobian(mean[term_rows], anchors, this_round.robot_observes)
+            omegas = split_intersection_weight(
+                prior_covariance, jacobians, term_rows, measurement_var, np.stack([range_var, bearing_var], axis=1)
+            )
             self.intersection_omegas[rows] = omegas
             moved = omegas < 1.0
             if not moved.any():
                 continue
-            widened = rows[moved]
-            self.filter.particles[widened] = spread_about_mean(
-                self.filter.particles[widened], self.filter.weights[widened], 1.0 / np.sqrt(omegas[moved])
+            self.filter.particles[rows[moved]] = spread_about_mean(
+                self.filter.particles[rows[moved]], self.filter.weights[rows[moved]], 1.0 / np.sqrt(omegas[moved])
             )
-            retained = this_round.select(np.isin(this_round.robots, widened))
-            at_new_poses = self._teammate_log_likelihood(retained, controls, dt, beliefs)
-            omega = np.ones(self.n_robots)
-            omega[rows] = omegas
+            used = moved[term_rows]
+            inflation = 1.0 / (1.0 - omegas[term_rows[used]])
+            log_likelihood = accumulate_term_log_likelihood(
+                model,
+                self.filter.particles,
+                this_round.robots[used],
+                anchors[used],
+                this_round.robot_observes[used],
+                this_round.ranges[used],
+                this_round.bearings[used],
+                covariances[used] * inflation[:, None, None],
+                backend=self.filter.backend,
+            )
             mask = np.zeros(self.n_robots, dtype=bool)
-            mask[widened] = True
-            self.filter.update(tempered(at_new_poses, omega), mask)
+            mask[rows[moved]] = True
+            self.filter.update(log_likelihood, mask)
 
     def _intersected(self, robot_idx: NDArray[np.int64], anchor_idx: NDArray[np.int64]) -> NDArray[np.bool_]:
         """Which terms ``(K,)`` are covariance-intersected rather than multiplied, by ``teammate_combination``."""
@@ -404,7 +422,6 @@ class CooperativeLocalizer:
         robot_observes: NDArray[np.bool_],
         ranges: FloatArray,
         bearings: FloatArray,
-        mate_particles: FloatArray | None = None,
     ) -> FloatArray:
         """Teammate terms against the teammates' beliefs ``(N, M)``: ``log (1/S) sum_s p(z | x, x'_s)``.
 
@@ -420,8 +437,7 @@ class CooperativeLocalizer:
         drawn = sample_indexes(self.filter.weights[pair_mate], n_samples, self.filter.rng)
         h2 = regularization_bandwidth(n_samples) ** 2
         mean = self.estimates[pair_mate][:, None, :]
-        beliefs = self.filter.particles if mate_particles is None else mate_particles
-        offsets = beliefs[pair_mate[:, None], drawn] - mean
+        offsets = self.filter.particles[pair_mate[:, None], drawn] - mean
         offsets[..., 2] = wrap_angle(offsets[..., 2])
         centres = (mean + np.sqrt(1.0 - h2) * offsets).reshape(-1, 3)  # (P * S, 3)
         kernel = h2 * self.covariances[pair_mate]  # (P, 3, 3)
