@@ -1,119 +1,81 @@
-"""Covariance intersection of a particle prior with a teammate term (coopnav_env.filter.intersection)."""
+"""Split covariance intersection of a particle prior with teammate terms (coopnav_env.filter.intersection)."""
 
 from __future__ import annotations
-
-from collections.abc import Callable
 
 import numpy as np
 import pytest
 
-from coopnav_env.filter.intersection import intersection_weight, spread_about_mean, tempered
+from coopnav_env.filter.intersection import OMEGA_GRID, split_intersection_weight, spread_about_mean
+from coopnav_env.filter.likelihood import range_bearing_jacobian, simulated_range_bearing
 from coopnav_env.filter.particle_filter import weighted_pose_mean
 
-M = 20000
-Term = Callable[[np.ndarray], np.ndarray]
+ROBOT = np.array([[0.0, 0.0, 0.3]])
+ANCHOR = np.array([[4.0, 1.0, 2.0]])
 
 
-def gaussian_cloud(std: tuple[float, float, float], seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """Equally weighted particles ``(1, M, 3)`` from N(0, diag(std^2)) and their log weights."""
-    particles = np.random.default_rng(seed).normal(0.0, std, (1, M, 3))
-    return particles, np.full((1, M), -np.log(M))
+Std3 = tuple[float, float, float]
+Std2 = tuple[float, float]
 
 
-def gaussian_term(mean: tuple[float, float, float], std: tuple[float, float, float]) -> Term:
-    return lambda particles: -0.5 * np.sum(((particles - np.asarray(mean)) / np.asarray(std)) ** 2, axis=-1)
+def omega(prior_std: Std3, measurement_std: Std2, teammate_std: Std2) -> float:
+    """Split-CI weight for one prior and the two directions of one observation."""
+    observes = np.array([True, False])
+    jacobians = range_bearing_jacobian(np.repeat(ROBOT, 2, axis=0), np.repeat(ANCHOR, 2, axis=0), observes)
+    return float(split_intersection_weight(
+        np.diag(np.square(prior_std))[None], jacobians, np.zeros(2, dtype=np.int64),
+        np.tile(np.square(measurement_std), (2, 1)), np.tile(np.square(teammate_std), (2, 1)),
+    )[0])
 
 
-def estimate(particles: np.ndarray, log_weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    weights = np.exp(log_weights - log_weights.max())
-    weights /= weights.sum()
-    mean, covariance = weighted_pose_mean(particles, weights)
-    return mean[0], covariance[0]
+@pytest.mark.parametrize("robot_observes", [True, False])
+def test_range_bearing_jacobian_matches_finite_differences(robot_observes: bool) -> None:
+    observes = np.array([robot_observes])
+    jacobian = range_bearing_jacobian(ROBOT, ANCHOR, observes)[0]
+    step = 1e-6
+    for axis in range(3):
+        shifted = ROBOT.copy()
+        shifted[0, axis] += step
+        up = np.array(simulated_range_bearing(shifted[:, None, :], ANCHOR, observes))[:, 0, 0]
+        down = np.array(simulated_range_bearing(ROBOT[:, None, :], ANCHOR, observes))[:, 0, 0]
+        np.testing.assert_allclose(jacobian[:, axis], (up - down) / step, atol=1e-5)
 
 
-def intersect(particles: np.ndarray, log_weights: np.ndarray, term: Term) -> tuple[np.ndarray, np.ndarray, float]:
-    """The full CI update as the localizer runs it: choose omega, widen, temper the term at the new poses."""
-    omega = intersection_weight(particles, log_weights, term(particles))
-    widened = spread_about_mean(particles, np.exp(log_weights), 1.0 / np.sqrt(omega))
-    mean, covariance = estimate(widened, log_weights + tempered(term(widened), omega))
-    return mean, covariance, float(omega[0])
+def test_a_sharp_term_is_adopted_a_wide_one_ignored() -> None:
+    # A mover that drifted (1 m) beside a well-localized teammate: the prior is discounted.
+    assert omega((1.0, 1.0, 0.3), (0.1, 0.03), (0.1, 0.02)) <= 0.3
+    # A stationary robot beside a mover whose belief is far wider: nothing to gain, the prior stays.
+    assert omega((0.1, 0.1, 0.02), (0.1, 0.03), (2.0, 0.5)) == 1.0
 
 
-def test_the_same_information_twice_leaves_the_belief_unchanged() -> None:
-    # The term is the prior itself (an echo of my own belief): a product would halve the covariance.
-    std = (0.5, 0.5, 0.1)
-    particles, log_weights = gaussian_cloud(std)
-    term = gaussian_term((0, 0, 0), std)
-    _, covariance, _ = intersect(particles, log_weights, term)
-    np.testing.assert_allclose(np.diag(covariance), np.square(std), rtol=0.1)
-    _, product_covariance = estimate(particles, log_weights + term(particles))
-    assert np.all(np.diag(product_covariance) < 0.6 * np.square(std))  # what CI prevents
+def test_with_nothing_correlated_it_is_the_product() -> None:
+    # A teammate of exactly known pose: only independent measurement noise, which split CI never discounts.
+    assert omega((0.5, 0.5, 0.1), (0.1, 0.03), (0.0, 0.0)) == 1.0  # omega = 1 and R at full strength = product
 
 
-def test_a_sharp_term_is_adopted_and_a_wide_one_ignored() -> None:
-    particles, log_weights = gaussian_cloud((1.0, 1.0, 0.2))
-    mean, covariance, omega = intersect(particles, log_weights, gaussian_term((0.5, -0.3, 0.05), (0.15, 0.15, 0.05)))
-    assert omega <= 0.2
-    np.testing.assert_allclose(mean, (0.5, -0.3, 0.05), atol=0.05)
-    assert 0.1 < np.sqrt(covariance[0, 0]) < 0.3  # about the term's 0.15 m, far below the prior's 1 m
-    wide = gaussian_term((0.0, 0.0, 0.0), (5.0, 5.0, 1.0))
-    omega_wide = intersection_weight(particles, log_weights, wide(particles))
-    assert omega_wide[0] == 1.0
-    np.testing.assert_array_equal(tempered(wide(particles), omega_wide), 0.0)
-
-
-def test_two_independent_equal_estimates_meet_in_the_middle_without_shrinking() -> None:
-    # CI does not know they are independent: the mean averages, the covariance stays (conservative).
-    std = (0.4, 0.4, 0.1)
-    particles, log_weights = gaussian_cloud(std)
-    mean, covariance, omega = intersect(particles, log_weights, gaussian_term((0.4, 0.0, 0.0), std))
-    assert omega == pytest.approx(0.5, abs=0.11)
-    assert mean[0] == pytest.approx(0.2, abs=0.05)
-    assert covariance[0, 0] == pytest.approx(std[0] ** 2, rel=0.2)
-
-
-def test_a_term_along_one_axis_only_is_intersected_not_multiplied() -> None:
-    # A range-like term informs x only: its information matrix is rank one, no inverse needed.
-    particles, log_weights = gaussian_cloud((0.5, 0.5, 0.1))
-    term = lambda p: -0.5 * ((p[..., 0] - 0.3) / 0.1) ** 2  # noqa: E731
-    mean, covariance, omega = intersect(particles, log_weights, term)
-    assert omega < 1.0
-    assert np.sqrt(covariance[0, 0]) < 0.3 and mean[0] == pytest.approx(0.3, abs=0.1)
-    assert np.sqrt(covariance[1, 1]) >= 0.45  # CI widens the direction the term says nothing about
-
-
-def test_impossible_particles_stay_impossible_and_nothing_is_nan() -> None:
-    particles, log_weights = gaussian_cloud((0.5, 0.5, 0.1))
-    term = gaussian_term((0.2, 0.0, 0.0), (0.2, 0.2, 0.1))(particles)
-    term[0, particles[0, :, 0] < 0] = -np.inf
-    omega = intersection_weight(particles, log_weights, term)
-    assert omega[0] < 1.0
-    increment = tempered(term, omega)
-    assert not np.isnan(increment).any() and np.all(np.isneginf(increment[0, particles[0, :, 0] < 0]))
-    # A term no particle survives: omega = 1, the prior is kept as it is.
-    none = np.full((1, M), -np.inf)
-    omega = intersection_weight(particles, log_weights, none)
-    assert omega[0] == 1.0 and np.all(tempered(none, omega) == 0.0)
+def test_omega_is_one_of_the_candidates_and_bad_input_is_rejected() -> None:
+    assert omega((0.5, 0.5, 0.1), (0.15, 0.06), (0.3, 0.05)) in OMEGA_GRID
+    jacobians = range_bearing_jacobian(ROBOT, ANCHOR, np.array([True]))
+    rows, variance = np.zeros(1, dtype=np.int64), np.ones((1, 2))
+    prior = np.eye(3)[None]
+    with pytest.raises(ValueError, match="jacobians"):
+        split_intersection_weight(prior, jacobians[0], rows, variance, variance)
+    with pytest.raises(ValueError, match="must match"):
+        split_intersection_weight(prior, jacobians, rows, variance[:, :1], variance)
+    with pytest.raises(ValueError, match="index the 1 priors"):
+        split_intersection_weight(prior, jacobians, rows + 1, variance, variance)
+    with pytest.raises(ValueError, match="omegas"):
+        split_intersection_weight(prior, jacobians, rows, variance, variance, np.array([0.0, 0.5]))
 
 
 def test_widening_wraps_headings_and_keeps_the_mean() -> None:
-    particles, log_weights = gaussian_cloud((0.3, 0.3, 0.05))
+    particles = np.random.default_rng(0).normal(0.0, (0.3, 0.3, 0.05), (1, 20000, 3))
     particles[..., 2] = np.angle(np.exp(1j * (particles[..., 2] + np.pi)))  # straddles +-pi
-    widened = spread_about_mean(particles, np.exp(log_weights), np.array([2.0]))
-    mean, covariance = estimate(widened, log_weights)
-    assert abs(abs(mean[2]) - np.pi) < 0.01
-    np.testing.assert_allclose(np.sqrt(np.diag(covariance)), (0.6, 0.6, 0.1), rtol=0.05)  # a wrap-blind spread: ~2 pi
+    weights = np.full((1, 20000), 1 / 20000)
+    widened = spread_about_mean(particles, weights, np.array([2.0]))
+    mean, covariance = weighted_pose_mean(widened, weights)
+    assert abs(abs(mean[0, 2]) - np.pi) < 0.01
+    np.testing.assert_allclose(np.sqrt(np.diag(covariance[0])), (0.6, 0.6, 0.1), rtol=0.05)  # a wrap-blind spread: ~2 pi
     assert np.all(np.abs(widened[..., 2]) <= np.pi)
-
-
-def test_bad_shapes_and_omegas_are_rejected() -> None:
-    particles, log_weights = gaussian_cloud((0.3, 0.3, 0.05))
-    with pytest.raises(ValueError, match="particles must have shape"):
-        intersection_weight(particles[0], log_weights, log_weights)
-    with pytest.raises(ValueError, match="must match particles"):
-        intersection_weight(particles, log_weights, log_weights[:, :10])
-    with pytest.raises(ValueError, match="omegas"):
-        intersection_weight(particles, log_weights, log_weights, np.array([0.0, 0.5]))
 
 
 def test_fusing_the_same_pair_every_step_does_not_collapse_the_belief() -> None:

@@ -62,3 +62,15 @@ def test_the_adaptive_rule_multiplies_the_first_exchange_and_intersects_the_next
     for _ in range(20):
         loc.step(np.zeros((2, 2)), 0.1, detections)
     assert np.trace(loc.covariances[0][:2, :2]) > 0.8 * first  # the same exchange again gains (almost) nothing
+
+
+def test_intersection_needs_the_point_estimate_and_names_the_conflict() -> None:
+    import pytest
+
+    from coopnav_env.config import ConfigError, FilterConfig
+
+    with pytest.raises(ConfigError, match="teammate_combination='adaptive'.*teammate_fusion='point'"):
+        FilterConfig(teammate_fusion="belief")
+    with pytest.raises(ConfigError, match="teammate_combination must be one of"):
+        FilterConfig(teammate_combination="average")
+    assert FilterConfig(teammate_fusion="belief", teammate_combination="product").teammate_fusion == "belief"
