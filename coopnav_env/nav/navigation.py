@@ -23,11 +23,38 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from coopnav_env.config import RobotConfig
 from coopnav_env.filter.kinematics import FloatArray, wrap_angle
+from coopnav_env.nav.nav_kernels import (
+    N_PARAMS,
+    N_STATE,
+    P_COMMIT_STEPS,
+    P_DEADLOCK,
+    P_K1,
+    P_K2,
+    P_K3,
+    P_K4,
+    P_LENGTH,
+    P_LOOKAHEAD,
+    P_MAX_STEER,
+    P_MIN_LOOKAHEAD,
+    P_RANGE_MAX,
+    P_REVERSE_STEPS,
+    P_SLOW,
+    P_STUCK,
+    P_WHEELBASE,
+    P_WINDOW,
+    S_BLEND,
+    S_PROGRESS,
+    S_TOTAL,
+    follow,
+    nearest,
+    packed_path,
+    track,
+)
 from coopnav_env.nav.paths import Path
-from coopnav_env.nav.progress import ProgressTracker
 
 
 @dataclass(frozen=True)
@@ -101,7 +128,9 @@ class PathFollower:
     """Pure pursuit along a path, blended with laser collision avoidance.
 
     Keeps the robot's estimated progress ``s`` [m] along the path (unwrapped in
-    ``travelled_m``, so loops on a closed path are ``travelled_m / length``).
+    ``travelled_m``, so loops on a closed path are ``travelled_m / length``). The
+    command is :func:`coopnav_env.nav.nav_kernels.follow`, the one implementation the
+    batched task envs run for every robot too.
 
     Args:
         path: the reference path.
@@ -119,78 +148,100 @@ class PathFollower:
         self.angles = np.asarray(ray_angles_rad, dtype=np.float64)
         self.range_max_m = range_max_m
         self.gains = gains or NavigationGains()
-        front = np.abs(wrap_angle(self.angles)) <= math.pi / 2
-        self._forward_weights = np.where(front, 1.0, self.gains.rear_weight)
-        self._reverse_weights = np.where(front, self.gains.rear_weight, 1.0)
-        self.progress = ProgressTracker(path, window_m=self.gains.search_window_m)
-        self._reverse_left = 0
-        self._commit_left = 0
-        self._reverse_steer = 0.0
-        self._commit_left = 0
-        self._commit_sign = 0.0
-        self.last_blend = 1.0
+        self.rays = FollowerRays.build(self.angles, robot, self.gains)
+        self.params = follower_params(self.gains, robot, range_max_m)
+        self._path = packed_path(path)
+        self.state = np.zeros(N_STATE)
+        """Progress s and total [m], reverse and commit steps left, reverse steering [rad], commit sign, last blend."""
+        self.state[S_BLEND] = 1.0
+        self._started = False
 
     def reset(self, pose: FloatArray | None = None) -> None:
         """Forget progress; with ``pose`` (estimated), start from its nearest path point."""
-        self.progress.reset(None if pose is None else pose[:2])
-        self._reverse_left = 0
-        self._commit_left = 0
+        blend = self.last_blend
+        self.state[:] = 0.0
+        self.state[S_BLEND] = blend
+        self._started = pose is not None
+        if pose is not None:
+            self.state[S_PROGRESS] = nearest(*self._path, float(pose[0]), float(pose[1]), 0.0, 0.0, False)
+
+    @property
+    def last_blend(self) -> float:
+        """Weight of path following in the last command (eq. 21; 1: no obstacle near)."""
+        return float(self.state[S_BLEND])
 
     @property
     def progress_s(self) -> float | None:
         """Estimated arc length along the path [m] (None before the first pose)."""
-        return self.progress.s_m
+        return float(self.state[S_PROGRESS]) if self._started else None
 
     @property
     def travelled_m(self) -> float:
         """Estimated progress since reset, unwrapped across laps [m]."""
-        return self.progress.total_m
+        return float(self.state[S_TOTAL])
 
     def update_progress(self, pose: FloatArray) -> float:
         """Advance the estimated progress to the nearest point around the last one [m]."""
-        self.progress.step(pose[:2])
-        assert self.progress.s_m is not None
-        return self.progress.s_m
+        if not self._started:
+            self.reset(pose)
+            return float(self.state[S_PROGRESS])
+        s, delta = track(*self._path, float(pose[0]), float(pose[1]), self.state[S_PROGRESS], self.gains.search_window_m,
+                         math.inf, math.inf)
+        self.state[S_PROGRESS] = s
+        self.state[S_TOTAL] += delta
+        return float(s)
 
     @property
     def loops(self) -> float:
         """Estimated loops completed (closed path) or fraction travelled (open path)."""
-        return self.progress.loops
+        return self.travelled_m / self.path.length
 
     def command(self, pose: FloatArray, ranges_m: FloatArray, speed_frac: float | None = None) -> np.ndarray:
-        """Normalized action ``[speed, steering]`` for estimated ``pose`` and laser ``ranges_m``."""
-        g = self.gains
-        robot = self.robot
-        s = self.update_progress(pose)
-        cruise = g.speed_frac if speed_frac is None else speed_frac
-        front = np.abs(wrap_angle(self.angles)) <= robot.max_steering_rad + 0.3
-        if self._reverse_left > 0:
-            self._reverse_left -= 1
-            return np.array([-0.5, self._reverse_steer / robot.max_steering_rad], dtype=np.float32)
-        target = self.path.point(self.path.advance(s, g.lookahead_m))
-        phi_pf = pure_pursuit_steering(pose, target, robot.wheelbase_m, g.min_lookahead_m)
-        if self._commit_left > 0:
-            # A target behind the obstacle would steer straight back into it: the robot stays
-            # on the side it chose while backing off until it is past (no local-minimum cycling).
-            self._commit_left -= 1
-            if phi_pf * self._commit_sign < 0:
-                phi_pf = 0.0
-        phi_d, clearance = perception_vector(ranges_m, self.angles, self.range_max_m, self._forward_weights)
-        if self._commit_left > 0 and clearance < self.range_max_m and abs(phi_d) < g.deadlock_rad:
-            phi_d = -self._commit_sign * g.deadlock_rad
-        elif clearance < self.range_max_m and abs(phi_d) < g.deadlock_rad:
-            # An obstacle dead ahead repels with f_r ~ 0: pretend it lies opposite the path's side.
-            phi_d = -math.copysign(g.deadlock_rad, phi_pf if abs(phi_pf) > 1e-3 else 1.0)
-        phi_r = reactive_steering(phi_d, robot.max_steering_rad, g.k1, g.k2)
-        blend = blend_weight(clearance, g.k3, g.k4)
-        self.last_blend = blend
-        phi = float(np.clip(phi_pf * blend + phi_r * (1.0 - blend), -robot.max_steering_rad, robot.max_steering_rad))
-        if np.min(ranges_m[front]) < g.stuck_range_m + robot.length_m / 2:
-            # Too close to turn away: back off steering the other way (a car reverses like that).
-            self._reverse_left = g.reverse_steps
-            self._reverse_steer = -phi if abs(phi) > 0.05 else -math.copysign(robot.max_steering_rad, phi_r or 1.0)
-            self._commit_sign = -math.copysign(1.0, self._reverse_steer)
-            self._commit_left = g.commit_steps
-            return np.array([-0.5, self._reverse_steer / robot.max_steering_rad], dtype=np.float32)
-        speed = cruise * (g.slow_frac + (1.0 - g.slow_frac) * blend)
-        return np.array([speed, phi / robot.max_steering_rad], dtype=np.float32)
+        """Normalized action ``[speed, steering]`` for estimated ``pose`` and laser ``ranges_m``.
+
+        Updates the progress (from the nearest path point), then: while reversing out of a
+        dead end, back off; otherwise pure pursuit to the point ``lookahead_m`` ahead, blended
+        with avoidance (an obstacle dead ahead is pretended to lie opposite the path's side);
+        too close to the front obstacles to turn, start ``reverse_steps`` of reversing the other
+        way and commit to that side for ``commit_steps``.
+        """
+        if not self._started:
+            self.reset(pose)
+        cruise = self.gains.speed_frac if speed_frac is None else speed_frac
+        rays = self.rays
+        speed, steering = follow(*self._path, float(pose[0]), float(pose[1]), float(pose[2]),
+                                 np.ascontiguousarray(ranges_m, dtype=np.float64), float(cruise), self.params,
+                                 rays.cos, rays.sin, rays.forward, rays.front, self.state)
+        return np.array([speed, steering], dtype=np.float32)
+
+
+@dataclass(frozen=True)
+class FollowerRays:
+    """Per-ray constants of the follower: ``cos``, ``sin`` of the ray angles, ``forward`` weights in D
+    (rear rays weigh ``rear_weight``), ``front`` rays watched for a dead end."""
+
+    cos: FloatArray
+    sin: FloatArray
+    forward: FloatArray
+    front: NDArray[np.bool_]
+
+    @classmethod
+    def build(cls, angles: FloatArray, robot: RobotConfig, gains: NavigationGains) -> FollowerRays:
+        wrapped = np.abs(wrap_angle(np.asarray(angles, dtype=np.float64)))
+        forward = np.where(wrapped <= math.pi / 2, 1.0, gains.rear_weight)
+        return cls(np.cos(angles), np.sin(angles), forward, wrapped <= robot.max_steering_rad + 0.3)
+
+
+def follower_params(gains: NavigationGains, robot: RobotConfig, range_max_m: float) -> FloatArray:
+    """The follower's constants as :func:`coopnav_env.nav.nav_kernels.follow` reads them (``P_*`` order)."""
+    values = {
+        P_LOOKAHEAD: gains.lookahead_m, P_MIN_LOOKAHEAD: gains.min_lookahead_m, P_K1: gains.k1, P_K2: gains.k2,
+        P_K3: gains.k3, P_K4: gains.k4, P_SLOW: gains.slow_frac, P_DEADLOCK: gains.deadlock_rad,
+        P_STUCK: gains.stuck_range_m, P_REVERSE_STEPS: gains.reverse_steps, P_COMMIT_STEPS: gains.commit_steps,
+        P_WINDOW: gains.search_window_m, P_WHEELBASE: robot.wheelbase_m, P_MAX_STEER: robot.max_steering_rad,
+        P_LENGTH: robot.length_m, P_RANGE_MAX: range_max_m,
+    }
+    params = np.empty(N_PARAMS)
+    for index, value in values.items():
+        params[index] = value
+    return params

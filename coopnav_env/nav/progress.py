@@ -14,9 +14,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
 from coopnav_env.filter.kinematics import FloatArray
+from coopnav_env.nav.nav_kernels import nearest, packed_path, track
 from coopnav_env.nav.paths import Path
 
 
@@ -40,23 +39,22 @@ class ProgressTracker:
 
     def reset(self, xy: FloatArray | None = None) -> None:
         """Forget progress; with ``xy`` [m], start from its nearest path point."""
-        self.s_m = None if xy is None else self.path.nearest(xy)
+        self.s_m = None if xy is None else float(nearest(*packed_path(self.path), float(xy[0]), float(xy[1]), 0.0, 0.0, False))
         self.total_m = 0.0
 
     def step(self, xy: FloatArray) -> float:
-        """Project ``xy`` [m] near the last projection; returns this step's credited progress [m]."""
+        """Project ``xy`` [m] near the last projection; returns this step's credited progress [m].
+
+        The compiled :func:`coopnav_env.nav.nav_kernels.track`, as the batched task envs run it.
+        """
         if self.s_m is None:
-            self.s_m = self.path.nearest(xy)
+            self.reset(xy)
             return 0.0
-        s = self.path.nearest(xy, self.s_m, self.window_m)
-        delta = self.path.progress_delta(self.s_m, s)
-        if math.isfinite(self.max_step_m):
-            delta = float(np.clip(delta, -self.max_step_m, self.max_step_m))
-        self.s_m = s
-        if math.isfinite(self.corridor_m) and float(np.linalg.norm(self.path.point(s) - xy)) > self.corridor_m:
-            delta = 0.0
-        self.total_m += delta
-        return delta
+        s, delta = track(*packed_path(self.path), float(xy[0]), float(xy[1]), self.s_m, self.window_m, self.max_step_m,
+                         self.corridor_m)
+        self.s_m = float(s)
+        self.total_m += float(delta)
+        return float(delta)
 
     @property
     def loops(self) -> float:

@@ -29,7 +29,7 @@ from coopnav_env.filter.localization import CooperativeLocalizer
 from coopnav_env.filter.measurements import BEACON, Detections
 from coopnav_env.sim.observation import Float32Array, ObservationLayout, build_observations
 from coopnav_env.sim.sensors import BatchDetections, BatchLaserScanner, LaserScanner, _draw_normals, detect, detect_batch
-from coopnav_env.sim.world import BatchWorld, World, default_start_poses
+from coopnav_env.sim.world import BatchWorld, World, default_start_poses, same_but_obstacles
 
 BoolArray = NDArray[np.bool_]
 IntArray = NDArray[np.int64]
@@ -124,9 +124,19 @@ class BatchEngine:
         self._scales = np.array([config.robot.max_speed_mps, config.robot.max_steering_rad])
 
     # -- episodes -------------------------------------------------------------
-    def reset_env(self, e: int, rng: np.random.Generator) -> None:
-        """Start a new episode in env ``e``; every draw of it comes from ``rng`` (kept as ``rngs[e]``)."""
-        config = self.config
+    def reset_env(self, e: int, rng: np.random.Generator, config: EnvConfig | None = None) -> None:
+        """Start a new episode in env ``e``; every draw of it comes from ``rng`` (kept as ``rngs[e]``).
+
+        ``config``: this episode's config, the engine's but for ``world.obstacles`` (a task's
+        layout drawn from the episode seed); default the engine's.
+
+        Raises:
+            ValueError: when ``config`` differs from the engine's in more than the obstacles.
+        """
+        if config is None:
+            config = self.config
+        elif not same_but_obstacles(config, self.config):
+            raise ValueError("an env's config may differ from the engine's in world.obstacles only")
         start_poses = default_start_poses(config)
         world = World(config, start_poses, rng)
         robot = config.robot

@@ -14,6 +14,7 @@ velocities are written and poses read through :mod:`coopnav_env.sim.bodies`
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 
@@ -243,11 +244,18 @@ def read_poses(worlds: Sequence[World], out: FloatArray | None = None) -> FloatA
     return out
 
 
+def same_but_obstacles(a: EnvConfig, b: EnvConfig) -> bool:
+    """Whether configs ``a`` and ``b`` agree in everything but ``world.obstacles`` (per-env layouts of a task)."""
+    if a is b:
+        return True
+    return dataclasses.replace(a, world=dataclasses.replace(a.world, obstacles=b.world.obstacles)) == b
+
+
 class BatchWorld:
     """E worlds of one configuration (one ``pymunk.Space`` each), driven and read together.
 
     Args:
-        worlds: the E worlds (same ``config``, so the same robot count).
+        worlds: the E worlds (same ``config`` but for the obstacles, which a task draws per episode).
 
     Raises:
         ValueError: when ``worlds`` is empty or their configurations differ.
@@ -257,8 +265,8 @@ class BatchWorld:
         if len(worlds) == 0:
             raise ValueError("a BatchWorld needs at least one world")
         config = worlds[0].config
-        if any(w.config != config for w in worlds):
-            raise ValueError("every world of a BatchWorld must share one EnvConfig")
+        if any(not same_but_obstacles(w.config, config) for w in worlds):
+            raise ValueError("every world of a BatchWorld must share one EnvConfig (obstacles may differ)")
         self.config = config
         self.worlds: list[World] = list(worlds)
         self.version = 0
@@ -280,8 +288,8 @@ class BatchWorld:
         Raises:
             ValueError: when ``world`` has another configuration or ``e`` is out of range.
         """
-        if world.config != self.config:
-            raise ValueError("the new world must share the batch's EnvConfig")
+        if not same_but_obstacles(world.config, self.config):
+            raise ValueError("the new world must share the batch's EnvConfig (obstacles may differ)")
         if not 0 <= e < self.n_envs:
             raise ValueError(f"env index {e} out of range for {self.n_envs} envs")
         self.worlds[e] = world

@@ -6,7 +6,8 @@ below ``STOP_FRACTION``: stop and serve as a beacon for the others) and lateral
 offset ``a_offset * max_offset_m`` [m] from the reference path (positive: left of
 the direction of travel). Steering is the paper's navigation,
 :class:`coopnav_env.nav.navigation.PathFollower` (pure pursuit blended with laser
-avoidance), run on the robot's *estimated* pose and measured laser ranges decoded
+avoidance; E x N robots at once in :class:`coopnav_env.tasks.batch_task.BatchTask`), run on the
+robot's *estimated* pose and measured laser ranges decoded
 from its observation, never on ground truth.
 
 Mode ``guided_hold`` adds a third component ``a_hold`` in [-1, 1]: above
@@ -30,17 +31,10 @@ own hold and its teammates' broadcasts); :func:`action_space_for` gives each mod
 
 from __future__ import annotations
 
-import math
-
 import gymnasium
 import numpy as np
 
-from coopnav_env.config import EnvConfig
 from coopnav_env.filter.kinematics import FloatArray
-from coopnav_env.nav.navigation import NavigationGains, PathFollower
-from coopnav_env.nav.paths import Path
-from coopnav_env.sim.observation import ObservationView
-from coopnav_env.sim.sensors import laser_ray_angles
 
 STOP_FRACTION = 0.05  # speed fractions below this stop the robot outright (no reversing manoeuvres)
 GUIDED_MODES = ("guided", "guided_stop", "guided_hold")
@@ -74,87 +68,6 @@ def action_space_for(mode: str) -> gymnasium.spaces.Box:
     return gymnasium.spaces.Box(-1.0, 1.0, (ACTION_SIZES[mode],), dtype=np.float32)
 
 
-
-
-class GuidedController:
-    """Turns a guided action into a direct ``[speed, steering]`` action for one robot; keeps its hold timer.
-
-    Args:
-        path: the robot's reference path.
-        config: the env config (robot, laser and ``dt_s``).
-        max_offset_m: lateral offset at ``a_offset = 1`` [m].
-        gains: navigation gains (default: the paper's).
-        min_hold_s: shortest hold in ``guided_hold`` [s].
-        hold_threshold: ``a_hold`` above this starts a hold.
-    """
-
-    def __init__(self, path: Path, config: EnvConfig, max_offset_m: float = 1.0, gains: NavigationGains | None = None,
-                 min_hold_s: float = MIN_HOLD_S, hold_threshold: float = HOLD_THRESHOLD) -> None:
-        if not (math.isfinite(min_hold_s) and min_hold_s > 0):
-            raise ValueError(f"min_hold_s must be > 0 [s], got {min_hold_s!r}")
-        if not -1.0 <= hold_threshold < 1.0:
-            raise ValueError(f"hold_threshold must be in [-1, 1), got {hold_threshold!r}")
-        self.path = path
-        self.max_offset_m = max_offset_m
-        self.follower = PathFollower(path, config.robot, laser_ray_angles(config.sensors), config.sensors.range_max_m, gains)
-        self.min_hold_steps = max(math.ceil(min_hold_s / config.dt_s - 1e-9), 1)
-        self.hold_threshold = hold_threshold
-        self.hold_left = 0  # steps of the current hold still to stand, this one included
-
-    def reset(self, estimate: FloatArray) -> None:
-        self.follower.reset(estimate)
-        self.hold_left = 0
-
-    @property
-    def s_m(self) -> float:
-        """Estimated arc length along the path [m]."""
-        return float(self.follower.progress_s or 0.0)
-
-    @property
-    def holding(self) -> bool:
-        """Whether the robot stood as a beacon in the last commanded step."""
-        return self.hold_left > 0
-
-    def _shifted(self, estimate: FloatArray, offset_m: float) -> FloatArray:
-        heading = float(self.path.heading(self.s_m))
-        normal = np.array([-math.sin(heading), math.cos(heading)])
-        shifted = estimate.copy()
-        shifted[:2] -= offset_m * normal
-        return shifted
-
-    def command(self, view: ObservationView, action: FloatArray, mode: str = "guided") -> FloatArray:
-        """Direct action ``[speed, steering]`` in [-1, 1] from a guided ``action`` and the robot's observation.
-
-        Call once per robot and step: in ``guided_hold`` it advances the hold timer.
-        ``guided_stop``: speed fraction ``clip(a_speed, 0, 1)``, so half of the action range stops
-        the robot. ``guided_hold``: see the module docstring.
-
-        Raises:
-            ValueError: for an unknown mode or an action of the wrong size.
-        """
-        if mode not in GUIDED_MODES:
-            raise ValueError(f"guided mode must be one of {GUIDED_MODES}, got {mode!r}")
-        action = np.clip(np.asarray(action, dtype=np.float64).ravel(), -1.0, 1.0)
-        if action.shape != (ACTION_SIZES[mode],):
-            raise ValueError(f"mode {mode!r} takes {ACTION_SIZES[mode]} action components, got shape {action.shape}")
-        if mode == "guided_hold":
-            self.hold_left = max(self.hold_left - 1, 0)
-            if self.hold_left == 0 and action[2] > self.hold_threshold:
-                self.hold_left = self.min_hold_steps
-        speed = float(np.clip(action[0], 0.0, 1.0) if mode == "guided_stop" else np.clip((action[0] + 1.0) / 2.0, 0.0, 1.0))
-        if self.holding:
-            speed = 0.0
-        offset = float(action[1]) * self.max_offset_m
-        direct = self.follower.command(self._shifted(view.pose, offset), view.ranges_m, speed_frac=speed)
-        if speed < STOP_FRACTION:
-            return np.array([0.0, float(direct[1])])
-        return np.asarray(direct, dtype=np.float64)
-
-    def broadcast(self, direct: FloatArray) -> list[float]:
-        """What this robot tells its teammates after commanding ``direct`` (see :func:`broadcast_rows`)."""
-        speed, steering = np.clip(np.asarray(direct, dtype=np.float64)[:2], -1.0, 1.0)
-        hold_left = (self.hold_left - 1) / self.min_hold_steps if self.holding else 0.0  # of the steps still to come
-        return [float(speed), float(steering), float(self.holding), hold_left, 2.0 * self.s_m / self.path.length - 1.0]
 
 
 def broadcast_rows(rows: FloatArray) -> FloatArray:

@@ -1,7 +1,8 @@
 """The task modules' entry points and their registration with PettingZoo and Gymnasium.
 
 Each bundled scenario is a task module ``coopnav_env.tasks.<scenario>_v0`` with
-``parallel_env``, ``env`` (AEC) and ``raw_env``, as PettingZoo's own environments.
+``parallel_env``, ``env`` (AEC) and ``raw_env``, as PettingZoo's own environments, and
+``vector_env(n_envs, **kwargs)`` (E copies as arrays, :mod:`coopnav_env.tasks.task_vector_env`).
 Importing :mod:`coopnav_env.tasks` (or :mod:`coopnav_env`) registers:
 
 - PettingZoo: ``pettingzoo.make("parallel", "coopnav/<scenario>_v0")`` and ``"aec"``;
@@ -22,6 +23,7 @@ from pettingzoo.utils import parallel_to_aec, wrappers
 from pettingzoo.utils.env import AECEnv
 
 from coopnav_env.tasks.task_env import CoopNavTaskEnv
+from coopnav_env.tasks.task_vector_env import VectorCoopNavTaskEnv
 
 TASKS = ("big_loop", "short_loop", "daisy", "far_loop", "tiny_loop")
 NAMESPACE = "coopnav"
@@ -54,6 +56,17 @@ def task_api(scenario: str) -> tuple[Callable[..., CoopNavTaskEnv], Callable[...
         return wrappers.OrderEnforcingWrapper(raw_env(**kwargs))
 
     return parallel_env, raw_env, env
+
+
+def task_vector_api(scenario: str) -> Callable[..., VectorCoopNavTaskEnv]:
+    """``vector_env(n_envs, **kwargs)`` of the task on ``scenario``: E copies stepped together."""
+    name = f"{scenario}_v0"
+
+    def vector_env(n_envs: int, **kwargs: Any) -> VectorCoopNavTaskEnv:
+        """E copies of the task as arrays; kwargs as ``parallel_env`` (see :mod:`coopnav_env.tasks.task_vector_env`)."""
+        return VectorCoopNavTaskEnv(n_envs, scenario, name=name, **kwargs)
+
+    return vector_env
 
 
 def register_all() -> None:

@@ -20,7 +20,6 @@ loop_bonus`` per required robot, far more than the error it saves.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Any
 
 import gymnasium
@@ -31,19 +30,17 @@ from pettingzoo import ParallelEnv
 from coopnav_env.config import EnvConfig
 from coopnav_env.filter.kinematics import FloatArray
 from coopnav_env.filter.localization import CooperativeLocalizer
-from coopnav_env.nav.progress import ProgressTracker
 from coopnav_env.sim.env import INFO_KEYS, CoopNavEnv
 from coopnav_env.sim.observation import ObservationLayout
 from coopnav_env.sim.rendering import ReferencePaths
+from coopnav_env.tasks.batch_task import BatchTask, RewardConfig
 from coopnav_env.tasks.guided import (
     GUIDED_MODES,
     HOLD_THRESHOLD,
     MIN_HOLD_S,
     N_ROUTE_FEATURES,
     OBSERVATION_VERSION,
-    GuidedController,
     action_space_for,
-    broadcast_rows,
     task_parts,
 )
 from coopnav_env.tasks.scenarios import Scenario, get_scenario
@@ -51,22 +48,16 @@ from coopnav_env.tasks.teams import Team, make_team
 
 ACTION_MODES = ("direct", *GUIDED_MODES)
 DERIVED_SEEDS = (2**30, 2**31)  # episode seeds drawn after an explicit reset seed (disjoint from small seeds)
-LAP_FRACTION = 0.95  # credited progress that closes a lap: leaves room for detours around obstacles
-ROUTE_CORRIDOR_M = 2.5  # progress counts within this distance of the route [m]
-CROSS_TRACK_SCALE_M = 3.0  # the cross-track feature saturates at this distance [m]
 TASK_INFO_KEYS = (*INFO_KEYS, "route_laps", "loop_time_s")  # the env's info plus the route's
+
+
+def next_episode_seed(stream: np.random.Generator) -> int:
+    """The seed of the next episode after an explicit reset seed (in ``DERIVED_SEEDS``)."""
+    return int(stream.integers(*DERIVED_SEEDS))
+
+
 __all__ = ["ACTION_MODES", "N_ROUTE_FEATURES", "OBSERVATION_VERSION", "TASK_INFO_KEYS", "CoopNavTaskEnv", "RewardConfig",
            "action_space_for", "task_parts"]
-@dataclass(frozen=True)
-class RewardConfig:
-    """Weights of the competition reward (see the module docstring)."""
-
-    error_weight_per_m: float = 0.1  # per step and metre of position error
-    progress_weight_per_m: float = 1.0  # per metre of route progress
-    loop_bonus: float = 20.0  # once per robot, when it closes its route
-    unfinished_weight_per_m: float = 5.0  # at truncation, per metre of required route left undone
-    collision_penalty: float = 1.0  # per new collision
-    laps_required: int = 1
 
 
 class CoopNavTaskEnv(ParallelEnv):  # type: ignore[misc]
@@ -171,14 +162,10 @@ class CoopNavTaskEnv(ParallelEnv):  # type: ignore[misc]
         self.env.extra_render = ReferencePaths([p.points for p in self.team.paths])
         if old is not None:  # the arena is the same for every seed: keep the window or surface
             self.env._renderer, old._renderer = old._renderer, None
-        config = self.env.config
-        max_step = 2.0 * config.robot.max_speed_mps * config.dt_s
-        self._trackers = [
-            ProgressTracker(p, window_m=max(3.0, 4 * max_step), max_step_m=max_step, corridor_m=ROUTE_CORRIDOR_M)
-            for p in self.team.paths
-        ]
         min_hold_s, threshold = self._hold
-        self._guides = [GuidedController(p, config, min_hold_s=min_hold_s, hold_threshold=threshold) for p in self.team.paths]
+        self.core = BatchTask(self.team.paths, self.team.required, self.env.config, self.env.observation_layout, 1,
+                              self.reward, self.observation_version, min_hold_s, threshold)
+        """The task's arrays: this env is the batch of one of the vector task env's logic."""
 
     # -- episode -----------------------------------------------------------
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -190,37 +177,59 @@ class CoopNavTaskEnv(ParallelEnv):  # type: ignore[misc]
             self.np_random, self.np_random_seed = seeding.np_random(seed)
             episode_seed = seed
         else:
-            episode_seed = int(self._seed_stream.integers(*DERIVED_SEEDS))
+            episode_seed = next_episode_seed(self._seed_stream)
         if options and "fusion_roles" in options:
             self._overrides["fusion_roles"] = options["fusion_roles"]
         self.episode_seed = episode_seed
         self._build(episode_seed)
         obs, infos = self.env.reset(seed=episode_seed, options=options)
         self.agents = list(self.possible_agents)
-        self.t = 0
-        self.loop_time_s = np.full(len(self.possible_agents), np.nan)
-        self._collisions = np.zeros(len(self.possible_agents), dtype=np.int64)
-        layout = self.env.observation_layout
-        for i, agent in enumerate(self.possible_agents):
-            self._trackers[i].reset(infos[agent]["true_pose"][:2])
-            pose = layout.decode(obs[agent]).pose
-            self._guides[i].reset(pose)
-            self._guides[i].follower.update_progress(pose)
-        self._broadcast = np.array([g.broadcast(np.zeros(2)) for g in self._guides])
-        self._raw_obs = obs
+        self._raw = self._stack(obs)
+        self.core.reset_env(0, self._raw[0], np.array([infos[a]["true_pose"][:2] for a in self.possible_agents]))
         self._last_infos = infos
-        return self._features(obs), self._task_infos(infos)
+        return self._features(), self._task_infos(infos)
+
+    @property
+    def t(self) -> int:
+        """Steps taken in this episode."""
+        return int(self.core.t[0])
+
+    @property
+    def loop_time_s(self) -> FloatArray:
+        """Each robot's loop closing time [s] (NaN: not closed yet)."""
+        return self.core.loop_time_s[0]
+
+    def _stack(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        return np.stack([obs[a] for a in self.possible_agents])[None]
 
     def to_direct(self, index: int, action: Any, mode: str | None = None) -> FloatArray:
         """The direct action of robot ``index`` for ``action`` in ``mode`` (default: the task's).
 
         Once per robot and step: a guided mode advances the robot's hold timer.
+
+        Raises:
+            ValueError: for an unknown mode or an action of the wrong size.
         """
         mode = mode or self.action_mode
         if mode == "direct":
             return np.asarray(action, dtype=np.float64)
-        view = self.env.observation_layout.decode(self._raw_obs[self.possible_agents[index]])
-        return self._guides[index].command(view, action, mode)
+        parsed = self._parse_guided(action, mode)
+        n = len(self.possible_agents)
+        actions = np.zeros((1, n, len(parsed)))
+        actions[0, index] = parsed
+        active = np.zeros((1, n), dtype=bool)
+        active[0, index] = True
+        return self.core.commands(self._raw, actions, [mode] * n, active)[0, index]
+
+    @staticmethod
+    def _parse_guided(action: Any, mode: str) -> FloatArray:
+        if mode not in GUIDED_MODES:
+            raise ValueError(f"guided mode must be one of {GUIDED_MODES}, got {mode!r}")
+        parsed = np.asarray(action, dtype=np.float64).ravel()
+        size = action_space_for(mode).shape[0]
+        if parsed.shape != (size,):
+            raise ValueError(f"mode {mode!r} takes {size} action components, got shape {parsed.shape}")
+        return parsed
 
     def step(
         self, actions: dict[str, Any]
@@ -230,83 +239,47 @@ class CoopNavTaskEnv(ParallelEnv):  # type: ignore[misc]
         missing = [a for a in self.agents if a not in actions]
         if missing:
             raise ValueError(f"missing actions for agents {missing}")
-        direct = {a: self.to_direct(i, actions[a]) for i, a in enumerate(self.possible_agents)}
-        # Communicated with this step's commands, read by teammates from the next observation on.
-        self._broadcast = np.array([g.broadcast(direct[a]) for g, a in zip(self._guides, self.possible_agents, strict=True)])
+        agents = self.possible_agents
+        if self.action_mode == "direct":
+            direct = {a: np.asarray(actions[a], dtype=np.float64) for a in agents}
+        else:  # every robot's guided command in one kernel call
+            parsed = np.stack([self._parse_guided(actions[a], self.action_mode) for a in agents])
+            direct = dict(zip(agents, self.core.commands(self._raw, parsed[None], [self.action_mode] * len(agents))[0]))
         obs, _, _, env_truncations, infos = self.env.step(direct)
-        self.t += 1
-        rewards = self._rewards(infos)
-        required = self.team.required
-        done = all(not req or not math.isnan(self.loop_time_s[i]) for i, req in enumerate(required))
-        truncated = any(env_truncations.values()) and not done
-        if truncated:  # charge the part of every required route left undone
-            for i, agent in enumerate(self.possible_agents):
-                if required[i]:
-                    remaining = max(self._cap_m(i) - self._trackers[i].total_m, 0.0)
-                    rewards[agent] -= self.reward.unfinished_weight_per_m * remaining
-        terminations = dict.fromkeys(self.agents, done)
-        truncations = dict.fromkeys(self.agents, truncated)
-        if done or truncated:
+        # Communicated with this step's commands, read by teammates from the next observation on.
+        self.core.set_broadcast(np.stack([direct[a][:2] for a in agents])[None])
+        self._raw = self._stack(obs)
+        reward, done, truncated = self.core.rewards(
+            np.array([[infos[a]["position_error"] for a in agents]]),
+            np.array([[infos[a]["true_pose"][:2] for a in agents]]),
+            np.array([[infos[a]["collisions"] for a in agents]]),
+            np.array([any(env_truncations.values())]),
+        )
+        rewards = dict(zip(agents, reward[0].tolist()))
+        terminations = dict.fromkeys(self.agents, bool(done[0]))
+        truncations = dict.fromkeys(self.agents, bool(truncated[0]))
+        if done[0] or truncated[0]:
             self.agents = []
-        self._raw_obs = obs
         self._last_infos = infos
-        return self._features(obs), rewards, terminations, truncations, self._task_infos(infos)
+        return self._features(), rewards, terminations, truncations, self._task_infos(infos)
 
     def _cap_m(self, index: int) -> float:
-        return self.reward.laps_required * LAP_FRACTION * self._trackers[index].path.length
-
-    def _rewards(self, infos: dict[str, Any]) -> dict[str, float]:
-        w = self.reward
-        rewards: dict[str, float] = {}
-        for i, agent in enumerate(self.possible_agents):
-            info = infos[agent]
-            new_collisions = info["collisions"] - self._collisions[i]
-            self._collisions[i] = info["collisions"]
-            r = -w.error_weight_per_m * info["position_error"] - w.collision_penalty * new_collisions
-            tracker, cap = self._trackers[i], self._cap_m(i)
-            before = min(tracker.total_m, cap)
-            tracker.step(info["true_pose"][:2])
-            if self.team.required[i]:
-                r += w.progress_weight_per_m * (min(tracker.total_m, cap) - before)
-                if math.isnan(self.loop_time_s[i]) and tracker.total_m >= cap:
-                    self.loop_time_s[i] = self.t * self.env.config.dt_s
-                    r += w.loop_bonus
-            rewards[agent] = float(r)
-        return rewards
+        return float(self.core.cap_m[index])
 
     def _task_infos(self, infos: dict[str, Any]) -> dict[str, Any]:
+        laps = self.core.route_laps()[0].tolist()
         for i, agent in enumerate(self.possible_agents):
-            infos[agent]["route_laps"] = self._trackers[i].total_m / (LAP_FRACTION * self._trackers[i].path.length)
+            infos[agent]["route_laps"] = laps[i]
             closed = not math.isnan(self.loop_time_s[i])  # None, not NaN: NaN != NaN breaks determinism checks
             infos[agent]["loop_time_s"] = float(self.loop_time_s[i]) if closed else None
         return infos
 
-    def _features(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    def _features(self) -> dict[str, np.ndarray]:
         """Raw observation + agent one-hot + route features (from the estimate only) + (version 1) own hold
         and teammates' broadcasts (communicated commands and hold flags, never ground truth)."""
-        out = {}
-        n = len(self.possible_agents)
-        layout = self.env.observation_layout
-        teammates = broadcast_rows(self._broadcast)
-        for i, agent in enumerate(self.possible_agents):
-            agent_id = np.zeros(n, dtype=np.float32)
-            agent_id[i] = 1.0
-            guide = self._guides[i]
-            pose = layout.decode(observations[agent]).pose
-            # Idempotent for the same pose; in the direct mode this keeps the estimated progress current.
-            guide.follower.update_progress(pose)
-            path, s = guide.path, guide.s_m
-            target = path.point(path.advance(s, guide.follower.gains.lookahead_m)) - pose[:2]
-            bearing = math.atan2(target[1], target[0]) - pose[2]
-            cross = float(np.linalg.norm(path.point(s) - pose[:2]))
-            route = [2.0 * self.t / self.max_cycles - 1.0, 2 * s / path.length - 1, math.cos(bearing), math.sin(bearing),
-                     min(cross / CROSS_TRACK_SCALE_M, 1.0)]
-            parts = [observations[agent], agent_id, np.asarray(route, dtype=np.float32)]
-            if self.observation_version >= 1:
-                parts += [self._broadcast[i, 2:4].astype(np.float32), teammates[i].astype(np.float32)]
-            full = np.concatenate(parts)
-            out[agent] = np.clip(full, self._observation_space.low, self._observation_space.high).astype(np.float32)
-        return out
+        space = self._observation_space
+        features = self.core.features(self._raw, space.low, space.high)[0]
+        return dict(zip(self.possible_agents, features))
 
     def state(self) -> np.ndarray:
         """Privileged global state for centralized critics (true poses, errors, route progress): never for actors.
@@ -320,12 +293,13 @@ class CoopNavTaskEnv(ParallelEnv):  # type: ignore[misc]
         w, h = self.env.config.world.width_m, self.env.config.world.height_m
         diagonal = math.hypot(w, h)
         rows = []
+        totals = self.core.track_total[0]
         for i, agent in enumerate(self.possible_agents):
             info = self._last_infos[agent]
             true, est = info["true_pose"], info["estimate"]
             rows.append([2 * true[0] / w - 1, 2 * true[1] / h - 1, math.cos(true[2]), math.sin(true[2]),
                          2 * est[0] / w - 1, 2 * est[1] / h - 1, math.cos(est[2]), math.sin(est[2]),
-                         info["position_error"] / diagonal, self._trackers[i].total_m / self._cap_m(i),
+                         info["position_error"] / diagonal, totals[i] / self._cap_m(i),
                          float(not math.isnan(self.loop_time_s[i]))])
         state = np.append(np.asarray(rows).ravel(), 2.0 * self.t / self.max_cycles - 1.0)
         return np.clip(state, self.state_space.low, self.state_space.high).astype(np.float32)

@@ -1,0 +1,167 @@
+"""E copies of a competition task stepped together: ``coopnav_env.tasks.<name>_v0.vector_env(n_envs, **kwargs)``.
+
+The conventions of :class:`coopnav_env.sim.vector_env.VectorCoopNavEnv` (Gymnasium's
+vector API, ``autoreset_mode`` *same-step*), with the task's observations, reward and ends:
+
+- ``reset(seed=s)`` starts env k as ``parallel_env().reset(seed=env_seed(s, k))`` would:
+  obstacles drawn from that seed, every draw from its generator; later episodes of env k
+  take their seeds from its own stream (as the single task's ``reset()`` does).
+- ``step(actions (E, N, A))`` (A: the action mode's size) returns observations
+  ``(E, N, D)`` float32 (raw + agent id + route features + broadcasts), the competition
+  reward ``(E, N)``, terminations (every required loop closed) and truncations (time
+  budget) ``(E, N)`` bool, and infos as ``(E, N, ...)`` arrays (the env's
+  :data:`~coopnav_env.sim.engine.INFO_KEYS` plus ``route_laps`` and ``loop_time_s``, NaN
+  before a loop closes).
+- An env that ends is reset in the same step; ``infos["final_observation"]``,
+  ``infos["final_info"]`` and ``infos["_final"] (E,)`` as for the plain vector env.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium.utils import seeding
+
+from coopnav_env.config import EnvConfig, build_config
+from coopnav_env.filter.kinematics import FloatArray
+from coopnav_env.sim.engine import BatchEngine, check_actions
+from coopnav_env.sim.observation import Float32Array
+from coopnav_env.sim.vector_env import AUTORESET_MODE, env_seed
+from coopnav_env.tasks.batch_task import BatchTask
+from coopnav_env.tasks.task_env import CoopNavTaskEnv, next_episode_seed
+
+StepResult = tuple[Float32Array, FloatArray, np.ndarray, np.ndarray, dict[str, Any]]
+
+
+class VectorCoopNavTaskEnv:
+    """E copies of :class:`~coopnav_env.tasks.task_env.CoopNavTaskEnv` as one batched env (see the module docstring).
+
+    Args:
+        n_envs: E.
+        scenario, **task_kwargs: as for :class:`CoopNavTaskEnv` (``team``, ``n_robots``, ``action_mode``,
+            ``reward``, env sections; ``render_mode`` is not supported).
+
+    Attributes ``n_envs``, ``n_agents``, ``possible_agents``, ``team``, ``action_mode``, ``max_cycles``,
+    ``single_observation_space``, ``single_action_space``, ``observation_layout``.
+    """
+
+    metadata: dict[str, Any] = {"name": "coopnav_task_vector_v0", "autoreset_mode": AUTORESET_MODE}  # noqa: RUF012
+
+    def __init__(self, n_envs: int, scenario: str = "short_loop", **task_kwargs: Any) -> None:
+        if not isinstance(n_envs, int) or n_envs < 1:
+            raise ValueError(f"n_envs must be an int >= 1, got {n_envs!r}")
+        if task_kwargs.get("render_mode") is not None:
+            raise ValueError("the task vector env does not render; use parallel_env(render_mode=...) for videos")
+        # The single task builds the team, spaces and per-episode configs: one place for all of them.
+        self.template = CoopNavTaskEnv(scenario, **task_kwargs)
+        template = self.template
+        self.metadata = {**self.metadata, "name": template.metadata["name"].replace("_v0", "_vector_v0")}
+        self.n_envs = n_envs
+        self.team = template.team
+        self.action_mode = template.action_mode
+        self.possible_agents = list(template.possible_agents)
+        self.n_agents = len(self.possible_agents)
+        self.observation_layout = template.observation_layout
+        self.single_observation_space = template.observation_space(self.possible_agents[0])
+        self.single_action_space = template.action_space(self.possible_agents[0])
+        self.max_cycles = template.max_cycles
+        self._config: EnvConfig = template.config
+        self.engine = BatchEngine(self._config, n_envs)
+        min_hold_s, threshold = template._hold
+        self.core = BatchTask(self.team.paths, self.team.required, self._config, template.env.observation_layout, n_envs,
+                              template.reward, template.observation_version, min_hold_s, threshold)
+        self._low: Float32Array = self.single_observation_space.low.astype(np.float32)
+        self._high: Float32Array = self.single_observation_space.high.astype(np.float32)
+        self._seed_streams = [np.random.default_rng() for _ in range(n_envs)]
+        self.episode_seeds: list[int] = [0] * n_envs
+        """The seed of each env's current episode (its obstacle layout and generator)."""
+        self._modes = [self.action_mode] * self.n_agents
+        self._raw: Float32Array | None = None
+        self._warned_clip = False
+
+    def _start(self, e: int, episode_seed: int) -> None:
+        """Env ``e``'s episode from ``episode_seed``, as :meth:`CoopNavTaskEnv.reset` builds and starts it."""
+        self.episode_seeds[e] = episode_seed
+        config = build_config(None, **self.team.env_kwargs(episode_seed, **self.template._overrides))
+        self.engine.reset_env(e, seeding.np_random(episode_seed)[0], config)
+
+    def _observe(self, ended: np.ndarray | None = None, observations: Float32Array | None = None) -> Float32Array:
+        """The task's observations after a step; with ``ended``, the restarted envs' rows of ``observations`` replaced."""
+        raw = self.engine.observations()
+        self._raw = raw
+        if ended is None or observations is None:
+            if ended is not None:
+                for e in np.flatnonzero(ended):
+                    self.core.reset_env(int(e), raw[e], self.engine.poses[e, :, :2])
+            return self.core.features(raw, self._low, self._high)
+        rows = np.flatnonzero(ended)
+        for e in rows:
+            self.core.reset_env(int(e), raw[e], self.engine.poses[e, :, :2])
+        observations = observations.copy()
+        observations[rows] = self.core.features(raw, self._low, self._high, rows)
+        return observations
+
+    def _infos(self) -> dict[str, Any]:
+        infos: dict[str, Any] = self.engine.info_arrays()
+        infos["route_laps"] = self.core.route_laps()
+        infos["loop_time_s"] = self.core.loop_time_s.copy()
+        return infos
+
+    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Float32Array, dict[str, Any]]:
+        """Start a new episode in every env (``options`` are not supported)."""
+        if options:
+            raise ValueError(f"the task vector env takes no reset options, got {sorted(options)}")
+        for e in range(self.n_envs):
+            if seed is not None:
+                episode_seed = env_seed(seed, e)
+                self._seed_streams[e] = np.random.default_rng(episode_seed)
+            else:
+                episode_seed = next_episode_seed(self._seed_streams[e])
+            self._start(e, episode_seed)
+        observations = self._observe(np.ones(self.n_envs, dtype=bool))
+        return observations, self._infos()
+
+    def _parse(self, actions: Any) -> FloatArray:
+        parsed = np.asarray(actions, dtype=np.float64)
+        expected = (self.n_envs, self.n_agents, self.single_action_space.shape[0])
+        if parsed.shape != expected:
+            raise ValueError(f"actions must have shape (n_envs, n_agents, action size) = {expected}, got {parsed.shape}")
+        if self.action_mode == "direct":
+            parsed, self._warned_clip = check_actions(parsed, self.possible_agents, self._warned_clip, stacklevel=5)
+        elif not np.isfinite(parsed).all():
+            where = np.argwhere(~np.isfinite(parsed))[0]
+            raise ValueError(f"env {int(where[0])}: action of {self.possible_agents[int(where[1])]} is not finite")
+        return parsed
+
+    def step(self, actions: Any) -> StepResult:
+        """One step of every env with ``actions (E, N, A)`` in the task's action mode."""
+        if self._raw is None:
+            raise RuntimeError("step() before reset(); call reset() first")
+        engine, core = self.engine, self.core
+        parsed = self._parse(actions)
+        direct = parsed if self.action_mode == "direct" else core.commands(self._raw, parsed, self._modes)
+        direct, self._warned_clip = check_actions(direct, self.possible_agents, self._warned_clip, stacklevel=4)
+        engine.step(direct)
+        core.set_broadcast(direct)
+        infos: dict[str, Any] = engine.info_arrays()
+        rewards, done, truncated = core.rewards(infos["position_error"], engine.poses[..., :2], infos["collisions"],
+                                                engine.num_cycles >= self.max_cycles)
+        infos["route_laps"] = core.route_laps()
+        infos["loop_time_s"] = core.loop_time_s.copy()
+        ended = done | truncated
+        observations = self._observe()
+        shape = (self.n_envs, self.n_agents)
+        terminations = np.broadcast_to(done[:, None], shape).copy()
+        truncations = np.broadcast_to(truncated[:, None], shape).copy()
+        if ended.any():
+            final_observation, final_info = observations, infos
+            for e in np.flatnonzero(ended):
+                self._start(int(e), next_episode_seed(self._seed_streams[e]))
+            observations = self._observe(ended, observations)
+            infos = {**self._infos(), "final_observation": final_observation, "final_info": final_info}
+        infos["_final"] = ended
+        return observations, rewards, terminations, truncations, infos
+
+    def close(self) -> None:
+        """Nothing to release (no renderer)."""
