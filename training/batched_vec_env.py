@@ -11,6 +11,11 @@ except SB3's list of info dicts, built from ``.tolist()`` rows):
 
 With ``team_reward`` every slot of an env gets the team's mean reward. ``seed(s)`` makes
 the next :meth:`reset` seed env k from ``(s, k)`` (:func:`coopnav_env.env_seed`).
+
+Over a task vector env (``coopnav_env.tasks.<name>_v0.vector_env``, what ``coopnav train
+--batched`` uses) it is :class:`training.vec_env.MultiAgentVecEnv`'s drop-in: the task's
+info keys, and the team's metrics under ``"team_episode"`` in the first slot of an env
+whose episode ended (:class:`training.metrics.EpisodeStats`, *training* reward).
 """
 
 from __future__ import annotations
@@ -23,8 +28,11 @@ import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
 from coopnav_env import VectorCoopNavEnv
+from coopnav_env.tasks.task_vector_env import VectorCoopNavTaskEnv
+from training.metrics import TEAM_EPISODE_KEY, EpisodeStats
 
 INFO_KEYS = ("position_error", "collisions")  # per slot and step (more cost more list work)
+TASK_INFO_KEYS = ("position_error", "collisions", "route_laps", "loop_time_s")  # training.vec_env's
 
 
 class BatchedVecEnv(VecEnv):  # type: ignore[misc]
@@ -36,11 +44,14 @@ class BatchedVecEnv(VecEnv):  # type: ignore[misc]
         info_keys: info arrays copied into each slot's dict every step.
     """
 
-    def __init__(self, env: VectorCoopNavEnv, team_reward: bool = True, info_keys: Sequence[str] = INFO_KEYS) -> None:
+    def __init__(self, env: VectorCoopNavEnv | VectorCoopNavTaskEnv, team_reward: bool = True,
+                 info_keys: Sequence[str] | None = None) -> None:
         self.env = env
         self.n_agents = env.n_agents
         self.team_reward = team_reward
-        self.info_keys = tuple(info_keys)
+        self.is_task = isinstance(env, VectorCoopNavTaskEnv)
+        self.info_keys = tuple(info_keys if info_keys is not None else TASK_INFO_KEYS if self.is_task else INFO_KEYS)
+        self._stats = [EpisodeStats(env.n_agents) for _ in range(env.n_envs)] if self.is_task else []
         super().__init__(env.n_envs * env.n_agents, env.single_observation_space, env.single_action_space)
         self._seed: int | None = None
         self._actions: np.ndarray | None = None
@@ -57,6 +68,8 @@ class BatchedVecEnv(VecEnv):  # type: ignore[misc]
     def reset(self) -> np.ndarray:
         seed, self._seed = self._seed, None
         observations, _ = self.env.reset(seed=seed)
+        for stats in self._stats:
+            stats.reset()
         self._reset_seeds()
         return observations.reshape(self.num_envs, -1)
 
@@ -67,6 +80,7 @@ class BatchedVecEnv(VecEnv):  # type: ignore[misc]
         assert self._actions is not None, "step_wait without step_async"
         observations, rewards, terminations, truncations, infos = self.env.step(self._actions)
         n = self.num_envs
+        team_episodes = self._team_episodes(rewards, infos) if self.is_task else {}
         if self.team_reward:  # cooperative: a robot that stops to serve as a beacon shares the others' gain
             rewards = np.repeat(rewards.mean(axis=1), self.n_agents)
         dones = (terminations | truncations).reshape(n)
@@ -79,7 +93,26 @@ class BatchedVecEnv(VecEnv):  # type: ignore[misc]
             for slot in np.flatnonzero(dones):
                 slot_infos[slot]["TimeLimit.truncated"] = bool(truncated[slot])
                 slot_infos[slot]["terminal_observation"] = final[slot]
+        for e, episode in team_episodes.items():
+            slot_infos[e * self.n_agents][TEAM_EPISODE_KEY] = episode
         return observations.reshape(n, -1), np.asarray(rewards, dtype=np.float32).reshape(n), dones, slot_infos
+
+    def _team_episodes(self, rewards: np.ndarray, infos: dict[str, Any]) -> dict[int, dict[str, float]]:
+        """Add the step to every env's team metrics; the metrics of the envs whose episode ended."""
+        final = infos["_final"]
+        step = infos["final_info"] if final.any() else infos  # this step's infos, before any reset
+        errors = step["position_error"]
+        ended: dict[int, dict[str, float]] = {}
+        agents, required = self.env.possible_agents, self.env.team.required
+        for e, stats in enumerate(self._stats):
+            stats.add(errors[e], rewards[e])
+            if final[e]:
+                loop_times, collisions = step["loop_time_s"][e].tolist(), step["collisions"][e].tolist()
+                last = {a: {"loop_time_s": None if np.isnan(t) else t, "collisions": c}
+                        for a, t, c in zip(agents, loop_times, collisions, strict=True)}
+                ended[e] = stats.result(last, agents, required)
+                stats.reset()
+        return ended
 
     def close(self) -> None:
         self.env.close()

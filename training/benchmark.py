@@ -1,10 +1,12 @@
 """End-to-end PPO throughput as JSON.
 
     python -m training.benchmark --scenario short_loop --n-robots 2 --timesteps 8192
+    python -m training.benchmark --scenario short_loop --n-robots 3 --n-envs 32 --batched --timesteps 65536
 
 ``agent_steps_per_s`` counts every robot's step (PPO samples), including
 rollout collection, the guided controller and the PPO updates;
-``task_agent_steps_per_s`` is the task alone with a constant guided action.
+``task_agent_steps_per_s`` is the task alone with a constant guided action (``--batched``: the
+task vector env of ``--n-envs`` copies, as training steps it).
 """
 
 from __future__ import annotations
@@ -18,11 +20,21 @@ import numpy as np
 import torch
 
 from coopnav_env import SCENARIOS, CoopNavTaskEnv, make_parser
+from coopnav_env.tasks.task_vector_env import VectorCoopNavTaskEnv
 from training.train import make_model, task_arguments
 
 
-def task_throughput(scenario_name: str, n_robots: int, action_mode: str, steps: int) -> float:
-    """Agent-steps/s of the task alone (no learning), constant action."""
+def task_throughput(scenario_name: str, n_robots: int, action_mode: str, steps: int, n_envs: int | None = None) -> float:
+    """Agent-steps/s of the task alone (no learning), constant action; ``n_envs``: the task vector env of that many."""
+    if n_envs is not None:
+        vector = VectorCoopNavTaskEnv(n_envs, **task_arguments(scenario_name, action_mode, n_robots))
+        vector.reset(seed=0)
+        action = np.tile([0.5, 0.0], (n_envs, vector.n_agents, 1))
+        rounds = max(steps // n_envs, 10)
+        start = time.perf_counter()
+        for _ in range(rounds):
+            vector.step(action)
+        return rounds * n_envs * vector.n_agents / (time.perf_counter() - start)
     task = CoopNavTaskEnv(**task_arguments(scenario_name, action_mode, n_robots))
     task.reset(seed=0)
     start, done = time.perf_counter(), 0
@@ -42,8 +54,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--timesteps", type=int, default=8192, help="agent-steps of PPO to time")
     parser.add_argument("--n-envs", type=int, default=2, help="task copies")
     parser.add_argument("--subprocess", action="store_true", help="run task copies in subprocesses")
+    parser.add_argument("--batched", action="store_true", help="step the copies as one task vector env")
+    parser.add_argument("--n-steps", type=int, default=None, help="PPO rollout steps per slot (default: train's)")
     args = parser.parse_args(argv)
-    model = make_model(args.scenario, args.action_mode, args.n_envs, seed=0, n_robots=args.n_robots, subprocess=args.subprocess)
+    ppo = {} if args.n_steps is None else {"n_steps": args.n_steps}
+    model = make_model(args.scenario, args.action_mode, args.n_envs, seed=0, n_robots=args.n_robots, subprocess=args.subprocess,
+                       batched=args.batched, **ppo)
     start = time.perf_counter()
     model.learn(args.timesteps)
     seconds = time.perf_counter() - start
@@ -56,10 +72,13 @@ def main(argv: list[str] | None = None) -> None:
         "action_mode": args.action_mode,
         "n_envs": args.n_envs,
         "subprocess": args.subprocess,
+        "batched": args.batched,
+        "n_steps": model.n_steps,
         "timesteps": int(model.num_timesteps),
         "seconds": round(seconds, 2),
         "agent_steps_per_s": round(model.num_timesteps / seconds, 1),
-        "task_agent_steps_per_s": round(task_throughput(args.scenario, args.n_robots, args.action_mode, 1000), 1),
+        "task_agent_steps_per_s": round(task_throughput(args.scenario, args.n_robots, args.action_mode, 1000,
+                                                        args.n_envs if args.batched else None), 1),
         "torch_threads": torch.get_num_threads(),
         "cpus": os.cpu_count(),
         "python": platform.python_version(),

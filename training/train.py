@@ -33,6 +33,8 @@ from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 import coopnav_env
 from coopnav_env import ACTION_MODES, SCENARIOS, TEAMS, RewardConfig, make_parser
 from coopnav_env.tasks.guided import HOLD_THRESHOLD, MIN_HOLD_S, OBSERVATION_VERSION
+from coopnav_env.tasks.task_vector_env import VectorCoopNavTaskEnv
+from training.batched_vec_env import BatchedVecEnv
 from training.central_critic import CentralCriticPolicy
 from training.metrics import AgentStepProgressBar, TeamMetricsCallback
 from training.vec_env import MultiAgentVecEnv
@@ -80,6 +82,7 @@ def make_model(
     critic: str = "local",
     normalize: bool = False,
     task_overrides: dict[str, Any] | None = None,
+    batched: bool = False,
     **ppo_overrides: Any,
 ) -> PPO:
     """A seeded PPO model on a fresh :class:`MultiAgentVecEnv` (env seeds ``seed .. seed + n_envs - 1``).
@@ -87,13 +90,21 @@ def make_model(
     ``reward`` shapes the *training* reward only (the arena always scores with the default
     :class:`RewardConfig`); ``init_from`` continues from saved weights (and its ``VecNormalize``
     statistics beside it, if any); ``critic`` is ``local`` or ``central`` (see the module docstring).
+    ``batched`` steps the copies as one task vector env (:class:`training.batched_vec_env.BatchedVecEnv`,
+    env seeds ``env_seed(seed, k)``; local critic only).
     """
     if critic not in CRITICS:
         raise ValueError(f"critic must be one of {CRITICS}, got {critic!r}")
     torch.set_num_threads(1)
     task_kwargs = task_arguments(scenario_name, action_mode, n_robots, team, reward, **(task_overrides or {}))
     central = critic == "central"
-    venv: Any = VecMonitor(MultiAgentVecEnv(task_kwargs, n_copies=n_envs, subprocess=subprocess, central_state=central))
+    if batched and (central or subprocess):
+        raise ValueError("batched training runs in-process with the local critic (no --critic central, no --subprocess)")
+    if batched:
+        base: Any = BatchedVecEnv(VectorCoopNavTaskEnv(n_envs, **task_kwargs))
+    else:
+        base = MultiAgentVecEnv(task_kwargs, n_copies=n_envs, subprocess=subprocess, central_state=central)
+    venv: Any = VecMonitor(base)
     if normalize:
         stats = None if init_from is None else Path(init_from).with_name(VECNORMALIZE_FILE)
         venv = VecNormalize.load(str(stats), venv) if stats is not None and stats.exists() else VecNormalize(venv)
@@ -133,7 +144,7 @@ def metadata(args: argparse.Namespace, model: PPO, seconds: float) -> dict[str, 
         "vecnormalize": VECNORMALIZE_FILE if args.normalize else None,
         "seed": args.seed,
         "n_envs": args.n_envs,
-        "train_reset_seeds": [args.seed, args.seed + args.n_envs - 1],  # later episodes continue these RNG streams
+        "train_reset_seeds": train_reset_seeds(args),  # later episodes continue these RNG streams
         "validation_seeds": [],  # seeds a selection among checkpoints used (training.arena refuses them too)
         "timesteps": int(model.num_timesteps),
         "wall_time_s": round(seconds, 1),
@@ -142,6 +153,14 @@ def metadata(args: argparse.Namespace, model: PPO, seconds: float) -> dict[str, 
         "ppo": {k: v for k, v in PPO_DEFAULTS.items() if k != "policy_kwargs"},
         "code_version": code_version(),
     }
+
+
+def train_reset_seeds(args: argparse.Namespace) -> list[int]:
+    """The lowest and highest reset seed of the training copies (``--batched``: ``env_seed(seed, k)``)."""
+    if getattr(args, "batched", False):
+        seeds = [coopnav_env.env_seed(args.seed, k) for k in range(args.n_envs)]
+        return [min(seeds), max(seeds)]
+    return [args.seed, args.seed + args.n_envs - 1]
 
 
 def model_task_kwargs(args: argparse.Namespace) -> dict[str, Any]:
@@ -171,6 +190,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of PPO and of the training reset seeds")
     parser.add_argument("--out", type=Path, default=Path("runs/ppo"), help="run folder: model, checkpoints, logs")
     parser.add_argument("--subprocess", action="store_true", help="run task copies in subprocesses")
+    parser.add_argument("--batched", action="store_true", help="step the task copies as one batched task vector env")
     parser.add_argument("--checkpoint-every", type=int, default=50_000, help="agent-steps between checkpoints")
     parser.add_argument("--no-progress-bar", action="store_true")
     default_weight = RewardConfig.error_weight_per_m
@@ -183,7 +203,7 @@ def main(argv: list[str] | None = None) -> None:
     model = make_model(
         args.scenario, args.action_mode, args.n_envs, args.seed, args.n_robots, args.team, args.subprocess,
         str(args.out / "tb"), reward, args.init_from, critic=args.critic, normalize=args.normalize,
-        task_overrides=model_task_kwargs(args),
+        task_overrides=model_task_kwargs(args), batched=args.batched,
         n_steps=args.n_steps, batch_size=min(PPO_DEFAULTS["batch_size"], args.n_steps * args.n_envs),
     )
     venv = model.get_env()

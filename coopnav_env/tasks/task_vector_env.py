@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import gymnasium
 import numpy as np
 from gymnasium.utils import seeding
 
@@ -162,6 +163,13 @@ class VectorCoopNavTaskEnv:
             infos = {**self._infos(), "final_observation": final_observation, "final_info": final_info}
         infos["_final"] = ended
         return observations, rewards, terminations, truncations, infos
+
+    render_mode: str | None = None
+    render_env = 0
+
+    def render(self) -> None:
+        """The task vector env does not render (``None``); record videos with ``parallel_env(render_mode=...)``."""
+        gymnasium.logger.warn("the task vector env does not render; use parallel_env(render_mode='rgb_array')")
 
     def close(self) -> None:
         """Nothing to release (no renderer)."""
