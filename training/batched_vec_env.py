@@ -82,7 +82,7 @@ class BatchedVecEnv(VecEnv):  # type: ignore[misc]
         n = self.num_envs
         team_episodes = self._team_episodes(rewards, infos) if self.is_task else {}
         if self.team_reward:  # cooperative: a robot that stops to serve as a beacon shares the others' gain
-            rewards = np.repeat(rewards.mean(axis=1), self.n_agents)
+            rewards = np.repeat(rewards.astype(np.float32).mean(axis=1), self.n_agents)  # as training.vec_env (float32)
         dones = (terminations | truncations).reshape(n)
         columns = {key: np.asarray(infos[key]).reshape(n).tolist() for key in self.info_keys}
         slot_infos: list[dict[str, Any]] = [dict(zip(columns, row)) for row in zip(*columns.values())] \

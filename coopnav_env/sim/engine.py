@@ -40,6 +40,7 @@ INFO_KEYS = (
     "seen_by_beacon", "sees_teammates", "beacon_terms", "teammate_terms", "injected", "collisions",
 )
 _ARRAY_KEYS = ("true_pose", "estimate", "covariance")
+_NEES_JITTER = 1e-9 * np.eye(3)  # keeps a collapsed cloud's covariance invertible in the NEES
 
 
 def check_actions(parsed: FloatArray, agents: Sequence[str], warned: bool, stacklevel: int = 4) -> tuple[FloatArray, bool]:
@@ -114,6 +115,7 @@ class BatchEngine:
         self.estimates = np.zeros((n_envs, n, 3))
         self.covariances = np.zeros((n_envs, n, 3, 3))
         self.ess = np.zeros((n_envs, n))  # effective sample size (not / M)
+        self.position_error = np.zeros((n_envs, n))  # |estimate - true| [m] (ground truth: rewards and infos)
         self.terms_used: IntArray = np.zeros((n_envs, n, 2), dtype=np.int64)
         self.updated: BoolArray = np.zeros((n_envs, n), dtype=bool)
         self.injected: IntArray = np.zeros((n_envs, n), dtype=np.int64)
@@ -121,6 +123,7 @@ class BatchEngine:
         """Every env's particles in one array: predict and estimate are one kernel call each."""
         self._batch: BatchWorld | None = None
         self._laser: BatchLaserScanner | None = None
+        self._restarted: list[int] = []  # envs with a new world since the batch was built
         self._scales = np.array([config.robot.max_speed_mps, config.robot.max_steering_rad])
 
     # -- episodes -------------------------------------------------------------
@@ -163,7 +166,7 @@ class BatchEngine:
             self.worlds[e], self.localizers[e] = world, localizer
         self.rngs[e] = rng
         self._started[e] = True
-        self._batch = self._laser = None  # new obstacles: rebuilt (once) at the next step
+        self._restarted.append(e)  # new obstacles: swapped into the batch (once) at the next step
         self.last_actions[e] = 0.0
         self.collisions[e] = 0
         self.num_cycles[e] = 0
@@ -177,13 +180,22 @@ class BatchEngine:
         self.detections.visible[e], self.detections.ranges[e] = sensed.visible, sensed.ranges
         self.detections.bearings[e] = sensed.bearings
         self._read_filter(e)
+        self.position_error[e] = np.linalg.norm(self.estimates[e, :, :2] - poses[:, :2], axis=-1)
 
     def _world_batch(self) -> tuple[BatchWorld, BatchLaserScanner]:
+        restarted, self._restarted = self._restarted, []
+        if self.n_envs == 1:
+            if restarted or self._batch is None or self._laser is None:  # a single world is its own batch
+                self._batch = self.worlds[0].batch
+                self._laser = BatchLaserScanner(self.config, self._batch)
+            return self._batch, self._laser
         if self._batch is None or self._laser is None:
             if not self._started.all():
                 raise RuntimeError(f"envs {np.flatnonzero(~self._started).tolist()} were never reset")
-            self._batch = self.worlds[0].batch if self.n_envs == 1 else BatchWorld(self.worlds)
+            self._batch = BatchWorld(self.worlds)
             self._laser = BatchLaserScanner(self.config, self._batch)
+        elif restarted:  # the laser rebuilds its geometry when the batch's version changes
+            self._batch.replace_many(restarted, [self.worlds[e] for e in restarted])
         return self._batch, self._laser
 
     def _read_filter(self, e: int) -> None:
@@ -224,8 +236,8 @@ class BatchEngine:
         collisions = batch.collisions()
         new_collisions = collisions - self.collisions
         self.collisions = collisions
-        errors = np.linalg.norm(self.estimates[..., :2] - poses[..., :2], axis=-1)
-        return -config.error_reward_weight * errors - config.collision_penalty * new_collisions
+        self.position_error = np.linalg.norm(self.estimates[..., :2] - poses[..., :2], axis=-1)
+        return -config.error_reward_weight * self.position_error - config.collision_penalty * new_collisions
 
     def _filter_step(self, commands: FloatArray) -> None:
         """Every env's localizer step, with predict and estimate batched over all E*N filters."""
@@ -261,11 +273,10 @@ class BatchEngine:
         ``true_pose`` and the errors are ground truth: for metrics and critics, never for actors.
         """
         poses, estimates, covariances = self.poses, self.estimates, self.covariances
-        errors = np.linalg.norm(estimates[..., :2] - poses[..., :2], axis=-1)
         residuals = poses - estimates
         residuals[..., 2] = wrap_angle(residuals[..., 2])
-        # NEES: residual' P^-1 residual; the jitter keeps a collapsed cloud's P invertible.
-        solved = np.linalg.solve(covariances + 1e-9 * np.eye(3), residuals[..., None])[..., 0]
+        # NEES: residual' P^-1 residual.
+        solved = np.linalg.solve(covariances + _NEES_JITTER, residuals[..., None])[..., 0]
         visible = self.detections.visible
         # Terms that reweighted the particles: none for a robot the filter did not update (e.g. stopped).
         applied = self.terms_used * self.updated[..., None]
@@ -273,7 +284,7 @@ class BatchEngine:
             "true_pose": poses.copy(),
             "estimate": estimates.copy(),
             "covariance": covariances.copy(),
-            "position_error": errors,
+            "position_error": self.position_error.copy(),
             "heading_error": np.abs(wrap_angle(estimates[..., 2] - poses[..., 2])),
             "nees": np.einsum("...i,...i->...", residuals, solved),
             "ess": self.ess.copy(),

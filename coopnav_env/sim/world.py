@@ -288,11 +288,16 @@ class BatchWorld:
         Raises:
             ValueError: when ``world`` has another configuration or ``e`` is out of range.
         """
-        if not same_but_obstacles(world.config, self.config):
-            raise ValueError("the new world must share the batch's EnvConfig (obstacles may differ)")
-        if not 0 <= e < self.n_envs:
-            raise ValueError(f"env index {e} out of range for {self.n_envs} envs")
-        self.worlds[e] = world
+        self.replace_many([e], [world])
+
+    def replace_many(self, envs: Sequence[int], worlds: Sequence[World]) -> None:
+        """:meth:`replace` for several envs at once (the geometry is restacked once)."""
+        for e, world in zip(envs, worlds, strict=True):
+            if not same_but_obstacles(world.config, self.config):
+                raise ValueError("the new world must share the batch's EnvConfig (obstacles may differ)")
+            if not 0 <= e < self.n_envs:
+                raise ValueError(f"env index {e} out of range for {self.n_envs} envs")
+            self.worlds[e] = world
         self._build_geometry()
         self.version += 1
 

@@ -1,0 +1,60 @@
+"""SB3 over the task vector env: the same slots, dones, infos and team metrics as the per-copy adapter."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+pytest.importorskip("torch")
+pytest.importorskip("stable_baselines3")
+
+from coopnav_env import env_seed
+from coopnav_env.tasks.task_vector_env import VectorCoopNavTaskEnv
+from training.batched_vec_env import BatchedVecEnv
+from training.metrics import TEAM_EPISODE_KEY
+from training.train import make_model
+from training.vec_env import INFO_KEYS, TaskRunner
+
+TASK = {"scenario": "tiny_loop", "team": "convoy", "n_robots": 2, "action_mode": "guided", "max_cycles": 12}
+
+
+def test_batched_adapter_matches_task_runners_seeded_like_its_envs() -> None:
+    n_envs, seed = 2, 3
+    venv = BatchedVecEnv(VectorCoopNavTaskEnv(n_envs, **TASK))
+    venv.seed(seed)
+    runners = [TaskRunner(TASK) for _ in range(n_envs)]
+    expected = np.concatenate([r.reset(env_seed(seed, k)) for k, r in enumerate(runners)])
+    np.testing.assert_array_equal(venv.reset(), expected)
+    rng = np.random.default_rng(0)
+    episodes = 0
+    for _ in range(30):  # truncated at 12 and 24: two team episodes per env
+        actions = rng.uniform(-1, 1, (venv.num_envs, 2))
+        obs, rewards, dones, infos = venv.step(actions)
+        parts = [r.step(actions[2 * k : 2 * k + 2]) for k, r in enumerate(runners)]
+        np.testing.assert_array_equal(obs, np.concatenate([p[0] for p in parts]))
+        np.testing.assert_array_equal(rewards, np.concatenate([p[1] for p in parts]))
+        np.testing.assert_array_equal(dones, np.concatenate([p[2] for p in parts]))
+        for got, want in zip(infos, [info for p in parts for info in p[3]], strict=True):
+            assert set(got) == set(want)
+            for key in INFO_KEYS:
+                assert got[key] == want[key] or (got[key] is None) == (want[key] is None) or \
+                    (math.isnan(got[key]) and want[key] is None), key
+            if "terminal_observation" in want:
+                np.testing.assert_array_equal(got["terminal_observation"], want["terminal_observation"])
+                assert got["TimeLimit.truncated"] is want["TimeLimit.truncated"]
+            if TEAM_EPISODE_KEY in want:
+                episodes += 1
+                for metric, value in want[TEAM_EPISODE_KEY].items():
+                    assert got[TEAM_EPISODE_KEY][metric] == pytest.approx(value, nan_ok=True), metric
+    assert episodes == 2 * n_envs
+
+
+def test_make_model_batched_learns_and_refuses_the_central_critic() -> None:
+    model = make_model("tiny_loop", "guided", 2, seed=0, n_robots=2, batched=True, n_steps=8, batch_size=16, n_epochs=1)
+    model.learn(32)
+    assert model.num_timesteps >= 32
+    assert model.get_env().get_attr("team")[0].n_robots == 2
+    with pytest.raises(ValueError, match="batched training"):
+        make_model("tiny_loop", "guided", 2, seed=0, n_robots=2, batched=True, critic="central")
