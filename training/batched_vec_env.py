@@ -103,6 +103,7 @@ class BatchedVecEnv(VecEnv):  # type: ignore[misc]
         step = infos["final_info"] if final.any() else infos  # this step's infos, before any reset
         errors = step["position_error"]
         ended: dict[int, dict[str, float]] = {}
+        assert isinstance(self.env, VectorCoopNavTaskEnv)
         agents, required = self.env.possible_agents, self.env.team.required
         for e, stats in enumerate(self._stats):
             stats.add(errors[e], rewards[e])
