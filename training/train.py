@@ -55,6 +55,21 @@ CRITICS = ("local", "central")
 VECNORMALIZE_FILE = "vecnormalize.pkl"  # beside model.zip; checkpoints: ppo_vecnormalize_<steps>_steps.pkl
 
 
+def single_thread_numba() -> None:
+    """Run the env's numba kernels on one thread while torch trains.
+
+    numba's OpenMP pool sets the process's OpenMP thread count at every threaded kernel
+    launch, and torch then runs its small matrix products on that many threads too: a
+    batched env of 32 x 3 robots trained at 267 agent-steps/s instead of 2,061 (measured,
+    docs/benchmarks.md). One thread for both is what 2 cores shared by env and learner afford.
+    """
+    try:
+        import numba
+    except ImportError:  # pragma: no cover - numba is a core dependency
+        return
+    numba.set_num_threads(1)
+
+
 def task_arguments(
     scenario_name: str, action_mode: str, n_robots: int | None = None, team: str | None = None,
     reward: RewardConfig | None = None, **overrides: Any,
@@ -96,6 +111,7 @@ def make_model(
     if critic not in CRITICS:
         raise ValueError(f"critic must be one of {CRITICS}, got {critic!r}")
     torch.set_num_threads(1)
+    single_thread_numba()
     task_kwargs = task_arguments(scenario_name, action_mode, n_robots, team, reward, **(task_overrides or {}))
     central = critic == "central"
     if batched and (central or subprocess):
