@@ -58,3 +58,16 @@ def test_make_model_batched_learns_and_refuses_the_central_critic() -> None:
     assert model.get_env().get_attr("team")[0].n_robots == 2
     with pytest.raises(ValueError, match="batched training"):
         make_model("tiny_loop", "guided", 2, seed=0, n_robots=2, batched=True, critic="central")
+
+
+def test_train_batched_writes_the_env_seeds_it_reset_with(tmp_path) -> None:
+    import json
+
+    from training.train import main
+
+    main(["--scenario", "tiny_loop", "--n-robots", "2", "--batched", "--n-envs", "2", "--timesteps", "16", "--n-steps", "8",
+          "--out", str(tmp_path), "--no-progress-bar", "--seed", "5"])
+    meta = json.loads((tmp_path / "model.json").read_text())
+    seeds = [env_seed(5, k) for k in range(2)]
+    assert meta["train_reset_seeds"] == [min(seeds), max(seeds)]
+    assert meta["n_robots"] == 2 and (tmp_path / "model.zip").exists()
