@@ -140,3 +140,11 @@ def test_task_vector_results_do_not_depend_on_the_numba_thread_count() -> None:
     for key in KEYS:
         for a, b in zip(one[key], two[key], strict=True):
             np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize(("name", "team"), [("far_loop", "propagator"), ("short_loop", "opposite_directions")])
+def test_teams_with_several_paths_and_fusion_roles_match(name: str, team: str) -> None:
+    module = importlib.import_module(f"coopnav_env.tasks.{name}_v0")
+    n = 3 if team == "propagator" else 2
+    actions = np.random.default_rng(6).uniform(-1, 1, (45, 2, n, 2))
+    assert compare(module, 2, 4, actions, team=team, max_cycles=20, filter={"n_particles": 64}) == 4
