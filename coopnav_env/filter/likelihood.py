@@ -130,19 +130,6 @@ def range_bearing_jacobian(poses: FloatArray, anchors: FloatArray, robot_observe
     return jacobian
 
 
-def anchor_jacobian(poses: FloatArray, anchors: FloatArray, robot_observes: NDArray[np.bool_]) -> FloatArray:
-    """Range and bearing of each term differentiated by the *anchor's* pose, ``(K, 2, 3)``.
-
-    As :func:`range_bearing_jacobian` but by the anchor's x [m], y [m] and heading [rad]:
-    the position columns change sign, and the anchor's heading enters only the bearings
-    the anchor measures.
-    """
-    jacobian = -range_bearing_jacobian(poses, anchors, robot_observes)
-    jacobian[:, 1, 2] = np.where(robot_observes, 0.0, -1.0)
-    jacobian[:, 0, 2] = 0.0
-    return jacobian
-
-
 def extra_variances(
     n_terms: int,
     robot_observes: NDArray[np.bool_],
