@@ -60,17 +60,53 @@ def _predict(
         for m in range(n_particles):
             speed = controls[b, 0] + control_std[b, 0] * noise[b, m, 0]
             second = controls[b, 1] + control_std[b, 1] * noise[b, m, 1]
-            second = min(max(second, -second_limit), second_limit)
-            yaw_rate = speed * math.tan(second) / wheelbase if yaw_mode == YAW_FROM_STEERING else second
-            half = 0.5 * yaw_rate * dt
-            h2 = half * half
-            # sin(h)/h: the Taylor series is exact to 1e-12 for |h| < 0.05 and saves a sin call.
-            sinc = 1.0 - h2 / 6.0 * (1.0 - h2 / 20.0) if abs(half) < 0.05 else math.sin(half) / half
-            chord = speed * dt * sinc
-            theta = particles[b, m, 2]
-            particles[b, m, 0] += chord * math.cos(theta + half)
-            particles[b, m, 1] += chord * math.sin(theta + half)
-            particles[b, m, 2] = _wrap(theta + 2.0 * half)
+            _advance(particles, b, m, speed, second, yaw_mode, wheelbase, dt, second_limit)
+
+
+def _predict_rows(
+    particles: np.ndarray,
+    rows: np.ndarray,
+    controls: np.ndarray,
+    control_std: np.ndarray,
+    noise: np.ndarray,
+    yaw_mode: int,
+    wheelbase: float,
+    dt: float,
+    second_limit: float,
+) -> None:
+    # _predict for the filters ``rows`` (R,) only: controls, control_std (R, 2) and noise (R, M, 2) per listed row.
+    n_particles = particles.shape[1]
+    for r in range(rows.shape[0]):
+        b = rows[r]
+        for m in range(n_particles):
+            speed = controls[r, 0] + control_std[r, 0] * noise[r, m, 0]
+            second = controls[r, 1] + control_std[r, 1] * noise[r, m, 1]
+            _advance(particles, b, m, speed, second, yaw_mode, wheelbase, dt, second_limit)
+
+
+def _advance(
+    particles: np.ndarray,
+    b: int,
+    m: int,
+    speed: float,
+    second: float,
+    yaw_mode: int,
+    wheelbase: float,
+    dt: float,
+    second_limit: float,
+) -> None:
+    # One particle's exact arc under its noisy inputs (speed, second).
+    second = min(max(second, -second_limit), second_limit)
+    yaw_rate = speed * math.tan(second) / wheelbase if yaw_mode == YAW_FROM_STEERING else second
+    half = 0.5 * yaw_rate * dt
+    h2 = half * half
+    # sin(h)/h: the Taylor series is exact to 1e-12 for |h| < 0.05 and saves a sin call.
+    sinc = 1.0 - h2 / 6.0 * (1.0 - h2 / 20.0) if abs(half) < 0.05 else math.sin(half) / half
+    chord = speed * dt * sinc
+    theta = particles[b, m, 2]
+    particles[b, m, 0] += chord * math.cos(theta + half)
+    particles[b, m, 1] += chord * math.sin(theta + half)
+    particles[b, m, 2] = _wrap(theta + 2.0 * half)
 
 
 def _term_value(
@@ -237,7 +273,9 @@ def _gather_rows(particles: np.ndarray, rows: np.ndarray, indexes: np.ndarray) -
 if AVAILABLE:
     _wrap = numba.njit(cache=True, inline="always")(_wrap)
     _term_value = numba.njit(cache=True, inline="always")(_term_value)
+    _advance = numba.njit(cache=True, inline="always")(_advance)
     predict = numba.njit(cache=True)(_predict)
+    predict_rows = numba.njit(cache=True)(_predict_rows)
     predict_parallel = numba.njit(cache=True, parallel=True)(_predict)
     accumulate_log_likelihood = numba.njit(cache=True)(_accumulate_log_likelihood)
     weighted_pose_mean = numba.njit(cache=True)(_weighted_pose_mean)
@@ -249,6 +287,7 @@ else:  # pragma: no cover
     systematic_resample_rows = _systematic_resample_rows  # type: ignore[assignment]
     gather_rows = _gather_rows  # type: ignore[assignment]
     predict = predict_parallel = _predict  # type: ignore[assignment]
+    predict_rows = _predict_rows  # type: ignore[assignment]
     accumulate_log_likelihood = _accumulate_log_likelihood  # type: ignore[assignment]
     weighted_pose_mean = weighted_pose_mean_parallel = _weighted_pose_mean  # type: ignore[assignment]
     add_and_normalize = _add_and_normalize  # type: ignore[assignment]

@@ -140,7 +140,11 @@ def regularization_bandwidth(n_particles: int, dimension: int = 3) -> float:
 
 
 def roughening_jitter(
-    particles: FloatArray, scale: float, min_std: FloatArray, rng: np.random.Generator
+    particles: FloatArray,
+    scale: float,
+    min_std: FloatArray,
+    rng: np.random.Generator,
+    covariance: FloatArray | None = None,
 ) -> FloatArray:
     """Gaussian jitter ``(B, M, 3)`` shaped like each cloud's spread, for roughening after resampling.
 
@@ -153,10 +157,12 @@ def roughening_jitter(
         scale: multiplies the optimal bandwidth ``h`` (1 = Musso et al.'s choice).
         min_std: ``(3,)`` floor of the kernel's std per axis ([m], [m], [rad]).
         rng: the filter's generator.
+        covariance: ``(B, 3, 3)`` each cloud's covariance if the caller has it (e.g. from a
+            kernel); None: computed here.
     """
     n_rows, n_particles = particles.shape[:2]
-    weights = np.full((n_rows, n_particles), 1.0 / n_particles)
-    _, covariance = weighted_pose_mean(particles, weights, 0.0)
+    if covariance is None:
+        _, covariance = weighted_pose_mean(particles, np.full((n_rows, n_particles), 1.0 / n_particles), 0.0)
     covariance = covariance + np.diag(np.asarray(min_std, dtype=np.float64) ** 2)[None]
     factor = np.linalg.cholesky(covariance)
     draws = rng.standard_normal((n_rows, n_particles, 3))
@@ -248,21 +254,27 @@ class ParticleFilter:
         control_std: FloatArray,
         dt: float,
         second_limit: float | None = None,
+        rows: IntArray | None = None,
     ) -> None:
         """Propagate every particle with its own noisy copy of the controls (eq. 7-8).
 
         Args:
             model: motion model.
-            controls: ``(B, 2)`` inputs of each filter's robot.
-            control_std: ``(B, 2)`` std of the Gaussian input noise per filter.
+            controls: ``(B, 2)`` inputs of each filter's robot (``(R, 2)`` with ``rows``).
+            control_std: ``(B, 2)`` std of the Gaussian input noise per filter (``(R, 2)`` with ``rows``).
             dt: step [s].
             second_limit: clip each particle's noisy second input to ``[-limit, limit]``
                 (the steering stop [rad] of a bicycle, which the true steering obeys); None: no clip.
+            rows: ``(R,)`` distinct filters to propagate; the others keep their particles (and
+                no noise is drawn for them). None: every filter.
         """
         controls = np.asarray(controls, dtype=np.float64)
         control_std = np.asarray(control_std, dtype=np.float64)
         limit = math.inf if second_limit is None else float(second_limit)
         motion = kernel_motion(model)
+        if rows is not None:
+            self._predict_rows(model, np.asarray(rows, dtype=np.int64), controls, control_std, dt, limit)
+            return
         if self.backend == "numba" and motion is not None:
             noise = self.rng.standard_normal((*self.particles.shape[:2], 2))
             predict_kernel(self.particles)(self.particles, controls, control_std, noise, *motion, dt, limit)
@@ -270,6 +282,18 @@ class ParticleFilter:
         noise = self.rng.standard_normal((*self.particles.shape[:2], 2)) * np.asarray(control_std)[:, None, :]
         u = controls[:, None, :] + noise
         self.particles = model.step(self.particles, u[..., 0], np.clip(u[..., 1], -limit, limit), dt)
+
+    def _predict_rows(
+        self, model: MotionModel, rows: IntArray, controls: FloatArray, control_std: FloatArray, dt: float, limit: float
+    ) -> None:
+        """:meth:`predict` of the filters ``rows`` only (same draws per listed row as a full predict of R filters)."""
+        motion = kernel_motion(model)
+        noise = self.rng.standard_normal((rows.size, self.n_particles, 2))
+        if self.backend == "numba" and motion is not None:
+            kernels.predict_rows(self.particles, rows, controls, control_std, noise, *motion, dt, limit)
+            return
+        u = controls[:, None, :] + noise * control_std[:, None, :]
+        self.particles[rows] = model.step(self.particles[rows], u[..., 0], np.clip(u[..., 1], -limit, limit), dt)
 
     def update(self, log_likelihood: FloatArray, mask: NDArray[np.bool_] | None = None) -> None:
         """Multiply the weights of filters in ``mask`` by ``exp(log_likelihood)``.
@@ -310,49 +334,65 @@ class ParticleFilter:
             self._ess = effective_sample_size(self.weights)
         return self._ess
 
-    def resample(self, threshold_fraction: float) -> NDArray[np.bool_]:
+    def resample(self, threshold_fraction: float, rows: NDArray[np.bool_] | None = None) -> NDArray[np.bool_]:
         """Resample the filters whose ESS is below ``threshold_fraction * M``.
+
+        Args:
+            threshold_fraction: ESS threshold as a share of M.
+            rows: ``(B,)`` filters to consider (e.g. those just updated: the ESS of the
+                others has not changed); None: all.
 
         Returns:
             ``(B,)`` mask of the filters that were resampled (their weights reset to 1/M).
         """
-        needed = self.effective_sample_size() < threshold_fraction * self.n_particles
+        if rows is None:
+            ess = self.effective_sample_size()
+        else:
+            ess = np.full(self.n_filters, np.inf)
+            ess[rows] = effective_sample_size(np.exp(self.log_weights[rows]))
+        needed = ess < threshold_fraction * self.n_particles
         if needed.any():
-            rows = np.flatnonzero(needed)
+            chosen = np.flatnonzero(needed)
+            weights = np.exp(self.log_weights[chosen])
             if self.backend == "numba":
                 if self.resample_fn is systematic_resample:
                     # Same draws as systematic_resample: one uniform offset per row.
-                    offsets = self.rng.random((len(rows), 1))[:, 0]
-                    indexes = np.empty((len(rows), self.n_particles), dtype=np.int64)
-                    kernels.systematic_resample_rows(self.weights[rows], offsets, indexes)
+                    offsets = self.rng.random((len(chosen), 1))[:, 0]
+                    indexes = np.empty((len(chosen), self.n_particles), dtype=np.int64)
+                    kernels.systematic_resample_rows(weights, offsets, indexes)
                 else:
-                    indexes = self.resample_fn(self.weights[rows], self.rng)
-                kernels.gather_rows(self.particles, rows, indexes)
+                    indexes = self.resample_fn(weights, self.rng)
+                kernels.gather_rows(self.particles, chosen, indexes)
             else:
-                indexes = self.resample_fn(self.weights[rows], self.rng)
-                self.particles[rows] = np.take_along_axis(self.particles[rows], indexes[..., None], axis=1)
-            self.log_weights[rows] = -np.log(self.n_particles)
+                indexes = self.resample_fn(weights, self.rng)
+                self.particles[chosen] = np.take_along_axis(self.particles[chosen], indexes[..., None], axis=1)
+            self.log_weights[chosen] = -np.log(self.n_particles)
             self._ess = None
         return needed
 
-    def roughen(self, rows: NDArray[np.bool_], scale: float, min_std: FloatArray) -> None:
+    def roughen(
+        self, rows: NDArray[np.bool_], scale: float, min_std: FloatArray, covariance: FloatArray | None = None
+    ) -> None:
         """Regularize the filters in ``rows`` (just resampled): jitter every particle by the cloud's kernel.
 
-        See :func:`roughening_jitter`; a no-op when ``scale`` is 0 or no row is selected.
+        See :func:`roughening_jitter` (``covariance`` ``(R, 3, 3)`` of the selected clouds, if
+        known); a no-op when ``scale`` is 0 or no row is selected.
         """
         selected = np.flatnonzero(rows)
         if scale <= 0 or len(selected) == 0:
             return
-        jitter = roughening_jitter(self.particles[selected], scale, min_std, self.rng)
+        jitter = roughening_jitter(self.particles[selected], scale, min_std, self.rng, covariance)
         moved = self.particles[selected] + jitter
         moved[..., 2] = wrap_angle(moved[..., 2])
         self.particles[selected] = moved
 
-    def estimate(self, min_weight: float = 0.0) -> tuple[FloatArray, FloatArray]:
-        """Pose estimate ``(B, 3)`` and covariance ``(B, 3, 3)`` (eq. 4)."""
+    def estimate(self, min_weight: float = 0.0, rows: IntArray | None = None) -> tuple[FloatArray, FloatArray]:
+        """Pose estimate ``(B, 3)`` and covariance ``(B, 3, 3)`` (eq. 4); of filters ``rows (R,)`` only if given."""
+        particles = self.particles if rows is None else self.particles[rows]
+        weights = np.exp(self.log_weights if rows is None else self.log_weights[rows])
         if self.backend == "numba":
-            mean = np.empty((self.n_filters, 3))
-            covariance = np.empty((self.n_filters, 3, 3))
-            mean_kernel(self.particles)(self.particles, self.weights, float(min_weight), mean, covariance)
+            mean = np.empty((particles.shape[0], 3))
+            covariance = np.empty((particles.shape[0], 3, 3))
+            mean_kernel(particles)(particles, weights, float(min_weight), mean, covariance)
             return mean, covariance
-        return weighted_pose_mean(self.particles, self.weights, min_weight)
+        return weighted_pose_mean(particles, weights, min_weight)

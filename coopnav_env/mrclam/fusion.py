@@ -47,9 +47,11 @@ _LOG_2PI = float(np.log(2.0 * np.pi))
 class Fuser:
     """Applies the planned terms of measurement steps to the batched filter; counts what it did.
 
+    Everything about a landmark term that does not depend on the filter (anchor pose,
+    noise variances, gate threshold) is worked out once for the whole plan; a step
+    only slices it and fills in its teammate terms.
+
     Attributes:
-        terms_used: ``(B, 2)`` terms fused per robot: landmark, teammate.
-        gated: ``(B,)`` terms rejected by the gate.
         injected: ``(B,)`` particles replaced by recovery draws.
     """
 
@@ -58,58 +60,89 @@ class Fuser:
     ) -> None:
         self.plan = plan
         self.config = config
+        self.n_robots = n_robots
         self.landmark_poses = np.column_stack([landmark_xy, np.zeros(len(landmark_xy))])
         self.model = config.measurement_model()
         self.log_inlier = float(np.log1p(-config.outlier_probability))
         self.log_outlier = float(np.log(config.outlier_probability) - np.log(config.outlier_range_max_m) - _LOG_2PI)
         self.gate = -2.0 * float(np.log(config.gate_probability))
         self.monitor = LikelihoodMonitor(n_robots, config.injection_alpha_slow, config.injection_alpha_fast)
-        self.terms_used = np.zeros((n_robots, 2), dtype=np.int64)
-        self.gated = np.zeros(n_robots, dtype=np.int64)
         self.injected = np.zeros(n_robots, dtype=np.int64)
         self.min_std = np.asarray(config.roughening_min_std, dtype=np.float64)
+        self.landmark = plan.anchor < plan.n_landmarks
+        self.anchors = np.zeros((plan.anchor.size, 3))
+        self.anchors[self.landmark] = self.landmark_poses[plan.anchor[self.landmark]]
+        self.growth = (config.range_sigma_per_m * plan.measured_range) ** 2  # range noise grows with range
+        self.range_var = config.range_sigma_m**2 + self.growth
+        self.bearing_var = np.full(plan.anchor.size, config.bearing_sigma_rad**2)
+        self.threshold = self._threshold(self.range_var, self.bearing_var)
+        self.fused = np.zeros(plan.anchor.size, dtype=bool)
+        self.applied = np.zeros(plan.anchor.size, dtype=bool)
+        steps = np.repeat(np.arange(plan.offsets.size - 1), np.diff(plan.offsets))
+        if np.any((np.diff(steps) == 0) & (np.diff(plan.robot) < 0)):
+            raise ValueError("the term plan must list each step's terms by robot")
+
+    @property
+    def terms_used(self) -> np.ndarray:
+        """``(B, 2)`` terms fused per robot: landmark, teammate."""
+        kinds = 2 * self.plan.robot + (~self.landmark).astype(np.int64)
+        return np.bincount(kinds[self.fused], minlength=2 * self.n_robots).reshape(self.n_robots, 2)
+
+    @property
+    def gated(self) -> np.ndarray:
+        """``(B,)`` terms rejected by the gate (of the steps applied so far)."""
+        return np.bincount(self.plan.robot[self.applied & ~self.fused], minlength=self.n_robots)
 
     def apply(self, pf: ParticleFilter, step: int) -> None:
         """Fuse the terms of ``step`` (each robot's clock is at its measurement time)."""
-        rows = slice(int(self.plan.offsets[step]), int(self.plan.offsets[step + 1]))
-        if rows.start == rows.stop:
+        start, stop = int(self.plan.offsets[step]), int(self.plan.offsets[step + 1])
+        if start == stop:
             return
-        plan = self.plan
-        robot = plan.robot[rows]
-        landmark = plan.is_landmark(rows)
-        anchors = np.empty((robot.size, 3))
-        anchors[landmark] = self.landmark_poses[plan.anchor[rows][landmark]]
-        covariances = None
+        plan, rows = self.plan, slice(start, stop)
+        robot, landmark, observes = plan.robot[rows], self.landmark[rows], plan.robot_observes[rows]
+        anchors, covariances = self.anchors[rows], None
+        range_var, bearing_var, threshold = self.range_var[rows], self.bearing_var[rows], self.threshold[rows]
         if not landmark.all():
-            covariances = np.zeros((robot.size, 3, 3))
-            teammates = plan.anchor[rows][~landmark] - plan.n_landmarks
-            moves = plan.teammate_move[rows][~landmark]
-            anchors[~landmark], covariances[~landmark] = self._communicated(pf, teammates, moves)
-            if not self.config.teammate_uncertainty:
-                covariances = None
-        measured_range = plan.measured_range[rows]
-        growth = (self.config.range_sigma_per_m * measured_range) ** 2
-        range_var, bearing_var = extra_variances(robot.size, plan.robot_observes[rows], measured_range, covariances, growth)
-        range_var += self.config.range_sigma_m**2
-        bearing_var += self.config.bearing_sigma_rad**2
-        args = (anchors, plan.robot_observes[rows], measured_range, plan.measured_bearing[rows], covariances)
-        mixture, best, gated = self._evaluate(pf, robot, args, range_var, bearing_var)
-        keep = ~gated
-        self.gated += np.bincount(robot[gated], minlength=pf.n_filters)
+            team = ~landmark
+            anchors = anchors.copy()
+            anchors[team], team_covariance = self._communicated(
+                pf, plan.anchor[rows][team] - plan.n_landmarks, plan.teammate_move[rows][team]
+            )
+            if self.config.teammate_uncertainty:
+                covariances = np.zeros((robot.size, 3, 3))
+                covariances[team] = team_covariance
+                extra_range, extra_bearing = extra_variances(
+                    int(team.sum()), observes[team], plan.measured_range[rows][team], team_covariance
+                )
+                range_var, bearing_var = range_var.copy(), bearing_var.copy()
+                range_var[team] += extra_range
+                bearing_var[team] += extra_bearing
+                threshold = self._threshold(range_var, bearing_var)
+        args = (anchors, observes, plan.measured_range[rows], plan.measured_bearing[rows], covariances)
+        mixture = self._evaluate(pf, robot, args, self.growth[rows])
+        best = mixture.max(axis=1)
+        # The mixture is increasing in the Gaussian density, so the gate on the best particle's
+        # Mahalanobis distance is a threshold on its mixture value.
+        keep = best >= threshold
+        self.fused[rows], self.applied[rows] = keep, True
+        gated = ~keep
         # Per robot: log of the weighted mean likelihood of its fused terms (the update's normalizer)...
         log_mean = np.zeros(pf.n_filters)
         if keep.any():
-            kinds = 2 * robot[keep] + (~landmark[keep]).astype(np.int64)  # terms_used[robot, kind] as a flat index
-            self.terms_used += np.bincount(kinds, minlength=self.terms_used.size).reshape(self.terms_used.shape)
+            kept = robot[keep]
+            # A step's terms come by robot: one segment sum per robot (no one-hot matmul: 0 * -inf would be NaN).
+            first = np.flatnonzero(np.concatenate([[True], kept[1:] != kept[:-1]]))
             total = np.zeros(pf.log_weights.shape)
-            np.add.at(total, robot[keep], mixture[keep])  # not a one-hot matmul: 0 * -inf would be NaN
+            total[kept[first]] = np.add.reduceat(mixture[keep], first, axis=0)
             mask = np.zeros(pf.n_filters, dtype=bool)
-            mask[robot[keep]] = True
+            mask[kept] = True
             before = pf.log_weights[:, 0].copy()
             pf.update(total, mask)
             log_mean = np.where(mask, before + total[:, 0] - pf.log_weights[:, 0], 0.0)
-            resampled = pf.resample(self.config.resample_threshold)
-            pf.roughen(resampled, self.config.roughening_scale, self.min_std)
+            resampled = pf.resample(self.config.resample_threshold, mask)
+            if resampled.any() and self.config.roughening_scale > 0:
+                _, cloud = pf.estimate(rows=np.flatnonzero(resampled))
+                pf.roughen(resampled, self.config.roughening_scale, self.min_std, cloud)
         if self.config.injection:
             # ... plus, for each gated term, its best particle's likelihood (an upper bound of the mean).
             log_mean += np.bincount(robot[gated], weights=best[gated], minlength=pf.n_filters)
@@ -121,12 +154,15 @@ class Fuser:
                 lost = suspicious[fractions[suspicious] >= self.config.injection_min_fraction]
                 self._inject(pf, lost, fractions, robot, landmark & gated, anchors, args, range_var, bearing_var)
 
-    def _evaluate(
-        self, pf: ParticleFilter, robot: np.ndarray, args: tuple, range_var: FloatArray, bearing_var: FloatArray
-    ) -> tuple[FloatArray, FloatArray, np.ndarray]:
-        """Mixture log likelihood ``(K, M)`` of each term, its best value ``(K,)``, and the gated terms ``(K,)``."""
+    def _threshold(self, range_var: FloatArray, bearing_var: FloatArray) -> FloatArray:
+        """``(K,)`` the mixture log likelihood of a particle exactly at the gate of each term."""
+        norm = -0.5 * (np.log(range_var) + np.log(bearing_var)) - _LOG_2PI
+        return np.logaddexp(self.log_inlier + norm - 0.5 * self.gate, self.log_outlier)
+
+    def _evaluate(self, pf: ParticleFilter, robot: np.ndarray, args: tuple, growth: FloatArray) -> FloatArray:
+        """Mixture log likelihood ``(K, M)`` of each term."""
         anchors, observes, measured_range, measured_bearing, covariances = args
-        mixture = accumulate_term_log_likelihood(
+        return accumulate_term_log_likelihood(
             self.model,
             pf.particles[robot],
             np.arange(robot.size),
@@ -136,14 +172,8 @@ class Fuser:
             measured_bearing,
             covariances,
             backend=pf.backend,
-            extra_range_var=(self.config.range_sigma_per_m * measured_range) ** 2,
+            extra_range_var=growth,
         )
-        # The mixture is increasing in the Gaussian density, so the gate on the best particle's
-        # Mahalanobis distance is a threshold on its mixture value.
-        norm = -0.5 * (np.log(range_var) + np.log(bearing_var)) - _LOG_2PI
-        threshold = np.logaddexp(self.log_inlier + norm - 0.5 * self.gate, self.log_outlier)
-        best = mixture.max(axis=1)
-        return mixture, best, best < threshold
 
     def _inject(
         self,
@@ -193,6 +223,7 @@ class Fuser:
 
     def _communicated(self, pf: ParticleFilter, teammates: np.ndarray, moves: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Teammates' broadcast estimates, advanced by their own odometry ``moves (K, 2)`` to the measurement times."""
-        mean, covariance = pf.estimate()
+        robots, which = np.unique(teammates, return_inverse=True)
+        mean, covariance = pf.estimate(rows=robots)
         extra = np.diag([self.config.teammate_extra_std_m**2] * 2 + [self.config.teammate_extra_heading_std_rad**2])
-        return UnicycleModel().step(mean[teammates], moves[:, 0], moves[:, 1], 1.0), covariance[teammates] + extra
+        return UnicycleModel().step(mean[which], moves[:, 0], moves[:, 1], 1.0), covariance[which] + extra

@@ -22,7 +22,7 @@ from coopnav_env.filter.particle_filter import ParticleFilter
 from coopnav_env.mrclam.fusion import Fuser
 from coopnav_env.mrclam.loader import MrclamDataset
 from coopnav_env.mrclam.schedule import OdometryIntegral, Schedule, build_schedule
-from coopnav_env.mrclam.terms import plan_terms
+from coopnav_env.mrclam.terms import TermPlan, plan_terms
 
 MODES: dict[str, str] = {"landmarks": "beacon_only", "cooperative": "all", "beacon_first": "beacon_first"}
 """Replay mode -> fusion rule of :func:`select_terms`."""
@@ -129,17 +129,32 @@ def initial_poses(dataset: MrclamDataset, t: float = 0.0) -> FloatArray:
 
 
 def control_std(config: ReplayConfig, schedule: Schedule) -> FloatArray:
-    """``(S, B, 2)`` std of the integrated-input error of every step."""
-    dt = np.maximum(schedule.duration, 1e-12)
-    v = np.abs(schedule.displacement[..., 0]) / dt
-    w = np.abs(schedule.displacement[..., 1]) / dt
-    std = np.empty(schedule.displacement.shape)
-    std[..., 0] = np.hypot(config.speed_noise_per_speed * v, config.speed_noise_per_turn_m * w)
-    std[..., 1] = np.hypot(config.turn_noise_per_speed_radpm * v, config.turn_noise_per_turn * w)
-    std *= np.sqrt(config.noise_correlation_s * schedule.duration)[..., None]
-    # Where the log has a hole the command is unknown but constant-ish: an error growing with the hole's length.
-    gap = np.array([config.gap_speed_std_mps, config.gap_turn_std_radps]) * schedule.uncovered[..., None]
-    return np.hypot(std, gap)
+    """``(S, B, 2)`` std of the integrated-input error of every step.
+
+    The variance is ``tau`` times the time integral of the rate-dependent variance
+    (``(a1 v)^2 + (a2 omega)^2`` for speed, ``(a3 v)^2 + (a4 omega)^2`` for yaw rate)
+    over the move, plus ``tau`` times the gap variance per second of uncovered time,
+    so it does not depend on how the schedule cuts the time: one move over an
+    interval has the variance of many short moves over it.
+    """
+    v2, w2 = schedule.squared[..., 0], schedule.squared[..., 1]
+    variance = np.empty(schedule.squared.shape)
+    variance[..., 0] = config.speed_noise_per_speed**2 * v2 + config.speed_noise_per_turn_m**2 * w2
+    variance[..., 1] = config.turn_noise_per_speed_radpm**2 * v2 + config.turn_noise_per_turn**2 * w2
+    # Where the log has a hole the command is unknown: an input error of the commands' spread, correlated
+    # over the same tau, so its variance too is additive in time (one hole cut in pieces keeps its variance).
+    gap = np.array([config.gap_speed_std_mps, config.gap_turn_std_radps]) ** 2 * schedule.uncovered[..., None]
+    return np.sqrt(config.noise_correlation_s * (variance + gap))
+
+
+def needed_robots(schedule: Schedule, plan: TermPlan) -> np.ndarray:
+    """``(S, B)`` robots a step must advance: those its terms reweight and the teammates they anchor on."""
+    needed = np.zeros(schedule.target.shape, dtype=bool)
+    steps = np.repeat(np.arange(schedule.target.shape[0]), np.diff(plan.offsets))
+    needed[steps, plan.robot] = True
+    teammate = plan.anchor >= plan.n_landmarks
+    needed[steps[teammate], plan.anchor[teammate] - plan.n_landmarks] = True
+    return needed
 
 
 def dead_reckoning(start: FloatArray, displacement: FloatArray) -> FloatArray:
@@ -202,21 +217,28 @@ def replay(
         dataset, config.odometry_delay_s, config.speed_scale, config.turn_scale, config.odometry_hold_s
     )
     schedule = build_schedule(dataset, odometry, config.batch_window_s, config.estimate_period_s)
+    plan = plan_terms(dataset, schedule, MODES[mode], odometry)
+    # A robot nobody measures at a step is not advanced there: its motion joins its next move.
+    schedule = schedule.restricted(needed_robots(schedule, plan), odometry)
     n_steps = schedule.target.shape[0]
     if end_time_s is not None:
         n_steps = int(np.searchsorted(schedule.target[:, 0], end_time_s, side="right"))
-    stds = control_std(config, schedule)
+    # The active (step, robot) moves as flat rows, step after step: a step's rows are one slice.
+    active_step, active_robot = np.nonzero(schedule.active)
+    moves = schedule.displacement[active_step, active_robot]
+    stds = control_std(config, schedule)[active_step, active_robot]
+    bounds = np.searchsorted(active_step, np.arange(n_steps + 1)).tolist()
     model = UnicycleModel()  # the filter's numba backend runs it as a fused kernel
     pf = ParticleFilter(len(dataset.robots), config.n_particles, rng, config.resampler)
     start = initial_poses(dataset)
     pf.initialize(start, np.array([config.init_position_std_m, config.init_position_std_m, config.init_heading_std_rad]))
-    plan = plan_terms(dataset, schedule, MODES[mode], odometry)
     fuser = Fuser(plan, dataset.landmark_xy, config, len(dataset.robots))
     kidnap_step = n_steps if kidnap is None else int(np.searchsorted(schedule.target[:, kidnap.robot], kidnap.time_s))
     times, means, covs = [], [], []
     for step in range(n_steps):
-        # Inputs are integrals over the step, so dt = 1 lets each robot cover its own duration.
-        pf.predict(model, schedule.displacement[step], stds[step], 1.0)
+        # Inputs are integrals over the move, so dt = 1 lets each robot cover its own duration.
+        rows = slice(bounds[step], bounds[step + 1])
+        pf.predict(model, moves[rows], stds[rows], 1.0, rows=active_robot[rows])
         if step == kidnap_step and kidnap is not None:
             pf.particles[kidnap.robot] += np.asarray(kidnap.offset)
             pf.particles[kidnap.robot, :, 2] = wrap_angle(pf.particles[kidnap.robot, :, 2])

@@ -66,6 +66,7 @@ class OdometryIntegral:
         self.times: list[FloatArray] = []
         self.rates: list[FloatArray] = []
         self.cumulative: list[FloatArray] = []
+        self.cumulative_squared: list[FloatArray] = []
         self.excess: list[FloatArray] = []
         for robot in dataset.robots:
             order = np.argsort(robot.odometry[:, 0], kind="stable")
@@ -75,6 +76,7 @@ class OdometryIntegral:
             self.times.append(t)
             self.rates.append(rates)
             self.cumulative.append(np.vstack([np.zeros((1, 2)), np.cumsum(steps, axis=0)]))
+            self.cumulative_squared.append(np.vstack([np.zeros((1, 2)), np.cumsum(steps * rates[:-1], axis=0)]))
             self.excess.append(np.maximum(np.diff(t) - hold_s, 0.0))
 
     def uncovered(self, robot: int, times: FloatArray) -> FloatArray:
@@ -88,29 +90,49 @@ class OdometryIntegral:
 
     def at(self, robot: int, times: FloatArray) -> FloatArray:
         """``(len(times), 2)`` integrals ``(int v dt [m], int omega dt [rad])`` from the start to ``times`` [s]."""
+        return self._integral(robot, times, squared=False)
+
+    def squared_at(self, robot: int, times: FloatArray) -> FloatArray:
+        """``(len(times), 2)`` integrals ``(int v^2 dt [m^2/s], int omega^2 dt [rad^2/s])`` from the start to ``times``."""
+        return self._integral(robot, times, squared=True)
+
+    def _integral(self, robot: int, times: FloatArray, squared: bool) -> FloatArray:
         t = self.times[robot]
         clamped = np.clip(times, t[0], t[-1])
         k = np.clip(np.searchsorted(t, clamped, side="right") - 1, 0, t.size - 1)
-        return self.cumulative[robot][k] + self.rates[robot][k] * (clamped - t[k])[:, None]
+        rates = self.rates[robot][k] ** 2 if squared else self.rates[robot][k]
+        cumulative = self.cumulative_squared[robot] if squared else self.cumulative[robot]
+        return cumulative[k] + rates * (clamped - t[k])[:, None]
 
 
 @dataclass(frozen=True)
 class Schedule:
     """Per step ``s`` and robot ``b``: the clock target, the group applied and the motion.
 
+    Only *active* robots are advanced at a step (:meth:`restricted`); an inactive
+    robot's clock stays at its target of its last active step, and its next active
+    step covers the whole interval in one move. By default every robot is active at
+    every step.
+
     Attributes:
-        target: ``(S, B)`` clock of each robot after step s [s], non-decreasing in s.
+        target: ``(S, B)`` time of each robot at step s if it is active [s], non-decreasing in s.
         group: ``(S, B)`` measurement group index applied at step s, -1 for none.
-        is_estimate: ``(S,)`` True for estimate-grid steps.
-        displacement: ``(S, B, 2)`` integrated ``(v [m], omega [rad])`` over the step.
-        duration: ``(S, B)`` step length [s], never negative.
-        uncovered: ``(S, B)`` part of the step without a fresh odometry record [s].
+        is_estimate: ``(S,)`` True for estimate-grid steps (every robot is active there).
+        active: ``(S, B)`` robots advanced at step s.
+        displacement: ``(S, B, 2)`` integrated ``(v [m], omega [rad])`` from the robot's previous
+            active step to this one (0 where inactive).
+        squared: ``(S, B, 2)`` integrated ``(v^2 [m^2/s], omega^2 [rad^2/s])`` over the same span
+            (the motion noise's variance grows with it).
+        duration: ``(S, B)`` span of the move [s], never negative (0 where inactive).
+        uncovered: ``(S, B)`` part of the move without a fresh odometry record [s].
     """
 
     target: FloatArray
     group: IntArray
     is_estimate: NDArray[np.bool_]
+    active: NDArray[np.bool_]
     displacement: FloatArray
+    squared: FloatArray
     duration: FloatArray
     uncovered: FloatArray
 
@@ -118,6 +140,15 @@ class Schedule:
     def estimate_times(self) -> FloatArray:
         """Grid times [s] at which estimates are recorded."""
         return self.target[self.is_estimate, 0]
+
+    def restricted(self, needed: NDArray[np.bool_], odometry: OdometryIntegral) -> Schedule:
+        """The same schedule advancing a robot only where ``needed (S, B)`` or at an estimate step.
+
+        A skipped robot's motion is composed into its next active step: the displacement
+        and the squared-rate integrals are exact integrals over the whole interval.
+        """
+        active = np.asarray(needed, dtype=bool) | self.is_estimate[:, None]
+        return Schedule(self.target, self.group, self.is_estimate, active, *_motion(self.target, active, odometry))
 
 
 def _sorted_groups(dataset: MrclamDataset, end: float) -> tuple[FloatArray, IntArray, IntArray]:
@@ -173,18 +204,23 @@ def build_schedule(
         estimate_flags.append(True)
     # Already non-decreasing by construction; the running maximum states it as an invariant.
     target = np.maximum.accumulate(np.array(target_rows), axis=0)
-    previous = np.vstack([np.zeros((1, n_robots)), target[:-1]])
-    displacement = np.empty((*target.shape, 2))
-    uncovered = np.empty(target.shape)
-    for robot in range(n_robots):
-        clocks = np.concatenate([[0.0], target[:, robot]])
-        displacement[:, robot] = np.diff(odometry.at(robot, clocks), axis=0)
-        uncovered[:, robot] = np.diff(odometry.uncovered(robot, clocks))
-    return Schedule(
-        target=target,
-        group=np.array(group_rows),
-        is_estimate=np.array(estimate_flags),
-        displacement=displacement,
-        duration=target - previous,
-        uncovered=uncovered,
-    )
+    active = np.ones(target.shape, dtype=bool)
+    return Schedule(target, np.array(group_rows), np.array(estimate_flags), active, *_motion(target, active, odometry))
+
+
+def _motion(
+    target: FloatArray, active: NDArray[np.bool_], odometry: OdometryIntegral
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Displacement, squared-rate integral, duration and uncovered time of every active move (0 elsewhere)."""
+    displacement = np.zeros((*target.shape, 2))
+    squared = np.zeros((*target.shape, 2))
+    duration = np.zeros(target.shape)
+    uncovered = np.zeros(target.shape)
+    for robot in range(target.shape[1]):
+        steps = np.flatnonzero(active[:, robot])
+        clocks = np.concatenate([[0.0], target[steps, robot]])
+        displacement[steps, robot] = np.diff(odometry.at(robot, clocks), axis=0)
+        squared[steps, robot] = np.diff(odometry.squared_at(robot, clocks), axis=0)
+        duration[steps, robot] = np.diff(clocks)
+        uncovered[steps, robot] = np.diff(odometry.uncovered(robot, clocks))
+    return displacement, squared, duration, uncovered
