@@ -7,8 +7,10 @@ quantities :class:`~coopnav_env.mrclam.replay.ReplayConfig` is built from:
   matches the Vicon heading change over 2 s windows;
 - speed and turn scales: least-squares ratio of Vicon distance and heading change
   to the integrated commands over those windows (after the lag);
-- range noise: robust (MAD) std of landmark range errors in range bins, fitted as
-  ``sqrt(a^2 + (b r)^2)``; bearing noise: robust std of bearing errors.
+- range scale: median ratio of the measured range to the true depth along the
+  optical axis (``distance * cos(bearing)``, what the camera measures);
+- range noise: robust (MAD) std of the errors of the corrected ranges in range bins,
+  fitted as ``sqrt(a^2 + (b r)^2)``; bearing noise: robust std of bearing errors.
 
 The config then applies the rules of ``docs/real-data.md`` to them (rounding, and
 the inflation for frame-to-frame correlation), not a search against RMSE.
@@ -70,7 +72,11 @@ def _odometry_fit(dataset: MrclamDataset, span: tuple[float, float]) -> dict[str
 
 
 def _sensor_fit(dataset: MrclamDataset, span: tuple[float, float]) -> dict[str, float]:
-    range_err, ranges, bearing_err = [], [], []
+    depth_ratio: list[FloatArray] = []
+    range_err: list[tuple[FloatArray, FloatArray]] = []
+    ranges: list[FloatArray] = []
+    valids: list[np.ndarray] = []
+    bearing_err: list[FloatArray] = []
     for log in dataset.robots:
         rows = (log.meas_subject >= 6) & (log.meas_time >= span[0]) & (log.meas_time < span[1])
         truth, valid = groundtruth_at(log, log.meas_time[rows])
@@ -78,10 +84,15 @@ def _sensor_fit(dataset: MrclamDataset, span: tuple[float, float]) -> dict[str, 
         delta = dataset.landmark_xy[index] - truth[:, :2]
         true_range = np.hypot(*delta.T)
         true_bearing = wrap_angle(np.arctan2(delta[:, 1], delta[:, 0]) - truth[:, 2])
-        range_err.append((log.meas_range[rows] - true_range)[valid])
+        # Measured range against the true depth along the optical axis (ReplayConfig.range_is_depth).
+        depth_ratio.append((log.meas_range[rows] / (true_range * np.cos(log.meas_bearing[rows])))[valid])
+        range_err.append((log.meas_range[rows] / np.cos(log.meas_bearing[rows]), true_range))
         ranges.append(true_range[valid])
+        valids.append(valid)
         bearing_err.append(wrap_angle(log.meas_bearing[rows] - true_bearing)[valid])
-    err, r, berr = (np.concatenate(x) for x in (range_err, ranges, bearing_err))
+    scale = float(np.median(np.concatenate(depth_ratio)))
+    err = np.concatenate([(measured / scale - truth)[valid] for (measured, truth), valid in zip(range_err, valids, strict=True)])
+    r, berr = np.concatenate(ranges), np.concatenate(bearing_err)
     edges = np.arange(0.5, 6.5, 1.0)
     centers, stds = [], []
     for lo, hi in itertools.pairwise(edges):
@@ -93,6 +104,7 @@ def _sensor_fit(dataset: MrclamDataset, span: tuple[float, float]) -> dict[str, 
     design = np.column_stack([np.ones(len(centers)), np.square(centers)])
     coeffs = np.maximum(np.linalg.lstsq(design, np.square(stds), rcond=None)[0], 0.0)
     return {
+        "range_scale": scale,
         "range_sigma_m": float(np.sqrt(coeffs[0])),
         "range_sigma_per_m": float(np.sqrt(coeffs[1])),
         "bearing_sigma_rad": _robust_std(berr),
@@ -117,6 +129,7 @@ def config_from_fit(fit: dict[str, float], base: ReplayConfig | None = None) -> 
         odometry_delay_s=rounded(fit["delay_s"], 0.05),
         speed_scale=rounded(fit["speed_scale"], 0.01),
         turn_scale=rounded(fit["turn_scale"], 0.01),
+        range_scale=rounded(fit["range_scale"], 0.01),
         range_sigma_m=max(rounded(RANGE_INFLATION * fit["range_sigma_m"], 0.01), 0.02),
         range_sigma_per_m=rounded(RANGE_INFLATION * fit["range_sigma_per_m"], 0.01),
         bearing_sigma_rad=rounded(BEARING_INFLATION * fit["bearing_sigma_rad"], 0.005),
@@ -149,7 +162,10 @@ def cross_validate(dataset: MrclamDataset, modes: Sequence[str], seeds: Sequence
             for label, cfg in (("fitted", config), ("default", ReplayConfig(n_particles=n_particles))):
                 runs = [_score_span(dataset, cfg, mode, seed, halves[score_name]) for seed in seeds]
                 rows[f"{mode}/{label}"] = {k: float(np.mean([r[k] for r in runs])) for k in runs[0]}
-        names = ("odometry_delay_s", "speed_scale", "turn_scale", "range_sigma_m", "range_sigma_per_m", "bearing_sigma_rad")
+        names = (
+            "odometry_delay_s", "speed_scale", "turn_scale", "range_scale", "range_sigma_m", "range_sigma_per_m",
+            "bearing_sigma_rad",
+        )
         chosen = {k: getattr(config, k) for k in names}
         folds.append({"fit_on": fit_name, "score_on": score_name, "fit": fit, "config": chosen, "scores": rows})
     return {"halves": halves, "folds": folds}

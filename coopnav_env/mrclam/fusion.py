@@ -44,6 +44,18 @@ if TYPE_CHECKING:
 _LOG_2PI = float(np.log(2.0 * np.pi))
 
 
+def _sum_by_robot(robot: np.ndarray, values: FloatArray, shape: tuple[int, ...]) -> tuple[FloatArray, np.ndarray]:
+    """Sum of the rows of ``values (K, M)`` per robot ``(K,)`` (listed by robot) as ``(B, M)``, and the robots present."""
+    total = np.zeros(shape)
+    mask = np.zeros(shape[0], dtype=bool)
+    if robot.size:
+        # One segment sum per robot, not a one-hot matmul: 0 * -inf would be NaN.
+        first = np.flatnonzero(np.concatenate([[True], robot[1:] != robot[:-1]]))
+        total[robot[first]] = np.add.reduceat(values, first, axis=0)
+        mask[robot] = True
+    return total, mask
+
+
 class Fuser:
     """Applies the planned terms of measurement steps to the batched filter; counts what it did.
 
@@ -98,7 +110,18 @@ class Fuser:
         start, stop = int(self.plan.offsets[step]), int(self.plan.offsets[step + 1])
         if start == stop:
             return
-        plan, rows = self.plan, slice(start, stop)
+        landmark = self.landmark[start:stop]
+        if landmark.all() or not landmark.any() or not self.config.landmarks_first:
+            self._fuse(pf, slice(start, stop))
+            return
+        # Landmark sightings first: a robot broadcasts its estimate after fusing its own view of the map.
+        terms = np.arange(start, stop)
+        self._fuse(pf, terms[landmark])
+        self._fuse(pf, terms[~landmark])
+
+    def _fuse(self, pf: ParticleFilter, rows: slice | np.ndarray) -> None:
+        """Gate, update, resample, roughen and recover with the plan's terms ``rows`` (of one step)."""
+        plan = self.plan
         robot, landmark, observes = plan.robot[rows], self.landmark[rows], plan.robot_observes[rows]
         anchors, covariances = self.anchors[rows], None
         range_var, bearing_var, threshold = self.range_var[rows], self.bearing_var[rows], self.threshold[rows]
@@ -126,33 +149,35 @@ class Fuser:
         keep = best >= threshold
         self.fused[rows], self.applied[rows] = keep, True
         gated = ~keep
-        # Per robot: log of the weighted mean likelihood of its fused terms (the update's normalizer)...
+        # Recovery watches the landmark terms only: it judges the belief against the map, and densities of
+        # terms with other noise (a teammate anchor's covariance) are not comparable with them.
+        watched = landmark & keep
+        # Per robot: log of the weighted mean likelihood of its fused landmark terms...
         log_mean = np.zeros(pf.n_filters)
         if keep.any():
-            kept = robot[keep]
-            # A step's terms come by robot: one segment sum per robot (no one-hot matmul: 0 * -inf would be NaN).
-            first = np.flatnonzero(np.concatenate([[True], kept[1:] != kept[:-1]]))
-            total = np.zeros(pf.log_weights.shape)
-            total[kept[first]] = np.add.reduceat(mixture[keep], first, axis=0)
-            mask = np.zeros(pf.n_filters, dtype=bool)
-            mask[kept] = True
-            before = pf.log_weights[:, 0].copy()
+            total, mask = _sum_by_robot(robot[keep], mixture[keep], pf.log_weights.shape)
+            prior = pf.log_weights.copy()
             pf.update(total, mask)
-            log_mean = np.where(mask, before + total[:, 0] - pf.log_weights[:, 0], 0.0)
+            if landmark[keep].all():  # the update's normalizer
+                log_mean = np.where(mask, prior[:, 0] + total[:, 0] - pf.log_weights[:, 0], 0.0)
+            else:  # teammate terms were fused too: the landmark terms' own normalizer
+                total, watch = _sum_by_robot(robot[watched], mixture[watched], pf.log_weights.shape)
+                log_mean[watch] = np.logaddexp.reduce(prior[watch] + total[watch], axis=1)
             resampled = pf.resample(self.config.resample_threshold, mask)
             if resampled.any() and self.config.roughening_scale > 0:
                 _, cloud = pf.estimate(rows=np.flatnonzero(resampled))
                 pf.roughen(resampled, self.config.roughening_scale, self.min_std, cloud)
         if self.config.injection:
-            # ... plus, for each gated term, its best particle's likelihood (an upper bound of the mean).
-            log_mean += np.bincount(robot[gated], weights=best[gated], minlength=pf.n_filters)
-            counts = np.bincount(robot, minlength=pf.n_filters)
+            # ... plus, for each gated one, its best particle's likelihood (an upper bound of the mean).
+            unexplained = landmark & gated
+            log_mean += np.bincount(robot[unexplained], weights=best[unexplained], minlength=pf.n_filters)
+            counts = np.bincount(robot[landmark], minlength=pf.n_filters)
             self.monitor.observe(log_mean / np.maximum(counts, 1), counts > 0)
-            suspicious = np.unique(robot[landmark & gated])
+            suspicious = np.unique(robot[unexplained])
             if suspicious.size:
                 fractions = self.monitor.injection_fraction()
                 lost = suspicious[fractions[suspicious] >= self.config.injection_min_fraction]
-                self._inject(pf, lost, fractions, robot, landmark & gated, anchors, args, range_var, bearing_var)
+                self._inject(pf, lost, fractions, robot, unexplained, anchors, args, range_var, bearing_var)
 
     def _threshold(self, range_var: FloatArray, bearing_var: FloatArray) -> FloatArray:
         """``(K,)`` the mixture log likelihood of a particle exactly at the gate of each term."""

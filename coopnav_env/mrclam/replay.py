@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -52,13 +52,16 @@ class ReplayConfig:
     odometry_hold_s: float = 1.0  # a command is trusted this long without a newer record (D6's longest gap: 1.03 s)
     gap_speed_std_mps: float = 0.05  # speed uncertainty where odometry is missing: commands span +-0.086 m/s
     gap_turn_std_radps: float = 0.3  # yaw-rate uncertainty there: commands span +-0.57 rad/s
-    range_sigma_m: float = 0.05  # range noise at zero range [m]
-    range_sigma_per_m: float = 0.1  # range noise growth [m per m of range]
+    range_is_depth: bool = True  # the camera's "range" is the depth along its optical axis: range = depth / cos(bearing)
+    range_scale: float = 1.04  # measured / true depth (the camera's size-to-range calibration)
+    range_sigma_m: float = 0.02  # range noise at zero range [m]
+    range_sigma_per_m: float = 0.04  # range noise growth [m per m of range]
     bearing_sigma_rad: float = 0.03
     outlier_probability: float = 0.03
     outlier_range_max_m: float = 10.0
     init_position_std_m: float = 0.02
     init_heading_std_rad: float = 0.02
+    landmarks_first: bool = True  # in a step, fuse landmark terms before computing the teammates' estimates
     teammate_uncertainty: bool = True  # widen teammate terms by the teammate's belief covariance
     teammate_extra_std_m: float = 0.15  # added to the communicated position std: PF spread underestimates error
     teammate_extra_heading_std_rad: float = 0.05
@@ -115,6 +118,25 @@ class ReplayResult:
     injected: np.ndarray
     runtime_s: float
     cpu_s: float
+
+
+def euclidean_ranges(measured_range: FloatArray, measured_bearing: FloatArray, config: ReplayConfig) -> FloatArray:
+    """The distance [m] to what was seen, from the camera's range [m] and bearing [rad].
+
+    The camera infers range from the tube's apparent height, which is set by its
+    depth along the optical axis, ``distance * cos(bearing)``, not by its distance:
+    a sighting at the edge of the field of view reads ~10% short.
+    """
+    depth = measured_range / config.range_scale
+    return depth / np.cos(measured_bearing) if config.range_is_depth else depth
+
+
+def with_euclidean_ranges(dataset: MrclamDataset, config: ReplayConfig) -> MrclamDataset:
+    """``dataset`` with every measurement's range replaced by :func:`euclidean_ranges`."""
+    robots = tuple(
+        replace(log, meas_range=euclidean_ranges(log.meas_range, log.meas_bearing, config)) for log in dataset.robots
+    )
+    return replace(dataset, robots=robots)
 
 
 def initial_poses(dataset: MrclamDataset, t: float = 0.0) -> FloatArray:
@@ -217,7 +239,7 @@ def replay(
         dataset, config.odometry_delay_s, config.speed_scale, config.turn_scale, config.odometry_hold_s
     )
     schedule = build_schedule(dataset, odometry, config.batch_window_s, config.estimate_period_s)
-    plan = plan_terms(dataset, schedule, MODES[mode], odometry)
+    plan = plan_terms(with_euclidean_ranges(dataset, config), schedule, MODES[mode], odometry)
     # A robot nobody measures at a step is not advanced there: its motion joins its next move.
     schedule = schedule.restricted(needed_robots(schedule, plan), odometry)
     n_steps = schedule.target.shape[0]
