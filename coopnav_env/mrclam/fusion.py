@@ -48,7 +48,10 @@ def _sum_by_robot(robot: np.ndarray, values: FloatArray, shape: tuple[int, ...])
     """Sum of the rows of ``values (K, M)`` per robot ``(K,)`` (listed by robot) as ``(B, M)``, and the robots present."""
     total = np.zeros(shape)
     mask = np.zeros(shape[0], dtype=bool)
-    if robot.size:
+    if robot.size and robot[0] == robot[-1]:  # the common case: one robot's terms
+        total[robot[0]] = values.sum(axis=0)
+        mask[robot[0]] = True
+    elif robot.size:
         # One segment sum per robot, not a one-hot matmul: 0 * -inf would be NaN.
         first = np.flatnonzero(np.concatenate([[True], robot[1:] != robot[:-1]]))
         total[robot[first]] = np.add.reduceat(values, first, axis=0)
@@ -93,6 +96,11 @@ class Fuser:
         steps = np.repeat(np.arange(plan.offsets.size - 1), np.diff(plan.offsets))
         if np.any((np.diff(steps) == 0) & (np.diff(plan.robot) < 0)):
             raise ValueError("the term plan must list each step's terms by robot")
+        # Per step, as Python values (the loop reads them once per step): term range, teammate terms, landmark terms.
+        self.offsets: list[int] = plan.offsets.tolist()
+        teammates = np.bincount(steps[~self.landmark], minlength=plan.offsets.size - 1)
+        self.has_teammate: list[bool] = (teammates > 0).tolist()
+        self.has_landmark: list[bool] = (np.diff(plan.offsets) > teammates).tolist()
 
     @property
     def terms_used(self) -> np.ndarray:
@@ -107,25 +115,14 @@ class Fuser:
 
     def apply(self, pf: ParticleFilter, step: int) -> None:
         """Fuse the terms of ``step`` (each robot's clock is at its measurement time)."""
-        start, stop = int(self.plan.offsets[step]), int(self.plan.offsets[step + 1])
+        start, stop = self.offsets[step], self.offsets[step + 1]
         if start == stop:
             return
-        landmark = self.landmark[start:stop]
-        if landmark.all() or not landmark.any() or not self.config.landmarks_first:
-            self._fuse(pf, slice(start, stop))
-            return
-        # Landmark sightings first: a robot broadcasts its estimate after fusing its own view of the map.
-        terms = np.arange(start, stop)
-        self._fuse(pf, terms[landmark])
-        self._fuse(pf, terms[~landmark])
-
-    def _fuse(self, pf: ParticleFilter, rows: slice | np.ndarray) -> None:
-        """Gate, update, resample, roughen and recover with the plan's terms ``rows`` (of one step)."""
-        plan = self.plan
+        plan, rows = self.plan, slice(start, stop)
         robot, landmark, observes = plan.robot[rows], self.landmark[rows], plan.robot_observes[rows]
         anchors, covariances = self.anchors[rows], None
         range_var, bearing_var, threshold = self.range_var[rows], self.bearing_var[rows], self.threshold[rows]
-        if not landmark.all():
+        if self.has_teammate[step]:
             team = ~landmark
             anchors = anchors.copy()
             anchors[team], team_covariance = self._communicated(
@@ -154,11 +151,13 @@ class Fuser:
         watched = landmark & keep
         # Per robot: log of the weighted mean likelihood of its fused landmark terms...
         log_mean = np.zeros(pf.n_filters)
-        if keep.any():
+        all_kept = bool(keep.all())
+        if all_kept or keep.any():
             total, mask = _sum_by_robot(robot[keep], mixture[keep], pf.log_weights.shape)
-            prior = pf.log_weights.copy()
+            mixed = self.has_landmark[step] and self.has_teammate[step] and bool(watched.any()) and not landmark[keep].all()
+            prior = pf.log_weights.copy() if mixed else pf.log_weights[:, :1].copy()
             pf.update(total, mask)
-            if landmark[keep].all():  # the update's normalizer
+            if not mixed:  # the update's normalizer
                 log_mean = np.where(mask, prior[:, 0] + total[:, 0] - pf.log_weights[:, 0], 0.0)
             else:  # teammate terms were fused too: the landmark terms' own normalizer
                 total, watch = _sum_by_robot(robot[watched], mixture[watched], pf.log_weights.shape)
@@ -167,14 +166,16 @@ class Fuser:
             if resampled.any() and self.config.roughening_scale > 0:
                 _, cloud = pf.estimate(rows=np.flatnonzero(resampled))
                 pf.roughen(resampled, self.config.roughening_scale, self.min_std, cloud)
-        if self.config.injection:
+        if self.config.injection and self.has_landmark[step]:
             # ... plus, for each gated one, its best particle's likelihood (an upper bound of the mean).
             unexplained = landmark & gated
-            log_mean += np.bincount(robot[unexplained], weights=best[unexplained], minlength=pf.n_filters)
+            any_unexplained = not all_kept and bool(unexplained.any())
+            if any_unexplained:
+                log_mean += np.bincount(robot[unexplained], weights=best[unexplained], minlength=pf.n_filters)
             counts = np.bincount(robot[landmark], minlength=pf.n_filters)
             self.monitor.observe(log_mean / np.maximum(counts, 1), counts > 0)
-            suspicious = np.unique(robot[unexplained])
-            if suspicious.size:
+            if any_unexplained:
+                suspicious = np.unique(robot[unexplained])
                 fractions = self.monitor.injection_fraction()
                 lost = suspicious[fractions[suspicious] >= self.config.injection_min_fraction]
                 self._inject(pf, lost, fractions, robot, unexplained, anchors, args, range_var, bearing_var)

@@ -61,7 +61,6 @@ class ReplayConfig:
     outlier_range_max_m: float = 10.0
     init_position_std_m: float = 0.02
     init_heading_std_rad: float = 0.02
-    landmarks_first: bool = True  # in a step, fuse landmark terms before computing the teammates' estimates
     teammate_uncertainty: bool = True  # widen teammate terms by the teammate's belief covariance
     teammate_extra_std_m: float = 0.15  # added to the communicated position std: PF spread underestimates error
     teammate_extra_heading_std_rad: float = 0.05
@@ -250,6 +249,7 @@ def replay(
     moves = schedule.displacement[active_step, active_robot]
     stds = control_std(config, schedule)[active_step, active_robot]
     bounds = np.searchsorted(active_step, np.arange(n_steps + 1)).tolist()
+    is_estimate = schedule.is_estimate.tolist()
     model = UnicycleModel()  # the filter's numba backend runs it as a fused kernel
     pf = ParticleFilter(len(dataset.robots), config.n_particles, rng, config.resampler)
     start = initial_poses(dataset)
@@ -264,7 +264,7 @@ def replay(
         if step == kidnap_step and kidnap is not None:
             pf.particles[kidnap.robot] += np.asarray(kidnap.offset)
             pf.particles[kidnap.robot, :, 2] = wrap_angle(pf.particles[kidnap.robot, :, 2])
-        if schedule.is_estimate[step]:
+        if is_estimate[step]:
             mean, cov = pf.estimate()
             times.append(schedule.target[step, 0])
             means.append(mean)
