@@ -228,7 +228,7 @@ PERTURBATIONS = [
     (_jitter, 0.03, 0.3),
     (_delete_measurements, 0.04, 0.3),
     (_outside_span, 0.03, 0.3),
-    (_delete_everything, 0.1, 0.45),
+    (_delete_everything, 0.04, 0.3),  # fails with a gap std linear in each step's share of the hole (robot 1: 0.34 m)
 ]
 
 
