@@ -227,7 +227,7 @@ def test_full_dataset6_targets(dataset6) -> None:  # type: ignore[no-untyped-def
                 assert max(s.rmse_m for s in scores) <= 0.25
         means[mode] = float(np.mean(rmse))
     assert means["landmarks"] <= 0.20
-    assert means["cooperative"] <= 0.13 and means["cooperative"] < means["landmarks"]
+    assert means["cooperative"] <= 0.12 and means["cooperative"] < means["landmarks"]
 
 
 @needs_data
