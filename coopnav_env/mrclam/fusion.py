@@ -12,10 +12,10 @@ mixture log likelihood of every particle is evaluated once. Then:
    (:meth:`~coopnav_env.filter.particle_filter.ParticleFilter.roughen`), which keeps
    the cloud from collapsing onto a few copies between sightings.
 3. **Recovery** (augmented MCL, Thrun et al. table 8.3, with sensor resetting).
-   Per robot, slow and fast running averages of the per-term likelihood
-   (:class:`~coopnav_env.filter.recovery.LikelihoodMonitor`; a gated term counts
-   with its best particle's value) measure whether the recent sightings fit the
-   belief. When a landmark term was gated *and* ``1 - w_fast / w_slow`` has reached
+   Per robot, slow and fast running averages of the per-term likelihood of its
+   landmark terms (:class:`~coopnav_env.filter.recovery.LikelihoodMonitor`; a gated
+   term counts with its best particle's value) measure whether the recent sightings
+   fit the belief. When a landmark term was gated *and* ``1 - w_fast / w_slow`` has reached
    ``injection_min_fraction`` (many unexplained sightings in a row, not one), a
    share ``min(1 - w_fast / w_slow, injection_max_fraction)`` of the robot's
    particles is replaced by poses drawn from this step's unexplained landmark
