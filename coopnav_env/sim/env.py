@@ -95,7 +95,8 @@ class CoopNavEnv(ParallelEnv):  # type: ignore[misc]
 
     ## Version History
 
-    - v0: initial release.
+    - v0: initial release (not yet published; the `consistent` preset's fusion changed during
+      development, see CHANGELOG.md).
     """
 
     metadata: dict[str, Any] = {  # noqa: RUF012 (render_fps is set per instance from dt_s)
