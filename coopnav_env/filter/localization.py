@@ -282,6 +282,8 @@ class CooperativeLocalizer:
             self._count_fusions(robot_idx, anchor_idx)
             self.shared_information.record(robot_idx[teammate], anchor_idx[teammate] - 1, self.covariances)
             if config.injection:
+                # The recovery monitor watches the multiplied terms (beacon ones above all): an intersected
+                # term is a discounted mix of prior and teammate, no evidence of being lost.
                 self._observe_likelihood(total, mask)
             self.filter.update(total, mask)
             resampled = self.filter.resample(config.resample_threshold)
