@@ -3,7 +3,7 @@
 One :class:`~coopnav_env.filter.particle_filter.ParticleFilter` with ``B = 5`` rows,
 the unicycle motion model, the 15 landmarks as fixed beacons at their surveyed
 positions and, in the cooperative modes, robot-to-robot detections fused by the
-paper's rules (:func:`~coopnav_env.filter.localization.select_terms`) against the
+paper's rules (:func:`~coopnav_env.filter.terms.select_terms`) against the
 teammate's *estimate* (never its ground truth). See ``docs/real-data.md`` for the
 noise argument behind :class:`ReplayConfig`.
 """

@@ -1,7 +1,7 @@
 """The measurement terms of every step of a schedule, worked out once before the filter runs.
 
 Which terms a fusion rule uses depends only on who detected whom, which the data
-fixes in advance, so :func:`plan_terms` runs :func:`~coopnav_env.filter.localization.select_terms`
+fixes in advance, so :func:`plan_terms` runs :func:`~coopnav_env.filter.terms.select_terms`
 for every measurement step up front and stores the result as flat arrays; the
 filter loop then only slices them. Entities: landmarks ``0 .. L-1`` (the rule's
 beacons), then robots ``L .. L+B-1``.
@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from coopnav_env.filter.kinematics import FloatArray
-from coopnav_env.filter.localization import select_terms
+from coopnav_env.filter.terms import select_terms
 from coopnav_env.mrclam.loader import IntArray, MrclamDataset
 from coopnav_env.mrclam.schedule import OdometryIntegral, Schedule
 
