@@ -2,7 +2,9 @@
 
 A consistent 3-DOF filter has NEES near 3 (median of chi-square(3): 2.37); the
 paper's point-estimate fusion, re-used at every step, sits in the thousands.
-Seeds 5 and 6 are development seeds, not the acceptance seeds of docs/experiments.md.
+Seeds 5 and 6 are development seeds, not the acceptance seeds of docs/experiments.md. The
+leapfrogging check fails if the consistent preset multiplies teammate terms instead of
+intersecting them (NEES 111 on these seeds).
 """
 
 from __future__ import annotations
@@ -17,11 +19,11 @@ from coopnav_env.tasks.scenarios import get_scenario
 SEEDS = (5, 6)
 
 
-def fusion_nees(scenario: str, filter_section: dict[str, object]) -> float:
-    """Median NEES of both robots over the steps where they fused teammate terms, pooled over SEEDS."""
+def fusion_nees(scenario: str, filter_section: dict[str, object], strategy: str = "opposite_directions", **options: int) -> float:
+    """Median NEES of the team over the steps where a robot fused teammate terms, pooled over SEEDS."""
     pooled = []
     for seed in SEEDS:
-        policy = make_policy("opposite_directions", get_scenario(scenario, clockwise=bool(seed % 2)), seed=seed)
+        policy = make_policy(strategy, get_scenario(scenario, clockwise=bool(seed % 2)), seed=seed, **options)
         trace = run_episode(policy, seed, filter=filter_section)
         nees, fused = np.asarray(trace.nees), np.asarray(trace.teammate_terms) > 0
         pooled.append(nees[fused])
@@ -40,3 +42,11 @@ def test_consistent_preset_nees_during_teammate_fusion(scenario: str) -> None:
 def test_point_estimate_fusion_is_overconfident() -> None:
     # The same check fails for the paper's rule (point estimate as exact, every step): the regime it guards against.
     assert fusion_nees("big_loop", {"preset": "paper", "likelihood": "gaussian", "update_only_when_moving": False}) > 10.0
+
+
+@pytest.mark.slow
+def test_leapfrogging_is_not_overconfident_under_the_consistent_preset() -> None:
+    # Every belief of a leapfrogging team comes from the others': the case split covariance intersection is for.
+    consistent = fusion_nees("short_loop", {"preset": "consistent"}, "master_slaves", n_robots=3)
+    assert 0.3 <= consistent <= 10.0
+    assert fusion_nees("short_loop", {"preset": "paper"}, "master_slaves", n_robots=3) > 10.0
