@@ -55,12 +55,8 @@ def _predict(
     # noise (B, M, 2): standard normals drawn by the caller from each filter's generator (bulk
     # draws give the stream per-particle draws would, and leave the threaded rows free of RNG state).
     # second_limit: |u1| is clipped to it (the steering stop; math.inf for none).
-    n_filters, n_particles, _ = particles.shape
-    for b in prange(n_filters):
-        for m in range(n_particles):
-            speed = controls[b, 0] + control_std[b, 0] * noise[b, m, 0]
-            second = controls[b, 1] + control_std[b, 1] * noise[b, m, 1]
-            _advance(particles, b, m, speed, second, yaw_mode, wheelbase, dt, second_limit)
+    for b in prange(particles.shape[0]):
+        _advance_row(particles, b, controls, control_std, noise, b, yaw_mode, wheelbase, dt, second_limit)
 
 
 def _predict_rows(
@@ -75,13 +71,27 @@ def _predict_rows(
     second_limit: float,
 ) -> None:
     # _predict for the filters ``rows`` (R,) only: controls, control_std (R, 2) and noise (R, M, 2) per listed row.
-    n_particles = particles.shape[1]
     for r in range(rows.shape[0]):
-        b = rows[r]
-        for m in range(n_particles):
-            speed = controls[r, 0] + control_std[r, 0] * noise[r, m, 0]
-            second = controls[r, 1] + control_std[r, 1] * noise[r, m, 1]
-            _advance(particles, b, m, speed, second, yaw_mode, wheelbase, dt, second_limit)
+        _advance_row(particles, rows[r], controls, control_std, noise, r, yaw_mode, wheelbase, dt, second_limit)
+
+
+def _advance_row(
+    particles: np.ndarray,
+    b: int,
+    controls: np.ndarray,
+    control_std: np.ndarray,
+    noise: np.ndarray,
+    r: int,
+    yaw_mode: int,
+    wheelbase: float,
+    dt: float,
+    second_limit: float,
+) -> None:
+    # Filter b's particles under input row r of controls, control_std and noise (r = b for a full predict).
+    for m in range(particles.shape[1]):
+        speed = controls[r, 0] + control_std[r, 0] * noise[r, m, 0]
+        second = controls[r, 1] + control_std[r, 1] * noise[r, m, 1]
+        _advance(particles, b, m, speed, second, yaw_mode, wheelbase, dt, second_limit)
 
 
 def _advance(
@@ -274,6 +284,7 @@ if AVAILABLE:
     _wrap = numba.njit(cache=True, inline="always")(_wrap)
     _term_value = numba.njit(cache=True, inline="always")(_term_value)
     _advance = numba.njit(cache=True, inline="always")(_advance)
+    _advance_row = numba.njit(cache=True, inline="always")(_advance_row)
     predict = numba.njit(cache=True)(_predict)
     predict_rows = numba.njit(cache=True)(_predict_rows)
     predict_parallel = numba.njit(cache=True, parallel=True)(_predict)
