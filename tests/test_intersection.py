@@ -71,7 +71,7 @@ def test_widening_wraps_headings_and_keeps_the_mean() -> None:
     particles = np.random.default_rng(0).normal(0.0, (0.3, 0.3, 0.05), (1, 20000, 3))
     particles[..., 2] = np.angle(np.exp(1j * (particles[..., 2] + np.pi)))  # straddles +-pi
     weights = np.full((1, 20000), 1 / 20000)
-    widened = spread_about_mean(particles, weights, np.array([2.0]))
+    widened = spread_about_mean(particles, weighted_pose_mean(particles, weights)[0], np.array([2.0]))
     mean, covariance = weighted_pose_mean(widened, weights)
     assert abs(abs(mean[0, 2]) - np.pi) < 0.01
     np.testing.assert_allclose(np.sqrt(np.diag(covariance[0])), (0.6, 0.6, 0.1), rtol=0.05)  # a wrap-blind spread: ~2 pi

@@ -42,7 +42,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from coopnav_env.filter.kinematics import FloatArray, wrap_angle
-from coopnav_env.filter.particle_filter import weighted_pose_mean
 
 OMEGA_GRID: FloatArray = np.linspace(0.1, 1.0, 10)
 """Candidate prior weights (1: the teammate term changes nothing)."""
@@ -112,13 +111,13 @@ def split_intersection_weight(
     return omegas[best]
 
 
-def spread_about_mean(particles: FloatArray, weights: FloatArray, factor: FloatArray) -> FloatArray:
-    """Particles ``(B, M, 3)`` moved away from their weighted mean by ``factor (B,)`` (heading wrapped).
+def spread_about_mean(particles: FloatArray, mean: FloatArray, factor: FloatArray) -> FloatArray:
+    """Particles ``(B, M, 3)`` moved away from their weighted ``mean (B, 3)`` by ``factor (B,)`` (heading wrapped).
 
-    For a Gaussian cloud of covariance ``P`` the result has covariance ``factor^2 P``
-    (``factor = 1 / sqrt(omega)``: the prior term of split CI).
+    ``mean`` is the clouds' :func:`~coopnav_env.filter.particle_filter.weighted_pose_mean`, which
+    the caller has already computed. For a Gaussian cloud of covariance ``P`` the result has
+    covariance ``factor^2 P`` (``factor = 1 / sqrt(omega)``: the prior term of split CI).
     """
-    mean, _ = weighted_pose_mean(particles, weights)
     offsets = particles - mean[:, None, :]
     offsets[..., 2] = wrap_angle(offsets[..., 2])
     spread = mean[:, None, :] + np.asarray(factor, dtype=np.float64)[:, None, None] * offsets

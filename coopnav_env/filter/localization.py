@@ -19,8 +19,10 @@ How a teammate term meets the prior, ``teammate_combination``:
 - ``"adaptive"`` (the ``consistent`` preset): the product while the two beliefs
   share no information, intersection once they do
   (:class:`~coopnav_env.filter.provenance.SharedInformation`). Intersection makes
-  re-fusing at every step safe, so the preset needs no re-use guard. ``"belief"`` (Fox, Burgard,
-Kruppa and Thrun, 2000) uses its communicated *belief* as a density: S particles
+  re-fusing at every step safe, so the preset needs no re-use guard.
+
+``teammate_fusion="belief"`` (Fox, Burgard, Kruppa and Thrun, 2000; with the
+product only) uses the teammate's communicated *belief* as a density: S particles
 drawn from it by weight, shrunk toward its mean by ``sqrt(1 - h^2)``, are the
 centres of Gaussian kernels of covariance ``h^2 Sigma_mate`` (Musso et al.'s
 bandwidth h for S draws; the shrinkage keeps the mixture's covariance equal to
@@ -117,8 +119,6 @@ class CooperativeLocalizer:
         self.fused_at: FloatArray = np.full((n_robots, n_robots), -np.inf)
         # echoes[j, n]: how often n absorbed j's belief, see the module docstring (tempering exponent).
         self.echoes: NDArray[np.int64] = np.zeros((n_robots, n_robots), dtype=np.int64)
-        # Prior weight omega of the last covariance intersection per robot (1: the teammate term changed nothing).
-        self.intersection_omegas: FloatArray = np.ones(n_robots)
         self.shared_information = SharedInformation(n_robots)
 
     @property
@@ -136,7 +136,6 @@ class CooperativeLocalizer:
         self.odometer[:] = 0.0
         self.fused_at[:] = -np.inf
         self.echoes[:] = 0
-        self.intersection_omegas[:] = 1.0
         self.shared_information.reset()
 
     def set_fusion_rule(self, robot: int, rule: str, propagator: int | None = None) -> None:
@@ -201,7 +200,8 @@ class CooperativeLocalizer:
             teammate = anchor_idx != BEACON
             batch = TermBatch(robot_idx, anchor_idx, robot_observes, ranges, bearings)
             # Intersected terms update the weights themselves, a teammate at a time; ``total`` gathers the products.
-            shared = teammate & self._intersected(robot_idx, anchor_idx)
+            shared = np.zeros(len(robot_idx), dtype=bool)
+            shared[teammate] = self._intersected(robot_idx[teammate], anchor_idx[teammate] - 1)
             if shared.any():
                 self._intersect(batch.select(shared), controls, dt)
             total = np.zeros(self.filter.log_weights.shape)
@@ -228,9 +228,7 @@ class CooperativeLocalizer:
         if estimate:
             self.estimates, self.covariances = self.filter.estimate(config.estimate_min_weight)
 
-    def _teammate_log_likelihood(
-        self, terms: TermBatch, controls: FloatArray, dt: float
-    ) -> FloatArray:
+    def _teammate_log_likelihood(self, terms: TermBatch, controls: FloatArray, dt: float) -> FloatArray:
         """Teammate terms ``(N, M)`` at the current particles, by the configured ``teammate_fusion``."""
         if self.config.teammate_fusion == "belief":
             return self._belief_log_likelihood(
@@ -280,12 +278,11 @@ class CooperativeLocalizer:
             omegas = split_intersection_weight(
                 prior_covariance, jacobians, term_rows, measurement_var, np.stack([range_var, bearing_var], axis=1)
             )
-            self.intersection_omegas[rows] = omegas
             moved = omegas < 1.0
             if not moved.any():
                 continue
             self.filter.particles[rows[moved]] = spread_about_mean(
-                self.filter.particles[rows[moved]], self.filter.weights[rows[moved]], 1.0 / np.sqrt(omegas[moved])
+                self.filter.particles[rows[moved]], mean[moved], 1.0 / np.sqrt(omegas[moved])
             )
             used = moved[term_rows]
             inflation = 1.0 / (1.0 - omegas[term_rows[used]])
@@ -304,12 +301,12 @@ class CooperativeLocalizer:
             mask[rows[moved]] = True
             self.filter.update(log_likelihood, mask)
 
-    def _intersected(self, robot_idx: NDArray[np.int64], anchor_idx: NDArray[np.int64]) -> NDArray[np.bool_]:
-        """Which terms ``(K,)`` are covariance-intersected rather than multiplied, by ``teammate_combination``."""
+    def _intersected(self, robot_idx: NDArray[np.int64], mates: NDArray[np.int64]) -> NDArray[np.bool_]:
+        """Which teammate terms ``(K,)`` are covariance-intersected rather than multiplied, by ``teammate_combination``."""
         combination = self.config.teammate_combination
         if combination != "adaptive":
             return np.full(len(robot_idx), combination == "intersection")
-        return self.shared_information.shared(robot_idx, np.clip(anchor_idx - 1, 0, self.n_robots - 1), self.covariances)
+        return self.shared_information.shared(robot_idx, mates, self.covariances)
 
     def _count_fusions(self, robot_idx: NDArray[np.int64], anchor_idx: NDArray[np.int64]) -> None:
         teammate = anchor_idx != BEACON
