@@ -167,18 +167,22 @@ def _job(args: tuple[Setting, int, str, bool, str]) -> dict[str, Any]:
     result = run_metrics(setting, seed, trace, policy.reference_paths(), policy.tracked, policy.measure_loop)
     result["preset"] = preset
     result["wall_s"] = time.perf_counter() - t0
-    runs = FsPath(out) / "runs"
-    (runs / f"{setting.key}__seed{seed}.json").write_text(json.dumps(result, indent=1))
+    run_file(FsPath(out), setting, seed).write_text(json.dumps(result, indent=1))
     if keep_trace:
-        trace.save(runs / f"{setting.key}__seed{seed}_trace.npz", tracked=np.array(policy.tracked), seed=seed)
+        trace.save(run_file(FsPath(out), setting, seed, "_trace.npz"), tracked=np.array(policy.tracked), seed=seed)
     return result
+
+
+def run_file(out: FsPath, setting: Setting, seed: int, suffix: str = ".json") -> FsPath:
+    """Where one run's result (``.json``) or trace (``_trace.npz``) lives under ``out/runs``."""
+    return out / "runs" / f"{setting.key}__seed{seed}{suffix}"
 
 
 def _finished_run(out: FsPath, job: tuple[Setting, int, str, bool, str]) -> dict[str, Any] | None:
     """The saved result of ``job`` if an earlier run of the same preset left it in ``out/runs``."""
     setting, seed, _, keep_trace, preset = job
-    path = out / "runs" / f"{setting.key}__seed{seed}.json"
-    if not path.exists() or (keep_trace and not path.with_name(f"{setting.key}__seed{seed}_trace.npz").exists()):
+    path = run_file(out, setting, seed)
+    if not path.exists() or (keep_trace and not run_file(out, setting, seed, "_trace.npz").exists()):
         return None
     result: dict[str, Any] = json.loads(path.read_text())
     return result if result.get("preset") == preset else None
