@@ -120,9 +120,18 @@ def _advance(
 
 
 def _term_value(
-    range_error: float, bearing_error: float, var_r: float, var_b: float, norm: float, params: np.ndarray, kind: int
+    range_error: float,
+    bearing_error: float,
+    var_r: float,
+    var_b: float,
+    norm: float,
+    params: np.ndarray,
+    kind: int,
+    log_inlier: float,
+    log_outlier: float,
 ) -> float:
-    # params: sigma_r, sigma_b, outlier_p, log_uniform, kappa_r, kappa_b, eta, min_err_r, min_err_b
+    # params: sigma_r, sigma_b, outlier_p, log_uniform, kappa_r, kappa_b, eta, min_err_r, min_err_b.
+    # log_inlier = log(1 - outlier_p), log_outlier = log(outlier_p) + log_uniform, worked out once per call.
     if kind == KIND_PAPER:
         return (
             math.log(params[6])
@@ -130,13 +139,22 @@ def _term_value(
             - math.log(params[5] * max(abs(bearing_error), params[8]))
         )
     value = norm - 0.5 * (range_error * range_error / var_r + bearing_error * bearing_error / var_b)
-    outlier_p = params[2]
-    if outlier_p > 0.0:
-        inlier = math.log1p(-outlier_p) + value
-        outlier = math.log(outlier_p) + params[3]
-        high = max(inlier, outlier)
-        value = high + math.log(math.exp(inlier - high) + math.exp(outlier - high))
+    if params[2] > 0.0:
+        # log(e^inlier + e^outlier) about the larger one, whose exp(0) = 1 needs no call: same bits, one exp fewer.
+        inlier = log_inlier + value
+        if inlier >= log_outlier:
+            value = inlier + math.log(1.0 + math.exp(log_outlier - inlier))
+        else:
+            value = log_outlier + math.log(math.exp(inlier - log_outlier) + 1.0)
     return value
+
+
+def _mixture_logs(params: np.ndarray) -> tuple[float, float]:
+    # (log(1 - outlier_p), log(outlier_p) + log_uniform) of the Gaussian-uniform mixture; unused when outlier_p = 0.
+    outlier_p = params[2]
+    if outlier_p <= 0.0:
+        return 0.0, 0.0
+    return math.log1p(-outlier_p), math.log(outlier_p) + params[3]
 
 
 def _accumulate_log_likelihood(
@@ -157,6 +175,7 @@ def _accumulate_log_likelihood(
     n_terms, n_particles = robot_index.shape[0], particles.shape[1]
     per_particle = anchors.shape[1] > 1
     sigma_r, sigma_b = params[0], params[1]
+    log_inlier, log_outlier = _mixture_logs(params)
     k = 0
     while k < n_terms:
         b = robot_index[k]
@@ -178,12 +197,12 @@ def _accumulate_log_likelihood(
             distance = math.sqrt(dx * dx + dy * dy)
             bearing = direction - particles[b, m, 2] if robot_observes[k] else direction + math.pi - atheta
             value = _term_value(
-                measured_range[k] - distance, _wrap(measured_bearing[k] - bearing), var_r0, var_b0, norm0, params, kind
+                measured_range[k] - distance, _wrap(measured_bearing[k] - bearing), var_r0, var_b0, norm0, params, kind, log_inlier, log_outlier
             )
             if pair:
                 bearing = direction - particles[b, m, 2] if robot_observes[last] else direction + math.pi - atheta
                 value += _term_value(
-                    measured_range[last] - distance, _wrap(measured_bearing[last] - bearing), var_r1, var_b1, norm1, params, kind
+                    measured_range[last] - distance, _wrap(measured_bearing[last] - bearing), var_r1, var_b1, norm1, params, kind, log_inlier, log_outlier
                 )
             out[b, m] += value
         k = last + 1
@@ -283,6 +302,7 @@ def _gather_rows(particles: np.ndarray, rows: np.ndarray, indexes: np.ndarray) -
 if AVAILABLE:
     _wrap = numba.njit(cache=True, inline="always")(_wrap)
     _term_value = numba.njit(cache=True, inline="always")(_term_value)
+    _mixture_logs = numba.njit(cache=True, inline="always")(_mixture_logs)
     _advance = numba.njit(cache=True, inline="always")(_advance)
     _advance_row = numba.njit(cache=True, inline="always")(_advance_row)
     predict = numba.njit(cache=True)(_predict)
