@@ -39,7 +39,11 @@ KIND_PAPER = 1
 
 
 def _wrap(angle: float) -> float:
-    return math.pi - (math.pi - angle) % _TWO_PI
+    shifted = math.pi - angle
+    # x % 2 pi is x itself for x in [0, 2 pi): skip the fmod there (the common case), same bits.
+    if 0.0 <= shifted < _TWO_PI:
+        return math.pi - shifted
+    return math.pi - shifted % _TWO_PI
 
 
 def _predict(
@@ -73,6 +77,27 @@ def _predict_rows(
     # _predict for the filters ``rows`` (R,) only: controls, control_std (R, 2) and noise (R, M, 2) per listed row.
     for r in range(rows.shape[0]):
         _advance_row(particles, rows[r], controls, control_std, noise, r, yaw_mode, wheelbase, dt, second_limit)
+
+
+def _predict_rows_drawn(
+    particles: np.ndarray,
+    rows: np.ndarray,
+    controls: np.ndarray,
+    control_std: np.ndarray,
+    rng: np.random.Generator,
+    yaw_mode: int,
+    wheelbase: float,
+    dt: float,
+    second_limit: float,
+) -> None:
+    # _predict_rows drawing its noise from ``rng`` in the order of rng.standard_normal((R, M, 2)) (numba's
+    # Generator reproduces NumPy's stream): same bits, without the noise array and its allocation.
+    for r in range(rows.shape[0]):
+        b = rows[r]
+        for m in range(particles.shape[1]):
+            speed = controls[r, 0] + control_std[r, 0] * rng.standard_normal()
+            second = controls[r, 1] + control_std[r, 1] * rng.standard_normal()
+            _advance(particles, b, m, speed, second, yaw_mode, wheelbase, dt, second_limit)
 
 
 def _advance_row(
@@ -307,6 +332,7 @@ if AVAILABLE:
     _advance_row = numba.njit(cache=True, inline="always")(_advance_row)
     predict = numba.njit(cache=True)(_predict)
     predict_rows = numba.njit(cache=True)(_predict_rows)
+    predict_rows_drawn = numba.njit(cache=True)(_predict_rows_drawn)
     predict_parallel = numba.njit(cache=True, parallel=True)(_predict)
     accumulate_log_likelihood = numba.njit(cache=True)(_accumulate_log_likelihood)
     weighted_pose_mean = numba.njit(cache=True)(_weighted_pose_mean)
@@ -319,6 +345,7 @@ else:  # pragma: no cover
     gather_rows = _gather_rows  # type: ignore[assignment]
     predict = predict_parallel = _predict  # type: ignore[assignment]
     predict_rows = _predict_rows  # type: ignore[assignment]
+    predict_rows_drawn = _predict_rows_drawn  # type: ignore[assignment]
     accumulate_log_likelihood = _accumulate_log_likelihood  # type: ignore[assignment]
     weighted_pose_mean = weighted_pose_mean_parallel = _weighted_pose_mean  # type: ignore[assignment]
     add_and_normalize = _add_and_normalize  # type: ignore[assignment]

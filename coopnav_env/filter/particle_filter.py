@@ -288,10 +288,10 @@ class ParticleFilter:
     ) -> None:
         """:meth:`predict` of the filters ``rows`` only (same draws per listed row as a full predict of R filters)."""
         motion = kernel_motion(model)
-        noise = self.rng.standard_normal((rows.size, self.n_particles, 2))
         if self.backend == "numba" and motion is not None:
-            kernels.predict_rows(self.particles, rows, controls, control_std, noise, *motion, dt, limit)
+            kernels.predict_rows_drawn(self.particles, rows, controls, control_std, self.rng, *motion, dt, limit)
             return
+        noise = self.rng.standard_normal((rows.size, self.n_particles, 2))
         u = controls[:, None, :] + noise * control_std[:, None, :]
         self.particles[rows] = model.step(self.particles[rows], u[..., 0], np.clip(u[..., 1], -limit, limit), dt)
 
