@@ -30,6 +30,7 @@ PARALLEL_MIN_PARTICLES = 16384
 
 _TWO_PI = 2.0 * math.pi
 _LOG_2PI = math.log(2.0 * math.pi)
+_LOG_2 = math.log(2.0)
 
 YAW_FROM_STEERING = 0  # bicycle: yaw rate = v tan(u1) / l
 YAW_FROM_RATE = 1  # unicycle: yaw rate = u1
@@ -174,6 +175,25 @@ def _term_value(
     return value
 
 
+def _geometry(particles: np.ndarray, b: int, m: int, ax: float, ay: float) -> tuple[float, float]:
+    # Direction [rad] and distance [m] from particle (b, m) to the anchor position (ax, ay).
+    dx = ax - particles[b, m, 0]
+    dy = ay - particles[b, m, 1]
+    return math.atan2(dy, dx), math.sqrt(dx * dx + dy * dy)
+
+
+def _bearing(direction: float, theta: float, anchor_theta: float, robot_observes: bool) -> float:
+    # The simulated bearing [rad] (unwrapped): in the particle's frame, or in the anchor's (the anchor observes).
+    return direction - theta if robot_observes else direction + math.pi - anchor_theta
+
+
+def _variances(params: np.ndarray, extra_range_var: float, extra_bearing_var: float) -> tuple[float, float, float]:
+    # A term's range [m^2] and bearing [rad^2] variance and the log normalizer of its Gaussian.
+    var_r = params[0] * params[0] + extra_range_var
+    var_b = params[1] * params[1] + extra_bearing_var
+    return var_r, var_b, -0.5 * (math.log(var_r) + math.log(var_b)) - _LOG_2PI
+
+
 def _mixture_logs(params: np.ndarray) -> tuple[float, float]:
     # (log(1 - outlier_p), log(outlier_p) + log_uniform) of the Gaussian-uniform mixture; unused when outlier_p = 0.
     outlier_p = params[2]
@@ -199,7 +219,6 @@ def _accumulate_log_likelihood(
     # anchors (K, A, 3): A = 1 (one anchor pose per term) or A = M (one per particle, a teammate's drawn particle).
     n_terms, n_particles = robot_index.shape[0], particles.shape[1]
     per_particle = anchors.shape[1] > 1
-    sigma_r, sigma_b = params[0], params[1]
     log_inlier, log_outlier = _mixture_logs(params)
     k = 0
     while k < n_terms:
@@ -207,52 +226,146 @@ def _accumulate_log_likelihood(
         # Both directions of one observation (eq. 14) share the geometry: evaluate them in one pass.
         pair = k + 1 < n_terms and pair_next[k]
         last = k + 1 if pair else k
-        var_r0 = sigma_r * sigma_r + extra_range_var[k]
-        var_b0 = sigma_b * sigma_b + extra_bearing_var[k]
-        var_r1 = sigma_r * sigma_r + extra_range_var[last]
-        var_b1 = sigma_b * sigma_b + extra_bearing_var[last]
-        norm0 = -0.5 * (math.log(var_r0) + math.log(var_b0)) - _LOG_2PI
-        norm1 = -0.5 * (math.log(var_r1) + math.log(var_b1)) - _LOG_2PI
+        var_r0, var_b0, norm0 = _variances(params, extra_range_var[k], extra_bearing_var[k])
+        var_r1, var_b1, norm1 = _variances(params, extra_range_var[last], extra_bearing_var[last])
         for m in range(n_particles):
             a = m if per_particle else 0
-            ax, ay, atheta = anchors[k, a, 0], anchors[k, a, 1], anchors[k, a, 2]
-            dx = ax - particles[b, m, 0]
-            dy = ay - particles[b, m, 1]
-            direction = math.atan2(dy, dx)
-            distance = math.sqrt(dx * dx + dy * dy)
-            bearing = direction - particles[b, m, 2] if robot_observes[k] else direction + math.pi - atheta
-            value = _term_value(
-                measured_range[k] - distance, _wrap(measured_bearing[k] - bearing), var_r0, var_b0, norm0, params, kind, log_inlier, log_outlier
-            )
+            direction, distance = _geometry(particles, b, m, anchors[k, a, 0], anchors[k, a, 1])
+            bearing = _bearing(direction, particles[b, m, 2], anchors[k, a, 2], robot_observes[k])
+            error_b, error_r = _wrap(measured_bearing[k] - bearing), measured_range[k] - distance
+            value = _term_value(error_r, error_b, var_r0, var_b0, norm0, params, kind, log_inlier, log_outlier)
             if pair:
-                bearing = direction - particles[b, m, 2] if robot_observes[last] else direction + math.pi - atheta
-                value += _term_value(
-                    measured_range[last] - distance, _wrap(measured_bearing[last] - bearing), var_r1, var_b1, norm1, params, kind, log_inlier, log_outlier
-                )
+                bearing = _bearing(direction, particles[b, m, 2], anchors[k, a, 2], robot_observes[last])
+                error_b, error_r = _wrap(measured_bearing[last] - bearing), measured_range[last] - distance
+                value += _term_value(error_r, error_b, var_r1, var_b1, norm1, params, kind, log_inlier, log_outlier)
             out[b, m] += value
         k = last + 1
 
 
 def _add_and_normalize(log_weights: np.ndarray, log_likelihood: np.ndarray, mask: np.ndarray, rejected: np.ndarray) -> None:
     # Rows whose every particle becomes impossible keep their weights and are counted.
-    n_rows, n_particles = log_weights.shape
-    for b in range(n_rows):
-        if not mask[b]:
-            continue
-        peak = -math.inf
-        for m in range(n_particles):
-            value = log_weights[b, m] + log_likelihood[b, m]
-            if value > peak:
-                peak = value
-        if not math.isfinite(peak):
+    for b in range(log_weights.shape[0]):
+        if mask[b] and not _normalize_row(log_weights, b, log_likelihood[b]):
             rejected[b] += 1
+
+
+def _normalize_row(log_weights: np.ndarray, b: int, log_likelihood: np.ndarray) -> bool:
+    # log_weights[b] += log_likelihood (M,), renormalized; False (row untouched) when every particle is impossible.
+    n_particles = log_weights.shape[1]
+    peak = -math.inf
+    for m in range(n_particles):
+        value = log_weights[b, m] + log_likelihood[m]
+        if value > peak:
+            peak = value
+    if not math.isfinite(peak):
+        return False
+    total = 0.0
+    for m in range(n_particles):
+        total += math.exp(log_weights[b, m] + log_likelihood[m] - peak)
+    shift = peak + math.log(total)
+    for m in range(n_particles):
+        log_weights[b, m] = log_weights[b, m] + log_likelihood[m] - shift
+    return True
+
+
+def _gated_update(
+    particles: np.ndarray,
+    log_weights: np.ndarray,
+    terms: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    variances: tuple[np.ndarray, np.ndarray, np.ndarray],
+    params: np.ndarray,
+    landmark: np.ndarray,
+    best: np.ndarray,
+    keep: np.ndarray,
+    log_mean: np.ndarray,
+    ess: np.ndarray,
+    rejected: np.ndarray,
+) -> None:
+    # One measurement step of the MRCLAM replay (coopnav_env.mrclam.fusion) in one pass per robot.
+    # terms: robot (K,) listed by robot, anchors (K, 3), robot_observes, measured_range, measured_bearing (K,);
+    # variances: extra range and bearing variance (K,) (as extra_variances gives them) and the gate (K,): the
+    # mixture value of a particle at the gate. Out: best (K,) mixture of each term's best particle, keep (K,)
+    # best >= gate; per robot log_mean (B,) the log normalizer of its kept landmark terms (0 if none) and the
+    # ESS (B,) after the update (inf where no term was kept). The arithmetic is that of the numpy steps it
+    # replaces (accumulate_log_likelihood per term, a sum per robot, add_and_normalize, np.logaddexp.reduce).
+    robot, anchors, observes, measured_range, measured_bearing = terms
+    extra_range_var, extra_bearing_var, gate = variances
+    n_terms, n_particles = robot.shape[0], particles.shape[1]
+    log_inlier, log_outlier = _mixture_logs(params)
+    mixture, total, watched = np.empty((n_terms, n_particles)), np.empty(n_particles), np.empty(n_particles)
+    kept_landmark = kept_teammate = False
+    for k in range(n_terms):
+        _term_row(particles, robot[k], anchors, k, observes, measured_range, measured_bearing,
+                  extra_range_var, extra_bearing_var, params, log_inlier, log_outlier, mixture[k])
+        peak = mixture[k, 0]
+        for m in range(1, n_particles):
+            if mixture[k, m] > peak or math.isnan(mixture[k, m]):
+                peak = mixture[k, m]
+        best[k] = peak
+        keep[k] = peak >= gate[k]
+        kept_landmark |= keep[k] and landmark[k]
+        kept_teammate |= keep[k] and not landmark[k]
+    mixed = kept_landmark and kept_teammate
+    k = 0
+    for b in range(log_weights.shape[0]):
+        log_mean[b], ess[b] = 0.0, math.inf
+        n_kept = n_watched = 0
+        while k < n_terms and robot[k] == b:
+            if keep[k]:
+                for m in range(n_particles):
+                    total[m] = mixture[k, m] if n_kept == 0 else total[m] + mixture[k, m]
+                n_kept += 1
+                if mixed and landmark[k]:
+                    for m in range(n_particles):
+                        watched[m] = mixture[k, m] if n_watched == 0 else watched[m] + mixture[k, m]
+                    n_watched += 1
+            k += 1
+        if n_kept == 0:
             continue
-        total = 0.0
         for m in range(n_particles):
-            total += math.exp(log_weights[b, m] + log_likelihood[b, m] - peak)
-        shift = peak + math.log(total)
+            if math.isnan(total[m]):
+                raise ValueError("log_likelihood contains NaN")
+        if mixed and n_watched > 0:  # teammate terms fused too: the landmark terms' own normalizer
+            acc = log_weights[b, 0] + watched[0]
+            for m in range(1, n_particles):
+                acc = _logaddexp(acc, log_weights[b, m] + watched[m])
+            log_mean[b] = acc
+        before = log_weights[b, 0] + total[0]
+        if not _normalize_row(log_weights, b, total):
+            rejected[b] += 1
+        if not mixed:  # the update's normalizer
+            log_mean[b] = before - log_weights[b, 0]
+        spread = 0.0
         for m in range(n_particles):
-            log_weights[b, m] = log_weights[b, m] + log_likelihood[b, m] - shift
+            spread += (n_particles * math.exp(log_weights[b, m]) - 1.0) ** 2
+        ess[b] = n_particles / (1.0 + spread / n_particles)
+
+
+def _term_row(
+    particles: np.ndarray, b: int, anchors: np.ndarray, k: int, observes: np.ndarray, measured_range: np.ndarray,
+    measured_bearing: np.ndarray, extra_range_var: np.ndarray, extra_bearing_var: np.ndarray, params: np.ndarray,
+    log_inlier: float, log_outlier: float, out: np.ndarray,
+) -> None:
+    # The Gaussian-mixture log likelihood of term k over filter b's particles, into out (M,).
+    var_r, var_b, norm = _variances(params, extra_range_var[k], extra_bearing_var[k])
+    for m in range(particles.shape[1]):
+        direction, distance = _geometry(particles, b, m, anchors[k, 0], anchors[k, 1])
+        error_b = _wrap(measured_bearing[k] - _bearing(direction, particles[b, m, 2], anchors[k, 2], observes[k]))
+        out[m] = _term_value(
+            measured_range[k] - distance, error_b, var_r, var_b, norm, params, KIND_GAUSSIAN, log_inlier, log_outlier
+        )
+
+
+def _logaddexp(x: float, y: float) -> float:
+    # np.logaddexp's formula, for the same bits.
+    if x == y:
+        return x + _LOG_2
+    tmp = x - y
+    if tmp > 0:
+        return x + math.log1p(math.exp(-tmp))
+    if tmp <= 0:
+        return y + math.log1p(math.exp(tmp))
+    return tmp
 
 
 def _weighted_pose_mean(particles: np.ndarray, weights: np.ndarray, min_weight: float, mean: np.ndarray, cov: np.ndarray) -> None:
@@ -328,6 +441,9 @@ if AVAILABLE:
     _wrap = numba.njit(cache=True, inline="always")(_wrap)
     _term_value = numba.njit(cache=True, inline="always")(_term_value)
     _mixture_logs = numba.njit(cache=True, inline="always")(_mixture_logs)
+    _geometry = numba.njit(cache=True, inline="always")(_geometry)
+    _variances = numba.njit(cache=True, inline="always")(_variances)
+    _bearing = numba.njit(cache=True, inline="always")(_bearing)
     _advance = numba.njit(cache=True, inline="always")(_advance)
     _advance_row = numba.njit(cache=True, inline="always")(_advance_row)
     predict = numba.njit(cache=True)(_predict)
@@ -337,7 +453,11 @@ if AVAILABLE:
     accumulate_log_likelihood = numba.njit(cache=True)(_accumulate_log_likelihood)
     weighted_pose_mean = numba.njit(cache=True)(_weighted_pose_mean)
     weighted_pose_mean_parallel = numba.njit(cache=True, parallel=True)(_weighted_pose_mean)
+    _normalize_row = numba.njit(cache=True, inline="always")(_normalize_row)
+    _term_row = numba.njit(cache=True, inline="always")(_term_row)
+    _logaddexp = numba.njit(cache=True, inline="always")(_logaddexp)
     add_and_normalize = numba.njit(cache=True)(_add_and_normalize)
+    gated_update = numba.njit(cache=True)(_gated_update)
     systematic_resample_rows = numba.njit(cache=True)(_systematic_resample_rows)
     gather_rows = numba.njit(cache=True)(_gather_rows)
 else:  # pragma: no cover
@@ -349,3 +469,4 @@ else:  # pragma: no cover
     accumulate_log_likelihood = _accumulate_log_likelihood  # type: ignore[assignment]
     weighted_pose_mean = weighted_pose_mean_parallel = _weighted_pose_mean  # type: ignore[assignment]
     add_and_normalize = _add_and_normalize  # type: ignore[assignment]
+    gated_update = _gated_update  # type: ignore[assignment]

@@ -334,18 +334,28 @@ class ParticleFilter:
             self._ess = effective_sample_size(self.weights)
         return self._ess
 
-    def resample(self, threshold_fraction: float, rows: NDArray[np.bool_] | None = None) -> NDArray[np.bool_]:
+    def weights_changed(self) -> None:
+        """Say that :attr:`log_weights` was written in place (by a kernel): drops the cached ESS."""
+        self._ess = None
+
+    def resample(
+        self, threshold_fraction: float, rows: NDArray[np.bool_] | None = None, ess: FloatArray | None = None
+    ) -> NDArray[np.bool_]:
         """Resample the filters whose ESS is below ``threshold_fraction * M``.
 
         Args:
             threshold_fraction: ESS threshold as a share of M.
             rows: ``(B,)`` filters to consider (e.g. those just updated: the ESS of the
                 others has not changed); None: all.
+            ess: ``(B,)`` the ESS of every filter if the caller has it (a kernel's, ``inf`` for
+                filters not to consider); overrides ``rows``.
 
         Returns:
             ``(B,)`` mask of the filters that were resampled (their weights reset to 1/M).
         """
-        if rows is None:
+        if ess is not None:
+            pass
+        elif rows is None:
             ess = self.effective_sample_size()
         else:
             ess = np.full(self.n_filters, np.inf)

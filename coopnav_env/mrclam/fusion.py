@@ -32,8 +32,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from coopnav_env.filter import kernels
 from coopnav_env.filter.kinematics import FloatArray, UnicycleModel
-from coopnav_env.filter.likelihood import accumulate_term_log_likelihood, extra_variances
+from coopnav_env.filter.likelihood import extra_variances
 from coopnav_env.filter.particle_filter import ParticleFilter, weighted_pose_mean
 from coopnav_env.filter.recovery import LikelihoodMonitor, landmark_poses
 from coopnav_env.mrclam.terms import TermPlan
@@ -42,21 +43,6 @@ if TYPE_CHECKING:
     from coopnav_env.mrclam.replay import ReplayConfig
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
-
-
-def _sum_by_robot(robot: np.ndarray, values: FloatArray, shape: tuple[int, ...]) -> tuple[FloatArray, np.ndarray]:
-    """Sum of the rows of ``values (K, M)`` per robot ``(K,)`` (listed by robot) as ``(B, M)``, and the robots present."""
-    total = np.zeros(shape)
-    mask = np.zeros(shape[0], dtype=bool)
-    if robot.size and robot[0] == robot[-1]:  # the common case: one robot's terms
-        total[robot[0]] = values.sum(axis=0)
-        mask[robot[0]] = True
-    elif robot.size:
-        # One segment sum per robot, not a one-hot matmul: 0 * -inf would be NaN.
-        first = np.flatnonzero(np.concatenate([[True], robot[1:] != robot[:-1]]))
-        total[robot[first]] = np.add.reduceat(values, first, axis=0)
-        mask[robot] = True
-    return total, mask
 
 
 class Fuser:
@@ -101,6 +87,14 @@ class Fuser:
         teammates = np.bincount(steps[~self.landmark], minlength=plan.offsets.size - 1)
         self.has_teammate: list[bool] = (teammates > 0).tolist()
         self.has_landmark: list[bool] = (np.diff(plan.offsets) > teammates).tolist()
+        self.landmark_counts = np.zeros((plan.offsets.size - 1, n_robots), dtype=np.int64)
+        np.add.at(self.landmark_counts, (steps[self.landmark], plan.robot[self.landmark]), 1)
+        self.no_extra = np.zeros(plan.anchor.size)
+        # The kernel's measurement model: the Gaussian-uniform mixture of config.measurement_model().
+        self.params = np.array(
+            [self.model.range_sigma_m, self.model.bearing_sigma_rad, self.model.outlier_probability,
+             -np.log(self.model.outlier_range_max_m) - _LOG_2PI, 0.0, 0.0, 0.0, 0.0, 0.0]
+        )
 
     @property
     def terms_used(self) -> np.ndarray:
@@ -138,68 +132,50 @@ class Fuser:
                 range_var[team] += extra_range
                 bearing_var[team] += extra_bearing
                 threshold = self._threshold(range_var, bearing_var)
-        args = (anchors, observes, plan.measured_range[rows], plan.measured_bearing[rows], covariances)
-        mixture = self._evaluate(pf, robot, args, self.growth[rows])
-        best = mixture.max(axis=1)
-        # The mixture is increasing in the Gaussian density, so the gate on the best particle's
-        # Mahalanobis distance is a threshold on its mixture value.
-        keep = best >= threshold
+        measured_range, measured_bearing = plan.measured_range[rows], plan.measured_bearing[rows]
+        if covariances is None:
+            extra_range, extra_bearing = self.growth[rows], self.no_extra[rows]
+        else:
+            extra_range, extra_bearing = extra_variances(robot.size, observes, measured_range, covariances, self.growth[rows])
+        # One kernel evaluates every term, gates it, updates each robot with its kept terms and gives the
+        # normalizer recovery watches and the ESS resampling needs. The mixture is increasing in the Gaussian
+        # density, so the gate on the best particle's Mahalanobis distance is a threshold on its mixture value.
+        # Recovery watches the landmark terms only: it judges the belief against the map, and densities of terms
+        # with other noise (a teammate anchor's covariance) are not comparable with them. log_mean, per robot:
+        # log of the weighted mean likelihood of its fused landmark terms...
+        best, keep = np.empty(robot.size), np.empty(robot.size, dtype=np.bool_)
+        log_mean, ess = np.empty(pf.n_filters), np.empty(pf.n_filters)
+        kernels.gated_update(
+            pf.particles, pf.log_weights, (robot, anchors, observes, measured_range, measured_bearing),
+            (extra_range, extra_bearing, threshold), self.params, landmark, best, keep, log_mean, ess, pf.rejected_updates,
+        )
         self.fused[rows], self.applied[rows] = keep, True
-        gated = ~keep
-        # Recovery watches the landmark terms only: it judges the belief against the map, and densities of
-        # terms with other noise (a teammate anchor's covariance) are not comparable with them.
-        watched = landmark & keep
-        # Per robot: log of the weighted mean likelihood of its fused landmark terms...
-        log_mean = np.zeros(pf.n_filters)
         all_kept = bool(keep.all())
         if all_kept or keep.any():
-            total, mask = _sum_by_robot(robot[keep], mixture[keep], pf.log_weights.shape)
-            mixed = self.has_landmark[step] and self.has_teammate[step] and bool(watched.any()) and not landmark[keep].all()
-            prior = pf.log_weights.copy() if mixed else pf.log_weights[:, :1].copy()
-            pf.update(total, mask)
-            if not mixed:  # the update's normalizer
-                log_mean = np.where(mask, prior[:, 0] + total[:, 0] - pf.log_weights[:, 0], 0.0)
-            else:  # teammate terms were fused too: the landmark terms' own normalizer
-                total, watch = _sum_by_robot(robot[watched], mixture[watched], pf.log_weights.shape)
-                log_mean[watch] = np.logaddexp.reduce(prior[watch] + total[watch], axis=1)
-            resampled = pf.resample(self.config.resample_threshold, mask)
+            pf.weights_changed()
+            resampled = pf.resample(self.config.resample_threshold, ess=ess)
             if resampled.any() and self.config.roughening_scale > 0:
                 _, cloud = pf.estimate(rows=np.flatnonzero(resampled))
                 pf.roughen(resampled, self.config.roughening_scale, self.min_std, cloud)
         if self.config.injection and self.has_landmark[step]:
             # ... plus, for each gated one, its best particle's likelihood (an upper bound of the mean).
-            unexplained = landmark & gated
+            unexplained = landmark & ~keep
             any_unexplained = not all_kept and bool(unexplained.any())
             if any_unexplained:
                 log_mean += np.bincount(robot[unexplained], weights=best[unexplained], minlength=pf.n_filters)
-            counts = np.bincount(robot[landmark], minlength=pf.n_filters)
+            counts = self.landmark_counts[step]
             self.monitor.observe(log_mean / np.maximum(counts, 1), counts > 0)
             if any_unexplained:
                 suspicious = np.unique(robot[unexplained])
                 fractions = self.monitor.injection_fraction()
                 lost = suspicious[fractions[suspicious] >= self.config.injection_min_fraction]
+                args = (measured_range, measured_bearing)
                 self._inject(pf, lost, fractions, robot, unexplained, anchors, args, range_var, bearing_var)
 
     def _threshold(self, range_var: FloatArray, bearing_var: FloatArray) -> FloatArray:
         """``(K,)`` the mixture log likelihood of a particle exactly at the gate of each term."""
         norm = -0.5 * (np.log(range_var) + np.log(bearing_var)) - _LOG_2PI
         return np.logaddexp(self.log_inlier + norm - 0.5 * self.gate, self.log_outlier)
-
-    def _evaluate(self, pf: ParticleFilter, robot: np.ndarray, args: tuple, growth: FloatArray) -> FloatArray:
-        """Mixture log likelihood ``(K, M)`` of each term."""
-        anchors, observes, measured_range, measured_bearing, covariances = args
-        return accumulate_term_log_likelihood(
-            self.model,
-            pf.particles[robot],
-            np.arange(robot.size),
-            anchors,
-            observes,
-            measured_range,
-            measured_bearing,
-            covariances,
-            backend=pf.backend,
-            extra_range_var=growth,
-        )
 
     def _inject(
         self,
@@ -215,7 +191,7 @@ class Fuser:
     ) -> None:
         """Replace a share of each lost robot's particles by poses drawn from its gated landmark detections."""
         fractions = np.minimum(fractions, self.config.injection_max_fraction)
-        measured_range, measured_bearing = args[2], args[3]
+        measured_range, measured_bearing = args
         rng = pf.rng
         for b in lost.tolist():
             count = int(rng.binomial(pf.n_particles, fractions[b]))
