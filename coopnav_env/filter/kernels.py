@@ -64,22 +64,6 @@ def _predict(
         _advance_row(particles, b, controls, control_std, noise, b, yaw_mode, wheelbase, dt, second_limit)
 
 
-def _predict_rows(
-    particles: np.ndarray,
-    rows: np.ndarray,
-    controls: np.ndarray,
-    control_std: np.ndarray,
-    noise: np.ndarray,
-    yaw_mode: int,
-    wheelbase: float,
-    dt: float,
-    second_limit: float,
-) -> None:
-    # _predict for the filters ``rows`` (R,) only: controls, control_std (R, 2) and noise (R, M, 2) per listed row.
-    for r in range(rows.shape[0]):
-        _advance_row(particles, rows[r], controls, control_std, noise, r, yaw_mode, wheelbase, dt, second_limit)
-
-
 def _predict_rows_drawn(
     particles: np.ndarray,
     rows: np.ndarray,
@@ -113,7 +97,7 @@ def _advance_row(
     dt: float,
     second_limit: float,
 ) -> None:
-    # Filter b's particles under input row r of controls, control_std and noise (r = b for a full predict).
+    # Filter b's particles under input row r of controls, control_std and noise.
     for m in range(particles.shape[1]):
         speed = controls[r, 0] + control_std[r, 0] * noise[r, m, 0]
         second = controls[r, 1] + control_std[r, 1] * noise[r, m, 1]
@@ -146,6 +130,14 @@ def _advance(
 
 
 def _term_value(
+    range_error: float, bearing_error: float, var_r: float, var_b: float, norm: float, params: np.ndarray, kind: int
+) -> float:
+    # params: sigma_r, sigma_b, outlier_p, log_uniform, kappa_r, kappa_b, eta, min_err_r, min_err_b.
+    log_inlier, log_outlier = _mixture_logs(params)
+    return _term_log_value(range_error, bearing_error, var_r, var_b, norm, params, kind, log_inlier, log_outlier)
+
+
+def _term_log_value(
     range_error: float,
     bearing_error: float,
     var_r: float,
@@ -156,8 +148,8 @@ def _term_value(
     log_inlier: float,
     log_outlier: float,
 ) -> float:
-    # params: sigma_r, sigma_b, outlier_p, log_uniform, kappa_r, kappa_b, eta, min_err_r, min_err_b.
-    # log_inlier = log(1 - outlier_p), log_outlier = log(outlier_p) + log_uniform, worked out once per call.
+    # _term_value with log_inlier = log(1 - outlier_p), log_outlier = log(outlier_p) + log_uniform given (worked out
+    # once per kernel call instead of per particle).
     if kind == KIND_PAPER:
         return (
             math.log(params[6])
@@ -233,11 +225,11 @@ def _accumulate_log_likelihood(
             direction, distance = _geometry(particles, b, m, anchors[k, a, 0], anchors[k, a, 1])
             bearing = _bearing(direction, particles[b, m, 2], anchors[k, a, 2], robot_observes[k])
             error_b, error_r = _wrap(measured_bearing[k] - bearing), measured_range[k] - distance
-            value = _term_value(error_r, error_b, var_r0, var_b0, norm0, params, kind, log_inlier, log_outlier)
+            value = _term_log_value(error_r, error_b, var_r0, var_b0, norm0, params, kind, log_inlier, log_outlier)
             if pair:
                 bearing = _bearing(direction, particles[b, m, 2], anchors[k, a, 2], robot_observes[last])
                 error_b, error_r = _wrap(measured_bearing[last] - bearing), measured_range[last] - distance
-                value += _term_value(error_r, error_b, var_r1, var_b1, norm1, params, kind, log_inlier, log_outlier)
+                value += _term_log_value(error_r, error_b, var_r1, var_b1, norm1, params, kind, log_inlier, log_outlier)
             out[b, m] += value
         k = last + 1
 
@@ -268,79 +260,6 @@ def _normalize_row(log_weights: np.ndarray, b: int, log_likelihood: np.ndarray) 
     return True
 
 
-def _gated_update(
-    particles: np.ndarray,
-    log_weights: np.ndarray,
-    terms: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
-    variances: tuple[np.ndarray, np.ndarray, np.ndarray],
-    params: np.ndarray,
-    landmark: np.ndarray,
-    best: np.ndarray,
-    keep: np.ndarray,
-    log_mean: np.ndarray,
-    ess: np.ndarray,
-    rejected: np.ndarray,
-) -> None:
-    # One measurement step of the MRCLAM replay (coopnav_env.mrclam.fusion) in one pass per robot.
-    # terms: robot (K,) listed by robot, anchors (K, 3), robot_observes, measured_range, measured_bearing (K,);
-    # variances: extra range and bearing variance (K,) (as extra_variances gives them) and the gate (K,): the
-    # mixture value of a particle at the gate. Out: best (K,) mixture of each term's best particle, keep (K,)
-    # best >= gate; per robot log_mean (B,) the log normalizer of its kept landmark terms (0 if none) and the
-    # ESS (B,) after the update (inf where no term was kept). The arithmetic is that of the numpy steps it
-    # replaces (accumulate_log_likelihood per term, a sum per robot, add_and_normalize, np.logaddexp.reduce).
-    robot, anchors, observes, measured_range, measured_bearing = terms
-    extra_range_var, extra_bearing_var, gate = variances
-    n_terms, n_particles = robot.shape[0], particles.shape[1]
-    log_inlier, log_outlier = _mixture_logs(params)
-    mixture, total, watched = np.empty((n_terms, n_particles)), np.empty(n_particles), np.empty(n_particles)
-    kept_landmark = kept_teammate = False
-    for k in range(n_terms):
-        _term_row(particles, robot[k], anchors, k, observes, measured_range, measured_bearing,
-                  extra_range_var, extra_bearing_var, params, log_inlier, log_outlier, mixture[k])
-        peak = mixture[k, 0]
-        for m in range(1, n_particles):
-            if mixture[k, m] > peak or math.isnan(mixture[k, m]):
-                peak = mixture[k, m]
-        best[k] = peak
-        keep[k] = peak >= gate[k]
-        kept_landmark |= keep[k] and landmark[k]
-        kept_teammate |= keep[k] and not landmark[k]
-    mixed = kept_landmark and kept_teammate
-    k = 0
-    for b in range(log_weights.shape[0]):
-        log_mean[b], ess[b] = 0.0, math.inf
-        n_kept = n_watched = 0
-        while k < n_terms and robot[k] == b:
-            if keep[k]:
-                for m in range(n_particles):
-                    total[m] = mixture[k, m] if n_kept == 0 else total[m] + mixture[k, m]
-                n_kept += 1
-                if mixed and landmark[k]:
-                    for m in range(n_particles):
-                        watched[m] = mixture[k, m] if n_watched == 0 else watched[m] + mixture[k, m]
-                    n_watched += 1
-            k += 1
-        if n_kept == 0:
-            continue
-        for m in range(n_particles):
-            if math.isnan(total[m]):
-                raise ValueError("log_likelihood contains NaN")
-        if mixed and n_watched > 0:  # teammate terms fused too: the landmark terms' own normalizer
-            acc = log_weights[b, 0] + watched[0]
-            for m in range(1, n_particles):
-                acc = _logaddexp(acc, log_weights[b, m] + watched[m])
-            log_mean[b] = acc
-        before = log_weights[b, 0] + total[0]
-        if not _normalize_row(log_weights, b, total):
-            rejected[b] += 1
-        if not mixed:  # the update's normalizer
-            log_mean[b] = before - log_weights[b, 0]
-        spread = 0.0
-        for m in range(n_particles):
-            spread += (n_particles * math.exp(log_weights[b, m]) - 1.0) ** 2
-        ess[b] = n_particles / (1.0 + spread / n_particles)
-
-
 def _term_row(
     particles: np.ndarray, b: int, anchors: np.ndarray, k: int, observes: np.ndarray, measured_range: np.ndarray,
     measured_bearing: np.ndarray, extra_range_var: np.ndarray, extra_bearing_var: np.ndarray, params: np.ndarray,
@@ -351,7 +270,7 @@ def _term_row(
     for m in range(particles.shape[1]):
         direction, distance = _geometry(particles, b, m, anchors[k, 0], anchors[k, 1])
         error_b = _wrap(measured_bearing[k] - _bearing(direction, particles[b, m, 2], anchors[k, 2], observes[k]))
-        out[m] = _term_value(
+        out[m] = _term_log_value(
             measured_range[k] - distance, error_b, var_r, var_b, norm, params, KIND_GAUSSIAN, log_inlier, log_outlier
         )
 
@@ -436,9 +355,21 @@ def _gather_rows(particles: np.ndarray, rows: np.ndarray, indexes: np.ndarray) -
         particles[b, :, :] = buffer
 
 
+def _predict_estimate(
+    particles: np.ndarray, weights: np.ndarray, motion: tuple, rng: np.random.Generator, min_weight: float,
+    mean: np.ndarray, cov: np.ndarray,
+) -> None:
+    # predict_rows_drawn(*motion) then weighted_pose_mean of every filter: one call per estimate instant.
+    # motion: rows, controls, control_std, yaw_mode, wheelbase, dt, second_limit; weights: exp(log_weights).
+    rows, controls, control_std, yaw_mode, wheelbase, dt, second_limit = motion
+    predict_rows_drawn(particles, rows, controls, control_std, rng, yaw_mode, wheelbase, dt, second_limit)
+    weighted_pose_mean(particles, weights, min_weight, mean, cov)
+
+
 # The njit dispatchers replace the plain functions; mypy sees the plain signatures.
 if AVAILABLE:
     _wrap = numba.njit(cache=True, inline="always")(_wrap)
+    _term_log_value = numba.njit(cache=True, inline="always")(_term_log_value)
     _term_value = numba.njit(cache=True, inline="always")(_term_value)
     _mixture_logs = numba.njit(cache=True, inline="always")(_mixture_logs)
     _geometry = numba.njit(cache=True, inline="always")(_geometry)
@@ -447,7 +378,6 @@ if AVAILABLE:
     _advance = numba.njit(cache=True, inline="always")(_advance)
     _advance_row = numba.njit(cache=True, inline="always")(_advance_row)
     predict = numba.njit(cache=True)(_predict)
-    predict_rows = numba.njit(cache=True)(_predict_rows)
     predict_rows_drawn = numba.njit(cache=True)(_predict_rows_drawn)
     predict_parallel = numba.njit(cache=True, parallel=True)(_predict)
     accumulate_log_likelihood = numba.njit(cache=True)(_accumulate_log_likelihood)
@@ -457,16 +387,15 @@ if AVAILABLE:
     _term_row = numba.njit(cache=True, inline="always")(_term_row)
     _logaddexp = numba.njit(cache=True, inline="always")(_logaddexp)
     add_and_normalize = numba.njit(cache=True)(_add_and_normalize)
-    gated_update = numba.njit(cache=True)(_gated_update)
+    predict_estimate = numba.njit(cache=True)(_predict_estimate)
     systematic_resample_rows = numba.njit(cache=True)(_systematic_resample_rows)
     gather_rows = numba.njit(cache=True)(_gather_rows)
 else:  # pragma: no cover
     systematic_resample_rows = _systematic_resample_rows  # type: ignore[assignment]
     gather_rows = _gather_rows  # type: ignore[assignment]
     predict = predict_parallel = _predict  # type: ignore[assignment]
-    predict_rows = _predict_rows  # type: ignore[assignment]
     predict_rows_drawn = _predict_rows_drawn  # type: ignore[assignment]
     accumulate_log_likelihood = _accumulate_log_likelihood  # type: ignore[assignment]
     weighted_pose_mean = weighted_pose_mean_parallel = _weighted_pose_mean  # type: ignore[assignment]
     add_and_normalize = _add_and_normalize  # type: ignore[assignment]
-    gated_update = _gated_update  # type: ignore[assignment]
+    predict_estimate = _predict_estimate  # type: ignore[assignment]

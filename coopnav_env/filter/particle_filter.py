@@ -283,6 +283,28 @@ class ParticleFilter:
         u = controls[:, None, :] + noise
         self.particles = model.step(self.particles, u[..., 0], np.clip(u[..., 1], -limit, limit), dt)
 
+    def predict_estimate(
+        self,
+        model: MotionModel,
+        controls: FloatArray,
+        control_std: FloatArray,
+        dt: float,
+        rows: IntArray,
+        mean: FloatArray,
+        covariance: FloatArray,
+        min_weight: float = 0.0,
+    ) -> None:
+        """:meth:`predict` of the filters ``rows``, then :meth:`estimate` of every filter into ``mean (B, 3)``
+        and ``covariance (B, 3, 3)``: one kernel call (the same numbers as the two calls)."""
+        motion = kernel_motion(model)
+        if self.backend == "numba" and motion is not None and not _parallel(self.particles):
+            rows = np.asarray(rows, dtype=np.int64)
+            kernel_rows = (rows, controls, control_std, *motion, dt, math.inf)
+            kernels.predict_estimate(self.particles, self.weights, kernel_rows, self.rng, float(min_weight), mean, covariance)
+            return
+        self.predict(model, controls, control_std, dt, rows=rows)
+        mean[...], covariance[...] = self.estimate(min_weight)
+
     def _predict_rows(
         self, model: MotionModel, rows: IntArray, controls: FloatArray, control_std: FloatArray, dt: float, limit: float
     ) -> None:

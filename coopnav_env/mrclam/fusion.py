@@ -28,6 +28,7 @@ mixture log likelihood of every particle is evaluated once. Then:
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -43,6 +44,102 @@ if TYPE_CHECKING:
     from coopnav_env.mrclam.replay import ReplayConfig
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
+
+Move = tuple[np.ndarray, np.ndarray, np.ndarray]
+"""A lazy predict's ``(rows (R,), integrated inputs (R, 2), their std (R, 2))``."""
+
+
+def _gated_update(
+    particles: np.ndarray,
+    log_weights: np.ndarray,
+    terms: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    variances: tuple[np.ndarray, np.ndarray, np.ndarray],
+    params: np.ndarray,
+    landmark: np.ndarray,
+    best: np.ndarray,
+    keep: np.ndarray,
+    log_mean: np.ndarray,
+    ess: np.ndarray,
+    rejected: np.ndarray,
+) -> None:
+    # Fuser.apply's filter work in one pass per robot.
+    # terms: robot (K,) listed by robot, anchors (K, 3), robot_observes, measured_range, measured_bearing (K,);
+    # variances: extra range and bearing variance (K,) (as extra_variances gives them) and the gate (K,): the
+    # mixture value of a particle at the gate. Out: best (K,) mixture of each term's best particle, keep (K,)
+    # best >= gate; per robot log_mean (B,) the log normalizer of its kept landmark terms (0 if none) and the
+    # ESS (B,) after the update (inf where no term was kept). The arithmetic is that of the numpy steps it
+    # replaces (accumulate_log_likelihood per term, a sum per robot, add_and_normalize, np.logaddexp.reduce).
+    robot, anchors, observes, measured_range, measured_bearing = terms
+    extra_range_var, extra_bearing_var, gate = variances
+    n_terms, n_particles = robot.shape[0], particles.shape[1]
+    log_inlier, log_outlier = kernels._mixture_logs(params)
+    mixture, total, watched = np.empty((n_terms, n_particles)), np.empty(n_particles), np.empty(n_particles)
+    kept_landmark = kept_teammate = False
+    for k in range(n_terms):
+        kernels._term_row(particles, robot[k], anchors, k, observes, measured_range, measured_bearing,
+                  extra_range_var, extra_bearing_var, params, log_inlier, log_outlier, mixture[k])
+        peak = mixture[k, 0]
+        for m in range(1, n_particles):
+            if mixture[k, m] > peak or math.isnan(mixture[k, m]):
+                peak = mixture[k, m]
+        best[k] = peak
+        keep[k] = peak >= gate[k]
+        kept_landmark |= keep[k] and landmark[k]
+        kept_teammate |= keep[k] and not landmark[k]
+    mixed = kept_landmark and kept_teammate
+    k = 0
+    for b in range(log_weights.shape[0]):
+        log_mean[b], ess[b] = 0.0, math.inf
+        n_kept = n_watched = 0
+        while k < n_terms and robot[k] == b:
+            if keep[k]:
+                for m in range(n_particles):
+                    total[m] = mixture[k, m] if n_kept == 0 else total[m] + mixture[k, m]
+                n_kept += 1
+                if mixed and landmark[k]:
+                    for m in range(n_particles):
+                        watched[m] = mixture[k, m] if n_watched == 0 else watched[m] + mixture[k, m]
+                    n_watched += 1
+            k += 1
+        if n_kept == 0:
+            continue
+        for m in range(n_particles):
+            if math.isnan(total[m]):
+                raise ValueError("log_likelihood contains NaN")
+        if mixed and n_watched > 0:  # teammate terms fused too: the landmark terms' own normalizer
+            acc = log_weights[b, 0] + watched[0]
+            for m in range(1, n_particles):
+                acc = kernels._logaddexp(acc, log_weights[b, m] + watched[m])
+            log_mean[b] = acc
+        before = log_weights[b, 0] + total[0]
+        if not kernels._normalize_row(log_weights, b, total):
+            rejected[b] += 1
+        if not mixed:  # the update's normalizer
+            log_mean[b] = before - log_weights[b, 0]
+        spread = 0.0
+        for m in range(n_particles):
+            spread += (n_particles * math.exp(log_weights[b, m]) - 1.0) ** 2
+        ess[b] = n_particles / (1.0 + spread / n_particles)
+
+
+def _predict_gated_update(
+    particles: np.ndarray, log_weights: np.ndarray, motion: tuple, rng: np.random.Generator, terms: tuple,
+    variances: tuple, params: np.ndarray, landmark: np.ndarray, best: np.ndarray, keep: np.ndarray,
+    log_mean: np.ndarray, ess: np.ndarray, rejected: np.ndarray,
+) -> None:
+    # predict_rows_drawn(*motion) then gated_update: one call per measurement step without teammate terms.
+    rows, controls, control_std, yaw_mode, wheelbase, dt, second_limit = motion
+    kernels.predict_rows_drawn(particles, rows, controls, control_std, rng, yaw_mode, wheelbase, dt, second_limit)
+    gated_update(particles, log_weights, terms, variances, params, landmark, best, keep, log_mean, ess, rejected)
+
+
+if kernels.AVAILABLE:
+    import numba
+
+    gated_update = numba.njit(cache=True)(_gated_update)
+    predict_gated_update = numba.njit(cache=True)(_predict_gated_update)
+else:  # pragma: no cover
+    gated_update, predict_gated_update = _gated_update, _predict_gated_update
 
 
 class Fuser:
@@ -107,9 +204,17 @@ class Fuser:
         """``(B,)`` terms rejected by the gate (of the steps applied so far)."""
         return np.bincount(self.plan.robot[self.applied & ~self.fused], minlength=self.n_robots)
 
-    def apply(self, pf: ParticleFilter, step: int) -> None:
-        """Fuse the terms of ``step`` (each robot's clock is at its measurement time)."""
+    def apply(self, pf: ParticleFilter, step: int, move: Move | None = None) -> None:
+        """Fuse the terms of ``step`` (each robot's clock is at its measurement time).
+
+        ``move`` ``(rows (R,), inputs (R, 2), input std (R, 2))``: first advance those filters under
+        the unicycle model with ``dt = 1`` (integrated inputs), in the same kernel call where possible.
+        """
         start, stop = self.offsets[step], self.offsets[step + 1]
+        if move is not None and (start == stop or self.has_teammate[step]):
+            # Teammate anchors are the teammates' estimates after this move: predict first, on its own.
+            pf.predict(UnicycleModel(), move[1], move[2], 1.0, rows=move[0])
+            move = None
         if start == stop:
             return
         plan, rows = self.plan, slice(start, stop)
@@ -145,10 +250,14 @@ class Fuser:
         # log of the weighted mean likelihood of its fused landmark terms...
         best, keep = np.empty(robot.size), np.empty(robot.size, dtype=np.bool_)
         log_mean, ess = np.empty(pf.n_filters), np.empty(pf.n_filters)
-        kernels.gated_update(
-            pf.particles, pf.log_weights, (robot, anchors, observes, measured_range, measured_bearing),
-            (extra_range, extra_bearing, threshold), self.params, landmark, best, keep, log_mean, ess, pf.rejected_updates,
-        )
+        terms = (robot, anchors, observes, measured_range, measured_bearing)
+        variances = (extra_range, extra_bearing, threshold)
+        outputs = (best, keep, log_mean, ess, pf.rejected_updates)
+        if move is None:
+            gated_update(pf.particles, pf.log_weights, terms, variances, self.params, landmark, *outputs)
+        else:
+            motion = (*move, kernels.YAW_FROM_RATE, 1.0, 1.0, math.inf)
+            predict_gated_update(pf.particles, pf.log_weights, motion, pf.rng, terms, variances, self.params, landmark, *outputs)
         self.fused[rows], self.applied[rows] = keep, True
         all_kept = bool(keep.all())
         if all_kept or keep.any():

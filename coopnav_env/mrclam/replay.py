@@ -256,21 +256,27 @@ def replay(
     pf.initialize(start, np.array([config.init_position_std_m, config.init_position_std_m, config.init_heading_std_rad]))
     fuser = Fuser(plan, dataset.landmark_xy, config, len(dataset.robots))
     kidnap_step = n_steps if kidnap is None else int(np.searchsorted(schedule.target[:, kidnap.robot], kidnap.time_s))
-    times, means, covs = [], [], []
+    estimate_steps = np.flatnonzero(schedule.is_estimate[:n_steps])
+    means = np.empty((estimate_steps.size, pf.n_filters, 3))
+    covs = np.empty((estimate_steps.size, pf.n_filters, 3, 3))
+    instant = 0
     for step in range(n_steps):
         # Inputs are integrals over the move, so dt = 1 lets each robot cover its own duration.
         rows = slice(bounds[step], bounds[step + 1])
-        pf.predict(model, moves[rows], stds[rows], 1.0, rows=active_robot[rows])
+        move = (active_robot[rows], moves[rows], stds[rows])
         if step == kidnap_step and kidnap is not None:
+            pf.predict(model, move[1], move[2], 1.0, rows=move[0])
             pf.particles[kidnap.robot] += np.asarray(kidnap.offset)
             pf.particles[kidnap.robot, :, 2] = wrap_angle(pf.particles[kidnap.robot, :, 2])
+            move = None
         if is_estimate[step]:
-            mean, cov = pf.estimate()
-            times.append(schedule.target[step, 0])
-            means.append(mean)
-            covs.append(cov)
+            if move is None:
+                means[instant], covs[instant] = pf.estimate()
+            else:
+                pf.predict_estimate(model, move[1], move[2], 1.0, move[0], means[instant], covs[instant])
+            instant += 1
         else:
-            fuser.apply(pf, step)
+            fuser.apply(pf, step, move)
         if progress is not None and step % 1000 == 999:
             progress(step + 1, n_steps)
     runtime, cpu = time.perf_counter() - started, time.process_time() - cpu_started
@@ -278,9 +284,9 @@ def replay(
         progress(n_steps, n_steps)
     return ReplayResult(
         mode=mode,
-        times=np.asarray(times),
-        estimates=np.asarray(means),
-        covariances=np.asarray(covs),
+        times=schedule.target[estimate_steps, 0],
+        estimates=means,
+        covariances=covs,
         dead_reckoning=dead_reckoning(start, schedule.displacement[:n_steps])[schedule.is_estimate[:n_steps]],
         terms_used=fuser.terms_used,
         gated=fuser.gated,
