@@ -139,7 +139,8 @@ if kernels.AVAILABLE:
     gated_update = numba.njit(cache=True)(_gated_update)
     predict_gated_update = numba.njit(cache=True)(_predict_gated_update)
 else:  # pragma: no cover
-    gated_update, predict_gated_update = _gated_update, _predict_gated_update
+    gated_update = _gated_update  # type: ignore[assignment]
+    predict_gated_update = _predict_gated_update  # type: ignore[assignment]
 
 
 class Fuser:

@@ -19,7 +19,7 @@ import numpy as np
 from coopnav_env.filter.kinematics import FloatArray, UnicycleModel, wrap_angle
 from coopnav_env.filter.likelihood import MeasurementModel
 from coopnav_env.filter.particle_filter import ParticleFilter
-from coopnav_env.mrclam.fusion import Fuser
+from coopnav_env.mrclam.fusion import Fuser, Move
 from coopnav_env.mrclam.loader import MrclamDataset
 from coopnav_env.mrclam.schedule import OdometryIntegral, Schedule, build_schedule
 from coopnav_env.mrclam.terms import TermPlan, plan_terms
@@ -209,6 +209,35 @@ class Kidnap:
     offset: tuple[float, float, float]
 
 
+def load_kernels(config: ReplayConfig) -> None:
+    """Run every kernel a replay calls once, on a toy filter and term plan (two robots, one landmark).
+
+    Loading a kernel from numba's cache (or compiling it) is paid once per process at its first
+    call; this pays it outside the replay's timing. The toy arrays have the replay's types.
+    """
+    pf = ParticleFilter(2, 4, np.random.default_rng(0), config.resampler)
+    pf.initialize(np.zeros((2, 3)), np.ones(3))
+    rows, inputs = np.arange(2), np.zeros((2, 2))
+    pf.predict_estimate(UnicycleModel(), inputs, inputs, 1.0, rows, np.empty((2, 3)), np.empty((2, 3, 3)))
+    # Step 0: robot 0 sees the landmark (predict fused with the update); step 1: robot 0 sees it and robot 1.
+    plan = TermPlan(
+        offsets=np.array([0, 1, 3]),
+        robot=np.array([0, 0, 0]),
+        anchor=np.array([0, 0, 2]),
+        robot_observes=np.ones(3, dtype=bool),
+        observer=np.zeros(3, dtype=np.int64),
+        measured_range=np.ones(3),
+        measured_bearing=np.zeros(3),
+        teammate_move=np.zeros((3, 2)),
+        n_landmarks=1,
+    )
+    fuser = Fuser(plan, np.array([[1.0, 0.0]]), config, 2)
+    for step in range(2):
+        fuser.apply(pf, step, (rows, inputs, inputs))
+    pf.resample(2.0)  # every ESS is below 2 M
+    pf.roughen(np.ones(2, dtype=bool), 1.0, np.ones(3))
+
+
 def replay(
     dataset: MrclamDataset,
     mode: str,
@@ -231,8 +260,7 @@ def replay(
     if mode not in MODES:
         raise ValueError(f"unknown mode {mode!r}; valid: {sorted(MODES)}")
     config = config or ReplayConfig()
-    warm_up = ParticleFilter(1, 2, np.random.default_rng(0))  # load the numba kernels outside the timing
-    warm_up.predict(UnicycleModel(), np.zeros((1, 2)), np.zeros((1, 2)), 0.0)
+    load_kernels(config)
     started, cpu_started = time.perf_counter(), time.process_time()
     odometry = OdometryIntegral(
         dataset, config.odometry_delay_s, config.speed_scale, config.turn_scale, config.odometry_hold_s
@@ -263,9 +291,10 @@ def replay(
     for step in range(n_steps):
         # Inputs are integrals over the move, so dt = 1 lets each robot cover its own duration.
         rows = slice(bounds[step], bounds[step + 1])
-        move = (active_robot[rows], moves[rows], stds[rows])
+        robots, inputs, input_std = active_robot[rows], moves[rows], stds[rows]
+        move: Move | None = (robots, inputs, input_std)
         if step == kidnap_step and kidnap is not None:
-            pf.predict(model, move[1], move[2], 1.0, rows=move[0])
+            pf.predict(model, inputs, input_std, 1.0, rows=robots)
             pf.particles[kidnap.robot] += np.asarray(kidnap.offset)
             pf.particles[kidnap.robot, :, 2] = wrap_angle(pf.particles[kidnap.robot, :, 2])
             move = None
@@ -273,7 +302,7 @@ def replay(
             if move is None:
                 means[instant], covs[instant] = pf.estimate()
             else:
-                pf.predict_estimate(model, move[1], move[2], 1.0, move[0], means[instant], covs[instant])
+                pf.predict_estimate(model, inputs, input_std, 1.0, robots, means[instant], covs[instant])
             instant += 1
         else:
             fuser.apply(pf, step, move)

@@ -61,61 +61,107 @@ def entity_of_subject(dataset: MrclamDataset) -> IntArray:
     return entity
 
 
+def _detections(dataset: MrclamDataset, schedule: Schedule, entity: IntArray) -> tuple[IntArray, ...]:
+    """Every usable detection of every measurement step, as flat arrays ``(step, robot, target, row)``.
+
+    Listed by step, then robot, then the row's place in its group: the order the rules see them in.
+    Of repeated detections of one target by one robot in one instant the row is the last one, at the
+    place of the first (a dict's update). ``target`` is an entity; ``row`` indexes the robot's log.
+    """
+    n_landmarks = int(dataset.landmark_subjects.size)
+    parts = []
+    for n, log in enumerate(dataset.robots):
+        steps = np.flatnonzero(schedule.group[:, n] >= 0)
+        groups = schedule.group[steps, n]
+        first, lengths = log.group_start[groups], np.diff(log.group_start)[groups]
+        ends = np.cumsum(lengths)
+        rows = np.arange(int(ends[-1]) if ends.size else 0) - np.repeat(ends - lengths - first, lengths)
+        target = entity[log.meas_subject[rows]]
+        usable = (target >= 0) & (target != n_landmarks + n)
+        parts.append((np.repeat(steps, lengths)[usable], np.full(int(usable.sum()), n), target[usable], rows[usable]))
+    step, robot, target, row = (np.concatenate([p[i] for p in parts]).astype(np.int64) for i in range(4))
+    order = np.lexsort((robot, step))  # stable: rows keep their order within a group
+    step, robot, target, row = step[order], robot[order], target[order], row[order]
+    # Repeats: sort by (step, robot, target) keeping the order, then take each run's last row at its first place.
+    key = np.lexsort((target, robot, step))
+    same = np.zeros(key.size, dtype=bool)
+    same[1:] = (step[key][1:] == step[key][:-1]) & (robot[key][1:] == robot[key][:-1]) & (target[key][1:] == target[key][:-1])
+    run_first = np.flatnonzero(~same)
+    run_last = np.append(run_first[1:], key.size) - 1
+    keep = np.sort(key[run_first])
+    last_row = np.empty(key.size, dtype=np.int64)
+    last_row[key[run_first]] = row[key[run_last]]
+    return step[keep], robot[keep], target[keep], last_row[keep]
+
+
+def _pattern_terms(
+    pattern: frozenset[tuple[int, int]], n_entities: int, n_landmarks: int, rule: str
+) -> list[tuple[int, int, bool, int, int]]:
+    """``(robot, anchor, robot_observes, observer robot, seen entity)`` of each term of a step whose detections
+    are the ``(observer entity, target entity)`` pairs ``pattern``."""
+    visible = [[False] * n_entities for _ in range(n_entities)]  # lists: select_terms reads them fastest
+    for observer, seen in pattern:
+        visible[observer][seen] = True
+    involved = sorted({e - n_landmarks for pair in pattern for e in pair if e >= n_landmarks})
+    out = []
+    for robot in involved:
+        me = n_landmarks + robot
+        for term in select_terms(visible, robot, rule, n_beacons=n_landmarks):
+            observer, seen = (me, term.anchor) if term.robot_observes else (term.anchor, me)
+            out.append((robot, term.anchor, term.robot_observes, observer - n_landmarks, seen))
+    return out
+
+
 def plan_terms(dataset: MrclamDataset, schedule: Schedule, rule: str, odometry: OdometryIntegral) -> TermPlan:
     """Every step's terms under fusion rule ``rule`` (a :func:`select_terms` rule).
 
     Steps in which no robot detected a teammate have the same terms under every rule
-    but ``"none"``: each detection of a landmark. Only the other steps ask
-    :func:`select_terms` (the one statement of the rules).
+    but ``"none"``: each detection of a landmark (worked out for all of them at once).
+    Only the other steps ask :func:`select_terms` (the one statement of the rules).
     """
     n_landmarks, n_robots = int(dataset.landmark_subjects.size), len(dataset.robots)
     n_entities = n_landmarks + n_robots
-    entity = entity_of_subject(dataset)
-    counts = np.zeros(schedule.group.shape[0], dtype=np.int64)
-    columns: list[list[float]] = [[], [], [], [], [], [], []]
+    step, robot, target, row = _detections(dataset, schedule, entity_of_subject(dataset))
+    if rule == "none":
+        step, robot, target, row = step[:0], robot[:0], target[:0], row[:0]
+    ranges, bearings = np.empty(step.size), np.empty(step.size)
+    for n, log in enumerate(dataset.robots):
+        mine = robot == n
+        ranges[mine], bearings[mine] = log.meas_range[row[mine]], log.meas_bearing[row[mine]]
+    # Landmark-only steps (plain): each detection is the robot's term, observed by itself. The others ask the rule.
+    teammate_steps = np.unique(step[target >= n_landmarks])
+    plain = ~np.isin(step, teammate_steps)
+    found: list[tuple[int, int, int, bool, int, float, float]] = []
+    # The terms depend only on who saw whom: steps with the same pattern share one select_terms pass.
+    patterns: dict[frozenset[tuple[int, int]], list[tuple[int, int, bool, int, int]]] = {}
+    bounds = np.searchsorted(step, np.stack([teammate_steps, teammate_steps + 1])).T.tolist()
+    pairs = list(zip((n_landmarks + robot).tolist(), target.tolist(), strict=True))
+    measured = list(zip(ranges.tolist(), bearings.tolist(), strict=True))
+    for s_step, (lo, hi) in zip(teammate_steps.tolist(), bounds, strict=True):
+        detections = dict(zip(pairs[lo:hi], measured[lo:hi], strict=True))
+        pattern = frozenset(detections)
+        if pattern not in patterns:
+            patterns[pattern] = _pattern_terms(pattern, n_entities, n_landmarks, rule)
+        found.extend((s_step, *t[:4], *detections[(t[3] + n_landmarks, t[4])]) for t in patterns[pattern])
+    columns = [list(column) for column in zip(*found, strict=True)] if found else [[] for _ in range(7)]
+    steps = np.concatenate([step[plain], np.asarray(columns[0], dtype=np.int64)])
+    order = np.argsort(steps, kind="stable")
 
-    def add(step: int, robot: int, anchor: int, observes: bool, observer: int, measured: tuple[float, float]) -> None:
-        for column, value in zip(columns, (step, robot, anchor, observes, observer, *measured), strict=True):
-            column.append(value)
+    def merged(landmark_only: np.ndarray, column: int, dtype: type) -> np.ndarray:
+        return np.concatenate([landmark_only, np.asarray(columns[column], dtype=dtype)])[order]
 
-    for step in np.flatnonzero(~schedule.is_estimate).tolist() if rule != "none" else []:
-        before = len(columns[0])
-        detections: dict[tuple[int, int], tuple[float, float]] = {}  # (observer entity, target entity) -> (range, bearing)
-        for robot in np.flatnonzero(schedule.group[step] >= 0).tolist():
-            log = dataset.robots[robot]
-            group = schedule.group[step, robot]
-            me = n_landmarks + robot
-            for row in range(int(log.group_start[group]), int(log.group_start[group + 1])):
-                target = int(entity[log.meas_subject[row]])
-                if target >= 0 and target != me:
-                    # Of repeated detections of one target in one instant the last is kept.
-                    detections[(me, target)] = (float(log.meas_range[row]), float(log.meas_bearing[row]))
-        if all(target < n_landmarks for _, target in detections):
-            for (me, target), measured in detections.items():
-                add(step, me - n_landmarks, target, True, me - n_landmarks, measured)
-        else:
-            visible = np.zeros((n_entities, n_entities), dtype=bool)
-            for observer, target in detections:
-                visible[observer, target] = True
-            involved = visible[n_landmarks:].any(axis=1) | visible[:, n_landmarks:].any(axis=0)
-            for robot in np.flatnonzero(involved).tolist():
-                me = n_landmarks + robot
-                for term in select_terms(visible, robot, rule, n_beacons=n_landmarks):
-                    observer = me if term.robot_observes else term.anchor
-                    target = term.anchor if term.robot_observes else me
-                    add(step, robot, term.anchor, term.robot_observes, observer - n_landmarks, detections[(observer, target)])
-        counts[step] = len(columns[0]) - before
-    steps = np.asarray(columns[0], dtype=np.int64)
-    anchor = np.asarray(columns[2], dtype=np.int64)
-    observers = np.asarray(columns[4], dtype=np.int64)
+    steps, robots = steps[order], merged(robot[plain], 1, np.int64)
+    anchor = merged(target[plain], 2, np.int64)
+    observers = merged(robot[plain], 4, np.int64)
+    counts = np.bincount(steps, minlength=schedule.group.shape[0])
     return TermPlan(
         offsets=np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
-        robot=np.asarray(columns[1], dtype=np.int64),
+        robot=robots,
         anchor=anchor,
-        robot_observes=np.asarray(columns[3], dtype=bool),
+        robot_observes=merged(np.ones(int(plain.sum()), dtype=bool), 3, bool),
         observer=observers,
-        measured_range=np.asarray(columns[5], dtype=np.float64),
-        measured_bearing=np.asarray(columns[6], dtype=np.float64),
+        measured_range=merged(ranges[plain], 5, np.float64),
+        measured_bearing=merged(bearings[plain], 6, np.float64),
         teammate_move=_teammate_moves(schedule, odometry, steps, anchor - n_landmarks, observers),
         n_landmarks=n_landmarks,
     )
