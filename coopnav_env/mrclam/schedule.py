@@ -181,31 +181,34 @@ def build_schedule(
     times, robots, groups = _sorted_groups(dataset, float(grid[-1]))
     # Group k belongs before estimate step cells[k] - 1 (the first grid time at or after it).
     cells = np.clip(np.ceil(times / estimate_period_s).astype(np.int64), 1, grid.size) - 1
-    target_rows: list[FloatArray] = []
-    group_rows: list[IntArray] = []
+    # Python scalars and lists: the loop runs once per group and grid time, on five robots.
+    target_rows: list[list[float]] = []
+    group_rows: list[list[int]] = []
     estimate_flags: list[bool] = []
-    clock = np.zeros(n_robots)
+    clock = [0.0] * n_robots
+    no_group = [-1] * n_robots
+    times_l, robots_l, groups_l, cells_l = times.tolist(), robots.tolist(), groups.tolist(), cells.tolist()
     k, n_groups = 0, times.size
     for cell, grid_time in enumerate(grid.tolist()):
-        while k < n_groups and cells[k] == cell:
-            first = times[k]
-            batch = np.full(n_robots, -1, dtype=np.int64)
-            at = np.full(n_robots, np.nan)
-            while k < n_groups and cells[k] == cell and times[k] - first < window_s and batch[robots[k]] < 0:
-                batch[robots[k]], at[robots[k]] = groups[k], times[k]
+        while k < n_groups and cells_l[k] == cell:
+            first = times_l[k]
+            batch, at = list(no_group), [first] * n_robots
+            while k < n_groups and cells_l[k] == cell and times_l[k] - first < window_s and batch[robots_l[k]] < 0:
+                batch[robots_l[k]], at[robots_l[k]] = groups_l[k], times_l[k]
                 k += 1
-            clock = np.maximum(clock, np.where(batch >= 0, at, first))
+            clock = [max(c, a) for c, a in zip(clock, at, strict=True)]
             target_rows.append(clock)
             group_rows.append(batch)
             estimate_flags.append(False)
-        clock = np.maximum(clock, grid_time)
+        clock = [max(c, grid_time) for c in clock]
         target_rows.append(clock)
-        group_rows.append(np.full(n_robots, -1, dtype=np.int64))
+        group_rows.append(no_group)
         estimate_flags.append(True)
     # Already non-decreasing by construction; the running maximum states it as an invariant.
     target = np.maximum.accumulate(np.array(target_rows), axis=0)
     active = np.ones(target.shape, dtype=bool)
-    return Schedule(target, np.array(group_rows), np.array(estimate_flags), active, *_motion(target, active, odometry))
+    group = np.array(group_rows, dtype=np.int64)
+    return Schedule(target, group, np.array(estimate_flags), active, *_motion(target, active, odometry))
 
 
 def _motion(
