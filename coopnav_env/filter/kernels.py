@@ -288,43 +288,90 @@ def _logaddexp(x: float, y: float) -> float:
 
 
 def _weighted_pose_mean(particles: np.ndarray, weights: np.ndarray, min_weight: float, mean: np.ndarray, cov: np.ndarray) -> None:
-    n_filters, n_particles, _ = particles.shape
-    for b in prange(n_filters):
-        total = 0.0
+    for b in prange(particles.shape[0]):
+        _pose_mean_row(particles, b, weights, b, min_weight, mean, cov, b)
+
+
+def _pose_mean_row(
+    particles: np.ndarray, b: int, weights: np.ndarray, r: int, min_weight: float, mean: np.ndarray, cov: np.ndarray, out: int
+) -> None:
+    # Filter b's estimate under the weights of row r, into mean[out], cov[out].
+    n_particles = particles.shape[1]
+    total = 0.0
+    for m in range(n_particles):
+        if weights[r, m] > min_weight:
+            total += weights[r, m]
+    # Eq. 4 keeps the weights above w_min; when none is above, every particle counts (weights sum to 1).
+    threshold = min_weight if total > 0.0 else -1.0
+    if total <= 0.0:
+        total = 1.0
+    sx = sy = ss = sc = 0.0
+    for m in range(n_particles):
+        w = weights[r, m]
+        if w > threshold:
+            sx += w * particles[b, m, 0]
+            sy += w * particles[b, m, 1]
+            ss += w * math.sin(particles[b, m, 2])
+            sc += w * math.cos(particles[b, m, 2])
+    mx, my, mtheta = sx / total, sy / total, math.atan2(ss, sc)
+    mean[out, 0], mean[out, 1], mean[out, 2] = mx, my, mtheta
+    for i in range(3):
+        for j in range(3):
+            cov[out, i, j] = 0.0
+    for m in range(n_particles):
+        w = weights[r, m]
+        if w > threshold:
+            w /= total
+            r0 = particles[b, m, 0] - mx
+            r1 = particles[b, m, 1] - my
+            r2 = _wrap(particles[b, m, 2] - mtheta)
+            cov[out, 0, 0] += w * r0 * r0
+            cov[out, 0, 1] += w * r0 * r1
+            cov[out, 0, 2] += w * r0 * r2
+            cov[out, 1, 1] += w * r1 * r1
+            cov[out, 1, 2] += w * r1 * r2
+            cov[out, 2, 2] += w * r2 * r2
+    cov[out, 1, 0], cov[out, 2, 0], cov[out, 2, 1] = cov[out, 0, 1], cov[out, 0, 2], cov[out, 1, 2]
+
+
+def _resample_roughen(
+    particles: np.ndarray, log_weights: np.ndarray, ess: np.ndarray, threshold: float, rng: np.random.Generator,
+    uniform: tuple[float, float], factor: float, min_var: np.ndarray, resampled: np.ndarray,
+) -> None:
+    # ParticleFilter.resample (systematic) of the rows with ess < threshold, then roughen of them, drawing in
+    # their order: every row's offset, then each row's (M, 3) normals. uniform: (log 1/M, 1/M as np.exp gives
+    # it); factor: scale * bandwidth (0: no roughening); min_var (3,): the kernel's variance floor.
+    # The Cholesky factor is written out for 3 x 3 and L z summed in order: LAPACK and BLAS may round
+    # differently (last bit), so the jitter is the numpy one's to rounding, not to the bit.
+    n_rows, n_particles = log_weights.shape
+    chosen = np.flatnonzero(ess < threshold)
+    resampled[:] = ess < threshold
+    if chosen.size == 0:
+        return
+    offsets = np.empty(chosen.size)
+    for r in range(chosen.size):
+        offsets[r] = rng.random()
+    weights = np.exp(log_weights[chosen])
+    indexes = np.empty((chosen.size, n_particles), dtype=np.int64)
+    systematic_resample_rows(weights, offsets, indexes)
+    gather_rows(particles, chosen, indexes)
+    log_weights[chosen] = uniform[0]
+    if factor <= 0.0:
+        return
+    flat, mean, cov = np.full((1, n_particles), uniform[1]), np.empty((1, 3)), np.empty((1, 3, 3))
+    for b in chosen:
+        _pose_mean_row(particles, b, flat, 0, 0.0, mean, cov, 0)
+        c = cov[0]
+        l00 = math.sqrt(c[0, 0] + min_var[0])
+        l10, l20 = c[1, 0] * (1.0 / l00), c[2, 0] * (1.0 / l00)
+        l11 = math.sqrt(c[1, 1] + min_var[1] - l10 * l10)
+        l21 = (c[2, 1] - l20 * l10) * (1.0 / l11)
+        l22 = math.sqrt(c[2, 2] + min_var[2] - (l20 * l20 + l21 * l21))
         for m in range(n_particles):
-            if weights[b, m] > min_weight:
-                total += weights[b, m]
-        # Eq. 4 keeps the weights above w_min; when none is above, every particle counts (weights sum to 1).
-        threshold = min_weight if total > 0.0 else -1.0
-        if total <= 0.0:
-            total = 1.0
-        sx = sy = ss = sc = 0.0
-        for m in range(n_particles):
-            w = weights[b, m]
-            if w > threshold:
-                sx += w * particles[b, m, 0]
-                sy += w * particles[b, m, 1]
-                ss += w * math.sin(particles[b, m, 2])
-                sc += w * math.cos(particles[b, m, 2])
-        mx, my, mtheta = sx / total, sy / total, math.atan2(ss, sc)
-        mean[b, 0], mean[b, 1], mean[b, 2] = mx, my, mtheta
-        for i in range(3):
-            for j in range(3):
-                cov[b, i, j] = 0.0
-        for m in range(n_particles):
-            w = weights[b, m]
-            if w > threshold:
-                w /= total
-                r0 = particles[b, m, 0] - mx
-                r1 = particles[b, m, 1] - my
-                r2 = _wrap(particles[b, m, 2] - mtheta)
-                cov[b, 0, 0] += w * r0 * r0
-                cov[b, 0, 1] += w * r0 * r1
-                cov[b, 0, 2] += w * r0 * r2
-                cov[b, 1, 1] += w * r1 * r1
-                cov[b, 1, 2] += w * r1 * r2
-                cov[b, 2, 2] += w * r2 * r2
-        cov[b, 1, 0], cov[b, 2, 0], cov[b, 2, 1] = cov[b, 0, 1], cov[b, 0, 2], cov[b, 1, 2]
+            z0, z1, z2 = rng.standard_normal(), rng.standard_normal(), rng.standard_normal()
+            particles[b, m, 0] += factor * (z0 * l00)
+            particles[b, m, 1] += factor * (z0 * l10 + z1 * l11)
+            particles[b, m, 2] = _wrap(particles[b, m, 2] + factor * (z0 * l20 + z1 * l21 + z2 * l22))
 
 
 def _systematic_resample_rows(weights: np.ndarray, offsets: np.ndarray, indexes: np.ndarray) -> None:
@@ -381,6 +428,7 @@ if AVAILABLE:
     predict_rows_drawn = numba.njit(cache=True)(_predict_rows_drawn)
     predict_parallel = numba.njit(cache=True, parallel=True)(_predict)
     accumulate_log_likelihood = numba.njit(cache=True)(_accumulate_log_likelihood)
+    _pose_mean_row = numba.njit(cache=True, inline="always")(_pose_mean_row)
     weighted_pose_mean = numba.njit(cache=True)(_weighted_pose_mean)
     weighted_pose_mean_parallel = numba.njit(cache=True, parallel=True)(_weighted_pose_mean)
     _normalize_row = numba.njit(cache=True, inline="always")(_normalize_row)
@@ -390,9 +438,11 @@ if AVAILABLE:
     predict_estimate = numba.njit(cache=True)(_predict_estimate)
     systematic_resample_rows = numba.njit(cache=True)(_systematic_resample_rows)
     gather_rows = numba.njit(cache=True)(_gather_rows)
+    resample_roughen = numba.njit(cache=True)(_resample_roughen)
 else:  # pragma: no cover
     systematic_resample_rows = _systematic_resample_rows  # type: ignore[assignment]
     gather_rows = _gather_rows  # type: ignore[assignment]
+    resample_roughen = _resample_roughen  # type: ignore[assignment]
     predict = predict_parallel = _predict  # type: ignore[assignment]
     predict_rows_drawn = _predict_rows_drawn  # type: ignore[assignment]
     accumulate_log_likelihood = _accumulate_log_likelihood  # type: ignore[assignment]

@@ -402,6 +402,31 @@ class ParticleFilter:
             self._ess = None
         return needed
 
+    def resample_and_roughen(
+        self, threshold_fraction: float, scale: float, min_std: FloatArray, ess: FloatArray | None = None
+    ) -> NDArray[np.bool_]:
+        """:meth:`resample` then :meth:`roughen` of the resampled filters (by their clouds' covariance).
+
+        One kernel call for the systematic resampler on the numba backend (its jitter equals the
+        numpy one's to rounding); ``ess`` as in :meth:`resample`. Returns the resampled mask.
+        """
+        if self.backend != "numba" or self.resample_fn is not systematic_resample:
+            resampled = self.resample(threshold_fraction, ess=ess)
+            if resampled.any() and scale > 0:
+                _, cloud = self.estimate(rows=np.flatnonzero(resampled))
+                self.roughen(resampled, scale, min_std, cloud)
+            return resampled
+        ess = self.effective_sample_size() if ess is None else ess
+        resampled = np.empty(self.n_filters, dtype=np.bool_)
+        log_uniform = -np.log(self.n_particles)
+        uniform = (float(log_uniform), float(np.exp(np.full(1, log_uniform))[0]))  # 1/M as the weights' np.exp gives it
+        factor = scale * regularization_bandwidth(self.n_particles) if scale > 0 else 0.0
+        min_var = np.asarray(min_std, dtype=np.float64) ** 2
+        threshold = threshold_fraction * self.n_particles
+        kernels.resample_roughen(self.particles, self.log_weights, ess, threshold, self.rng, uniform, factor, min_var, resampled)
+        self._ess = None
+        return resampled
+
     def roughen(
         self, rows: NDArray[np.bool_], scale: float, min_std: FloatArray, covariance: FloatArray | None = None
     ) -> None:

@@ -263,10 +263,7 @@ class Fuser:
         all_kept = bool(keep.all())
         if all_kept or keep.any():
             pf.weights_changed()
-            resampled = pf.resample(self.config.resample_threshold, ess=ess)
-            if resampled.any() and self.config.roughening_scale > 0:
-                _, cloud = pf.estimate(rows=np.flatnonzero(resampled))
-                pf.roughen(resampled, self.config.roughening_scale, self.min_std, cloud)
+            pf.resample_and_roughen(self.config.resample_threshold, self.config.roughening_scale, self.min_std, ess)
         if self.config.injection and self.has_landmark[step]:
             # ... plus, for each gated one, its best particle's likelihood (an upper bound of the mean).
             unexplained = landmark & ~keep

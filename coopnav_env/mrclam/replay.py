@@ -234,8 +234,7 @@ def load_kernels(config: ReplayConfig) -> None:
     fuser = Fuser(plan, np.array([[1.0, 0.0]]), config, 2)
     for step in range(2):
         fuser.apply(pf, step, (rows, inputs, inputs))
-    pf.resample(2.0)  # every ESS is below 2 M
-    pf.roughen(np.ones(2, dtype=bool), 1.0, np.ones(3))
+    pf.resample_and_roughen(2.0, 1.0, np.ones(3), np.zeros(2))  # every ESS is below 2 M
 
 
 def replay(
