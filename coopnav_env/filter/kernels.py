@@ -275,8 +275,8 @@ def _term_row(
         )
 
 
-def _logaddexp(x: float, y: float) -> float:
-    # np.logaddexp's formula, for the same bits.
+def logaddexp(x: float, y: float) -> float:
+    # np.logaddexp's formula on two floats, for the same bits (libm's exp and log1p, as numpy's loop calls them).
     if x == y:
         return x + _LOG_2
     tmp = x - y
@@ -290,6 +290,14 @@ def _logaddexp(x: float, y: float) -> float:
 def _weighted_pose_mean(particles: np.ndarray, weights: np.ndarray, min_weight: float, mean: np.ndarray, cov: np.ndarray) -> None:
     for b in prange(particles.shape[0]):
         _pose_mean_row(particles, b, weights, b, min_weight, mean, cov, b)
+
+
+def _weighted_pose_mean_rows(
+    particles: np.ndarray, weights: np.ndarray, rows: np.ndarray, min_weight: float, mean: np.ndarray, cov: np.ndarray
+) -> None:
+    # weighted_pose_mean of the filters rows (R,) under weights (R, M), into mean (R, 3), cov (R, 3, 3): no copy.
+    for r in range(rows.shape[0]):
+        _pose_mean_row(particles, rows[r], weights, r, min_weight, mean, cov, r)
 
 
 def _pose_mean_row(
@@ -343,7 +351,7 @@ def _resample_roughen(
     # it); factor: scale * bandwidth (0: no roughening); min_var (3,): the kernel's variance floor.
     # The Cholesky factor is written out for 3 x 3 and L z summed in order: LAPACK and BLAS may round
     # differently (last bit), so the jitter is the numpy one's to rounding, not to the bit.
-    n_rows, n_particles = log_weights.shape
+    n_particles = log_weights.shape[1]
     chosen = np.flatnonzero(ess < threshold)
     resampled[:] = ess < threshold
     if chosen.size == 0:
@@ -359,7 +367,8 @@ def _resample_roughen(
     if factor <= 0.0:
         return
     flat, mean, cov = np.full((1, n_particles), uniform[1]), np.empty((1, 3)), np.empty((1, 3, 3))
-    for b in chosen:
+    for r in range(chosen.size):
+        b = chosen[r]
         _pose_mean_row(particles, b, flat, 0, 0.0, mean, cov, 0)
         c = cov[0]
         l00 = math.sqrt(c[0, 0] + min_var[0])
@@ -413,6 +422,9 @@ def _predict_estimate(
     weighted_pose_mean(particles, weights, min_weight, mean, cov)
 
 
+# The plain function, for Python callers (a dispatcher's call costs more than its arithmetic here).
+logaddexp_python = logaddexp
+
 # The njit dispatchers replace the plain functions; mypy sees the plain signatures.
 if AVAILABLE:
     _wrap = numba.njit(cache=True, inline="always")(_wrap)
@@ -430,10 +442,11 @@ if AVAILABLE:
     accumulate_log_likelihood = numba.njit(cache=True)(_accumulate_log_likelihood)
     _pose_mean_row = numba.njit(cache=True, inline="always")(_pose_mean_row)
     weighted_pose_mean = numba.njit(cache=True)(_weighted_pose_mean)
+    weighted_pose_mean_rows = numba.njit(cache=True)(_weighted_pose_mean_rows)
     weighted_pose_mean_parallel = numba.njit(cache=True, parallel=True)(_weighted_pose_mean)
     _normalize_row = numba.njit(cache=True, inline="always")(_normalize_row)
     _term_row = numba.njit(cache=True, inline="always")(_term_row)
-    _logaddexp = numba.njit(cache=True, inline="always")(_logaddexp)
+    logaddexp = numba.njit(cache=True)(logaddexp)
     add_and_normalize = numba.njit(cache=True)(_add_and_normalize)
     predict_estimate = numba.njit(cache=True)(_predict_estimate)
     systematic_resample_rows = numba.njit(cache=True)(_systematic_resample_rows)
@@ -443,6 +456,7 @@ else:  # pragma: no cover
     systematic_resample_rows = _systematic_resample_rows  # type: ignore[assignment]
     gather_rows = _gather_rows  # type: ignore[assignment]
     resample_roughen = _resample_roughen  # type: ignore[assignment]
+    weighted_pose_mean_rows = _weighted_pose_mean_rows  # type: ignore[assignment]
     predict = predict_parallel = _predict  # type: ignore[assignment]
     predict_rows_drawn = _predict_rows_drawn  # type: ignore[assignment]
     accumulate_log_likelihood = _accumulate_log_likelihood  # type: ignore[assignment]

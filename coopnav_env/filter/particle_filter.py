@@ -445,6 +445,12 @@ class ParticleFilter:
 
     def estimate(self, min_weight: float = 0.0, rows: IntArray | None = None) -> tuple[FloatArray, FloatArray]:
         """Pose estimate ``(B, 3)`` and covariance ``(B, 3, 3)`` (eq. 4); of filters ``rows (R,)`` only if given."""
+        if rows is not None and self.backend == "numba":  # the rows in place, not a copy of their particles
+            rows = np.asarray(rows, dtype=np.int64)
+            mean, covariance = np.empty((rows.size, 3)), np.empty((rows.size, 3, 3))
+            weights = np.exp(self.log_weights[rows])
+            kernels.weighted_pose_mean_rows(self.particles, weights, rows, float(min_weight), mean, covariance)
+            return mean, covariance
         particles = self.particles if rows is None else self.particles[rows]
         weights = np.exp(self.log_weights if rows is None else self.log_weights[rows])
         if self.backend == "numba":

@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from coopnav_env.filter import kernels
 from coopnav_env.filter.kinematics import FloatArray, wrap_angle
 from coopnav_env.filter.measurements import BEACON, Detections
 
@@ -33,17 +34,21 @@ class LikelihoodMonitor:
         self.alpha_slow, self.alpha_fast = alpha_slow, alpha_fast
         self.log_slow = np.full(n_robots, np.nan)
         self.log_fast = np.full(n_robots, np.nan)
+        self._averages = [
+            (averages, float(np.log1p(-alpha)), float(np.log(alpha)))
+            for averages, alpha in ((self.log_slow, alpha_slow), (self.log_fast, alpha_fast))
+        ]
 
     def observe(self, log_mean_likelihood: FloatArray, mask: NDArray[np.bool_]) -> None:
         """Fold in ``log(sum_i w_i p(z | x_i))`` per term for the robots in ``mask``."""
-        for averages, alpha in ((self.log_slow, self.alpha_slow), (self.log_fast, self.alpha_fast)):
-            fresh = mask & np.isnan(averages)
-            averages[fresh] = log_mean_likelihood[fresh]
-            update = mask & ~fresh
-            # A running average of likelihoods, kept in log space: log((1 - a) e^s + a e^x).
-            averages[update] = np.logaddexp(
-                np.log1p(-alpha) + averages[update], np.log(alpha) + log_mean_likelihood[update]
-            )
+        # Python floats for a handful of robots: np.logaddexp's arithmetic without its per-call overhead.
+        values, robots = log_mean_likelihood.tolist(), np.flatnonzero(mask).tolist()
+        for averages, log_keep, log_alpha in self._averages:
+            for b in robots:
+                previous = float(averages[b])
+                # A running average of likelihoods, kept in log space: log((1 - a) e^s + a e^x).
+                fresh = previous != previous  # NaN: the first measurement
+                averages[b] = values[b] if fresh else kernels.logaddexp_python(log_keep + previous, log_alpha + values[b])
 
     def injection_fraction(self) -> FloatArray:
         """``max(0, 1 - w_fast / w_slow)`` per robot (0 before any measurement)."""

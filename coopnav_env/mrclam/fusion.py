@@ -109,7 +109,7 @@ def _gated_update(
         if mixed and n_watched > 0:  # teammate terms fused too: the landmark terms' own normalizer
             acc = log_weights[b, 0] + watched[0]
             for m in range(1, n_particles):
-                acc = kernels._logaddexp(acc, log_weights[b, m] + watched[m])
+                acc = kernels.logaddexp(acc, log_weights[b, m] + watched[m])
             log_mean[b] = acc
         before = log_weights[b, 0] + total[0]
         if not kernels._normalize_row(log_weights, b, total):
@@ -188,6 +188,7 @@ class Fuser:
         self.landmark_counts = np.zeros((plan.offsets.size - 1, n_robots), dtype=np.int64)
         np.add.at(self.landmark_counts, (steps[self.landmark], plan.robot[self.landmark]), 1)
         self.no_extra = np.zeros(plan.anchor.size)
+        self.teammate_extra = np.diag([config.teammate_extra_std_m**2] * 2 + [config.teammate_extra_heading_std_rad**2])
         # The kernel's measurement model: the Gaussian-uniform mixture of config.measurement_model().
         self.params = np.array(
             [self.model.range_sigma_m, self.model.bearing_sigma_rad, self.model.outlier_probability,
@@ -332,7 +333,12 @@ class Fuser:
 
     def _communicated(self, pf: ParticleFilter, teammates: np.ndarray, moves: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Teammates' broadcast estimates, advanced by their own odometry ``moves (K, 2)`` to the measurement times."""
-        robots, which = np.unique(teammates, return_inverse=True)
-        mean, covariance = pf.estimate(rows=robots)
-        extra = np.diag([self.config.teammate_extra_std_m**2] * 2 + [self.config.teammate_extra_heading_std_rad**2])
-        return UnicycleModel().step(mean[which], moves[:, 0], moves[:, 1], 1.0), covariance[which] + extra
+        listed = teammates.tolist()
+        robots = sorted(set(listed))  # np.unique's result, without its overhead on a few entries
+        mean, covariance = pf.estimate(rows=np.array(robots, dtype=np.int64))
+        if len(robots) > 1:
+            which = [robots.index(n) for n in listed]
+            mean, covariance = mean[which], covariance[which]
+        elif len(listed) > 1:
+            mean, covariance = np.repeat(mean, len(listed), axis=0), np.repeat(covariance, len(listed), axis=0)
+        return UnicycleModel().step(mean, moves[:, 0], moves[:, 1], 1.0), covariance + self.teammate_extra
