@@ -344,11 +344,11 @@ def _pose_mean_row(
 
 def _resample_roughen(
     particles: np.ndarray, log_weights: np.ndarray, ess: np.ndarray, threshold: float, rng: np.random.Generator,
-    uniform: tuple[float, float], factor: float, min_var: np.ndarray, resampled: np.ndarray,
+    log_uniform: float, uniform: float, factor: float, min_var: np.ndarray, resampled: np.ndarray,
 ) -> None:
     # ParticleFilter.resample (systematic) of the rows with ess < threshold, then roughen of them, drawing in
-    # their order: every row's offset, then each row's (M, 3) normals. uniform: (log 1/M, 1/M as np.exp gives
-    # it); factor: scale * bandwidth (0: no roughening); min_var (3,): the kernel's variance floor.
+    # their order: every row's offset, then each row's (M, 3) normals. log_uniform, uniform: log 1/M and 1/M as
+    # np.exp gives it; factor: scale * bandwidth (0: no roughening); min_var (3,): the kernel's variance floor.
     # The Cholesky factor is written out for 3 x 3 and L z summed in order: LAPACK and BLAS may round
     # differently (last bit), so the jitter is the numpy one's to rounding, not to the bit.
     n_particles = log_weights.shape[1]
@@ -363,10 +363,10 @@ def _resample_roughen(
     indexes = np.empty((chosen.size, n_particles), dtype=np.int64)
     systematic_resample_rows(weights, offsets, indexes)
     gather_rows(particles, chosen, indexes)
-    log_weights[chosen] = uniform[0]
+    log_weights[chosen] = log_uniform
     if factor <= 0.0:
         return
-    flat, mean, cov = np.full((1, n_particles), uniform[1]), np.empty((1, 3)), np.empty((1, 3, 3))
+    flat, mean, cov = np.full((1, n_particles), uniform), np.empty((1, 3)), np.empty((1, 3, 3))
     for r in range(chosen.size):
         b = chosen[r]
         _pose_mean_row(particles, b, flat, 0, 0.0, mean, cov, 0)
@@ -412,12 +412,12 @@ def _gather_rows(particles: np.ndarray, rows: np.ndarray, indexes: np.ndarray) -
 
 
 def _predict_estimate(
-    particles: np.ndarray, weights: np.ndarray, motion: tuple, rng: np.random.Generator, min_weight: float,
+    particles: np.ndarray, weights: np.ndarray, rows: np.ndarray, controls: np.ndarray, control_std: np.ndarray,
+    rng: np.random.Generator, yaw_mode: int, wheelbase: float, dt: float, second_limit: float, min_weight: float,
     mean: np.ndarray, cov: np.ndarray,
 ) -> None:
-    # predict_rows_drawn(*motion) then weighted_pose_mean of every filter: one call per estimate instant.
-    # motion: rows, controls, control_std, yaw_mode, wheelbase, dt, second_limit; weights: exp(log_weights).
-    rows, controls, control_std, yaw_mode, wheelbase, dt, second_limit = motion
+    # predict_rows_drawn then weighted_pose_mean of every filter: one call per estimate instant (weights: exp of
+    # the log weights, which a predict leaves alone). Flat arguments: numba types a tuple in Python, per call.
     predict_rows_drawn(particles, rows, controls, control_std, rng, yaw_mode, wheelbase, dt, second_limit)
     weighted_pose_mean(particles, weights, min_weight, mean, cov)
 

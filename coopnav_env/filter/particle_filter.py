@@ -299,8 +299,10 @@ class ParticleFilter:
         motion = kernel_motion(model)
         if self.backend == "numba" and motion is not None and not _parallel(self.particles):
             rows = np.asarray(rows, dtype=np.int64)
-            kernel_rows = (rows, controls, control_std, *motion, dt, math.inf)
-            kernels.predict_estimate(self.particles, self.weights, kernel_rows, self.rng, float(min_weight), mean, covariance)
+            kernels.predict_estimate(
+                self.particles, self.weights, rows, controls, control_std, self.rng, *motion, dt, math.inf,
+                float(min_weight), mean, covariance,
+            )
             return
         self.predict(model, controls, control_std, dt, rows=rows)
         mean[...], covariance[...] = self.estimate(min_weight)
@@ -419,11 +421,13 @@ class ParticleFilter:
         ess = self.effective_sample_size() if ess is None else ess
         resampled = np.empty(self.n_filters, dtype=np.bool_)
         log_uniform = -np.log(self.n_particles)
-        uniform = (float(log_uniform), float(np.exp(np.full(1, log_uniform))[0]))  # 1/M as the weights' np.exp gives it
+        uniform = float(np.exp(np.full(1, log_uniform))[0])  # 1/M as the weights' np.exp gives it
         factor = scale * regularization_bandwidth(self.n_particles) if scale > 0 else 0.0
         min_var = np.asarray(min_std, dtype=np.float64) ** 2
         threshold = threshold_fraction * self.n_particles
-        kernels.resample_roughen(self.particles, self.log_weights, ess, threshold, self.rng, uniform, factor, min_var, resampled)
+        kernels.resample_roughen(
+            self.particles, self.log_weights, ess, threshold, self.rng, float(log_uniform), uniform, factor, min_var, resampled
+        )
         self._ess = None
         return resampled
 

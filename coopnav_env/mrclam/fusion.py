@@ -49,54 +49,50 @@ Move = tuple[np.ndarray, np.ndarray, np.ndarray]
 """A lazy predict's ``(rows (R,), integrated inputs (R, 2), their std (R, 2))``."""
 
 
+# Columns of the term table the step kernel reads, one row per term (Fuser.table).
+ROBOT, OBSERVES, LANDMARK, ANCHOR, RANGE, BEARING, EXTRA_RANGE_VAR, EXTRA_BEARING_VAR, GATE = 0, 1, 2, 3, 6, 7, 8, 9, 10
+N_COLUMNS = 11
+
+
 def _gated_update(
-    particles: np.ndarray,
-    log_weights: np.ndarray,
-    terms: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
-    variances: tuple[np.ndarray, np.ndarray, np.ndarray],
-    params: np.ndarray,
-    landmark: np.ndarray,
-    best: np.ndarray,
-    keep: np.ndarray,
-    log_mean: np.ndarray,
-    ess: np.ndarray,
-    rejected: np.ndarray,
+    particles: np.ndarray, log_weights: np.ndarray, table: np.ndarray, params: np.ndarray,
+    best: np.ndarray, keep: np.ndarray, log_mean: np.ndarray, ess: np.ndarray, rejected: np.ndarray,
 ) -> None:
-    # Fuser.apply's filter work in one pass per robot.
-    # terms: robot (K,) listed by robot, anchors (K, 3), robot_observes, measured_range, measured_bearing (K,);
-    # variances: extra range and bearing variance (K,) (as extra_variances gives them) and the gate (K,): the
-    # mixture value of a particle at the gate. Out: best (K,) mixture of each term's best particle, keep (K,)
-    # best >= gate; per robot log_mean (B,) the log normalizer of its kept landmark terms (0 if none) and the
-    # ESS (B,) after the update (inf where no term was kept). The arithmetic is that of the numpy steps it
-    # replaces (accumulate_log_likelihood per term, a sum per robot, add_and_normalize, np.logaddexp.reduce).
-    robot, anchors, observes, measured_range, measured_bearing = terms
-    extra_range_var, extra_bearing_var, gate = variances
-    n_terms, n_particles = robot.shape[0], particles.shape[1]
+    # Fuser.apply's filter work in one pass per robot. table (K, N_COLUMNS): the step's terms, listed by robot:
+    # robot, robot_observes (1/0), landmark anchor (1/0), anchor pose (3), measured range and bearing, extra range
+    # and bearing variance (as extra_variances gives them) and the gate: the mixture value of a particle at the
+    # gate. Out: best (K,) mixture of each term's best particle, keep (K,) best >= gate; per robot log_mean (B,)
+    # the log normalizer of its kept landmark terms (0 if none) and the ESS (B,) after the update (inf where no
+    # term was kept). The arithmetic is that of the numpy steps it replaces (a term's likelihood as
+    # accumulate_log_likelihood's, add_and_normalize, np.logaddexp.reduce; a robot's terms summed in order).
+    n_terms, n_particles = table.shape[0], particles.shape[1]
     log_inlier, log_outlier = kernels._mixture_logs(params)
     mixture, total, watched = np.empty((n_terms, n_particles)), np.empty(n_particles), np.empty(n_particles)
+    anchors, observes = table[:, ANCHOR : ANCHOR + 3], table[:, OBSERVES]
     kept_landmark = kept_teammate = False
     for k in range(n_terms):
-        kernels._term_row(particles, robot[k], anchors, k, observes, measured_range, measured_bearing,
-                  extra_range_var, extra_bearing_var, params, log_inlier, log_outlier, mixture[k])
+        kernels._term_row(particles, int(table[k, ROBOT]), anchors, k, observes, table[:, RANGE], table[:, BEARING],
+                          table[:, EXTRA_RANGE_VAR], table[:, EXTRA_BEARING_VAR], params, log_inlier, log_outlier,
+                          mixture[k])  # fmt: skip
         peak = mixture[k, 0]
         for m in range(1, n_particles):
             if mixture[k, m] > peak or math.isnan(mixture[k, m]):
                 peak = mixture[k, m]
         best[k] = peak
-        keep[k] = peak >= gate[k]
-        kept_landmark |= keep[k] and landmark[k]
-        kept_teammate |= keep[k] and not landmark[k]
+        keep[k] = peak >= table[k, GATE]
+        kept_landmark |= keep[k] and table[k, LANDMARK] > 0.0
+        kept_teammate |= keep[k] and table[k, LANDMARK] == 0.0
     mixed = kept_landmark and kept_teammate
     k = 0
     for b in range(log_weights.shape[0]):
         log_mean[b], ess[b] = 0.0, math.inf
         n_kept = n_watched = 0
-        while k < n_terms and robot[k] == b:
+        while k < n_terms and int(table[k, ROBOT]) == b:
             if keep[k]:
                 for m in range(n_particles):
                     total[m] = mixture[k, m] if n_kept == 0 else total[m] + mixture[k, m]
                 n_kept += 1
-                if mixed and landmark[k]:
+                if mixed and table[k, LANDMARK] > 0.0:
                     for m in range(n_particles):
                         watched[m] = mixture[k, m] if n_watched == 0 else watched[m] + mixture[k, m]
                     n_watched += 1
@@ -123,14 +119,14 @@ def _gated_update(
 
 
 def _predict_gated_update(
-    particles: np.ndarray, log_weights: np.ndarray, motion: tuple, rng: np.random.Generator, terms: tuple,
-    variances: tuple, params: np.ndarray, landmark: np.ndarray, best: np.ndarray, keep: np.ndarray,
-    log_mean: np.ndarray, ess: np.ndarray, rejected: np.ndarray,
+    particles: np.ndarray, log_weights: np.ndarray, rows: np.ndarray, inputs: np.ndarray, input_std: np.ndarray,
+    rng: np.random.Generator, table: np.ndarray, params: np.ndarray,
+    best: np.ndarray, keep: np.ndarray, log_mean: np.ndarray, ess: np.ndarray, rejected: np.ndarray,
 ) -> None:
-    # predict_rows_drawn(*motion) then gated_update: one call per measurement step without teammate terms.
-    rows, controls, control_std, yaw_mode, wheelbase, dt, second_limit = motion
-    kernels.predict_rows_drawn(particles, rows, controls, control_std, rng, yaw_mode, wheelbase, dt, second_limit)
-    gated_update(particles, log_weights, terms, variances, params, landmark, best, keep, log_mean, ess, rejected)
+    # The replay's predict of the filters rows (unicycle, integrated inputs: dt = 1), then gated_update: one call
+    # per measurement step without teammate terms. Flat arguments: numba types tuples in Python, per call.
+    kernels.predict_rows_drawn(particles, rows, inputs, input_std, rng, kernels.YAW_FROM_RATE, 1.0, 1.0, math.inf)
+    gated_update(particles, log_weights, table, params, best, keep, log_mean, ess, rejected)
 
 
 if kernels.AVAILABLE:
@@ -177,6 +173,11 @@ class Fuser:
         self.threshold = self._threshold(self.range_var, self.bearing_var)
         self.fused = np.zeros(plan.anchor.size, dtype=bool)
         self.applied = np.zeros(plan.anchor.size, dtype=bool)
+        self.table = np.zeros((plan.anchor.size, N_COLUMNS))
+        self.table[:, ROBOT], self.table[:, OBSERVES], self.table[:, LANDMARK] = plan.robot, plan.robot_observes, self.landmark
+        self.table[:, ANCHOR : ANCHOR + 3] = self.anchors
+        self.table[:, RANGE], self.table[:, BEARING] = plan.measured_range, plan.measured_bearing
+        self.table[:, EXTRA_RANGE_VAR], self.table[:, GATE] = self.growth, self.threshold
         steps = np.repeat(np.arange(plan.offsets.size - 1), np.diff(plan.offsets))
         if np.any((np.diff(steps) == 0) & (np.diff(plan.robot) < 0)):
             raise ValueError("the term plan must list each step's terms by robot")
@@ -187,7 +188,6 @@ class Fuser:
         self.has_landmark: list[bool] = (np.diff(plan.offsets) > teammates).tolist()
         self.landmark_counts = np.zeros((plan.offsets.size - 1, n_robots), dtype=np.int64)
         np.add.at(self.landmark_counts, (steps[self.landmark], plan.robot[self.landmark]), 1)
-        self.no_extra = np.zeros(plan.anchor.size)
         self.teammate_extra = np.diag([config.teammate_extra_std_m**2] * 2 + [config.teammate_extra_heading_std_rad**2])
         # The kernel's measurement model: the Gaussian-uniform mixture of config.measurement_model().
         self.params = np.array(
@@ -220,46 +220,41 @@ class Fuser:
         if start == stop:
             return
         plan, rows = self.plan, slice(start, stop)
-        robot, landmark, observes = plan.robot[rows], self.landmark[rows], plan.robot_observes[rows]
-        anchors, covariances = self.anchors[rows], None
-        range_var, bearing_var, threshold = self.range_var[rows], self.bearing_var[rows], self.threshold[rows]
+        landmark, table = self.landmark[rows], self.table[rows]
+        range_var, bearing_var = self.range_var[rows], self.bearing_var[rows]
         if self.has_teammate[step]:
+            observes, measured_range = plan.robot_observes[rows], plan.measured_range[rows]
             team = ~landmark
-            anchors = anchors.copy()
-            anchors[team], team_covariance = self._communicated(
+            table = table.copy()
+            table[team, ANCHOR : ANCHOR + 3], team_covariance = self._communicated(
                 pf, plan.anchor[rows][team] - plan.n_landmarks, plan.teammate_move[rows][team]
             )
             if self.config.teammate_uncertainty:
-                covariances = np.zeros((robot.size, 3, 3))
+                covariances = np.zeros((landmark.size, 3, 3))
                 covariances[team] = team_covariance
-                extra_range, extra_bearing = extra_variances(
-                    int(team.sum()), observes[team], plan.measured_range[rows][team], team_covariance
-                )
+                n_team = int(team.sum())
+                extra_range, extra_bearing = extra_variances(n_team, observes[team], measured_range[team], team_covariance)
                 range_var, bearing_var = range_var.copy(), bearing_var.copy()
                 range_var[team] += extra_range
                 bearing_var[team] += extra_bearing
-                threshold = self._threshold(range_var, bearing_var)
-        measured_range, measured_bearing = plan.measured_range[rows], plan.measured_bearing[rows]
-        if covariances is None:
-            extra_range, extra_bearing = self.growth[rows], self.no_extra[rows]
-        else:
-            extra_range, extra_bearing = extra_variances(robot.size, observes, measured_range, covariances, self.growth[rows])
+                table[:, GATE] = self._threshold(range_var, bearing_var)
+                table[:, EXTRA_RANGE_VAR], table[:, EXTRA_BEARING_VAR] = extra_variances(
+                    landmark.size, observes, measured_range, covariances, self.growth[rows]
+                )
         # One kernel evaluates every term, gates it, updates each robot with its kept terms and gives the
         # normalizer recovery watches and the ESS resampling needs. The mixture is increasing in the Gaussian
         # density, so the gate on the best particle's Mahalanobis distance is a threshold on its mixture value.
         # Recovery watches the landmark terms only: it judges the belief against the map, and densities of terms
         # with other noise (a teammate anchor's covariance) are not comparable with them. log_mean, per robot:
         # log of the weighted mean likelihood of its fused landmark terms...
-        best, keep = np.empty(robot.size), np.empty(robot.size, dtype=np.bool_)
+        best, keep = np.empty(landmark.size), np.empty(landmark.size, dtype=np.bool_)
         log_mean, ess = np.empty(pf.n_filters), np.empty(pf.n_filters)
-        terms = (robot, anchors, observes, measured_range, measured_bearing)
-        variances = (extra_range, extra_bearing, threshold)
-        outputs = (best, keep, log_mean, ess, pf.rejected_updates)
         if move is None:
-            gated_update(pf.particles, pf.log_weights, terms, variances, self.params, landmark, *outputs)
+            gated_update(pf.particles, pf.log_weights, table, self.params, best, keep, log_mean, ess, pf.rejected_updates)
         else:
-            motion = (*move, kernels.YAW_FROM_RATE, 1.0, 1.0, math.inf)
-            predict_gated_update(pf.particles, pf.log_weights, motion, pf.rng, terms, variances, self.params, landmark, *outputs)
+            predict_gated_update(
+                pf.particles, pf.log_weights, *move, pf.rng, table, self.params, best, keep, log_mean, ess, pf.rejected_updates
+            )
         self.fused[rows], self.applied[rows] = keep, True
         all_kept = bool(keep.all())
         if all_kept or keep.any():
@@ -269,6 +264,7 @@ class Fuser:
             # ... plus, for each gated one, its best particle's likelihood (an upper bound of the mean).
             unexplained = landmark & ~keep
             any_unexplained = not all_kept and bool(unexplained.any())
+            robot = plan.robot[rows]
             if any_unexplained:
                 log_mean += np.bincount(robot[unexplained], weights=best[unexplained], minlength=pf.n_filters)
             counts = self.landmark_counts[step]
@@ -277,8 +273,8 @@ class Fuser:
                 suspicious = np.unique(robot[unexplained])
                 fractions = self.monitor.injection_fraction()
                 lost = suspicious[fractions[suspicious] >= self.config.injection_min_fraction]
-                args = (measured_range, measured_bearing)
-                self._inject(pf, lost, fractions, robot, unexplained, anchors, args, range_var, bearing_var)
+                args = (plan.measured_range[rows], plan.measured_bearing[rows])
+                self._inject(pf, lost, fractions, robot, unexplained, table[:, ANCHOR : ANCHOR + 3], args, range_var, bearing_var)
 
     def _threshold(self, range_var: FloatArray, bearing_var: FloatArray) -> FloatArray:
         """``(K,)`` the mixture log likelihood of a particle exactly at the gate of each term."""
