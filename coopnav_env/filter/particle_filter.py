@@ -419,12 +419,14 @@ class ParticleFilter:
                 self.roughen(resampled, scale, min_std, cloud)
             return resampled
         ess = self.effective_sample_size() if ess is None else ess
-        resampled = np.empty(self.n_filters, dtype=np.bool_)
+        threshold = threshold_fraction * self.n_particles
+        resampled = ess < threshold
+        if not resampled.any():  # the common case: no kernel call (passing the generator costs ~10 us)
+            return resampled
         log_uniform = -np.log(self.n_particles)
         uniform = float(np.exp(np.full(1, log_uniform))[0])  # 1/M as the weights' np.exp gives it
         factor = scale * regularization_bandwidth(self.n_particles) if scale > 0 else 0.0
         min_var = np.asarray(min_std, dtype=np.float64) ** 2
-        threshold = threshold_fraction * self.n_particles
         kernels.resample_roughen(
             self.particles, self.log_weights, ess, threshold, self.rng, float(log_uniform), uniform, factor, min_var, resampled
         )
