@@ -62,6 +62,24 @@ def lost_filter_error(injection: bool) -> float:
     return float(np.linalg.norm(localizer.estimates[0, :2] - truth[:2]))
 
 
+def test_monitor_averages_are_np_logaddexp_bit_for_bit() -> None:
+    # observe works on Python floats; the averages must be those of the array formula, including -inf terms.
+    rng = np.random.default_rng(3)
+    monitor = LikelihoodMonitor(4, 0.01, 0.2)
+    slow, fast = np.full(4, np.nan), np.full(4, np.nan)
+    for step in range(300):
+        values = rng.normal(0.0, 5.0, 4)
+        values[step % 7 == 0] = -np.inf
+        mask = rng.random(4) < 0.7
+        monitor.observe(values, mask)
+        for averages, alpha in ((slow, 0.01), (fast, 0.2)):
+            fresh = mask & np.isnan(averages)
+            averages[fresh] = values[fresh]
+            update = mask & ~fresh
+            averages[update] = np.logaddexp(np.log1p(-alpha) + averages[update], np.log(alpha) + values[update])
+    assert np.array_equal(monitor.log_slow, slow, equal_nan=True) and np.array_equal(monitor.log_fast, fast, equal_nan=True)
+
+
 def test_injection_recovers_a_kidnapped_robot_that_plain_filtering_does_not() -> None:
     assert lost_filter_error(injection=True) < 0.3
     assert lost_filter_error(injection=False) > 1.0
