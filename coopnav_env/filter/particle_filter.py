@@ -412,7 +412,7 @@ class ParticleFilter:
         One kernel call for the systematic resampler on the numba backend (its jitter equals the
         numpy one's to rounding); ``ess`` as in :meth:`resample`. Returns the resampled mask.
         """
-        if self.backend != "numba" or self.resample_fn is not systematic_resample:
+        if not self.fused_resampling():
             resampled = self.resample(threshold_fraction, ess=ess)
             if resampled.any() and scale > 0:
                 _, cloud = self.estimate(rows=np.flatnonzero(resampled))
@@ -423,15 +423,23 @@ class ParticleFilter:
         resampled = ess < threshold
         if not resampled.any():  # the common case: no kernel call (passing the generator costs ~10 us)
             return resampled
-        log_uniform = -np.log(self.n_particles)
-        uniform = float(np.exp(np.full(1, log_uniform))[0])  # 1/M as the weights' np.exp gives it
-        factor = scale * regularization_bandwidth(self.n_particles) if scale > 0 else 0.0
-        min_var = np.asarray(min_std, dtype=np.float64) ** 2
+        log_uniform, uniform, factor, min_var = self.roughening(scale, min_std)
         kernels.resample_roughen(
-            self.particles, self.log_weights, ess, threshold, self.rng, float(log_uniform), uniform, factor, min_var, resampled
+            self.particles, self.log_weights, ess, threshold, self.rng, log_uniform, uniform, factor, min_var, resampled
         )
         self._ess = None
         return resampled
+
+    def fused_resampling(self) -> bool:
+        """Whether :meth:`resample_and_roughen` runs as :func:`kernels.resample_roughen` (which callers may fuse)."""
+        return self.backend == "numba" and self.resample_fn is systematic_resample
+
+    def roughening(self, scale: float, min_std: FloatArray) -> tuple[float, float, float, FloatArray]:
+        """:func:`kernels.resample_roughen`'s constants: ``log 1/M``, ``1/M``, ``scale * h`` (0: none), ``min_std**2``."""
+        log_uniform = -np.log(self.n_particles)
+        uniform = float(np.exp(np.full(1, log_uniform))[0])  # 1/M as the weights' np.exp gives it
+        factor = scale * regularization_bandwidth(self.n_particles) if scale > 0 else 0.0
+        return float(log_uniform), uniform, factor, np.asarray(min_std, dtype=np.float64) ** 2
 
     def roughen(
         self, rows: NDArray[np.bool_], scale: float, min_std: FloatArray, covariance: FloatArray | None = None

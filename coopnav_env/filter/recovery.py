@@ -34,10 +34,9 @@ class LikelihoodMonitor:
         self.alpha_slow, self.alpha_fast = alpha_slow, alpha_fast
         self.log_slow = np.full(n_robots, np.nan)
         self.log_fast = np.full(n_robots, np.nan)
-        self._averages = [
-            (averages, float(np.log1p(-alpha)), float(np.log(alpha)))
-            for averages, alpha in ((self.log_slow, alpha_slow), (self.log_fast, alpha_fast))
-        ]
+        # log(1 - a), log(a) of the slow, then the fast average (a kernel may update the averages with them).
+        self.rates = np.array([np.log1p(-alpha_slow), np.log(alpha_slow), np.log1p(-alpha_fast), np.log(alpha_fast)])
+        self._averages = [(self.log_slow, *self.rates[:2].tolist()), (self.log_fast, *self.rates[2:].tolist())]
 
     def observe(self, log_mean_likelihood: FloatArray, mask: NDArray[np.bool_]) -> None:
         """Fold in ``log(sum_i w_i p(z | x_i))`` per term for the robots in ``mask``."""

@@ -118,25 +118,52 @@ def _gated_update(
         ess[b] = n_particles / (1.0 + spread / n_particles)
 
 
-def _predict_gated_update(
+def _fuse_step(
     particles: np.ndarray, log_weights: np.ndarray, rows: np.ndarray, inputs: np.ndarray, input_std: np.ndarray,
     rng: np.random.Generator, table: np.ndarray, params: np.ndarray,
-    best: np.ndarray, keep: np.ndarray, log_mean: np.ndarray, ess: np.ndarray, rejected: np.ndarray,
-) -> None:
-    # The replay's predict of the filters rows (unicycle, integrated inputs: dt = 1), then gated_update: one call
-    # per measurement step without teammate terms. Flat arguments: numba types tuples in Python, per call.
+    resample_below: float, log_uniform: float, uniform: float, factor: float, min_var: np.ndarray,
+    watch: bool, slow: np.ndarray, fast: np.ndarray, rates: np.ndarray, counts: np.ndarray,
+    best: np.ndarray, keep: np.ndarray, log_mean: np.ndarray, ess: np.ndarray, resampled: np.ndarray, rejected: np.ndarray,
+) -> bool:
+    # A whole measurement step, in Fuser.apply's order: the replay's predict of the filters rows (unicycle,
+    # integrated inputs: dt = 1; none if rows is empty), gated_update, kernels.resample_roughen (ESS below
+    # resample_below; its constants as ParticleFilter.roughening gives them), and with watch, the recovery
+    # monitor's update (LikelihoodMonitor.observe's arithmetic on its averages slow, fast (B,) and rates (4,);
+    # counts (B,): the step's landmark terms per robot). Returns whether a landmark term was gated (then the
+    # caller decides on injection). Flat arguments: numba types tuple arguments in Python, on every call.
     kernels.predict_rows_drawn(particles, rows, inputs, input_std, rng, kernels.YAW_FROM_RATE, 1.0, 1.0, math.inf)
     gated_update(particles, log_weights, table, params, best, keep, log_mean, ess, rejected)
+    resampled[:] = False
+    if keep.any():
+        constants = (log_uniform, uniform, factor, min_var)
+        kernels.resample_roughen(particles, log_weights, ess, resample_below, rng, *constants, resampled)
+    if not watch:
+        return False
+    # ... plus, for each gated one, its best particle's likelihood (an upper bound of the mean).
+    unexplained = np.zeros(log_mean.shape[0])
+    any_unexplained = False
+    for k in range(table.shape[0]):
+        if table[k, LANDMARK] > 0.0 and not keep[k]:
+            unexplained[int(table[k, ROBOT])] += best[k]
+            any_unexplained = True
+    for b in range(log_mean.shape[0]):
+        if any_unexplained:
+            log_mean[b] = log_mean[b] + unexplained[b]
+        if counts[b] > 0:
+            value = log_mean[b] / max(counts[b], 1)
+            slow[b] = value if math.isnan(slow[b]) else kernels.logaddexp(rates[0] + slow[b], rates[1] + value)
+            fast[b] = value if math.isnan(fast[b]) else kernels.logaddexp(rates[2] + fast[b], rates[3] + value)
+    return any_unexplained
 
 
 if kernels.AVAILABLE:
     import numba
 
     gated_update = numba.njit(cache=True)(_gated_update)
-    predict_gated_update = numba.njit(cache=True)(_predict_gated_update)
+    fuse_step = numba.njit(cache=True)(_fuse_step)
 else:  # pragma: no cover
     gated_update = _gated_update  # type: ignore[assignment]
-    predict_gated_update = _predict_gated_update  # type: ignore[assignment]
+    fuse_step = _fuse_step  # type: ignore[assignment]
 
 
 class Fuser:
@@ -188,6 +215,8 @@ class Fuser:
         self.has_landmark: list[bool] = (np.diff(plan.offsets) > teammates).tolist()
         self.landmark_counts = np.zeros((plan.offsets.size - 1, n_robots), dtype=np.int64)
         np.add.at(self.landmark_counts, (steps[self.landmark], plan.robot[self.landmark]), 1)
+        self.no_move: Move = (np.zeros(0, dtype=np.int64), np.zeros((0, 2)), np.zeros((0, 2)))
+        self.roughening: tuple[float, float, float, FloatArray] | None = None  # the filter's, at the first step
         self.teammate_extra = np.diag([config.teammate_extra_std_m**2] * 2 + [config.teammate_extra_heading_std_rad**2])
         # The kernel's measurement model: the Gaussian-uniform mixture of config.measurement_model().
         self.params = np.array(
@@ -248,33 +277,32 @@ class Fuser:
         # with other noise (a teammate anchor's covariance) are not comparable with them. log_mean, per robot:
         # log of the weighted mean likelihood of its fused landmark terms...
         best, keep = np.empty(landmark.size), np.empty(landmark.size, dtype=np.bool_)
-        log_mean, ess = np.empty(pf.n_filters), np.empty(pf.n_filters)
-        if move is None:
-            gated_update(pf.particles, pf.log_weights, table, self.params, best, keep, log_mean, ess, pf.rejected_updates)
-        else:
-            predict_gated_update(
-                pf.particles, pf.log_weights, *move, pf.rng, table, self.params, best, keep, log_mean, ess, pf.rejected_updates
-            )
+        log_mean, ess, resampled = np.empty(pf.n_filters), np.empty(pf.n_filters), np.empty(pf.n_filters, dtype=np.bool_)
+        fused = pf.fused_resampling()
+        resample_below = self.config.resample_threshold * pf.n_particles if fused else -math.inf
+        watch = self.config.injection and self.has_landmark[step]
+        monitor = self.monitor
+        if self.roughening is None:
+            self.roughening = pf.roughening(self.config.roughening_scale, self.min_std)
+        log_uniform, uniform, factor, min_var = self.roughening
+        rows_moved, inputs, input_std = move or self.no_move
+        any_unexplained = fuse_step(
+            pf.particles, pf.log_weights, rows_moved, inputs, input_std, pf.rng, table, self.params,
+            resample_below, log_uniform, uniform, factor, min_var, watch, monitor.log_slow, monitor.log_fast, monitor.rates,
+            self.landmark_counts[step], best, keep, log_mean, ess, resampled, pf.rejected_updates,
+        )  # fmt: skip
+        pf.weights_changed()
         self.fused[rows], self.applied[rows] = keep, True
-        all_kept = bool(keep.all())
-        if all_kept or keep.any():
-            pf.weights_changed()
+        if not fused and keep.any():
             pf.resample_and_roughen(self.config.resample_threshold, self.config.roughening_scale, self.min_std, ess)
-        if self.config.injection and self.has_landmark[step]:
-            # ... plus, for each gated one, its best particle's likelihood (an upper bound of the mean).
-            unexplained = landmark & ~keep
-            any_unexplained = not all_kept and bool(unexplained.any())
+        if any_unexplained:
             robot = plan.robot[rows]
-            if any_unexplained:
-                log_mean += np.bincount(robot[unexplained], weights=best[unexplained], minlength=pf.n_filters)
-            counts = self.landmark_counts[step]
-            self.monitor.observe(log_mean / np.maximum(counts, 1), counts > 0)
-            if any_unexplained:
-                suspicious = np.unique(robot[unexplained])
-                fractions = self.monitor.injection_fraction()
-                lost = suspicious[fractions[suspicious] >= self.config.injection_min_fraction]
-                args = (plan.measured_range[rows], plan.measured_bearing[rows])
-                self._inject(pf, lost, fractions, robot, unexplained, table[:, ANCHOR : ANCHOR + 3], args, range_var, bearing_var)
+            unexplained = landmark & ~keep
+            suspicious = np.unique(robot[unexplained])
+            fractions = self.monitor.injection_fraction()
+            lost = suspicious[fractions[suspicious] >= self.config.injection_min_fraction]
+            args = (plan.measured_range[rows], plan.measured_bearing[rows])
+            self._inject(pf, lost, fractions, robot, unexplained, table[:, ANCHOR : ANCHOR + 3], args, range_var, bearing_var)
 
     def _threshold(self, range_var: FloatArray, bearing_var: FloatArray) -> FloatArray:
         """``(K,)`` the mixture log likelihood of a particle exactly at the gate of each term."""
