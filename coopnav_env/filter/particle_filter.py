@@ -284,16 +284,9 @@ class ParticleFilter:
         self.particles = model.step(self.particles, u[..., 0], np.clip(u[..., 1], -limit, limit), dt)
 
     def predict_estimate(
-        self,
-        model: MotionModel,
-        controls: FloatArray,
-        control_std: FloatArray,
-        dt: float,
-        rows: IntArray,
-        mean: FloatArray,
-        covariance: FloatArray,
-        min_weight: float = 0.0,
-    ) -> None:
+        self, model: MotionModel, controls: FloatArray, control_std: FloatArray, dt: float, rows: IntArray,
+        mean: FloatArray, covariance: FloatArray, min_weight: float = 0.0,
+    ) -> None:  # fmt: skip
         """:meth:`predict` of the filters ``rows``, then :meth:`estimate` of every filter into ``mean (B, 3)``
         and ``covariance (B, 3, 3)``: one kernel call (the same numbers as the two calls)."""
         motion = kernel_motion(model)
@@ -377,11 +370,9 @@ class ParticleFilter:
         Returns:
             ``(B,)`` mask of the filters that were resampled (their weights reset to 1/M).
         """
-        if ess is not None:
-            pass
-        elif rows is None:
+        if ess is None and rows is None:
             ess = self.effective_sample_size()
-        else:
+        elif ess is None:
             ess = np.full(self.n_filters, np.inf)
             ess[rows] = effective_sample_size(np.exp(self.log_weights[rows]))
         needed = ess < threshold_fraction * self.n_particles
@@ -412,22 +403,16 @@ class ParticleFilter:
         One kernel call for the systematic resampler on the numba backend (its jitter equals the
         numpy one's to rounding); ``ess`` as in :meth:`resample`. Returns the resampled mask.
         """
+        ess = self.effective_sample_size() if ess is None else ess
+        threshold = threshold_fraction * self.n_particles
         if not self.fused_resampling():
             resampled = self.resample(threshold_fraction, ess=ess)
             if resampled.any() and scale > 0:
-                _, cloud = self.estimate(rows=np.flatnonzero(resampled))
-                self.roughen(resampled, scale, min_std, cloud)
-            return resampled
-        ess = self.effective_sample_size() if ess is None else ess
-        threshold = threshold_fraction * self.n_particles
-        resampled = ess < threshold
-        if not resampled.any():  # the common case: no kernel call (passing the generator costs ~10 us)
-            return resampled
-        log_uniform, uniform, factor, min_var = self.roughening(scale, min_std)
-        kernels.resample_roughen(
-            self.particles, self.log_weights, ess, threshold, self.rng, log_uniform, uniform, factor, min_var, resampled
-        )
-        self._ess = None
+                self.roughen(resampled, scale, min_std, self.estimate(rows=np.flatnonzero(resampled))[1])
+        elif (resampled := ess < threshold).any():  # else no kernel call (passing the generator costs ~10 us)
+            constants = self.roughening(scale, min_std)
+            kernels.resample_roughen(self.particles, self.log_weights, ess, threshold, self.rng, *constants, resampled)
+            self._ess = None
         return resampled
 
     def fused_resampling(self) -> bool:
