@@ -19,7 +19,7 @@ LIKELIHOODS = ("gaussian", "paper")
 FUSION_RULES = ("beacon_first", "all", "beacon_only", "propagator", "scout", "none")
 RESAMPLERS = ("systematic", "stratified", "multinomial")
 TEAMMATE_FUSIONS = ("point", "belief")
-TEAMMATE_COMBINATIONS = ("product", "intersection", "adaptive")
+TEAMMATE_COMBINATIONS = ("product", "intersection", "adaptive", "session")
 BACKENDS = ("auto", "numba", "numpy")
 
 
@@ -214,6 +214,7 @@ class FilterConfig:
     init_heading_std_rad: float = 0.05
     speed_noise_frac: float = 0.1  # xi_v std, fraction of |v| (eq. 7)
     steering_noise_std_rad: float = 0.05  # xi_phi std (eq. 8)
+    speed_scale_std_frac: float = 0.03  # prior std of each particle's constant odometry scale error (0: none)
     steering_limit_rad: float = RobotConfig.max_steering_rad  # particle steering clipped like the true one; 0: no clip
     likelihood: str = "gaussian"  # "gaussian" or "paper" (eq. 11-13)
     range_sigma_m: float = 0.15  # Gaussian likelihood std of range
@@ -226,8 +227,9 @@ class FilterConfig:
     fusion: str = "beacon_first"  # default rule for every robot (eq. 24)
     teammate_fusion: str = "point"  # "point": teammate's communicated estimate (eq. 22-23); "belief": its particle density
     # "product": terms times the prior (eq. 13); "intersection": covariance intersection with it; "adaptive":
-    # the product while the two beliefs share no information, CI once they do (see filter.localization)
-    teammate_combination: str = "adaptive"
+    # the product while the two beliefs share no information, CI once they do; "session": "adaptive", but a
+    # stationary teammate's error is marginalized once per session (filter.anchor_session; see filter.localization)
+    teammate_combination: str = "session"
     teammate_samples: int = 32  # "belief": teammate particles drawn by weight as kernel centres
     teammate_reuse_distance_m: float = 0.0  # same pair fused again only after this much travel (0: every step)
     teammate_reuse_decay: float = 1.0  # "belief": fusing a mate that absorbed my belief k times: decay**k (1: none)
@@ -264,6 +266,7 @@ class FilterConfig:
             "init_heading_std_rad",
             "speed_noise_frac",
             "steering_noise_std_rad",
+            "speed_scale_std_frac",
             "steering_limit_rad",
             "teammate_reuse_distance_m",
             "roughening_scale",
@@ -313,7 +316,13 @@ class FilterConfig:
             not (self.injection and self.likelihood == "paper"),
             "filter.injection needs likelihood='gaussian': the paper's likelihood is not a density",
         )
+        _require(
+            self.teammate_combination != "session" or self.likelihood == "gaussian",
+            "filter.teammate_combination='session' marginalizes a Gaussian error and needs likelihood='gaussian',"
+            f" got {self.likelihood!r} (with the paper's likelihood use teammate_combination='adaptive' or 'product')",
+        )
         for name, value, low, high in (
+            ("speed_scale_std_frac", self.speed_scale_std_frac, 0.0, 0.5),
             ("outlier_probability", self.outlier_probability, 0.0, 1.0),
             ("resample_threshold", self.resample_threshold, 0.0, 1.0 + 1e-12),
             ("estimate_min_weight", self.estimate_min_weight, 0.0, 1.0),
@@ -324,8 +333,10 @@ class FilterConfig:
 # Fusion settings of each preset; every other FilterConfig key keeps its default.
 # "paper": the teammate's point estimate as exact (eq. 22-23) at every step, the inverse-error
 # likelihood (eq. 11-13), updates only while moving (4.1), no roughening.
-# "consistent": the teammate's belief as a kernel density of its particles, the same pair fused again only after
-# travel (Fox et al. 2000), Gaussian likelihood, roughening after resampling (Musso et al. 2001).
+# "consistent": the teammate's communicated estimate with its covariance, multiplied while the beliefs are
+# independent, split-covariance-intersected once they share information, a stationary teammate's error
+# marginalized once per session; each particle's own odometry scale error; Gaussian likelihood; roughening
+# after resampling (Musso et al. 2001). See filter.localization.
 FILTER_PRESETS: dict[str, dict[str, Any]] = {
     "paper": {
         "likelihood": "paper",
@@ -336,16 +347,18 @@ FILTER_PRESETS: dict[str, dict[str, Any]] = {
         "teammate_uncertainty": False,
         "update_only_when_moving": True,
         "roughening_scale": 0.0,
+        "speed_scale_std_frac": 0.0,
     },
     "consistent": {
         "likelihood": "gaussian",
         "teammate_fusion": "point",
-        "teammate_combination": "adaptive",
+        "teammate_combination": "session",
         "teammate_reuse_distance_m": 0.0,
         "teammate_reuse_decay": 1.0,
         "teammate_uncertainty": True,
         "update_only_when_moving": False,
         "roughening_scale": 0.5,
+        "speed_scale_std_frac": 0.03,
     },
 }
 

@@ -213,7 +213,7 @@ def test_every_reset_builds_a_new_space(small_config) -> None:
 
 
 def test_single_robot_and_numpy_backend_run(small_config) -> None:
-    env = coopnav_env.parallel_env(n_robots=1, backend="numpy", filter={"n_particles": 64, "likelihood": "paper"})
+    env = coopnav_env.parallel_env(n_robots=1, backend="numpy", filter={"n_particles": 64, "likelihood": "paper", "teammate_combination": "adaptive"})
     observations, _ = env.reset(seed=0)
     assert observations["robot_0"].shape == env.observation_space("robot_0").shape
     for _ in range(20):

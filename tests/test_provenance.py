@@ -69,8 +69,12 @@ def test_intersection_needs_the_point_estimate_and_names_the_conflict() -> None:
 
     from coopnav_env.config import ConfigError, FilterConfig
 
-    with pytest.raises(ConfigError, match=r"teammate_combination='adaptive'.*teammate_fusion='point'"):
+    with pytest.raises(ConfigError, match=r"teammate_combination='session'.*teammate_fusion='point'"):
         FilterConfig(teammate_fusion="belief")
+    with pytest.raises(ConfigError, match=r"teammate_combination='adaptive'.*teammate_fusion='point'"):
+        FilterConfig(teammate_fusion="belief", teammate_combination="adaptive")
+    with pytest.raises(ConfigError, match=r"'session' marginalizes a Gaussian error and needs likelihood='gaussian'"):
+        FilterConfig(likelihood="paper")
     with pytest.raises(ConfigError, match="teammate_combination must be one of"):
         FilterConfig(teammate_combination="average")
     assert FilterConfig(teammate_fusion="belief", teammate_combination="product").teammate_fusion == "belief"

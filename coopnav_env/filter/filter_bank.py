@@ -18,7 +18,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from coopnav_env.filter.kinematics import FloatArray, MotionModel
-from coopnav_env.filter.particle_filter import ParticleFilter, kernel_motion, mean_kernel, predict_kernel
+from coopnav_env.filter.particle_filter import ParticleFilter, fold_speed_scale, kernel_motion, mean_kernel, predict_kernel
 
 
 class FilterBank:
@@ -69,7 +69,10 @@ class FilterBank:
             self.sync(filters)
             return
         for e, pf in enumerate(filters):
-            pf.rng.standard_normal(out=self._noise[self._rows(e)])
+            rows = self._rows(e)
+            pf.rng.standard_normal(out=self._noise[rows])
+            if pf.speed_scale is not None:
+                fold_speed_scale(self._noise[rows], pf.speed_scale, controls[rows], control_std[rows])
         limit = math.inf if second_limit is None else float(second_limit)
         predict_kernel(self.particles)(
             self.particles, np.ascontiguousarray(controls, dtype=np.float64),

@@ -60,6 +60,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from coopnav_env.config import FUSION_RULES, FilterConfig
+from coopnav_env.filter.anchor_session import SESSION_PRIOR_WEIGHT, AnchorSessions
 from coopnav_env.filter.intersection import split_intersection_weight, spread_about_mean
 from coopnav_env.filter.kinematics import FloatArray, MotionModel, wrap_angle
 from coopnav_env.filter.likelihood import (
@@ -120,6 +121,13 @@ class CooperativeLocalizer:
         # echoes[j, n]: how often n absorbed j's belief, see the module docstring (tempering exponent).
         self.echoes: NDArray[np.int64] = np.zeros((n_robots, n_robots), dtype=np.int64)
         self.shared_information = SharedInformation(n_robots)
+        self.anchor_sessions = AnchorSessions()
+        # session_weight[j, n]: exponent of j's session on n (below 1: its prior shared information with n).
+        self.session_weight: FloatArray = np.ones((n_robots, n_robots))
+        # belief_version[n] grows each step n's belief changes (moved, reweighted, injected); belief_changed: last step.
+        self.belief_version: NDArray[np.int64] = np.zeros(n_robots, dtype=np.int64)
+        self.belief_changed: NDArray[np.bool_] = np.ones(n_robots, dtype=bool)
+        self._injected_before: NDArray[np.int64] = np.zeros(n_robots, dtype=np.int64)
 
     @property
     def n_robots(self) -> int:
@@ -129,6 +137,7 @@ class CooperativeLocalizer:
         """Initial belief: Gaussian around the known start poses ``(N, 3)``."""
         std = np.array([self.config.init_position_std_m, self.config.init_position_std_m, self.config.init_heading_std_rad])
         self.filter.initialize(start_poses, std)
+        self.filter.draw_speed_scale(self.config.speed_scale_std_frac)
         self.estimates, self.covariances = self.filter.estimate(self.config.estimate_min_weight)
         self.terms_used[:] = 0
         self.monitor = LikelihoodMonitor(self.n_robots, self.config.injection_alpha_slow, self.config.injection_alpha_fast)
@@ -137,6 +146,11 @@ class CooperativeLocalizer:
         self.fused_at[:] = -np.inf
         self.echoes[:] = 0
         self.shared_information.reset()
+        self.anchor_sessions.reset()
+        self.session_weight[:] = 1.0
+        self.belief_version[:] = 0
+        self.belief_changed[:] = True
+        self._injected_before[:] = 0
 
     def set_fusion_rule(self, robot: int, rule: str, propagator: int | None = None) -> None:
         """Set robot ``robot``'s fusion rule (``propagator`` is needed for ``"scout"``)."""
@@ -199,13 +213,18 @@ class CooperativeLocalizer:
             bearings = detections.bearings[observer, target]
             teammate = anchor_idx != BEACON
             batch = TermBatch(robot_idx, anchor_idx, robot_observes, ranges, bearings)
-            # Intersected terms update the weights themselves, a teammate at a time; ``total`` gathers the products.
+            # Intersected terms update the weights themselves, a teammate at a time; ``total`` gathers the rest.
+            session = np.zeros(len(robot_idx), dtype=bool)
+            session[teammate] = self._in_session(anchor_idx[teammate] - 1, controls)
             shared = np.zeros(len(robot_idx), dtype=bool)
-            shared[teammate] = self._intersected(robot_idx[teammate], anchor_idx[teammate] - 1)
+            rest = teammate & ~session
+            shared[rest] = self._intersected(robot_idx[rest], anchor_idx[rest] - 1)
             if shared.any():
                 self._intersect(batch.select(shared), controls, dt)
             total = np.zeros(self.filter.log_weights.shape)
-            multiplied = teammate & ~shared
+            if session.any():
+                total += self._session_log_likelihood(batch.select(session), controls, dt)
+            multiplied = rest & ~shared
             if multiplied.any():
                 total = total + self._teammate_log_likelihood(batch.select(multiplied), controls, dt)
             if (~teammate).any():
@@ -221,10 +240,13 @@ class CooperativeLocalizer:
                 self._observe_likelihood(total, mask)
             self.filter.update(total, mask)
             resampled = self.filter.resample(config.resample_threshold)
+            if self.filter.last_resample is not None:
+                self.anchor_sessions.permute(*self.filter.last_resample)
             min_std = np.array([config.roughening_min_std_m, config.roughening_min_std_m, config.roughening_min_std_rad])
             self.filter.roughen(resampled, config.roughening_scale, min_std)
             if config.injection:
                 self._inject(detections, mask)
+        self._track_belief_changes(controls)
         if estimate:
             self.estimates, self.covariances = self.filter.estimate(config.estimate_min_weight)
 
@@ -301,10 +323,76 @@ class CooperativeLocalizer:
             mask[rows[moved]] = True
             self.filter.update(log_likelihood, mask)
 
+    def _in_session(self, mates: NDArray[np.int64], controls: FloatArray) -> NDArray[np.bool_]:
+        """Teammate terms ``(K,)`` fused by an anchor session: the mate stands still, its belief unchanged since last step."""
+        if self.config.teammate_combination != "session":
+            return np.zeros(len(mates), dtype=bool)
+        still = np.abs(controls[:, 0]) <= 1e-9
+        return still[mates] & ~self.belief_changed[mates]
+
+    def _session_log_likelihood(self, terms: TermBatch, controls: FloatArray, dt: float) -> FloatArray:
+        """Terms ``(N, M)`` against stationary teammates, each one's error marginalized once (:mod:`.anchor_session`).
+
+        A session that opens on a teammate whose belief shares information with the robot's
+        (:mod:`.provenance`) is a second estimate of that shared part: the robot's prior and the
+        session are then combined by covariance intersection with the symmetric weight
+        :data:`~coopnav_env.filter.anchor_session.SESSION_PRIOR_WEIGHT` (the prior widened once,
+        the session's log likelihood scaled), consistent whatever the correlation.
+        """
+        anchors, _ = self._anchor_poses(terms.robots, terms.anchors, controls, dt)
+        mates = terms.anchors - 1
+        model = self.measurement_model
+        noise = np.array([model.range_sigma_m**2, model.bearing_sigma_rad**2])
+        total = np.zeros(self.filter.log_weights.shape)
+        pairs = sorted(set(zip(terms.robots.tolist(), mates.tolist(), strict=True)))
+        weight = self._session_weights(pairs)
+        for robot, mate in pairs:
+            pick = (terms.robots == robot) & (mates == mate)
+            version = int(self.belief_version[mate])
+            if not self.anchor_sessions.is_open(robot, mate, version):
+                shared = bool(self.shared_information.shared(np.array([robot]), np.array([mate]), self.covariances)[0])
+                self.session_weight[robot, mate] = 1.0 - SESSION_PRIOR_WEIGHT if shared else 1.0
+                if shared:
+                    rows = np.array([robot])
+                    mean, _ = weighted_pose_mean(self.filter.particles[rows], self.filter.weights[rows])
+                    self.filter.particles[rows] = spread_about_mean(
+                        self.filter.particles[rows], mean, np.array([1.0 / np.sqrt(SESSION_PRIOR_WEIGHT)])
+                    )
+            # The mate's covariance once per pair: the session counts its error once, whatever the number of terms.
+            total[robot] += weight[robot] * self.session_weight[robot, mate] * self.anchor_sessions.increment(
+                robot, mate, version, self.filter.particles[robot], anchors[pick][0], self.covariances[mate],
+                terms.robot_observes[pick], terms.ranges[pick], terms.bearings[pick], noise,
+            )  # fmt: skip
+        return total
+
+    def _session_weights(self, pairs: list[tuple[int, int]]) -> FloatArray:
+        """Exponent ``(N,)`` of each robot's sessions: ``1 / k`` when its k stationary teammates share information.
+
+        Two stationary teammates of which one fused the other carry one error between them;
+        multiplying both sessions would count it twice. Equal weights summing to one are the
+        covariance intersection of the k sessions, consistent however correlated they are.
+        """
+        weight = np.ones(self.n_robots)
+        for robot in {r for r, _ in pairs}:
+            mates = np.array([m for r, m in pairs if r == robot])
+            if len(mates) < 2:
+                continue
+            first, second = np.triu_indices(len(mates), k=1)
+            if self.shared_information.shared(mates[first], mates[second], self.covariances).any():
+                weight[robot] = 1.0 / len(mates)
+        return weight
+
+    def _track_belief_changes(self, controls: FloatArray) -> None:
+        """Version the beliefs: one that moved, was reweighted or got injected particles changed (ends sessions on it)."""
+        self.belief_changed = (np.abs(controls[:, 0]) > 1e-9) | self.updated | (self.injected != self._injected_before)
+        self._injected_before = self.injected.copy()
+        self.belief_version += self.belief_changed
+        self.anchor_sessions.close_changed(self.belief_version)
+
     def _intersected(self, robot_idx: NDArray[np.int64], mates: NDArray[np.int64]) -> NDArray[np.bool_]:
         """Which teammate terms ``(K,)`` are covariance-intersected rather than multiplied, by ``teammate_combination``."""
         combination = self.config.teammate_combination
-        if combination != "adaptive":
+        if combination not in ("adaptive", "session"):
             return np.full(len(robot_idx), combination == "intersection")
         return self.shared_information.shared(robot_idx, mates, self.covariances)
 

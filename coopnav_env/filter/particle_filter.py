@@ -170,6 +170,19 @@ def roughening_jitter(
     return scale * regularization_bandwidth(n_particles) * (draws @ np.swapaxes(factor, -1, -2))
 
 
+def fold_speed_scale(noise: FloatArray, speed_scale: FloatArray, controls: FloatArray, control_std: FloatArray) -> None:
+    """Add each particle's speed scale error to its standard-normal speed draw ``noise (B, M, 2)``, in place.
+
+    The predict kernels compute ``v + std * n``; ``n + (s - 1) v / std`` turns that into
+    ``s v + std * n`` without a kernel of its own. A robot at rest (``std = 0``) has no
+    displacement to scale.
+    """
+    std = control_std[:, 0]
+    moving = std > 0
+    per_std = np.where(moving, controls[:, 0] / np.where(moving, std, 1.0), 0.0)
+    noise[..., 0] += (speed_scale - 1.0) * per_std[:, None]
+
+
 def _parallel(particles: FloatArray) -> bool:
     return int(particles.shape[0]) * int(particles.shape[1]) >= kernels.PARALLEL_MIN_PARTICLES
 
@@ -223,6 +236,11 @@ class ParticleFilter:
         self.particles: FloatArray = np.zeros((n_filters, n_particles, 3))
         self.log_weights: FloatArray = np.full((n_filters, n_particles), -np.log(n_particles))
         self.rejected_updates = np.zeros(n_filters, dtype=np.int64)
+        # (B, M) each particle's hypothesis of the robot's constant odometry speed scale; None: exact odometry.
+        self.speed_scale: FloatArray | None = None
+        self.speed_scale_std = 0.0
+        # (rows, indexes) of the last resample that did something, for state that follows the particles.
+        self.last_resample: tuple[IntArray, IntArray] | None = None
         self._ess: FloatArray | None = None
 
     @property
@@ -246,6 +264,17 @@ class ParticleFilter:
         self.particles[..., 2] = wrap_angle(self.particles[..., 2])
         self.log_weights = np.full(self.log_weights.shape, -np.log(self.n_particles))
         self._ess = None
+
+    def draw_speed_scale(self, std: float) -> None:
+        """Give each particle a constant speed scale ``1 + N(0, std^2)`` (0: none).
+
+        Odometry with a scale error (a wheel radius a few percent off) drifts along the
+        track by a fraction of the distance, which white input noise averages away and so
+        under-represents; a scale per particle, inherited through resampling, lets the
+        measurements select it (augmented-state estimation of a constant parameter).
+        """
+        self.speed_scale_std = float(std)
+        self.speed_scale = 1.0 + std * self.rng.standard_normal(self.log_weights.shape) if std > 0 else None
 
     def predict(
         self,
@@ -275,12 +304,13 @@ class ParticleFilter:
         if rows is not None:
             self._predict_rows(model, np.asarray(rows, dtype=np.int64), controls, control_std, dt, limit)
             return
+        noise = self.rng.standard_normal((*self.particles.shape[:2], 2))
+        if self.speed_scale is not None:
+            fold_speed_scale(noise, self.speed_scale, controls, control_std)
         if self.backend == "numba" and motion is not None:
-            noise = self.rng.standard_normal((*self.particles.shape[:2], 2))
             predict_kernel(self.particles)(self.particles, controls, control_std, noise, *motion, dt, limit)
             return
-        noise = self.rng.standard_normal((*self.particles.shape[:2], 2)) * np.asarray(control_std)[:, None, :]
-        u = controls[:, None, :] + noise
+        u = controls[:, None, :] + noise * control_std[:, None, :]
         self.particles = model.step(self.particles, u[..., 0], np.clip(u[..., 1], -limit, limit), dt)
 
     def _predict_rows(
@@ -289,6 +319,8 @@ class ParticleFilter:
         """:meth:`predict` of the filters ``rows`` only (same draws per listed row as a full predict of R filters)."""
         motion = kernel_motion(model)
         noise = self.rng.standard_normal((rows.size, self.n_particles, 2))
+        if self.speed_scale is not None:
+            fold_speed_scale(noise, self.speed_scale[rows], controls, control_std)
         if self.backend == "numba" and motion is not None:
             kernels.predict_rows(self.particles, rows, controls, control_std, noise, *motion, dt, limit)
             return
@@ -366,8 +398,13 @@ class ParticleFilter:
             else:
                 indexes = self.resample_fn(weights, self.rng)
                 self.particles[chosen] = np.take_along_axis(self.particles[chosen], indexes[..., None], axis=1)
+            if self.speed_scale is not None:
+                self.speed_scale[chosen] = np.take_along_axis(self.speed_scale[chosen], indexes, axis=1)
             self.log_weights[chosen] = -np.log(self.n_particles)
             self._ess = None
+            self.last_resample = (chosen, indexes)
+        else:
+            self.last_resample = None
         return needed
 
     def roughen(
@@ -385,6 +422,11 @@ class ParticleFilter:
         moved = self.particles[selected] + jitter
         moved[..., 2] = wrap_angle(moved[..., 2])
         self.particles[selected] = moved
+        if self.speed_scale is not None:
+            # The same kernel for the scale: Musso's bandwidth times its spread, floored at a tenth of its prior.
+            spread = np.maximum(self.speed_scale[selected].std(axis=1, keepdims=True), 0.1 * self.speed_scale_std)
+            bandwidth = scale * regularization_bandwidth(self.n_particles)
+            self.speed_scale[selected] += bandwidth * spread * self.rng.standard_normal((len(selected), self.n_particles))
 
     def estimate(self, min_weight: float = 0.0, rows: IntArray | None = None) -> tuple[FloatArray, FloatArray]:
         """Pose estimate ``(B, 3)`` and covariance ``(B, 3, 3)`` (eq. 4); of filters ``rows (R,)`` only if given."""

@@ -1,0 +1,152 @@
+"""Measurements of a stationary teammate, marginalized over its error once (Rao-Blackwellized anchor).
+
+While a teammate stands still and its belief does not change, its pose error
+``e ~ N(0, S)`` is the same at every step: the measurements ``z_t = h(x_t, a + e) +
+v_t`` of a session share one ``e`` and independent noise ``v_t ~ N(0, R)``.
+Linearized in ``e`` (``H_t``: the measurement differentiated by the anchor's pose),
+the innovations ``nu_t = z_t - h(x_t, a)`` of one particle's path are jointly
+Gaussian with covariance ``R (x) I + H S H^T``; by the Woodbury identity their log
+likelihood is
+
+``-1/2 [ sum_t nu_t^T R^-1 nu_t  -  b^T (S^-1 + G)^-1 b ]``,
+``b = sum_t H_t^T R^-1 nu_t``, ``G = sum_t H_t^T R^-1 H_t``,
+
+up to a constant. So each particle carries two running sums (a scalar and ``b``),
+the session one ``G``, and the weight increment of a step is the change of that
+log likelihood. The teammate's error is counted once however long the session
+lasts, while the measurement noise averages out step after step: exactly what
+neither the point-estimate product (counts ``S`` every step) nor covariance
+intersection (discounts the averaging) achieves. The running sums follow the
+particles through resampling (:meth:`AnchorSessions.permute`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from coopnav_env.filter.kinematics import FloatArray, wrap_angle
+from coopnav_env.filter.likelihood import range_bearing_jacobian, simulated_range_bearing
+
+_JITTER = np.diag([1e-8, 1e-8, 1e-10])  # keeps a collapsed teammate covariance invertible [m^2, m^2, rad^2]
+
+SESSION_PRIOR_WEIGHT = 0.5
+"""Covariance-intersection weight of a robot's prior against a session on a teammate whose belief shares information with it.
+
+The session and the prior are then two estimates of unknown correlation; ``prior ** w *
+session ** (1 - w)`` is consistent for any weight. The determinant criterion cannot choose
+it when the session opens (the session is weak then and grows with every step), so the
+symmetric weight is used.
+"""
+
+
+def anchor_jacobian(poses: FloatArray, anchors: FloatArray, robot_observes: NDArray[np.bool_]) -> FloatArray:
+    """Range [m] and bearing [rad] of each term differentiated by the *anchor's* pose, ``(K, 2, 3)``.
+
+    As :func:`~coopnav_env.filter.likelihood.range_bearing_jacobian` but by the anchor's x
+    [m], y [m] and heading [rad]: the position columns change sign, and the anchor's heading
+    enters only the bearings the anchor measures.
+    """
+    jacobian = -range_bearing_jacobian(poses, anchors, robot_observes)
+    jacobian[:, 0, 2] = 0.0
+    jacobian[:, 1, 2] = np.where(robot_observes, 0.0, -1.0)
+    return jacobian
+
+
+@dataclass
+class _Session:
+    anchor: FloatArray  # (3,) the teammate's estimate at the session's start
+    anchor_information: FloatArray  # (3, 3) inverse of its covariance
+    version: int  # the teammate's belief version the session belongs to
+    squares: FloatArray  # (M,) sum of nu^T R^-1 nu
+    projections: FloatArray  # (M, 3) sum of H^T R^-1 nu
+    gram: FloatArray  # (3, 3) sum of H^T R^-1 H
+    last: FloatArray  # (M,) the session's log likelihood after the previous step
+
+
+class AnchorSessions:
+    """Open sessions ``(robot, teammate)``: a robot measuring a teammate whose belief has not changed."""
+
+    def __init__(self) -> None:
+        self.sessions: dict[tuple[int, int], _Session] = {}
+
+    def reset(self) -> None:
+        self.sessions.clear()
+
+    def is_open(self, robot: int, mate: int, version: int) -> bool:
+        """Whether ``robot`` has a session with ``mate`` at the mate's belief ``version``."""
+        session = self.sessions.get((robot, mate))
+        return session is not None and session.version == version
+
+    def increment(
+        self,
+        robot: int,
+        mate: int,
+        version: int,
+        particles: FloatArray,
+        anchor: FloatArray,
+        anchor_covariance: FloatArray,
+        robot_observes: NDArray[np.bool_],
+        ranges: FloatArray,
+        bearings: FloatArray,
+        noise_variance: FloatArray,
+    ) -> FloatArray:
+        """Log weight increment ``(M,)`` of this step's terms of one pair, opening a session if needed.
+
+        Args:
+            particles: ``(M, 3)`` the robot's particles.
+            anchor, anchor_covariance: the teammate's estimate ``(3,)`` and covariance ``(3, 3)``
+                (used when the session opens; fixed for its duration).
+            robot_observes, ranges, bearings: ``(k,)`` this step's terms of the pair.
+            noise_variance: ``(2,)`` range [m^2] and bearing [rad^2] measurement noise.
+        """
+        session = self.sessions.get((robot, mate))
+        n_particles = len(particles)
+        if session is None or session.version != version:
+            session = _Session(
+                anchor=np.asarray(anchor, dtype=np.float64).copy(),
+                anchor_information=np.linalg.inv(np.asarray(anchor_covariance, dtype=np.float64) + _JITTER).astype(np.float64),
+                version=version,
+                squares=np.zeros(n_particles),
+                projections=np.zeros((n_particles, 3)),
+                gram=np.zeros((3, 3)),
+                last=np.zeros(n_particles),
+            )
+            self.sessions[(robot, mate)] = session
+        k = len(ranges)
+        anchors = np.repeat(session.anchor[None], k, axis=0)
+        repeated = np.repeat(particles[None], k, axis=0)
+        simulated_range, simulated_bearing = simulated_range_bearing(repeated, anchors, robot_observes)
+        innovation = np.stack([ranges[:, None] - simulated_range, wrap_angle(bearings[:, None] - simulated_bearing)], axis=-1)
+        precision = 1.0 / np.asarray(noise_variance, dtype=np.float64)  # (2,)
+        mean = _circular_mean(particles)
+        jacobian = anchor_jacobian(np.repeat(mean[None], k, axis=0), anchors, robot_observes)  # (k, 2, 3)
+        session.squares += np.einsum("kma,a->m", innovation**2, precision)
+        session.projections += np.einsum("kai,a,kma->mi", jacobian, precision, innovation)
+        session.gram += np.einsum("kai,a,kaj->ij", jacobian, precision, jacobian)
+        solved = np.linalg.solve(session.anchor_information + session.gram, session.projections.T).T
+        log_likelihood = -0.5 * (session.squares - np.einsum("mi,mi->m", session.projections, solved))
+        increment = log_likelihood - session.last
+        session.last = log_likelihood
+        return increment
+
+    def permute(self, rows: NDArray[np.int64], indexes: NDArray[np.int64]) -> None:
+        """Resampling of the robots ``rows (R,)`` by ``indexes (R, M)``: their sessions' running sums follow the particles."""
+        for row, row_indexes in zip(rows.tolist(), indexes, strict=True):
+            for (owner, _), session in self.sessions.items():
+                if owner == row:
+                    session.squares = session.squares[row_indexes]
+                    session.projections = session.projections[row_indexes]
+                    session.last = session.last[row_indexes]
+
+    def close_changed(self, versions: NDArray[np.int64]) -> None:
+        """Close the sessions whose teammate's belief changed (its version moved on)."""
+        self.sessions = {pair: s for pair, s in self.sessions.items() if s.version == versions[pair[1]]}
+
+
+def _circular_mean(particles: FloatArray) -> FloatArray:
+    mean = particles.mean(axis=0)
+    mean[2] = np.arctan2(np.sin(particles[:, 2]).mean(), np.cos(particles[:, 2]).mean())
+    return mean
