@@ -321,6 +321,11 @@ class FilterConfig:
             "filter.teammate_combination='session' marginalizes a Gaussian error and needs likelihood='gaussian',"
             f" got {self.likelihood!r} (with the paper's likelihood use teammate_combination='adaptive' or 'product')",
         )
+        _require(
+            self.speed_scale_std_frac == 0 or self.speed_noise_frac > 0,
+            "filter.speed_scale_std_frac > 0 scales each particle's speed through its speed noise and needs"
+            f" speed_noise_frac > 0, got {self.speed_noise_frac!r}",
+        )
         for name, value, low, high in (
             ("speed_scale_std_frac", self.speed_scale_std_frac, 0.0, 0.5),
             ("outlier_probability", self.outlier_probability, 0.0, 1.0),

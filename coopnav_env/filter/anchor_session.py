@@ -29,6 +29,7 @@ from numpy.typing import NDArray
 
 from coopnav_env.filter.kinematics import FloatArray, wrap_angle
 from coopnav_env.filter.likelihood import range_bearing_jacobian, simulated_range_bearing
+from coopnav_env.filter.particle_filter import weighted_pose_mean
 
 _JITTER = np.diag([1e-8, 1e-8, 1e-10])  # keeps a collapsed teammate covariance invertible [m^2, m^2, rad^2]
 
@@ -121,7 +122,7 @@ class AnchorSessions:
         simulated_range, simulated_bearing = simulated_range_bearing(repeated, anchors, robot_observes)
         innovation = np.stack([ranges[:, None] - simulated_range, wrap_angle(bearings[:, None] - simulated_bearing)], axis=-1)
         precision = 1.0 / np.asarray(noise_variance, dtype=np.float64)  # (2,)
-        mean = _circular_mean(particles)
+        mean = weighted_pose_mean(particles[None], np.full((1, n_particles), 1.0 / n_particles))[0][0]
         jacobian = anchor_jacobian(np.repeat(mean[None], k, axis=0), anchors, robot_observes)  # (k, 2, 3)
         session.squares += np.einsum("kma,a->m", innovation**2, precision)
         session.projections += np.einsum("kai,a,kma->mi", jacobian, precision, innovation)
@@ -145,8 +146,3 @@ class AnchorSessions:
         """Close the sessions whose teammate's belief changed (its version moved on)."""
         self.sessions = {pair: s for pair, s in self.sessions.items() if s.version == versions[pair[1]]}
 
-
-def _circular_mean(particles: FloatArray) -> FloatArray:
-    mean = particles.mean(axis=0)
-    mean[2] = np.arctan2(np.sin(particles[:, 2]).mean(), np.cos(particles[:, 2]).mean())
-    return mean

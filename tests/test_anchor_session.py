@@ -1,0 +1,145 @@
+"""Anchor sessions (a stationary teammate's error counted once) and the per-particle odometry scale."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from coopnav_env.config import ConfigError, FilterConfig
+from coopnav_env.filter.anchor_session import AnchorSessions, anchor_jacobian
+from coopnav_env.filter.kinematics import BicycleModel, wrap_angle
+from coopnav_env.filter.likelihood import simulated_range_bearing
+from coopnav_env.filter.localization import CooperativeLocalizer
+from coopnav_env.filter.measurements import Detections
+from coopnav_env.filter.particle_filter import ParticleFilter, weighted_pose_mean
+
+
+def test_anchor_jacobian_matches_finite_differences() -> None:
+    poses = np.array([[0.3, -0.2, 0.4], [1.0, 2.0, -2.5]])
+    anchors = np.array([[4.0, 1.0, 0.7], [-1.0, 3.5, 2.0]])
+    observes = np.array([True, False])
+    jacobian = anchor_jacobian(poses, anchors, observes)
+    step = 1e-6
+    for axis in range(3):
+        shifted = anchors.copy()
+        shifted[:, axis] += step
+        r1, b1 = simulated_range_bearing(poses[:, None, :], shifted, observes)
+        r0, b0 = simulated_range_bearing(poses[:, None, :], anchors, observes)
+        np.testing.assert_allclose(jacobian[:, 0, axis], (r1 - r0)[:, 0] / step, atol=1e-5)
+        np.testing.assert_allclose(jacobian[:, 1, axis], wrap_angle(b1 - b0)[:, 0] / step, atol=1e-5)
+
+
+def test_a_session_is_the_joint_gaussian_of_its_measurements_with_one_anchor_error() -> None:
+    """Summed increments = log N(nu; 0, R (x) I + H S H^T) of the stacked innovations, up to a shared constant."""
+    rng = np.random.default_rng(4)
+    anchor = np.array([5.0, 1.0, 0.3])
+    anchor_cov = np.diag([0.2, 0.1, 0.02])
+    noise = np.array([0.15**2, 0.06**2])
+    sessions = AnchorSessions()
+    particles = np.array([[0.0, 0.0, 0.1], [0.2, -0.1, 0.05], [-0.1, 0.3, 0.15]])
+    innovations, jacobians, total = [], [], np.zeros(3)
+    for step in range(4):
+        particles = particles + np.array([0.3, 0.05, 0.01])  # the robot drives on; the anchor stands
+        observes = np.array([True, False]) if step % 2 == 0 else np.array([True])
+        k = len(observes)
+        ranges = 5.0 - 0.3 * step + 0.1 * rng.standard_normal(k)
+        bearings = 0.2 * rng.standard_normal(k)
+        total += sessions.increment(0, 1, 7, particles, anchor, anchor_cov, observes, ranges, bearings, noise)
+        r, b = simulated_range_bearing(np.repeat(particles[None], k, axis=0), np.repeat(anchor[None], k, axis=0), observes)
+        innovations.append(np.stack([ranges[:, None] - r, wrap_angle(bearings[:, None] - b)], axis=-1))  # (k, M, 2)
+        mean = weighted_pose_mean(particles[None], np.full((1, 3), 1 / 3))[0][0]
+        jacobians.append(anchor_jacobian(np.repeat(mean[None], k, axis=0), np.repeat(anchor[None], k, axis=0), observes))
+    nu = np.concatenate([i.transpose(1, 0, 2).reshape(3, -1) for i in innovations], axis=1)  # (M, 2K)
+    h = np.concatenate([j.reshape(-1, 3) for j in jacobians])  # (2K, 3)
+    covariance = np.diag(np.tile(noise, len(h) // 2)) + h @ anchor_cov @ h.T
+    exact = -0.5 * np.einsum("mi,ij,mj->m", nu, np.linalg.inv(covariance), nu)
+    np.testing.assert_allclose(total - total[0], exact - exact[0], rtol=1e-7, atol=1e-9)
+
+
+def test_a_session_closes_when_the_teammates_belief_changes() -> None:
+    sessions = AnchorSessions()
+    particles = np.zeros((4, 3))
+    args = (np.array([3.0, 0.0, np.pi]), np.eye(3) * 0.1, np.array([True]), np.array([3.0]), np.array([0.0]), np.ones(2))
+    sessions.increment(0, 1, 5, particles, *args)
+    assert sessions.is_open(0, 1, 5)
+    sessions.close_changed(np.array([0, 6]))
+    assert not sessions.is_open(0, 1, 5)
+
+
+def _drive_past_a_standing_teammate(combination: str, steps: int = 60) -> tuple[float, float]:
+    """Robot 0 drives along x while robot 1 stands 4 m off its path; exact detections both ways.
+
+    Returns robot 0's and robot 1's position variance (trace) [m^2] at the end.
+    """
+    config = FilterConfig(
+        n_particles=2000, init_position_std_m=0.6, roughening_scale=0.0, update_only_when_moving=True,
+        teammate_combination=combination, speed_scale_std_frac=0.0,
+    )  # fmt: skip
+    loc = CooperativeLocalizer(config, np.array([100.0, 100.0]), 2, BicycleModel(0.5), np.random.default_rng(1), 10.0)
+    truth = np.array([[0.0, 0.0, 0.0], [3.0, 4.0, -np.pi / 2]])
+    loc.reset(truth)
+    controls = np.array([[0.5, 0.0], [0.0, 0.0]])
+    for _ in range(steps):
+        truth[0] = [truth[0, 0] + 0.05, 0.0, 0.0]
+        visible = np.zeros((3, 3), dtype=bool)
+        visible[1, 2] = visible[2, 1] = True
+        ranges, bearings = np.zeros((3, 3)), np.zeros((3, 3))
+        for observer, target in ((0, 1), (1, 0)):
+            d = truth[target, :2] - truth[observer, :2]
+            ranges[observer + 1, target + 1] = np.hypot(*d)
+            bearings[observer + 1, target + 1] = wrap_angle(np.arctan2(d[1], d[0]) - truth[observer, 2])
+        loc.step(controls, 0.1, Detections(visible, ranges, bearings))
+    return float(np.trace(loc.covariances[0][:2, :2])), float(np.trace(loc.covariances[1][:2, :2]))
+
+
+def test_a_standing_teammates_error_is_counted_once_not_at_every_step() -> None:
+    """Two independent beliefs of equal spread: exact fusion halves the variance, no more.
+
+    The mover's prior and the anchor's belief start independent with variance P each, so
+    whatever the number of measurements the mover's variance cannot fall below P / 2 (the
+    relative measurements are exact). The product counts the anchor's error at every step.
+    """
+    mover, anchor = _drive_past_a_standing_teammate("session")
+    bound = anchor / 2
+    assert mover > 0.9 * bound
+    product_mover, _ = _drive_past_a_standing_teammate("product")
+    assert product_mover < 0.1 * bound
+
+
+def test_each_particle_carries_a_speed_scale_that_the_measurements_select() -> None:
+    """A robot whose odometry under-reads by 6% drives away from a beacon it keeps ranging."""
+    pf_config = FilterConfig(n_particles=3000, speed_scale_std_frac=0.05, roughening_scale=0.5)
+    loc = CooperativeLocalizer(pf_config, np.array([0.0, 0.0]), 1, BicycleModel(0.5), np.random.default_rng(2), 20.0)
+    truth = np.array([[0.5, 0.0, 0.0]])
+    loc.reset(truth)
+    assert loc.filter.speed_scale is not None
+    assert abs(loc.filter.speed_scale.std() - 0.05) < 0.005
+    for _ in range(150):
+        truth[0, 0] += 1.06 * 0.5 * 0.1
+        visible = np.zeros((2, 2), dtype=bool)
+        visible[0, 1] = True  # the beacon sees the robot (range and bearing in the beacon's frame)
+        ranges, bearings = np.zeros((2, 2)), np.zeros((2, 2))
+        ranges[0, 1] = truth[0, 0]
+        loc.step(np.array([[0.5, 0.0]]), 0.1, Detections(visible, ranges, bearings))
+    scale = float(np.sum(loc.filter.weights[0] * loc.filter.speed_scale[0]))
+    assert abs(scale - 1.06) < 0.015
+    assert abs(loc.estimates[0, 0] - truth[0, 0]) < 0.1
+
+
+def test_the_speed_scale_moves_the_particles_through_the_noise_channel() -> None:
+    pf = ParticleFilter(1, 4, np.random.default_rng(0), backend="numpy")
+    pf.initialize(np.zeros((1, 3)), np.zeros(3))
+    pf.draw_speed_scale(0.1)
+    assert pf.speed_scale is not None
+    pf.speed_scale[:] = [[0.9, 1.0, 1.1, 1.2]]
+    tiny = 1e-12  # white noise negligible: the displacement is the scale times v dt
+    pf.predict(BicycleModel(0.5), np.array([[1.0, 0.0]]), np.array([[tiny, 0.0]]), 0.1)
+    np.testing.assert_allclose(pf.particles[0, :, 0], [0.09, 0.10, 0.11, 0.12], atol=1e-9)
+    pf.draw_speed_scale(0.0)
+    assert pf.speed_scale is None
+
+
+def test_the_speed_scale_needs_a_speed_noise_channel() -> None:
+    with pytest.raises(ConfigError, match="speed_scale_std_frac.*speed_noise_frac"):
+        FilterConfig(speed_noise_frac=0.0)
+    assert FilterConfig(speed_noise_frac=0.0, speed_scale_std_frac=0.0).speed_noise_frac == 0.0
