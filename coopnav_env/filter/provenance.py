@@ -39,13 +39,15 @@ class SharedInformation:
 
     def __init__(self, n_robots: int) -> None:
         self.links: NDArray[np.bool_] = np.zeros((n_robots, n_robots), dtype=bool)
-        # j's position spread (trace of its position covariance [m^2]) when links[j, k] was last renewed.
+        # j's and k's position spreads (trace of the position covariance [m^2]) when links[j, k] was last renewed.
         self.spread_at_link: FloatArray = np.zeros((n_robots, n_robots))
+        self.partner_spread_at_link: FloatArray = np.zeros((n_robots, n_robots))
 
     def reset(self) -> None:
         """No shared information (independent initial beliefs)."""
         self.links[:] = False
         self.spread_at_link[:] = 0.0
+        self.partner_spread_at_link[:] = 0.0
 
     def shared(self, robots: NDArray[np.int64], mates: NDArray[np.int64], covariances: FloatArray) -> NDArray[np.bool_]:
         """Whether each pair ``(robots[k], mates[k])`` shares information, after forgetting expired links.
@@ -55,8 +57,9 @@ class SharedInformation:
             covariances: ``(N, 3, 3)`` the beliefs' current covariances.
         """
         spread = position_spread(covariances)
-        grown = SPREAD_GROWTH_TO_FORGET * self.spread_at_link
-        self.links &= ~((spread[:, None] >= grown) & (spread[None, :] >= grown))
+        holder_grew = spread[:, None] >= SPREAD_GROWTH_TO_FORGET * self.spread_at_link
+        partner_grew = spread[None, :] >= SPREAD_GROWTH_TO_FORGET * self.partner_spread_at_link
+        self.links &= ~(holder_grew & partner_grew)
         links = self.links
         common = np.any(links[robots] & links[mates], axis=1)  # both hold a third robot's information
         return links[robots, mates] | links[mates, robots] | common
@@ -73,6 +76,7 @@ class SharedInformation:
             held[robot] = False
             self.links[robot] |= held
             self.spread_at_link[robot, held] = spread[robot]
+            self.partner_spread_at_link[robot, held] = spread[held]
 
 
 def position_spread(covariances: FloatArray) -> FloatArray:
