@@ -81,10 +81,6 @@ class AnchorSessions:
         session = self.sessions.get((robot, mate))
         return session is not None and session.version == version
 
-    def has_open(self, robot: int) -> bool:
-        """Whether ``robot`` has any session open."""
-        return any(owner == robot for owner, _ in self.sessions)
-
     def increment(
         self,
         robot: int,
@@ -150,36 +146,3 @@ class AnchorSessions:
         """Close the sessions whose teammate's belief changed (its version moved on)."""
         self.sessions = {pair: s for pair, s in self.sessions.items() if s.version == versions[pair[1]]}
 
-
-
-def anchor_transfer(anchor: FloatArray, position: FloatArray) -> FloatArray:
-    """``(3, 3)`` map of an anchor's pose error ``(dx [m], dy [m], dtheta [rad])`` onto a pose held relative to it.
-
-    A robot that knows its pose only relative to the anchor, at ``position (2,)`` [m], moves
-    with the anchor's position error and turns with its heading error about the anchor.
-    """
-    transfer = np.eye(3)
-    transfer[0, 2] = -(position[1] - anchor[1])
-    transfer[1, 2] = position[0] - anchor[0]
-    return transfer
-
-
-def stretch_to_cover(particles: FloatArray, weights: FloatArray, target: FloatArray) -> FloatArray:
-    """Particles ``(M, 3)`` stretched about their weighted mean until their covariance covers ``target (3, 3)``.
-
-    Directions where the cloud is already wider than ``target`` keep their spread; the
-    others are scaled up to it (``C' = L U max(Lambda, 1) U^T L^T`` for ``C = L L^T`` and
-    ``L^-1 target L^-T = U Lambda U^T``). Heading offsets are wrapped about the mean.
-    """
-    mean, covariance = weighted_pose_mean(particles[None], weights[None])
-    factor = np.linalg.cholesky(covariance[0] + _JITTER)
-    whitened = np.linalg.solve(factor, np.linalg.solve(factor, target).T)
-    eigenvalues, eigenvectors = np.linalg.eigh(0.5 * (whitened + whitened.T))
-    if eigenvalues.max() <= 1.0:
-        return particles
-    stretch = factor @ eigenvectors @ np.diag(np.sqrt(np.maximum(eigenvalues, 1.0))) @ eigenvectors.T @ np.linalg.inv(factor)
-    offsets = particles - mean
-    offsets[:, 2] = wrap_angle(offsets[:, 2])
-    stretched = mean + offsets @ stretch.T
-    stretched[:, 2] = wrap_angle(stretched[:, 2])
-    return stretched

@@ -60,7 +60,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from coopnav_env.config import FUSION_RULES, FilterConfig
-from coopnav_env.filter.anchor_session import SESSION_PRIOR_WEIGHT, AnchorSessions, anchor_transfer, stretch_to_cover
+from coopnav_env.filter.anchor_session import SESSION_PRIOR_WEIGHT, AnchorSessions
 from coopnav_env.filter.intersection import split_intersection_weight, spread_about_mean
 from coopnav_env.filter.kinematics import FloatArray, MotionModel, wrap_angle
 from coopnav_env.filter.likelihood import (
@@ -76,8 +76,6 @@ from coopnav_env.filter.recovery import LikelihoodMonitor, beacon_poses
 from coopnav_env.filter.terms import Term, TermBatch, select_terms
 
 __all__ = ["CooperativeLocalizer", "Term", "TermBatch", "select_terms"]
-
-_PRIOR_JITTER = np.diag([1e-8, 1e-8, 1e-10])  # keeps a collapsed covariance invertible [m^2, m^2, rad^2]
 
 
 class CooperativeLocalizer:
@@ -126,9 +124,6 @@ class CooperativeLocalizer:
         self.anchor_sessions = AnchorSessions()
         # session_weight[j, n]: exponent of j's session on n (below 1: its prior shared information with n).
         self.session_weight: FloatArray = np.ones((n_robots, n_robots))
-        # Each robot's prior information [1/m^2, 1/rad^2] when its first open session began, and its CI weight.
-        self.session_prior_information: FloatArray = np.zeros((n_robots, 3, 3))
-        self.session_prior_weight: FloatArray = np.ones(n_robots)
         # belief_version[n] grows each step n's belief changes (moved, reweighted, injected); belief_changed: last step.
         self.belief_version: NDArray[np.int64] = np.zeros(n_robots, dtype=np.int64)
         self.belief_changed: NDArray[np.bool_] = np.ones(n_robots, dtype=bool)
@@ -153,8 +148,6 @@ class CooperativeLocalizer:
         self.shared_information.reset()
         self.anchor_sessions.reset()
         self.session_weight[:] = 1.0
-        self.session_prior_information[:] = 0.0
-        self.session_prior_weight[:] = 1.0
         self.belief_version[:] = 0
         self.belief_changed[:] = True
         self._injected_before[:] = 0
@@ -229,9 +222,8 @@ class CooperativeLocalizer:
             if shared.any():
                 self._intersect(batch.select(shared), controls, dt)
             total = np.zeros(self.filter.log_weights.shape)
-            covered: dict[int, list[tuple[float, FloatArray, FloatArray]]] = {}
             if session.any():
-                total += self._session_log_likelihood(batch.select(session), controls, dt, covered)
+                total += self._session_log_likelihood(batch.select(session), controls, dt)
             multiplied = rest & ~shared
             if multiplied.any():
                 total = total + self._teammate_log_likelihood(batch.select(multiplied), controls, dt)
@@ -252,7 +244,6 @@ class CooperativeLocalizer:
                 self.anchor_sessions.permute(*self.filter.last_resample)
             min_std = np.array([config.roughening_min_std_m, config.roughening_min_std_m, config.roughening_min_std_rad])
             self.filter.roughen(resampled, config.roughening_scale, min_std)
-            self._cover_sessions(covered)
             if config.injection:
                 self._inject(detections, mask)
         self._track_belief_changes(controls)
@@ -339,9 +330,7 @@ class CooperativeLocalizer:
         still = np.abs(controls[:, 0]) <= 1e-9
         return still[mates] & ~self.belief_changed[mates]
 
-    def _session_log_likelihood(
-        self, terms: TermBatch, controls: FloatArray, dt: float, covered: dict[int, list[tuple[float, FloatArray, FloatArray]]]
-    ) -> FloatArray:
+    def _session_log_likelihood(self, terms: TermBatch, controls: FloatArray, dt: float) -> FloatArray:
         """Terms ``(N, M)`` against stationary teammates, each one's error marginalized once (:mod:`.anchor_session`).
 
         A session that opens on a teammate whose belief shares information with the robot's
@@ -349,8 +338,6 @@ class CooperativeLocalizer:
         session are then combined by covariance intersection with the symmetric weight
         :data:`~coopnav_env.filter.anchor_session.SESSION_PRIOR_WEIGHT` (the prior widened once,
         the session's log likelihood scaled), consistent whatever the correlation.
-        ``covered[robot]`` collects ``(exponent, anchor pose, anchor covariance)`` of the robot's
-        sessions this step, for :meth:`_cover_sessions`.
         """
         anchors, _ = self._anchor_poses(terms.robots, terms.anchors, controls, dt)
         mates = terms.anchors - 1
@@ -364,11 +351,6 @@ class CooperativeLocalizer:
             version = int(self.belief_version[mate])
             if not self.anchor_sessions.is_open(robot, mate, version):
                 shared = bool(self.shared_information.shared(np.array([robot]), np.array([mate]), self.covariances)[0])
-                if not self.anchor_sessions.has_open(robot):
-                    self.session_prior_information[robot] = np.linalg.inv(self.covariances[robot] + _PRIOR_JITTER)
-                    self.session_prior_weight[robot] = 1.0
-                if shared:
-                    self.session_prior_weight[robot] = min(self.session_prior_weight[robot], SESSION_PRIOR_WEIGHT)
                 self.session_weight[robot, mate] = 1.0 - SESSION_PRIOR_WEIGHT if shared else 1.0
                 if shared:
                     rows = np.array([robot])
@@ -377,34 +359,11 @@ class CooperativeLocalizer:
                         self.filter.particles[rows], mean, np.array([1.0 / np.sqrt(SESSION_PRIOR_WEIGHT)])
                     )
             # The mate's covariance once per pair: the session counts its error once, whatever the number of terms.
-            exponent = weight[robot] * self.session_weight[robot, mate]
-            covered.setdefault(robot, []).append((exponent, anchors[pick][0], self.covariances[mate]))
-            total[robot] += exponent * self.anchor_sessions.increment(
+            total[robot] += weight[robot] * self.session_weight[robot, mate] * self.anchor_sessions.increment(
                 robot, mate, version, self.filter.particles[robot], anchors[pick][0], self.covariances[mate],
                 terms.robot_observes[pick], terms.ranges[pick], terms.bearings[pick], noise,
             )  # fmt: skip
         return total
-
-    def _cover_sessions(self, covered: dict[int, list[tuple[float, FloatArray, FloatArray]]]) -> None:
-        """Stretch each session robot's cloud to cover what its prior and its anchors' covariances allow.
-
-        Relative measurements cannot tell a robot more of its absolute pose than its prior and
-        its anchors know: the Gaussian bound is ``(w P^-1 + sum_i a_i (T_i S_i T_i^T)^-1)^-1``
-        with the prior ``P`` (CI weight ``w``), anchor covariances ``S_i`` carried onto the
-        robot by :func:`~.anchor_session.anchor_transfer`, and the sessions' exponents ``a_i``.
-        The running sums hold that bound, but a cloud resampled at every step loses it (its
-        particles descend from a few paths that all fitted one anchor error: the degeneracy
-        that makes FastSLAM overconfident, Bailey et al., 2006), so the cloud is stretched back
-        about its mean where it is narrower (:func:`~.anchor_session.stretch_to_cover`).
-        """
-        for robot, sessions in covered.items():
-            weights = self.filter.weights[robot]
-            mean, _ = weighted_pose_mean(self.filter.particles[[robot]], weights[None])
-            information = self.session_prior_weight[robot] * self.session_prior_information[robot]
-            for exponent, anchor, covariance in sessions:
-                transfer = anchor_transfer(anchor, mean[0, :2])
-                information = information + exponent * np.linalg.inv(transfer @ covariance @ transfer.T + _PRIOR_JITTER)
-            self.filter.particles[robot] = stretch_to_cover(self.filter.particles[robot], weights, np.linalg.inv(information))
 
     def _session_weights(self, pairs: list[tuple[int, int]]) -> FloatArray:
         """Exponent ``(N,)`` of each robot's sessions: ``1 / k`` when its k stationary teammates share information.
