@@ -214,7 +214,7 @@ class FilterConfig:
     init_heading_std_rad: float = 0.05
     speed_noise_frac: float = 0.1  # xi_v std, fraction of |v| (eq. 7)
     steering_noise_std_rad: float = 0.05  # xi_phi std (eq. 8)
-    speed_scale_std_frac: float = 0.03  # prior std of each particle's constant odometry scale error (0: none)
+    speed_scale_std_frac: float = 0.02  # prior std of each particle's constant odometry scale error (0: none)
     steering_limit_rad: float = RobotConfig.max_steering_rad  # particle steering clipped like the true one; 0: no clip
     likelihood: str = "gaussian"  # "gaussian" or "paper" (eq. 11-13)
     range_sigma_m: float = 0.15  # Gaussian likelihood std of range
@@ -363,7 +363,7 @@ FILTER_PRESETS: dict[str, dict[str, Any]] = {
         "teammate_uncertainty": True,
         "update_only_when_moving": False,
         "roughening_scale": 0.5,
-        "speed_scale_std_frac": 0.03,
+        "speed_scale_std_frac": 0.02,
     },
 }
 

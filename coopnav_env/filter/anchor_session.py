@@ -34,12 +34,12 @@ from coopnav_env.filter.particle_filter import weighted_pose_mean
 _JITTER = np.diag([1e-8, 1e-8, 1e-10])  # keeps a collapsed teammate covariance invertible [m^2, m^2, rad^2]
 
 SESSION_PRIOR_WEIGHT = 0.5
-"""Covariance-intersection weight of a robot's prior against a session on a teammate whose belief shares information with it.
+"""Covariance-intersection weight of a robot's prior against its session on a stationary teammate.
 
-The session and the prior are then two estimates of unknown correlation; ``prior ** w *
-session ** (1 - w)`` is consistent for any weight. The determinant criterion cannot choose
-it when the session opens (the session is weak then and grows with every step), so the
-symmetric weight is used.
+The session and the prior are two estimates of unknown correlation (the teammate's belief
+may hold the robot's own); ``prior ** w * session ** (1 - w)`` is consistent for any
+weight. The determinant criterion cannot choose it when the session opens (the session is
+weak then and grows with every step), so the symmetric weight is used.
 """
 
 

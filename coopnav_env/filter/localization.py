@@ -20,6 +20,13 @@ How a teammate term meets the prior, ``teammate_combination``:
   share no information, intersection once they do
   (:class:`~coopnav_env.filter.provenance.SharedInformation`). Intersection makes
   re-fusing at every step safe, so the preset needs no re-use guard.
+- ``"session"`` (the ``consistent`` preset): as ``"adaptive"``, except for terms against
+  a teammate standing still whose belief has not changed since the last step: they form an
+  anchor session (:mod:`~coopnav_env.filter.anchor_session`) that counts the teammate's
+  error once however long it lasts, while the measurement noise averages out, combined with
+  the robot's prior by covariance intersection. What a leapfrogging team needs: intersection
+  alone cannot average a stationary teammate's measurements, the product counts its error
+  at every step.
 
 ``teammate_fusion="belief"`` (Fox, Burgard, Kruppa and Thrun, 2000; with the
 product only) uses the teammate's communicated *belief* as a density: S particles
@@ -122,8 +129,6 @@ class CooperativeLocalizer:
         self.echoes: NDArray[np.int64] = np.zeros((n_robots, n_robots), dtype=np.int64)
         self.shared_information = SharedInformation(n_robots)
         self.anchor_sessions = AnchorSessions()
-        # session_weight[j, n]: exponent of j's session on n (below 1: its prior shared information with n).
-        self.session_weight: FloatArray = np.ones((n_robots, n_robots))
         # belief_version[n] grows each step n's belief changes (moved, reweighted, injected); belief_changed: last step.
         self.belief_version: NDArray[np.int64] = np.zeros(n_robots, dtype=np.int64)
         self.belief_changed: NDArray[np.bool_] = np.ones(n_robots, dtype=bool)
@@ -147,7 +152,6 @@ class CooperativeLocalizer:
         self.echoes[:] = 0
         self.shared_information.reset()
         self.anchor_sessions.reset()
-        self.session_weight[:] = 1.0
         self.belief_version[:] = 0
         self.belief_changed[:] = True
         self._injected_before[:] = 0
@@ -333,11 +337,14 @@ class CooperativeLocalizer:
     def _session_log_likelihood(self, terms: TermBatch, controls: FloatArray, dt: float) -> FloatArray:
         """Terms ``(N, M)`` against stationary teammates, each one's error marginalized once (:mod:`.anchor_session`).
 
-        A session that opens on a teammate whose belief shares information with the robot's
-        (:mod:`.provenance`) is a second estimate of that shared part: the robot's prior and the
-        session are then combined by covariance intersection with the symmetric weight
-        :data:`~coopnav_env.filter.anchor_session.SESSION_PRIOR_WEIGHT` (the prior widened once,
-        the session's log likelihood scaled), consistent whatever the correlation.
+        The robot's prior and a session are combined by covariance intersection with the
+        symmetric weight :data:`~coopnav_env.filter.anchor_session.SESSION_PRIOR_WEIGHT` (the
+        prior widened once when the session opens, the session's log likelihood scaled),
+        consistent whatever their correlation. In a leapfrog the stationary teammate's belief was
+        built from the robot's own; treating the first session of two independent beliefs as
+        independent too (the product, exact there) measured worse: median NEES while fusing 9.9
+        / 7.6 / 12.0 against 5.8 / 5.0 / 10.7 (big loop 2 and 3 robots, far loop; development
+        seeds 0-9).
         """
         anchors, _ = self._anchor_poses(terms.robots, terms.anchors, controls, dt)
         mates = terms.anchors - 1
@@ -350,16 +357,14 @@ class CooperativeLocalizer:
             pick = (terms.robots == robot) & (mates == mate)
             version = int(self.belief_version[mate])
             if not self.anchor_sessions.is_open(robot, mate, version):
-                shared = bool(self.shared_information.shared(np.array([robot]), np.array([mate]), self.covariances)[0])
-                self.session_weight[robot, mate] = 1.0 - SESSION_PRIOR_WEIGHT if shared else 1.0
-                if shared:
-                    rows = np.array([robot])
-                    mean, _ = weighted_pose_mean(self.filter.particles[rows], self.filter.weights[rows])
-                    self.filter.particles[rows] = spread_about_mean(
-                        self.filter.particles[rows], mean, np.array([1.0 / np.sqrt(SESSION_PRIOR_WEIGHT)])
-                    )
+                rows = np.array([robot])
+                mean, _ = weighted_pose_mean(self.filter.particles[rows], self.filter.weights[rows])
+                self.filter.particles[rows] = spread_about_mean(
+                    self.filter.particles[rows], mean, np.array([1.0 / np.sqrt(SESSION_PRIOR_WEIGHT)])
+                )
             # The mate's covariance once per pair: the session counts its error once, whatever the number of terms.
-            total[robot] += weight[robot] * self.session_weight[robot, mate] * self.anchor_sessions.increment(
+            exponent = weight[robot] * (1.0 - SESSION_PRIOR_WEIGHT)
+            total[robot] += exponent * self.anchor_sessions.increment(
                 robot, mate, version, self.filter.particles[robot], anchors[pick][0], self.covariances[mate],
                 terms.robot_observes[pick], terms.ranges[pick], terms.bearings[pick], noise,
             )  # fmt: skip
