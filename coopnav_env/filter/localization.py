@@ -16,7 +16,7 @@ How a teammate term meets the prior, ``teammate_combination``:
   the prior and the teammate's covariance discounted as possibly correlated, the
   measurement noise not; consistent for any correlation, at the price of gaining
   little from two independent estimates of equal spread.
-- ``"adaptive"`` (the ``consistent`` preset): the product while the two beliefs
+- ``"adaptive"``: the product while the two beliefs
   share no information, intersection once they do
   (:class:`~coopnav_env.filter.provenance.SharedInformation`). Intersection makes
   re-fusing at every step safe, so the preset needs no re-use guard.
