@@ -8,8 +8,10 @@ from __future__ import annotations
 
 LAYERS: dict[str, tuple[str, ...]] = {
     "ground": ("config", "backend", "stats", "command_line", "layers"),
-    "filter": ("kinematics", "kernels", "measurements", "terms", "particle_filter", "likelihood", "recovery", "intersection",
-               "anchor_session", "provenance", "localization", "filter_bank"),
+    "filter": (
+        "kinematics", "kernels", "measurements", "terms", "resampling", "particle_filter", "likelihood", "recovery",
+        "intersection", "anchor_session", "provenance", "localization", "filter_bank",
+    ),
     "sim": (
         "ray_kernel",
         "raycast",

@@ -15,7 +15,8 @@ import pytest
 
 from coopnav_env.filter.kinematics import UnicycleModel
 from coopnav_env.filter.likelihood import MeasurementModel, term_log_likelihood
-from coopnav_env.filter.particle_filter import ParticleFilter, effective_sample_size, normalize_log_weights
+from coopnav_env.filter.particle_filter import ParticleFilter
+from coopnav_env.filter.resampling import effective_sample_size, normalize_log_weights
 from coopnav_env.filter.terms import select_terms
 from coopnav_env.mrclam import default_data_dir, load_dataset
 from coopnav_env.mrclam.fusion import N_COLUMNS, gated_update

@@ -10,15 +10,13 @@ from hypothesis.extra.numpy import arrays
 
 from coopnav_env.filter import kernels
 from coopnav_env.filter.kinematics import BicycleModel, UnicycleModel
-from coopnav_env.filter.particle_filter import (
-    ParticleFilter,
+from coopnav_env.filter.particle_filter import ParticleFilter, regularization_bandwidth, weighted_pose_mean
+from coopnav_env.filter.resampling import (
     effective_sample_size,
     multinomial_resample,
     normalize_log_weights,
-    regularization_bandwidth,
     stratified_resample,
     systematic_resample,
-    weighted_pose_mean,
 )
 
 log_likelihoods = arrays(np.float64, (2, 64), elements=st.floats(-1e6, 50.0, allow_nan=False))

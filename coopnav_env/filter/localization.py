@@ -77,9 +77,10 @@ from coopnav_env.filter.likelihood import (
     range_bearing_jacobian,
 )
 from coopnav_env.filter.measurements import BEACON, Detections
-from coopnav_env.filter.particle_filter import ParticleFilter, regularization_bandwidth, sample_indexes, weighted_pose_mean
+from coopnav_env.filter.particle_filter import ParticleFilter, regularization_bandwidth, weighted_pose_mean
 from coopnav_env.filter.provenance import SharedInformation
 from coopnav_env.filter.recovery import LikelihoodMonitor, beacon_poses
+from coopnav_env.filter.resampling import sample_indexes
 from coopnav_env.filter.terms import Term, TermBatch, select_terms
 
 __all__ = ["CooperativeLocalizer", "Term", "TermBatch", "select_terms"]
