@@ -3,8 +3,9 @@
 A consistent 3-DOF filter has NEES near 3 (median of chi-square(3): 2.37); the
 paper's point-estimate fusion, re-used at every step, sits in the thousands.
 Seeds 5 and 6 are development seeds, not the acceptance seeds of docs/experiments.md. The
-leapfrogging check fails if the consistent preset multiplies teammate terms instead of
-intersecting them (NEES 111 on these seeds).
+leapfrogging checks fail if the consistent preset multiplies teammate terms instead of
+intersecting them (NEES 111 on these seeds), and on the big loop if it drops the anchor
+sessions (intersection alone: consistent but inaccurate).
 """
 
 from __future__ import annotations
@@ -50,3 +51,26 @@ def test_leapfrogging_is_not_overconfident_under_the_consistent_preset() -> None
     consistent = fusion_nees("short_loop", {"preset": "consistent"}, "master_slaves", n_robots=3)
     assert 0.3 <= consistent <= 10.0
     assert fusion_nees("short_loop", {"preset": "paper"}, "master_slaves", n_robots=3) > 10.0
+
+
+def leapfrog(combination: str) -> tuple[float, float]:
+    """Big loop, second strategy with 3 robots, SEEDS: median NEES while fusing and the team's mean error [m]."""
+    nees_fused, errors = [], []
+    for seed in SEEDS:
+        policy = make_policy("master_slaves", get_scenario("big_loop", clockwise=bool(seed % 2)), seed=seed, n_robots=3)
+        trace = run_episode(policy, seed, filter={"preset": "consistent", "teammate_combination": combination})
+        nees, fused = np.asarray(trace.nees), np.asarray(trace.teammate_terms) > 0
+        nees_fused.append(nees[fused])
+        errors.append(np.asarray(trace.errors))
+    return float(np.median(np.concatenate(nees_fused))), float(np.mean(np.concatenate(errors)))
+
+
+@pytest.mark.slow
+def test_anchor_sessions_leapfrog_accurately_without_overconfidence() -> None:
+    # A stationary teammate's error counted once: neither the product's overconfidence nor intersection's drift.
+    session_nees, session_error = leapfrog("session")
+    assert 1.0 <= session_nees <= 10.0
+    product_nees, _ = leapfrog("product")
+    assert product_nees > 10 * session_nees
+    _, intersection_error = leapfrog("adaptive")
+    assert session_error < 0.7 * intersection_error
