@@ -17,8 +17,23 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from coopnav_env.filter.kinematics import FloatArray, MotionModel
-from coopnav_env.filter.particle_filter import ParticleFilter, kernel_motion, mean_kernel, predict_kernel
+from numpy.typing import NDArray
+
+from coopnav_env.filter import batch_kernels, kernels
+from coopnav_env.filter.kinematics import FloatArray, MotionModel, wrap_angle
+from coopnav_env.filter.likelihood import MeasurementModel, extra_variances
+from coopnav_env.filter.measurements import BEACON
+from coopnav_env.filter.localization import PendingUpdate
+from coopnav_env.filter.particle_filter import (
+    ParticleFilter,
+    effective_sample_size,
+    kernel_motion,
+    mean_kernel,
+    predict_kernel,
+    roughening_jitter,
+    systematic_resample,
+    weighted_pose_mean,
+)
 
 
 class FilterBank:
@@ -34,6 +49,7 @@ class FilterBank:
         self.n_filters = n_filters
         self.particles: FloatArray = np.zeros((n_envs * n_filters, n_particles, 3))
         self.log_weights: FloatArray = np.full((n_envs * n_filters, n_particles), -np.log(n_particles))
+        self.rejected_updates = np.zeros(n_envs * n_filters, dtype=np.int64)
         self._noise = np.empty((n_envs * n_filters, n_particles, 2))
 
     def _rows(self, e: int) -> slice:
@@ -49,6 +65,9 @@ class FilterBank:
             if pf.log_weights.base is not self.log_weights:
                 self.log_weights[rows] = pf.log_weights
                 pf.log_weights = self.log_weights[rows]
+            if pf.rejected_updates.base is not self.rejected_updates:
+                self.rejected_updates[rows] = pf.rejected_updates
+                pf.rejected_updates = self.rejected_updates[rows]
 
     def predict(
         self,
@@ -86,3 +105,101 @@ class FilterBank:
         mean, covariance = np.empty((n_rows, 3)), np.empty((n_rows, 3, 3))
         mean_kernel(self.particles)(self.particles, np.exp(self.log_weights), float(min_weight), mean, covariance)
         return mean, covariance
+
+    def _batched(self, filters: Sequence[ParticleFilter]) -> bool:
+        return kernels.AVAILABLE and all(pf.backend == "numba" for pf in filters)
+
+    def product_log_likelihood(
+        self, filters: Sequence[ParticleFilter], model: MeasurementModel, pendings: Sequence[PendingUpdate | None],
+        anchor_uncertainty: bool,
+    ) -> FloatArray:
+        """Every env's :meth:`CooperativeLocalizer.product_log_likelihood` as ``(E*B, M)``, one kernel call.
+
+        ``pendings[e]``: env e's terms (None: none); ``anchor_uncertainty``: widen each term by its
+        anchor's covariance (``teammate_uncertainty``). Rows without terms are 0.
+        """
+        self.sync(filters)
+        total = np.zeros(self.log_weights.shape)
+        groups = [(e, group, poses, covs) for e, p in enumerate(pendings) if p is not None
+                  for group, poses, covs in zip(p.groups, p.poses, p.covariances, strict=True)]  # fmt: skip
+        if not groups:
+            return total
+        # Terms ordered by row, then group (teammate products first), then their order within the env.
+        row_of = np.concatenate([group.robots + e * self.n_filters for e, group, _, _ in groups])
+        group_of = np.concatenate([np.full(len(group.robots), int(group.anchors[0] == BEACON)) for _, group, _, _ in groups])
+        order = np.lexsort((group_of, row_of))
+        row_of, group_of = row_of[order], group_of[order]
+        anchors = np.ascontiguousarray(np.concatenate([poses for _, _, poses, _ in groups])[order])
+        observes = np.concatenate([group.robot_observes for _, group, _, _ in groups])[order]
+        ranges = np.concatenate([group.ranges for _, group, _, _ in groups])[order]
+        bearings = np.concatenate([group.bearings for _, group, _, _ in groups])[order]
+        covariances = np.concatenate([covs for *_, covs in groups])[order] if anchor_uncertainty else None
+        range_var, bearing_var = extra_variances(len(row_of), observes, ranges, covariances)
+        rows, starts = np.unique(row_of, return_index=True)
+        ends = np.append(starts[1:], len(row_of))
+        # A row's first-group terms end where its second group (beacon terms) begins.
+        splits = starts + np.add.reduceat(group_of == 0, starts)
+        pair_next = np.zeros(len(row_of), dtype=np.bool_)
+        pair_next[:-1] = (row_of[:-1] == row_of[1:]) & (group_of[:-1] == group_of[1:]) & np.all(anchors[:-1] == anchors[1:], axis=1)
+        params, kind = batch_kernels.kernel_parameters(model)
+        batch_kernels.row_log_likelihood(
+            self.particles, rows.astype(np.int64), np.append(starts, ends[-1]).astype(np.int64), splits.astype(np.int64), anchors,
+            observes, ranges, bearings, range_var, bearing_var, params, kind, pair_next, total,
+        )  # fmt: skip
+        return total
+
+    def update_and_resample(
+        self,
+        filters: Sequence[ParticleFilter],
+        total: FloatArray,
+        mask: NDArray[np.bool_],
+        threshold_fraction: float,
+        roughening_scale: float,
+        min_std: FloatArray,
+    ) -> None:
+        """Each filter's ``update(total, mask)``, ``resample`` and ``roughen``, batched over all rows.
+
+        ``total (E*B, M)``, ``mask (E*B,)``. Env e draws its resampling offsets, then its
+        roughening noise, from its own generator: the draws of its own three calls.
+        """
+        self.sync(filters)
+        n_particles = self.particles.shape[1]
+        if not self._batched(filters) or any(pf.resample_fn is not systematic_resample for pf in filters):
+            for e, pf in enumerate(filters):
+                rows = self._rows(e)
+                pf.update(total[rows], mask[rows])
+                resampled = pf.resample(threshold_fraction)
+                pf.roughen(resampled, roughening_scale, min_std)
+            self.sync(filters)
+            return
+        if np.isnan(total).any():
+            raise ValueError("log_likelihood contains NaN")
+        batch_kernels.add_and_normalize_rows(self.log_weights, total, np.flatnonzero(mask), self.rejected_updates)
+        ess = effective_sample_size(np.exp(self.log_weights))
+        chosen = np.flatnonzero(ess < threshold_fraction * n_particles)
+        for pf in filters:
+            pf._ess = None
+        if len(chosen) == 0:
+            return
+        env_of = chosen // self.n_filters
+        envs, firsts = np.unique(env_of, return_index=True)
+        bounds = np.append(firsts, len(chosen))
+        offsets = np.concatenate([filters[e].rng.random((bounds[i + 1] - bounds[i], 1))[:, 0] for i, e in enumerate(envs.tolist())])
+        indexes = np.empty((len(chosen), n_particles), dtype=np.int64)
+        kernels.systematic_resample_rows(np.exp(self.log_weights[chosen]), offsets, indexes)
+        kernels.gather_rows(self.particles, chosen, indexes)
+        self.log_weights[chosen] = -np.log(n_particles)
+        if roughening_scale <= 0:
+            return
+        resampled = self.particles[chosen]
+        _, covariance = weighted_pose_mean(resampled, np.full(resampled.shape[:2], 1.0 / n_particles), 0.0)
+        for i, e in enumerate(envs.tolist()):  # after its offsets, env e draws its roughening noise
+            part = slice(bounds[i], bounds[i + 1])
+            resampled[part] += roughening_jitter(resampled[part], roughening_scale, min_std, filters[e].rng, covariance[part])
+        resampled[..., 2] = wrap_angle(resampled[..., 2])
+        self.particles[chosen] = resampled
+
+    def effective_sample_size(self) -> FloatArray:
+        """ESS ``(E*B,)`` of every row (eq. 2-3)."""
+        return effective_sample_size(np.exp(self.log_weights))
+

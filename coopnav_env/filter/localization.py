@@ -56,6 +56,8 @@ propagator on beacon terms) holds nothing of j's and is fused at full weight.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -74,7 +76,26 @@ from coopnav_env.filter.provenance import SharedInformation
 from coopnav_env.filter.recovery import LikelihoodMonitor, beacon_poses
 from coopnav_env.filter.terms import Term, TermBatch, select_terms
 
-__all__ = ["CooperativeLocalizer", "Term", "TermBatch", "select_terms"]
+__all__ = ["CooperativeLocalizer", "PendingUpdate", "Term", "TermBatch", "select_terms"]
+
+
+@dataclass
+class PendingUpdate:
+    """A step's multiplied terms, selected but not yet evaluated (see :meth:`CooperativeLocalizer.prepare_update`).
+
+    ``robots``, ``anchors``: every term fused this step (intersected ones too); ``mask (N,)``: the
+    robots they update. ``groups``: the multiplied terms in summation order (teammate, then
+    beacon), with their anchor ``poses (K, 3)`` and ``covariances (K, 3, 3)``. ``belief``: the
+    teammate terms' ``(N, M)`` log likelihood when ``teammate_fusion="belief"`` (already drawn).
+    """
+
+    robots: NDArray[np.int64]
+    anchors: NDArray[np.int64]
+    mask: NDArray[np.bool_]
+    groups: list[TermBatch]
+    poses: list[FloatArray]
+    covariances: list[FloatArray]
+    belief: FloatArray | None
 
 
 class CooperativeLocalizer:
@@ -167,6 +188,35 @@ class CooperativeLocalizer:
         ``terms_used`` counts the beacon and teammate terms actually fused this step.
         ``predicted``: the caller already ran this predict (a batched engine, one kernel call for
         many envs); ``estimate=False``: the caller sets ``estimates`` and ``covariances`` afterwards.
+        The phases (:meth:`prepare_update`, :meth:`product_log_likelihood`, :meth:`record_update`,
+        the filter's update, resample and roughen, :meth:`inject`) are public so that a batched
+        engine can run the middle ones for many envs in one kernel call each.
+        """
+        config = self.config
+        pending = self.prepare_update(controls, dt, detections, predicted)
+        if pending is not None:
+            total = self.product_log_likelihood(pending)
+            self.record_update(pending, total)
+            self.filter.update(total, pending.mask)
+            resampled = self.filter.resample(config.resample_threshold)
+            self.filter.roughen(resampled, config.roughening_scale, self.roughening_min_std)
+            self.inject(detections, pending.mask)
+        if estimate:
+            self.estimates, self.covariances = self.filter.estimate(config.estimate_min_weight)
+
+    @property
+    def roughening_min_std(self) -> FloatArray:
+        """Floor of the roughening kernel's std per axis ([m], [m], [rad])."""
+        config = self.config
+        return np.array([config.roughening_min_std_m, config.roughening_min_std_m, config.roughening_min_std_rad])
+
+    def prepare_update(
+        self, controls: FloatArray, dt: float, detections: Detections, predicted: bool = False
+    ) -> PendingUpdate | None:
+        """Predict (unless ``predicted``), select this step's terms and intersect; None when no term applies.
+
+        The multiplied terms come back unevaluated (:class:`PendingUpdate`): their log
+        likelihood is :meth:`product_log_likelihood`, or a batched engine's one kernel call.
         """
         config = self.config
         controls = np.asarray(controls, dtype=np.float64)
@@ -189,44 +239,68 @@ class CooperativeLocalizer:
                 if term.anchor != BEACON:
                     self.fused_at[robot, term.anchor - 1] = self.odometer[robot] + self.odometer[term.anchor - 1]
         self.updated = np.zeros(self.n_robots, dtype=bool)
-        if robots:
-            robot_idx = np.asarray(robots)
-            anchor_idx = np.asarray(anchors)
-            robot_observes = np.asarray(observes, dtype=bool)
-            observer = np.where(robot_observes, robot_idx + 1, anchor_idx)
-            target = np.where(robot_observes, anchor_idx, robot_idx + 1)
-            ranges = detections.ranges[observer, target]
-            bearings = detections.bearings[observer, target]
-            teammate = anchor_idx != BEACON
-            batch = TermBatch(robot_idx, anchor_idx, robot_observes, ranges, bearings)
-            # Intersected terms update the weights themselves, a teammate at a time; ``total`` gathers the products.
-            shared = np.zeros(len(robot_idx), dtype=bool)
-            shared[teammate] = self._intersected(robot_idx[teammate], anchor_idx[teammate] - 1)
-            if shared.any():
-                self._intersect(batch.select(shared), controls, dt)
-            total = np.zeros(self.filter.log_weights.shape)
-            multiplied = teammate & ~shared
-            if multiplied.any():
-                total = total + self._teammate_log_likelihood(batch.select(multiplied), controls, dt)
-            if (~teammate).any():
-                total = total + self._direct_log_likelihood(batch.select(~teammate), controls, dt)
-            mask = np.zeros(self.n_robots, dtype=bool)
-            mask[robot_idx] = True
-            self.updated = mask
-            self._count_fusions(robot_idx, anchor_idx)
-            self.shared_information.record(robot_idx[teammate], anchor_idx[teammate] - 1, self.covariances)
-            if config.injection:
-                # The recovery monitor watches the multiplied terms (beacon ones above all): an intersected
-                # term is a discounted mix of prior and teammate, no evidence of being lost.
-                self._observe_likelihood(total, mask)
-            self.filter.update(total, mask)
-            resampled = self.filter.resample(config.resample_threshold)
-            min_std = np.array([config.roughening_min_std_m, config.roughening_min_std_m, config.roughening_min_std_rad])
-            self.filter.roughen(resampled, config.roughening_scale, min_std)
-            if config.injection:
-                self._inject(detections, mask)
-        if estimate:
-            self.estimates, self.covariances = self.filter.estimate(config.estimate_min_weight)
+        if not robots:
+            return None
+        robot_idx = np.asarray(robots)
+        anchor_idx = np.asarray(anchors)
+        robot_observes = np.asarray(observes, dtype=bool)
+        observer = np.where(robot_observes, robot_idx + 1, anchor_idx)
+        target = np.where(robot_observes, anchor_idx, robot_idx + 1)
+        teammate = anchor_idx != BEACON
+        batch = TermBatch(robot_idx, anchor_idx, robot_observes, detections.ranges[observer, target],
+                          detections.bearings[observer, target])  # fmt: skip
+        # Intersected terms update the weights themselves, a teammate at a time; the rest multiply.
+        shared = np.zeros(len(robot_idx), dtype=bool)
+        shared[teammate] = self._intersected(robot_idx[teammate], anchor_idx[teammate] - 1)
+        if shared.any():
+            self._intersect(batch.select(shared), controls, dt)
+        multiplied = teammate & ~shared
+        groups: list[TermBatch] = []
+        poses: list[FloatArray] = []
+        covariances: list[FloatArray] = []
+        belief = None
+        if multiplied.any() and config.teammate_fusion == "belief":
+            belief = self._teammate_log_likelihood(batch.select(multiplied), controls, dt)
+        for chosen in ((multiplied if belief is None else None), ~teammate):  # teammate products first, as summed
+            if chosen is not None and chosen.any():
+                group = batch.select(chosen)
+                pose, covariance = self._anchor_poses(group.robots, group.anchors, controls, dt)
+                groups.append(group)
+                poses.append(pose)
+                covariances.append(covariance)
+        mask = np.zeros(self.n_robots, dtype=bool)
+        mask[robot_idx] = True
+        self.updated = mask
+        return PendingUpdate(robot_idx, anchor_idx, mask, groups, poses, covariances, belief)
+
+    def product_log_likelihood(self, pending: PendingUpdate) -> FloatArray:
+        """The multiplied terms' log likelihood ``(N, M)``: teammate terms, then beacon terms, summed."""
+        total = np.zeros(self.filter.log_weights.shape)
+        if pending.belief is not None:
+            total = total + pending.belief
+        for group, poses, covariances in zip(pending.groups, pending.poses, pending.covariances, strict=True):
+            total = total + accumulate_term_log_likelihood(
+                self.measurement_model, self.filter.particles, group.robots, poses, group.robot_observes,
+                group.ranges, group.bearings, covariances if self.config.teammate_uncertainty else None,
+                backend=self.filter.backend,
+            )  # fmt: skip
+        return total
+
+    def record_update(self, pending: PendingUpdate, total: FloatArray) -> None:
+        """Book-keeping of a step's fusions before its ``total (N, M)`` reweights the particles."""
+        robot_idx, anchor_idx = pending.robots, pending.anchors
+        teammate = anchor_idx != BEACON
+        self._count_fusions(robot_idx, anchor_idx)
+        self.shared_information.record(robot_idx[teammate], anchor_idx[teammate] - 1, self.covariances)
+        if self.config.injection:
+            # The recovery monitor watches the multiplied terms (beacon ones above all): an intersected
+            # term is a discounted mix of prior and teammate, no evidence of being lost.
+            self._observe_likelihood(total, pending.mask)
+
+    def inject(self, detections: Detections, mask: NDArray[np.bool_]) -> None:
+        """After resampling: augmented MCL's injection of beacon poses into the robots in ``mask`` (if enabled)."""
+        if self.config.injection:
+            self._inject(detections, mask)
 
     def _teammate_log_likelihood(self, terms: TermBatch, controls: FloatArray, dt: float) -> FloatArray:
         """Teammate terms ``(N, M)`` at the current particles, by the configured ``teammate_fusion``."""

@@ -240,19 +240,48 @@ class BatchEngine:
         return -config.error_reward_weight * self.position_error - config.collision_penalty * new_collisions
 
     def _filter_step(self, commands: FloatArray) -> None:
-        """Every env's localizer step, with predict and estimate batched over all E*N filters."""
+        """Every env's localizer step (:meth:`CooperativeLocalizer.step`'s phases), each stage batched over all E*N filters.
+
+        Term selection and intersection stay per env; predict, the multiplied terms' likelihood,
+        update, resample and roughen, and estimate are one kernel call each for the whole bank.
+        """
         config, localizers, bank = self.config, self.localizers, self.bank
+        n = config.n_robots
         filters = [loc.filter for loc in localizers]
         controls = commands.reshape(-1, 2)
         first = localizers[0]
         bank.predict(filters, self.motion_model, controls, first.control_std(controls), config.dt_s, first.steering_limit)
-        for e, localizer in enumerate(localizers):
-            localizer.step(commands[e], config.dt_s, self.detections.env(e), predicted=True, estimate=False)
+        pendings = [loc.prepare_update(commands[e], config.dt_s, self.detections.env(e), predicted=True)
+                    for e, loc in enumerate(localizers)]  # fmt: skip
+        if any(p is not None for p in pendings):
+            if any(p is not None and p.belief is not None for p in pendings) or not bank._batched(filters):
+                total = np.zeros(bank.log_weights.shape)
+                for e, (loc, pending) in enumerate(zip(localizers, pendings, strict=True)):
+                    if pending is not None:
+                        total[e * n : (e + 1) * n] = loc.product_log_likelihood(pending)
+            else:
+                total = bank.product_log_likelihood(filters, first.measurement_model, pendings, config.filter.teammate_uncertainty)
+            mask = np.zeros(len(total), dtype=bool)
+            for e, (loc, pending) in enumerate(zip(localizers, pendings, strict=True)):
+                if pending is not None:
+                    loc.record_update(pending, total[e * n : (e + 1) * n])
+                    mask[e * n : (e + 1) * n] = pending.mask
+            bank.update_and_resample(filters, total, mask, config.filter.resample_threshold, config.filter.roughening_scale,
+                                     first.roughening_min_std)  # fmt: skip
+            for e, (loc, pending) in enumerate(zip(localizers, pendings, strict=True)):
+                if pending is not None:
+                    loc.inject(self.detections.env(e), pending.mask)
         mean, covariance = bank.estimate(filters, config.filter.estimate_min_weight)
-        n = config.n_robots
+        ess = bank.effective_sample_size()
         for e, localizer in enumerate(localizers):
-            localizer.estimates, localizer.covariances = mean[e * n : (e + 1) * n], covariance[e * n : (e + 1) * n]
-            self._read_filter(e)
+            rows = slice(e * n, (e + 1) * n)
+            localizer.estimates, localizer.covariances = mean[rows], covariance[rows]
+            self.terms_used[e] = localizer.terms_used
+            self.updated[e] = localizer.updated
+            self.injected[e] = localizer.injected
+        self.estimates = mean.reshape(self.estimates.shape)
+        self.covariances = covariance.reshape(self.covariances.shape)
+        self.ess = ess.reshape(self.ess.shape)
 
     # -- outputs --------------------------------------------------------------
     def observations(self) -> Float32Array:
