@@ -160,9 +160,9 @@ class FilterBank:
         """Each filter's ``update(total, mask)``, ``resample`` and ``roughen``, batched over all rows.
 
         ``total (E*B, M)``, ``mask (E*B,)``. Env e draws its resampling offsets, then its
-        roughening noise, from its own generator: the draws of its own three calls.
+        roughening noise, from its own generator: the draws of its own three calls. Call after
+        :meth:`predict` in the same step.
         """
-        self.sync(filters)
         n_particles = self.particles.shape[1]
         if not self._batched(filters) or any(pf.resample_fn is not systematic_resample for pf in filters):
             for e, pf in enumerate(filters):
