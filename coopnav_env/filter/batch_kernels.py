@@ -11,6 +11,7 @@ thread count. Nothing here draws random numbers.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -121,8 +122,27 @@ if kernels.AVAILABLE:
     import numba
 
     _group_sum = numba.njit(cache=True, inline="always")(_group_sum)
-    row_log_likelihood = numba.njit(cache=True, parallel=True)(_row_log_likelihood)
-    add_and_normalize_rows = numba.njit(cache=True, parallel=True)(_add_and_normalize_rows)
+    _row_log_likelihood_serial = numba.njit(cache=True)(_row_log_likelihood)
+    _row_log_likelihood_parallel = numba.njit(cache=True, parallel=True)(_row_log_likelihood)
+    _add_and_normalize_rows_serial = numba.njit(cache=True)(_add_and_normalize_rows)
+    _add_and_normalize_rows_parallel = numba.njit(cache=True, parallel=True)(_add_and_normalize_rows)
 else:  # pragma: no cover
-    row_log_likelihood = _row_log_likelihood
-    add_and_normalize_rows = _add_and_normalize_rows
+    _row_log_likelihood_serial = _row_log_likelihood_parallel = _row_log_likelihood
+    _add_and_normalize_rows_serial = _add_and_normalize_rows_parallel = _add_and_normalize_rows
+
+
+def _threaded(n_rows: int, n_particles: int) -> bool:
+    # Below this size a thread pool's start costs more than it saves (kernels.PARALLEL_MIN_PARTICLES).
+    return n_rows * n_particles >= kernels.PARALLEL_MIN_PARTICLES
+
+
+def row_log_likelihood(particles: np.ndarray, rows: np.ndarray, *args: Any) -> None:
+    """Log likelihood of each listed row's terms, written to ``out[rows]`` (the last argument); see ``_row_log_likelihood``."""
+    kernel = _row_log_likelihood_parallel if _threaded(len(rows), particles.shape[1]) else _row_log_likelihood_serial
+    kernel(particles, rows, *args)
+
+
+def add_and_normalize_rows(log_weights: np.ndarray, log_likelihood: np.ndarray, rows: np.ndarray, rejected: np.ndarray) -> None:
+    """``kernels.add_and_normalize`` of the listed ``rows`` (a row whose every particle became impossible is counted)."""
+    parallel = _threaded(len(rows), log_weights.shape[1])
+    (_add_and_normalize_rows_parallel if parallel else _add_and_normalize_rows_serial)(log_weights, log_likelihood, rows, rejected)
