@@ -9,7 +9,7 @@ from __future__ import annotations
 LAYERS: dict[str, tuple[str, ...]] = {
     "ground": ("config", "backend", "stats", "command_line", "layers"),
     "filter": ("kinematics", "kernels", "measurements", "terms", "particle_filter", "likelihood", "recovery", "intersection",
-               "provenance", "localization", "filter_bank"),
+               "provenance", "localization", "batch_kernels", "filter_bank"),
     "sim": (
         "ray_kernel",
         "raycast",

@@ -118,7 +118,11 @@ def _add_and_normalize_rows(log_weights: np.ndarray, log_likelihood: np.ndarray,
             log_weights[b, m] = log_weights[b, m] + log_likelihood[b, m] - shift
 
 
-if kernels.AVAILABLE:
+_row_log_likelihood_serial: Any = _row_log_likelihood
+_row_log_likelihood_parallel: Any = _row_log_likelihood
+_add_and_normalize_rows_serial: Any = _add_and_normalize_rows
+_add_and_normalize_rows_parallel: Any = _add_and_normalize_rows
+if kernels.AVAILABLE:  # the njit dispatchers replace the plain functions (the plain ones serve without numba)
     import numba
 
     _group_sum = numba.njit(cache=True, inline="always")(_group_sum)
@@ -126,9 +130,6 @@ if kernels.AVAILABLE:
     _row_log_likelihood_parallel = numba.njit(cache=True, parallel=True)(_row_log_likelihood)
     _add_and_normalize_rows_serial = numba.njit(cache=True)(_add_and_normalize_rows)
     _add_and_normalize_rows_parallel = numba.njit(cache=True, parallel=True)(_add_and_normalize_rows)
-else:  # pragma: no cover
-    _row_log_likelihood_serial = _row_log_likelihood_parallel = _row_log_likelihood
-    _add_and_normalize_rows_serial = _add_and_normalize_rows_parallel = _add_and_normalize_rows
 
 
 def _threaded(n_rows: int, n_particles: int) -> bool:
@@ -144,5 +145,5 @@ def row_log_likelihood(particles: np.ndarray, rows: np.ndarray, *args: Any) -> N
 
 def add_and_normalize_rows(log_weights: np.ndarray, log_likelihood: np.ndarray, rows: np.ndarray, rejected: np.ndarray) -> None:
     """``kernels.add_and_normalize`` of the listed ``rows`` (a row whose every particle became impossible is counted)."""
-    parallel = _threaded(len(rows), log_weights.shape[1])
-    (_add_and_normalize_rows_parallel if parallel else _add_and_normalize_rows_serial)(log_weights, log_likelihood, rows, rejected)
+    kernel = _add_and_normalize_rows_parallel if _threaded(len(rows), log_weights.shape[1]) else _add_and_normalize_rows_serial
+    kernel(log_weights, log_likelihood, rows, rejected)

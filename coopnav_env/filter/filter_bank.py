@@ -16,14 +16,13 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-
 from numpy.typing import NDArray
 
 from coopnav_env.filter import batch_kernels, kernels
 from coopnav_env.filter.kinematics import FloatArray, MotionModel, wrap_angle
 from coopnav_env.filter.likelihood import MeasurementModel, extra_variances
-from coopnav_env.filter.measurements import BEACON
 from coopnav_env.filter.localization import PendingUpdate
+from coopnav_env.filter.measurements import BEACON
 from coopnav_env.filter.particle_filter import (
     ParticleFilter,
     effective_sample_size,
@@ -140,7 +139,8 @@ class FilterBank:
         # A row's first-group terms end where its second group (beacon terms) begins.
         splits = starts + np.add.reduceat(group_of == 0, starts)
         pair_next = np.zeros(len(row_of), dtype=np.bool_)
-        pair_next[:-1] = (row_of[:-1] == row_of[1:]) & (group_of[:-1] == group_of[1:]) & np.all(anchors[:-1] == anchors[1:], axis=1)
+        same_group = (row_of[:-1] == row_of[1:]) & (group_of[:-1] == group_of[1:])
+        pair_next[:-1] = same_group & np.all(anchors[:-1] == anchors[1:], axis=1)
         params, kind = batch_kernels.kernel_parameters(model)
         batch_kernels.row_log_likelihood(
             self.particles, rows.astype(np.int64), np.append(starts, ends[-1]).astype(np.int64), splits.astype(np.int64), anchors,
@@ -184,20 +184,22 @@ class FilterBank:
         env_of = chosen // self.n_filters
         envs, firsts = np.unique(env_of, return_index=True)
         bounds = np.append(firsts, len(chosen))
-        offsets = np.concatenate([filters[e].rng.random((bounds[i + 1] - bounds[i], 1))[:, 0] for i, e in enumerate(envs.tolist())])
+        offsets = np.concatenate(
+            [filters[e].rng.random((bounds[i + 1] - bounds[i], 1))[:, 0] for i, e in enumerate(envs.tolist())]
+        )
         indexes = np.empty((len(chosen), n_particles), dtype=np.int64)
         kernels.systematic_resample_rows(np.exp(self.log_weights[chosen]), offsets, indexes)
         kernels.gather_rows(self.particles, chosen, indexes)
         self.log_weights[chosen] = -np.log(n_particles)
         if roughening_scale <= 0:
             return
-        resampled = self.particles[chosen]
-        _, covariance = weighted_pose_mean(resampled, np.full(resampled.shape[:2], 1.0 / n_particles), 0.0)
+        clouds = self.particles[chosen]
+        _, covariance = weighted_pose_mean(clouds, np.full(clouds.shape[:2], 1.0 / n_particles), 0.0)
         for i, e in enumerate(envs.tolist()):  # after its offsets, env e draws its roughening noise
             part = slice(bounds[i], bounds[i + 1])
-            resampled[part] += roughening_jitter(resampled[part], roughening_scale, min_std, filters[e].rng, covariance[part])
-        resampled[..., 2] = wrap_angle(resampled[..., 2])
-        self.particles[chosen] = resampled
+            clouds[part] += roughening_jitter(clouds[part], roughening_scale, min_std, filters[e].rng, covariance[part])
+        clouds[..., 2] = wrap_angle(clouds[..., 2])
+        self.particles[chosen] = clouds
 
     def effective_sample_size(self) -> FloatArray:
         """ESS ``(E*B,)`` of every row (eq. 2-3)."""

@@ -260,7 +260,8 @@ class BatchEngine:
                     if pending is not None:
                         total[e * n : (e + 1) * n] = loc.product_log_likelihood(pending)
             else:
-                total = bank.product_log_likelihood(filters, first.measurement_model, pendings, config.filter.teammate_uncertainty)
+                uncertain = config.filter.teammate_uncertainty
+                total = bank.product_log_likelihood(filters, first.measurement_model, pendings, uncertain)
             mask = np.zeros(len(total), dtype=bool)
             for e, (loc, pending) in enumerate(zip(localizers, pendings, strict=True)):
                 if pending is not None:

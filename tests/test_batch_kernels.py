@@ -1,0 +1,75 @@
+"""The batched measurement stage (filter.batch_kernels via FilterBank) has the per-env reference's bits."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import coopnav_env
+from coopnav_env.backend import NUMBA_AVAILABLE
+from coopnav_env.filter import batch_kernels, kernels
+from coopnav_env.filter.filter_bank import FilterBank
+
+pytestmark = pytest.mark.skipif(not NUMBA_AVAILABLE, reason="the batched stage runs numba kernels")
+
+# Every robot fuses beacon and teammate terms; "adaptive" intersects once beliefs share information,
+# injection draws after roughening: all phases of CooperativeLocalizer.step run. 256 particles x 3
+# robots x 24 envs crosses PARALLEL_MIN_PARTICLES, so the threaded kernels run too. A full-circle
+# scanner: the robots start side by side, outside each other's front and rear sectors.
+CONFIG = {
+    "n_robots": 3, "max_cycles": 40, "sensors": {"n_rays": 8, "full_circle": True},
+    "filter": {"n_particles": 256, "fusion": "all", "teammate_combination": "adaptive", "injection": True},
+}  # fmt: skip
+
+
+def run(n_envs: int, steps: int, batched: bool, monkeypatch: pytest.MonkeyPatch) -> list[np.ndarray]:
+    if not batched:  # the engine then evaluates and updates env by env, through the localizer's own phases
+        monkeypatch.setattr(FilterBank, "_batched", lambda self, filters: False)
+    env = coopnav_env.vector_env(n_envs, **CONFIG)
+    env.reset(seed=11)
+    # Slow, converging drives: the robots stay in each other's range and see each other often.
+    actions = np.random.default_rng(2).uniform(-0.3, 0.6, (steps, n_envs, 3, 2))
+    out = []
+    teammate_terms = 0
+    for t in range(steps):
+        obs, reward, _, _, infos = env.step(actions[t])
+        teammate_terms += int(infos["teammate_terms"].sum())
+        out += [obs, reward, infos["estimate"], infos["covariance"], infos["ess"], infos["injected"]]
+    monkeypatch.undo()
+    assert teammate_terms > 0, "the run must exercise teammate terms"
+    return out
+
+
+def test_batched_stage_equals_the_per_env_reference_bitwise(monkeypatch: pytest.MonkeyPatch) -> None:
+    n_envs = 24
+    assert n_envs * 3 * 256 >= kernels.PARALLEL_MIN_PARTICLES
+    batched = run(n_envs, 60, True, monkeypatch)
+    reference = run(n_envs, 60, False, monkeypatch)
+    for k, (a, b) in enumerate(zip(batched, reference, strict=True)):
+        np.testing.assert_array_equal(a, b, err_msg=f"output {k % 6} of step {k // 6}")
+
+
+def test_row_log_likelihood_sums_groups_and_pairs_per_row() -> None:
+    rng = np.random.default_rng(0)
+    particles = rng.normal(size=(4, 50, 3))
+    # Row 1: a teammate pair (same anchor, both directions), then one beacon term; row 3: one beacon term.
+    rows = np.array([1, 3])
+    starts = np.array([0, 3, 4])
+    splits = np.array([2, 3])
+    anchors = np.array([[1.0, 2.0, 0.3], [1.0, 2.0, 0.3], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    observes = np.array([True, False, True, False])
+    ranges = np.array([2.0, 2.1, 1.5, 0.8])
+    bearings = np.array([0.4, -2.0, 0.1, 1.0])
+    extra = np.zeros(4)
+    model = coopnav_env.filter.likelihood.MeasurementModel(range_sigma_m=0.2, bearing_sigma_rad=0.1)
+    params, kind = batch_kernels.kernel_parameters(model)
+    pair_next = np.array([True, False, False, False])
+    out = np.zeros((4, 50))
+    batch_kernels.row_log_likelihood(particles, rows, starts, splits, anchors, observes, ranges, bearings, extra, extra,
+                                     params, kind, pair_next, out)  # fmt: skip
+    from coopnav_env.filter.likelihood import term_log_likelihood
+
+    each = term_log_likelihood(model, particles[[1, 1, 1, 3]], anchors, observes, ranges, bearings)
+    np.testing.assert_allclose(out[1], (each[0] + each[1]) + each[2], rtol=1e-12)
+    np.testing.assert_allclose(out[3], each[3], rtol=1e-12)
+    assert not out[[0, 2]].any()  # rows without terms are left alone
