@@ -64,16 +64,25 @@ def vector_env_steps_per_second(n_envs: int, env_steps: int, seed: int = 0, **co
 
     ``env_steps`` is the total over all envs (at least 3 batched steps); 3 warm-up steps are not timed.
     """
+    return vector_env_timing(n_envs, env_steps, seed, **config)[0]
+
+
+def vector_env_timing(n_envs: int, env_steps: int, seed: int = 0, **config: Any) -> tuple[float, float]:
+    """:func:`vector_env_steps_per_second` by CPU time and by wall time, from one run.
+
+    CPU time adds up every thread's time (numba's threaded kernels, and their workers' spinning
+    while they wait for work): it measures cost, wall time measures throughput.
+    """
     env = coopnav_env.vector_env(n_envs, **config)
     env.reset(seed=seed)
     steps = max(3, env_steps // n_envs)
     actions = np.random.default_rng(seed).uniform(-1, 1, (steps, n_envs, env.n_agents, 2))
     for k in range(3):
         env.step(actions[k])
-    start = time.process_time()
+    start, wall_start = time.process_time(), time.perf_counter()
     for k in range(steps):
         env.step(actions[k])
-    return steps * n_envs / (time.process_time() - start)
+    return steps * n_envs / (time.process_time() - start), steps * n_envs / (time.perf_counter() - wall_start)
 
 
 def _rss_mb() -> float:
@@ -103,12 +112,16 @@ def memory_per_env_mb(n_envs: int = 64, **config: Any) -> float:
 
 
 def batched(env_steps: int, n_envs: tuple[int, ...] = (1, 16, 64, 256)) -> dict[str, Any]:
-    """The batched env's env-steps/s per E at the default config and at 256 particles, and memory per env."""
+    """The batched env's env-steps/s per E at the default config and at 256 particles (CPU and wall time), memory per env."""
+    default = {str(e): vector_env_timing(e, env_steps) for e in n_envs}
+    small = {str(e): vector_env_timing(e, env_steps, filter={"n_particles": 256}) for e in n_envs}
     return {
         "env_steps_per_point": env_steps,
-        "default_config": {str(e): round(vector_env_steps_per_second(e, env_steps), 1) for e in n_envs},
-        "particles_256": {
-            str(e): round(vector_env_steps_per_second(e, env_steps, filter={"n_particles": 256}), 1) for e in n_envs
+        "default_config": {e: round(cpu, 1) for e, (cpu, _) in default.items()},
+        "particles_256": {e: round(cpu, 1) for e, (cpu, _) in small.items()},
+        "wall": {
+            "default_config": {e: round(wall, 1) for e, (_, wall) in default.items()},
+            "particles_256": {e: round(wall, 1) for e, (_, wall) in small.items()},
         },
         "memory_per_env_mb_at_64": round(memory_per_env_mb(64), 2),
     }

@@ -24,7 +24,7 @@ CONFIG = {
 
 def run(n_envs: int, steps: int, batched: bool, monkeypatch: pytest.MonkeyPatch) -> list[np.ndarray]:
     if not batched:  # the engine then evaluates and updates env by env, through the localizer's own phases
-        monkeypatch.setattr(FilterBank, "_batched", lambda self, filters: False)
+        monkeypatch.setattr(FilterBank, "can_batch", lambda self, filters: False)
     env = coopnav_env.vector_env(n_envs, **CONFIG)
     env.reset(seed=11)
     # Slow, converging drives: the robots stay in each other's range and see each other often.

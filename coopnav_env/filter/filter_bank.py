@@ -105,7 +105,8 @@ class FilterBank:
         mean_kernel(self.particles)(self.particles, np.exp(self.log_weights), float(min_weight), mean, covariance)
         return mean, covariance
 
-    def _batched(self, filters: Sequence[ParticleFilter]) -> bool:
+    def can_batch(self, filters: Sequence[ParticleFilter]) -> bool:
+        """Whether the batched kernels serve ``filters`` (numba available, every filter on the numba backend)."""
         return kernels.AVAILABLE and all(pf.backend == "numba" for pf in filters)
 
     def product_log_likelihood(
@@ -164,7 +165,7 @@ class FilterBank:
         :meth:`predict` in the same step.
         """
         n_particles = self.particles.shape[1]
-        if not self._batched(filters) or any(pf.resample_fn is not systematic_resample for pf in filters):
+        if not self.can_batch(filters) or any(pf.resample_fn is not systematic_resample for pf in filters):
             for e, pf in enumerate(filters):
                 rows = self._rows(e)
                 pf.update(total[rows], mask[rows])

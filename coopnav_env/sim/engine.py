@@ -254,7 +254,7 @@ class BatchEngine:
         pendings = [loc.prepare_update(commands[e], config.dt_s, self.detections.env(e), predicted=True)
                     for e, loc in enumerate(localizers)]  # fmt: skip
         if any(p is not None for p in pendings):
-            if any(p is not None and p.belief is not None for p in pendings) or not bank._batched(filters):
+            if any(p is not None and p.belief is not None for p in pendings) or not bank.can_batch(filters):
                 total = np.zeros(bank.log_weights.shape)
                 for e, (loc, pending) in enumerate(zip(localizers, pendings, strict=True)):
                     if pending is not None:
@@ -269,9 +269,10 @@ class BatchEngine:
                     mask[e * n : (e + 1) * n] = pending.mask
             bank.update_and_resample(filters, total, mask, config.filter.resample_threshold, config.filter.roughening_scale,
                                      first.roughening_min_std)  # fmt: skip
-            for e, (loc, pending) in enumerate(zip(localizers, pendings, strict=True)):
-                if pending is not None:
-                    loc.inject(self.detections.env(e), pending.mask)
+            if config.filter.injection:
+                for e, (loc, pending) in enumerate(zip(localizers, pendings, strict=True)):
+                    if pending is not None:
+                        loc.inject(self.detections.env(e), pending.mask)
         mean, covariance = bank.estimate(filters, config.filter.estimate_min_weight)
         ess = bank.effective_sample_size()
         for e, localizer in enumerate(localizers):
