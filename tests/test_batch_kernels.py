@@ -73,3 +73,20 @@ def test_row_log_likelihood_sums_groups_and_pairs_per_row() -> None:
     np.testing.assert_allclose(out[1], (each[0] + each[1]) + each[2], rtol=1e-12)
     np.testing.assert_allclose(out[3], each[3], rtol=1e-12)
     assert not out[[0, 2]].any()  # rows without terms are left alone
+
+
+def test_serial_and_threaded_builds_keep_their_own_cache_files() -> None:
+    # numba names cache files by function, not by compile options: a shared file makes the serial
+    # dispatcher load the threaded build (threads on every small call).
+    from coopnav_env.sim import ray_kernel
+
+    pairs = [
+        (batch_kernels._row_log_likelihood_serial, batch_kernels._row_log_likelihood_parallel),
+        (batch_kernels._add_and_normalize_rows_serial, batch_kernels._add_and_normalize_rows_parallel),
+        (ray_kernel.serial_kernel, ray_kernel.parallel_kernel),
+    ]
+    for serial, threaded in pairs:
+        names = [getattr(getattr(d._cache, "_cache_file", None), "_index_name", None) for d in (serial, threaded)]
+        if None in names:
+            pytest.skip("this numba version names its cache files differently")
+        assert names[0] != names[1]

@@ -1,6 +1,7 @@
 """The numba kernel of :func:`coopnav_env.sim.raycast.cast_rays_batch`: first hits of all rays of E envs.
 
-Compiled twice, serial and threaded over groups and rays (``numba.prange``);
+Compiled twice, serial and threaded over groups and rays (``numba.prange``; the threaded build
+from a :func:`~coopnav_env.filter.batch_kernels.threaded_twin`, so the two do not share a cache file);
 without numba it runs as plain Python (slow, for tests of the numpy path only).
 """
 
@@ -11,6 +12,7 @@ import math
 import numpy as np
 
 from coopnav_env.backend import NUMBA_AVAILABLE
+from coopnav_env.filter.batch_kernels import threaded_twin
 
 if NUMBA_AVAILABLE:
     from numba import get_num_threads, prange
@@ -128,4 +130,4 @@ if NUMBA_AVAILABLE:
     import numba
 
     serial_kernel = numba.njit(cache=True)(cast_rays_kernel)
-    parallel_kernel = numba.njit(cache=True, parallel=True)(cast_rays_kernel)
+    parallel_kernel = numba.njit(cache=True, parallel=True)(threaded_twin(cast_rays_kernel))  # its own cache file
