@@ -185,20 +185,24 @@ def run(steps: int, sweep_steps: int, vector_steps: int = 2000, n_envs: tuple[in
 
 
 def plot_throughput(result: dict[str, Any], path: str) -> None:
-    """Env-steps/s against E (log-log) for both batched configurations, MPE2's single env as a line."""
+    """Env-steps/s against E (log-log) for both batched configurations (CPU and wall time), MPE2's single env as a line."""
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 4))
     for name, label in (("default_config", "coopnav, 1024 particles"), ("particles_256", "coopnav, 256 particles")):
         figures = result["batched"][name]
-        ax.plot([int(e) for e in figures], list(figures.values()), marker="o", label=label)
+        line = ax.plot([int(e) for e in figures], list(figures.values()), marker="o", label=f"{label} (CPU time)")[0]
+        wall = result["batched"].get("wall", {}).get(name)
+        if wall:
+            ax.plot([int(e) for e in wall], list(wall.values()), marker="s", linestyle=":", color=line.get_color(),
+                    label=f"{label} (wall time)")  # fmt: skip
     mpe2 = result.get("mpe2_simple_spread_steps_per_s")
     if mpe2:
         ax.axhline(0.5 * (mpe2["first"] + mpe2["last"]), color="grey", linestyle="--", label="MPE2 simple_spread, 1 env")
     ax.set_xscale("log", base=2)
     ax.set_yscale("log")
     ax.set_xlabel("envs per batch E")
-    ax.set_ylabel("env-steps / CPU second")
+    ax.set_ylabel("env-steps / s")
     load = result["load_average_1_5_15_min"]["before"][0]
     ax.set_title(f"vector_env throughput (3 robots, 64 rays; load {load:.1f} on {os.cpu_count()} cores)", fontsize=9)
     ax.legend(fontsize=8)
