@@ -355,8 +355,7 @@ class ParticleFilter:
             else:
                 indexes = self.resample_fn(weights, self.rng)
                 self.particles[chosen] = np.take_along_axis(self.particles[chosen], indexes[..., None], axis=1)
-            if self.speed_scale is not None:
-                self.speed_scale[chosen] = np.take_along_axis(self.speed_scale[chosen], indexes, axis=1)
+            self.gather_speed_scale(chosen, indexes)
             self.log_weights[chosen] = -np.log(self.n_particles)
             self._ess = None
             self.last_resample = (chosen, indexes)
@@ -410,11 +409,23 @@ class ParticleFilter:
         moved = self.particles[selected] + jitter
         moved[..., 2] = wrap_angle(moved[..., 2])
         self.particles[selected] = moved
+        self.roughen_speed_scale(selected, scale)
+
+    def gather_speed_scale(self, rows: IntArray, indexes: IntArray) -> None:
+        """Resampling of the filters ``rows (R,)`` by ``indexes (R, M)``: each particle keeps its speed scale."""
         if self.speed_scale is not None:
-            # The same kernel for the scale: Musso's bandwidth times its spread, floored at a tenth of its prior.
-            spread = np.maximum(self.speed_scale[selected].std(axis=1, keepdims=True), 0.1 * self.speed_scale_std)
-            bandwidth = scale * regularization_bandwidth(self.n_particles)
-            self.speed_scale[selected] += bandwidth * spread * self.rng.standard_normal((len(selected), self.n_particles))
+            self.speed_scale[rows] = np.take_along_axis(self.speed_scale[rows], indexes, axis=1)
+
+    def roughen_speed_scale(self, rows: IntArray, scale: float) -> None:
+        """Roughening of the filters ``rows (R,)``' speed scales, after their poses' (the same draws order everywhere).
+
+        The pose kernel's bandwidth times the scales' spread, floored at a tenth of their prior std.
+        """
+        if self.speed_scale is None or scale <= 0 or len(rows) == 0:
+            return
+        spread = np.maximum(self.speed_scale[rows].std(axis=1, keepdims=True), 0.1 * self.speed_scale_std)
+        bandwidth = scale * regularization_bandwidth(self.n_particles)
+        self.speed_scale[rows] += bandwidth * spread * self.rng.standard_normal((len(rows), self.n_particles))
 
     def estimate(self, min_weight: float = 0.0, rows: IntArray | None = None) -> tuple[FloatArray, FloatArray]:
         """Pose estimate ``(B, 3)`` and covariance ``(B, 3, 3)`` (eq. 4); of filters ``rows (R,)`` only if given."""
