@@ -10,7 +10,7 @@ LAYERS: dict[str, tuple[str, ...]] = {
     "ground": ("config", "backend", "stats", "command_line", "layers"),
     "filter": (
         "kinematics", "kernels", "measurements", "terms", "resampling", "particle_filter", "likelihood", "recovery",
-        "intersection", "anchor_session", "provenance", "localization", "batch_kernels", "filter_bank",
+        "intersection", "anchor_session", "provenance", "belief_fusion", "localization", "batch_kernels", "filter_bank",
     ),
     "sim": (
         "ray_kernel",

@@ -22,11 +22,13 @@ particles through resampling (:meth:`AnchorSessions.permute`).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
+from coopnav_env.filter.intersection import spread_about_mean
 from coopnav_env.filter.kinematics import FloatArray, wrap_angle
 from coopnav_env.filter.likelihood import range_bearing_jacobian, simulated_range_bearing
 from coopnav_env.filter.particle_filter import weighted_pose_mean
@@ -146,3 +148,104 @@ class AnchorSessions:
         """Close the sessions whose teammate's belief changed (its version moved on)."""
         self.sessions = {pair: s for pair, s in self.sessions.items() if s.version == versions[pair[1]]}
 
+
+
+class StationaryAnchors:
+    """The team's anchor sessions: which teammates stand still with an unchanged belief, and the robots' sessions on them.
+
+    A belief *changes* in a step when its robot moved, was reweighted or got injected
+    particles; each change bumps the robot's belief version, which ends every session on it.
+    """
+
+    def __init__(self, n_robots: int) -> None:
+        self.sessions = AnchorSessions()
+        self.belief_version: NDArray[np.int64] = np.zeros(n_robots, dtype=np.int64)
+        self.belief_changed: NDArray[np.bool_] = np.ones(n_robots, dtype=bool)
+        self._injected_before: NDArray[np.int64] = np.zeros(n_robots, dtype=np.int64)
+
+    def reset(self) -> None:
+        self.sessions.reset()
+        self.belief_version[:] = 0
+        self.belief_changed[:] = True
+        self._injected_before[:] = 0
+
+    def in_session(self, mates: NDArray[np.int64], controls: FloatArray) -> NDArray[np.bool_]:
+        """Terms ``(K,)`` against teammates ``mates`` that stand still with a belief unchanged since the last step."""
+        still = np.abs(controls[:, 0]) <= 1e-9
+        return still[mates] & ~self.belief_changed[mates]
+
+    def log_likelihood(
+        self,
+        particles: FloatArray,
+        weights: FloatArray,
+        terms: TermArrays,
+        anchors: FloatArray,
+        covariances: FloatArray,
+        noise_variance: FloatArray,
+        linked: Callable[[NDArray[np.int64], NDArray[np.int64]], NDArray[np.bool_]],
+    ) -> FloatArray:
+        """The session terms' log-likelihood increments ``(N, M)``; widens the priors of sessions that open.
+
+        The robot's prior and a session are combined by covariance intersection with the
+        symmetric weight :data:`SESSION_PRIOR_WEIGHT`: the prior, ``particles (N, M, 3)`` of
+        ``weights (N, M)``, widened by ``1 / sqrt(w)`` when the session opens (in place), the
+        session's log likelihood scaled by ``1 - w``; consistent whatever their correlation. In
+        a leapfrog the stationary teammate's belief was built from the robot's own; treating the
+        first session of two independent beliefs as independent too (the product, exact there)
+        measured worse: median NEES while fusing 9.9 / 7.6 / 12.0 against 5.8 / 5.0 / 10.7 (big
+        loop 2 and 3 robots, far loop; development seeds 0-9).
+
+        Args:
+            terms: ``(robots, mates, robot_observes, ranges, bearings)``, ``(K,)`` each.
+            anchors: ``(K, 3)`` each term's anchor pose (the mate's communicated estimate).
+            covariances: ``(N, 3, 3)`` the beliefs' covariances.
+            noise_variance: ``(2,)`` range [m^2] and bearing [rad^2] noise.
+            linked: whether robots ``a[k]`` and ``b[k]`` share information (:mod:`.provenance`).
+        """
+        robots, mates, robot_observes, ranges, bearings = terms
+        total = np.zeros(weights.shape)
+        pairs = sorted(set(zip(robots.tolist(), mates.tolist(), strict=True)))
+        weight = _session_weights(pairs, len(weights), linked)
+        for robot, mate in pairs:
+            pick = (robots == robot) & (mates == mate)
+            version = int(self.belief_version[mate])
+            if not self.sessions.is_open(robot, mate, version):
+                rows = np.array([robot])
+                mean, _ = weighted_pose_mean(particles[rows], weights[rows])
+                particles[rows] = spread_about_mean(particles[rows], mean, np.array([1.0 / np.sqrt(SESSION_PRIOR_WEIGHT)]))
+            # The mate's covariance once per pair: the session counts its error once, whatever the number of terms.
+            total[robot] += weight[robot] * (1.0 - SESSION_PRIOR_WEIGHT) * self.sessions.increment(
+                robot, mate, version, particles[robot], anchors[pick][0], covariances[mate],
+                robot_observes[pick], ranges[pick], bearings[pick], noise_variance,
+            )  # fmt: skip
+        return total
+
+    def track(self, controls: FloatArray, updated: NDArray[np.bool_], injected: NDArray[np.int64]) -> None:
+        """End of a step: version the beliefs that changed (moved, reweighted, injected) and end sessions on them."""
+        self.belief_changed = (np.abs(controls[:, 0]) > 1e-9) | updated | (injected != self._injected_before)
+        self._injected_before = injected.copy()
+        self.belief_version += self.belief_changed
+        self.sessions.close_changed(self.belief_version)
+
+
+TermArrays = tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_], FloatArray, FloatArray]
+
+
+def _session_weights(
+    pairs: list[tuple[int, int]], n_robots: int, linked: Callable[[NDArray[np.int64], NDArray[np.int64]], NDArray[np.bool_]]
+) -> FloatArray:
+    """Exponent ``(N,)`` of each robot's sessions: ``1 / k`` when its k stationary teammates share information.
+
+    Two stationary teammates of which one fused the other carry one error between them;
+    multiplying both sessions would count it twice. Equal weights summing to one are the
+    covariance intersection of the k sessions, consistent however correlated they are.
+    """
+    weight = np.ones(n_robots)
+    for robot in {r for r, _ in pairs}:
+        mates = np.array([m for r, m in pairs if r == robot])
+        if len(mates) < 2:
+            continue
+        first, second = np.triu_indices(len(mates), k=1)
+        if linked(mates[first], mates[second]).any():
+            weight[robot] = 1.0 / len(mates)
+    return weight

@@ -28,37 +28,8 @@ How a teammate term meets the prior, ``teammate_combination``:
   alone cannot average a stationary teammate's measurements, the product counts its error
   at every step.
 
-``teammate_fusion="belief"`` (Fox, Burgard, Kruppa and Thrun, 2000; with the
-product only) uses the teammate's communicated *belief* as a density: S particles
-drawn from it by weight, shrunk toward its mean by ``sqrt(1 - h^2)``, are the
-centres of Gaussian kernels of covariance ``h^2 Sigma_mate`` (Musso et al.'s
-bandwidth h for S draws; the shrinkage keeps the mixture's covariance equal to
-the teammate's, so a leapfrogging chain of fusions does not inflate it hop after
-hop), and each of my
-particles x is weighted by ``(1/S) sum_s p(z | x, x'_s)``, a Monte Carlo estimate
-of ``integral p(z | x, x') Bel_mate(x') dx'`` (the kernel widens each measurement's
-noise as in :func:`~coopnav_env.filter.likelihood.extra_variances`). Pairing each
-particle with one drawn teammate particle instead is also unbiased but leaves a
-handful of matching pairs out of M in the 6-D joint space, so the cloud collapses;
-the kernel mixture keeps the marginal smooth. Both directions of an observation
-count (eq. 14) and share the draws.
-
-Re-use guard (for the product; the ``consistent`` preset does not need it). A mutual
-detection tells the robots their *relative* pose; it cannot shrink the error they have
-in common, and once j fused n, n's belief (and, after n fused j, j's own) holds that
-information. Fusing the pair at every step would count it again and again (the paper's
-overconfidence). Two rules bound it: (1) Fox et al.'s rule,
-``teammate_reuse_distance_m``: the ordered pair (j, n) is fused again only after the two
-robots together travelled that distance by odometry (new relative drift to measure); (2)
-with ``"belief"`` fusion, when j fuses n after n absorbed j's belief k times, the term
-is tempered to the power ``teammate_reuse_decay ** k``: n's belief then partly echoes
-j's own, so j takes only part of it (covariance-intersection style, for correlations the
-filters do not track). In a mutual exchange (both fuse each other, as at a meeting of
-the first strategy) k keeps growing, so all the re-fusions together weigh at most ``1 /
-(1 - decay)`` full fusions (2 for 0.5); after a one-way fusion (j fused n, n did not
-fuse j, as in leapfrogging) k restarts at 0. A beacon term of either robot (independent,
-absolute information) resets k. A teammate that never fuses j (a stationary slave, a
-propagator on beacon terms) holds nothing of j's and is fused at full weight.
+``teammate_fusion="belief"`` (Fox, Burgard, Kruppa and Thrun, 2000) and the re-use guard
+of the product: :mod:`coopnav_env.filter.belief_fusion`.
 """
 
 from __future__ import annotations
@@ -69,9 +40,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from coopnav_env.config import FUSION_RULES, FilterConfig
-from coopnav_env.filter.anchor_session import SESSION_PRIOR_WEIGHT, AnchorSessions
+from coopnav_env.filter.anchor_session import StationaryAnchors
+from coopnav_env.filter.belief_fusion import belief_log_likelihood
 from coopnav_env.filter.intersection import split_intersection_weight, spread_about_mean
-from coopnav_env.filter.kinematics import FloatArray, MotionModel, wrap_angle
+from coopnav_env.filter.kinematics import FloatArray, MotionModel
 from coopnav_env.filter.likelihood import (
     MeasurementModel,
     accumulate_term_log_likelihood,
@@ -79,10 +51,9 @@ from coopnav_env.filter.likelihood import (
     range_bearing_jacobian,
 )
 from coopnav_env.filter.measurements import BEACON, Detections
-from coopnav_env.filter.particle_filter import ParticleFilter, regularization_bandwidth, weighted_pose_mean
+from coopnav_env.filter.particle_filter import ParticleFilter, weighted_pose_mean
 from coopnav_env.filter.provenance import SharedInformation
 from coopnav_env.filter.recovery import LikelihoodMonitor, beacon_poses
-from coopnav_env.filter.resampling import sample_indexes
 from coopnav_env.filter.terms import Term, TermBatch, select_terms
 
 __all__ = ["CooperativeLocalizer", "PendingUpdate", "Term", "TermBatch", "select_terms"]
@@ -152,11 +123,7 @@ class CooperativeLocalizer:
         # echoes[j, n]: how often n absorbed j's belief, see the module docstring (tempering exponent).
         self.echoes: NDArray[np.int64] = np.zeros((n_robots, n_robots), dtype=np.int64)
         self.shared_information = SharedInformation(n_robots)
-        self.anchor_sessions = AnchorSessions()
-        # belief_version[n] grows each step n's belief changes (moved, reweighted, injected); belief_changed: last step.
-        self.belief_version: NDArray[np.int64] = np.zeros(n_robots, dtype=np.int64)
-        self.belief_changed: NDArray[np.bool_] = np.ones(n_robots, dtype=bool)
-        self._injected_before: NDArray[np.int64] = np.zeros(n_robots, dtype=np.int64)
+        self.stationary = StationaryAnchors(n_robots)
 
     @property
     def n_robots(self) -> int:
@@ -175,10 +142,7 @@ class CooperativeLocalizer:
         self.fused_at[:] = -np.inf
         self.echoes[:] = 0
         self.shared_information.reset()
-        self.anchor_sessions.reset()
-        self.belief_version[:] = 0
-        self.belief_changed[:] = True
-        self._injected_before[:] = 0
+        self.stationary.reset()
 
     def set_fusion_rule(self, robot: int, rule: str, propagator: int | None = None) -> None:
         """Set robot ``robot``'s fusion rule (``propagator`` is needed for ``"scout"``)."""
@@ -331,7 +295,7 @@ class CooperativeLocalizer:
 
     def follow_resampling(self, rows: NDArray[np.int64], indexes: NDArray[np.int64]) -> None:
         """After resampling robots ``rows (R,)`` by ``indexes (R, M)``: the anchor sessions' sums follow the particles."""
-        self.anchor_sessions.permute(rows, indexes)
+        self.stationary.sessions.permute(rows, indexes)
 
     def inject(self, detections: Detections, mask: NDArray[np.bool_]) -> None:
         """After resampling: augmented MCL's injection of beacon poses into the robots in ``mask`` (if enabled)."""
@@ -340,7 +304,7 @@ class CooperativeLocalizer:
 
     def finish_step(self, controls: FloatArray) -> None:
         """Last phase of every step, with or without terms: version the beliefs (ends sessions on changed ones)."""
-        self._track_belief_changes(np.asarray(controls, dtype=np.float64))
+        self.stationary.track(np.asarray(controls, dtype=np.float64), self.updated, self.injected)
 
     def _teammate_log_likelihood(self, terms: TermBatch, controls: FloatArray, dt: float) -> FloatArray:
         """Teammate terms ``(N, M)`` at the current particles, by the configured ``teammate_fusion``."""
@@ -416,71 +380,21 @@ class CooperativeLocalizer:
             self.filter.update(log_likelihood, mask)
 
     def _in_session(self, mates: NDArray[np.int64], controls: FloatArray) -> NDArray[np.bool_]:
-        """Teammate terms ``(K,)`` fused by an anchor session: the mate stands still, its belief unchanged since last step."""
+        """Teammate terms ``(K,)`` fused by an anchor session (``teammate_combination="session"``)."""
         if self.config.teammate_combination != "session":
             return np.zeros(len(mates), dtype=bool)
-        still = np.abs(controls[:, 0]) <= 1e-9
-        return still[mates] & ~self.belief_changed[mates]
+        return self.stationary.in_session(mates, controls)
 
     def _session_log_likelihood(self, terms: TermBatch, controls: FloatArray, dt: float) -> FloatArray:
-        """Terms ``(N, M)`` against stationary teammates, each one's error marginalized once (:mod:`.anchor_session`).
-
-        The robot's prior and a session are combined by covariance intersection with the
-        symmetric weight :data:`~coopnav_env.filter.anchor_session.SESSION_PRIOR_WEIGHT` (the
-        prior widened once when the session opens, the session's log likelihood scaled),
-        consistent whatever their correlation. In a leapfrog the stationary teammate's belief was
-        built from the robot's own; treating the first session of two independent beliefs as
-        independent too (the product, exact there) measured worse: median NEES while fusing 9.9
-        / 7.6 / 12.0 against 5.8 / 5.0 / 10.7 (big loop 2 and 3 robots, far loop; development
-        seeds 0-9).
-        """
+        """Terms ``(N, M)`` against stationary teammates, each one's error marginalized once (:mod:`.anchor_session`)."""
         anchors, _ = self._anchor_poses(terms.robots, terms.anchors, controls, dt)
-        mates = terms.anchors - 1
         model = self.measurement_model
-        noise = np.array([model.range_sigma_m**2, model.bearing_sigma_rad**2])
-        total = np.zeros(self.filter.log_weights.shape)
-        pairs = sorted(set(zip(terms.robots.tolist(), mates.tolist(), strict=True)))
-        weight = self._session_weights(pairs)
-        for robot, mate in pairs:
-            pick = (terms.robots == robot) & (mates == mate)
-            version = int(self.belief_version[mate])
-            if not self.anchor_sessions.is_open(robot, mate, version):
-                rows = np.array([robot])
-                mean, _ = weighted_pose_mean(self.filter.particles[rows], self.filter.weights[rows])
-                self.filter.particles[rows] = spread_about_mean(
-                    self.filter.particles[rows], mean, np.array([1.0 / np.sqrt(SESSION_PRIOR_WEIGHT)])
-                )
-            # The mate's covariance once per pair: the session counts its error once, whatever the number of terms.
-            exponent = weight[robot] * (1.0 - SESSION_PRIOR_WEIGHT)
-            total[robot] += exponent * self.anchor_sessions.increment(
-                robot, mate, version, self.filter.particles[robot], anchors[pick][0], self.covariances[mate],
-                terms.robot_observes[pick], terms.ranges[pick], terms.bearings[pick], noise,
-            )  # fmt: skip
-        return total
-
-    def _session_weights(self, pairs: list[tuple[int, int]]) -> FloatArray:
-        """Exponent ``(N,)`` of each robot's sessions: ``1 / k`` when its k stationary teammates share information.
-
-        Two stationary teammates of which one fused the other carry one error between them;
-        multiplying both sessions would count it twice. Equal weights summing to one are the
-        covariance intersection of the k sessions, consistent however correlated they are.
-        """
-        weight = np.ones(self.n_robots)
-        for robot in {r for r, _ in pairs}:
-            mates = np.array([m for r, m in pairs if r == robot])
-            if len(mates) < 2:
-                continue
-            first, second = np.triu_indices(len(mates), k=1)
-            if self.shared_information.shared(mates[first], mates[second], self.covariances).any():
-                weight[robot] = 1.0 / len(mates)
-        return weight
-
-    def _track_belief_changes(self, controls: FloatArray) -> None:
-        """Version the beliefs: one that moved, was reweighted or got injected particles changed (ends sessions on it)."""
-        self.belief_changed = (np.abs(controls[:, 0]) > 1e-9) | self.updated | (self.injected != self._injected_before)
-        self._injected_before = self.injected.copy()
-        self.belief_version += self.belief_changed
-        self.anchor_sessions.close_changed(self.belief_version)
+        return self.stationary.log_likelihood(
+            self.filter.particles, self.filter.weights,
+            (terms.robots, terms.anchors - 1, terms.robot_observes, terms.ranges, terms.bearings), anchors,
+            self.covariances, np.array([model.range_sigma_m**2, model.bearing_sigma_rad**2]),
+            lambda a, b: self.shared_information.shared(a, b, self.covariances),
+        )  # fmt: skip
 
     def _intersected(self, robot_idx: NDArray[np.int64], mates: NDArray[np.int64]) -> NDArray[np.bool_]:
         """Which teammate terms ``(K,)`` are covariance-intersected rather than multiplied, by ``teammate_combination``."""
@@ -537,46 +451,12 @@ class CooperativeLocalizer:
         ranges: FloatArray,
         bearings: FloatArray,
     ) -> FloatArray:
-        """Teammate terms against the teammates' beliefs ``(N, M)``: ``log (1/S) sum_s p(z | x, x'_s)``.
-
-        Each (robot, teammate) pair gets S kernel centres drawn from the teammate's
-        particles; row ``p * S + s`` of a virtual batch holds the robot's particles
-        with centre s as anchor, so one fused likelihood call serves every pair and
-        draw, and both directions of an observation multiply before the mixture sum.
-        """
-        n, n_samples = self.n_robots, self.config.teammate_samples
-        pairs, inverse = np.unique(robot_idx * n + mates, return_inverse=True)
-        inverse = inverse.ravel()
-        pair_robot, pair_mate = pairs // n, pairs % n
-        drawn = sample_indexes(self.filter.weights[pair_mate], n_samples, self.filter.rng)
-        h2 = regularization_bandwidth(n_samples) ** 2
-        mean = self.estimates[pair_mate][:, None, :]
-        offsets = self.filter.particles[pair_mate[:, None], drawn] - mean
-        offsets[..., 2] = wrap_angle(offsets[..., 2])
-        centres = (mean + np.sqrt(1.0 - h2) * offsets).reshape(-1, 3)  # (P * S, 3)
-        kernel = h2 * self.covariances[pair_mate]  # (P, 3, 3)
-        rows = (inverse[:, None] * n_samples + np.arange(n_samples)[None, :]).ravel()  # (K * S,)
-        terms = np.repeat(np.arange(len(robot_idx)), n_samples)
-        order = np.argsort(rows, kind="stable")  # a row's terms adjacent, so the kernel pairs the two directions
-        rows, terms = rows[order], terms[order]
-        virtual = np.repeat(self.filter.particles[pair_robot], n_samples, axis=0)  # (P * S, M, 3)
-        total = accumulate_term_log_likelihood(
-            self.measurement_model,
-            virtual,
-            rows,
-            centres[rows],
-            robot_observes[terms],
-            ranges[terms],
-            bearings[terms],
-            kernel[inverse[terms]],
-            backend=self.filter.backend,
-        ).reshape(len(pairs), n_samples, -1)
-        peak = np.max(total, axis=1, keepdims=True)
-        mixture = peak[:, 0] + np.log(np.mean(np.exp(total - peak), axis=1))
-        mixture *= (self.config.teammate_reuse_decay ** self.echoes[pair_robot, pair_mate])[:, None]
-        out = np.zeros(self.filter.log_weights.shape)
-        np.add.at(out, pair_robot, mixture)
-        return out
+        """Teammate terms against the teammates' beliefs ``(N, M)`` (:func:`.belief_fusion.belief_log_likelihood`)."""
+        config = self.config
+        return belief_log_likelihood(
+            self.measurement_model, self.filter, self.estimates, self.covariances, (robot_idx, mates, robot_observes, ranges,
+            bearings), config.teammate_samples, np.asarray(config.teammate_reuse_decay**self.echoes, dtype=np.float64),
+        )  # fmt: skip
 
     def _observe_likelihood(self, total: FloatArray, mask: NDArray[np.bool_]) -> None:
         # Per-term geometric mean, so one and two beacon terms give comparable averages.
