@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import importlib.util
+import types
+from collections.abc import Callable
+from typing import Any
 
 from coopnav_env.config import BACKENDS
 
@@ -18,3 +21,18 @@ def resolve_backend(backend: str) -> str:
     if backend == "numba" and not NUMBA_AVAILABLE:
         raise ValueError("backend 'numba' requested but numba is not installed")
     return backend
+
+
+def threaded_twin(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """A copy of ``fn`` under its own name, to compile with ``numba.njit(parallel=True)`` beside the serial ``fn``.
+
+    numba's cache names a function's files by module, qualified name and first line, not by the
+    compile options: a serial and a threaded build of one function share one cache file, and once
+    the threaded build is cached the serial dispatcher loads it too (threads on every call, and
+    under load a thread pool's spinning and waiting for a descheduled worker). The twin's own name
+    gives it its own cache file.
+    """
+    twin = types.FunctionType(fn.__code__, fn.__globals__, f"{fn.__name__}_threaded", fn.__defaults__, fn.__closure__)
+    twin.__qualname__ = f"{fn.__qualname__}_threaded"
+    twin.__doc__ = fn.__doc__
+    return twin

@@ -78,12 +78,15 @@ def test_row_log_likelihood_sums_groups_and_pairs_per_row() -> None:
 def test_serial_and_threaded_builds_keep_their_own_cache_files() -> None:
     # numba names cache files by function, not by compile options: a shared file makes the serial
     # dispatcher load the threaded build (threads on every small call).
+    from coopnav_env.filter import kernels
     from coopnav_env.sim import ray_kernel
 
     pairs = [
         (batch_kernels._row_log_likelihood_serial, batch_kernels._row_log_likelihood_parallel),
         (batch_kernels._add_and_normalize_rows_serial, batch_kernels._add_and_normalize_rows_parallel),
         (ray_kernel.serial_kernel, ray_kernel.parallel_kernel),
+        (kernels.predict, kernels.predict_parallel),
+        (kernels.weighted_pose_mean, kernels.weighted_pose_mean_parallel),
     ]
     for serial, threaded in pairs:
         names = [getattr(getattr(d._cache, "_cache_file", None), "_index_name", None) for d in (serial, threaded)]

@@ -11,31 +11,15 @@ thread count. Nothing here draws random numbers.
 from __future__ import annotations
 
 import math
-import types
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
+from coopnav_env.backend import threaded_twin
 from coopnav_env.filter import kernels
 from coopnav_env.filter.kernels import _LOG_2PI, _term_value, _wrap, prange
 from coopnav_env.filter.likelihood import _LOG_2PI as _LOG_2PI_NUMPY
 from coopnav_env.filter.likelihood import MeasurementModel
-
-
-def threaded_twin(fn: Callable[..., Any]) -> Callable[..., Any]:
-    """A copy of ``fn`` under its own name, to compile with ``numba.njit(parallel=True)`` beside the serial ``fn``.
-
-    numba's cache names a function's files by module, qualified name and first line, not by the
-    compile options: a serial and a threaded build of one function share one cache file, and once
-    the threaded build is cached the serial dispatcher loads it too (threads on every call, and
-    under load a thread pool's spinning and waiting for a descheduled worker). The twin's own name
-    gives it its own cache file.
-    """
-    twin = types.FunctionType(fn.__code__, fn.__globals__, f"{fn.__name__}_threaded", fn.__defaults__, fn.__closure__)
-    twin.__qualname__ = f"{fn.__qualname__}_threaded"
-    twin.__doc__ = fn.__doc__
-    return twin
 
 
 def kernel_parameters(model: MeasurementModel) -> tuple[np.ndarray, int]:

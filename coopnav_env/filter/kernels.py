@@ -15,6 +15,8 @@ import math
 
 import numpy as np
 
+from coopnav_env.backend import threaded_twin
+
 try:
     import numba
 
@@ -438,12 +440,12 @@ if AVAILABLE:
     _advance_row = numba.njit(cache=True, inline="always")(_advance_row)
     predict = numba.njit(cache=True)(_predict)
     predict_rows_drawn = numba.njit(cache=True)(_predict_rows_drawn)
-    predict_parallel = numba.njit(cache=True, parallel=True)(_predict)
+    predict_parallel = numba.njit(cache=True, parallel=True)(threaded_twin(_predict))  # its own cache file
     accumulate_log_likelihood = numba.njit(cache=True)(_accumulate_log_likelihood)
     _pose_mean_row = numba.njit(cache=True, inline="always")(_pose_mean_row)
     weighted_pose_mean = numba.njit(cache=True)(_weighted_pose_mean)
     weighted_pose_mean_rows = numba.njit(cache=True)(_weighted_pose_mean_rows)
-    weighted_pose_mean_parallel = numba.njit(cache=True, parallel=True)(_weighted_pose_mean)
+    weighted_pose_mean_parallel = numba.njit(cache=True, parallel=True)(threaded_twin(_weighted_pose_mean))
     _normalize_row = numba.njit(cache=True, inline="always")(_normalize_row)
     _term_row = numba.njit(cache=True, inline="always")(_term_row)
     logaddexp = numba.njit(cache=True)(logaddexp)

@@ -1,7 +1,7 @@
 """The numba kernel of :func:`coopnav_env.sim.raycast.cast_rays_batch`: first hits of all rays of E envs.
 
 Compiled twice, serial and threaded over groups and rays (``numba.prange``; the threaded build
-from a :func:`~coopnav_env.filter.batch_kernels.threaded_twin`, so the two do not share a cache file);
+from a :func:`~coopnav_env.backend.threaded_twin`, so the two do not share a cache file);
 without numba it runs as plain Python (slow, for tests of the numpy path only).
 """
 
@@ -11,8 +11,7 @@ import math
 
 import numpy as np
 
-from coopnav_env.backend import NUMBA_AVAILABLE
-from coopnav_env.filter.batch_kernels import threaded_twin
+from coopnav_env.backend import NUMBA_AVAILABLE, threaded_twin
 
 if NUMBA_AVAILABLE:
     from numba import get_num_threads, prange
