@@ -18,6 +18,16 @@ lasts, while the measurement noise averages out step after step: exactly what
 neither the point-estimate product (counts ``S`` every step) nor covariance
 intersection (discounts the averaging) achieves. The running sums follow the
 particles through resampling (:meth:`AnchorSessions.permute`).
+
+:class:`StationaryAnchors` decides which terms form sessions (the teammate stood still
+and its belief did not change since the last step; any change ends its sessions) and
+combines a session with the robot's prior by covariance intersection
+(:data:`SESSION_PRIOR_WEIGHT`), two sessions on teammates that share information at 1/2
+each. Measured limits (docs/experiments.md): the fixed weight halves a long session's
+information (pessimistic on short chains), and on long chains single runs are still
+overconfident: the running sums live on resampled particle paths, which lose the
+spread of the teammate's error (the degeneracy that makes FastSLAM overconfident,
+Bailey et al., 2006).
 """
 
 from __future__ import annotations
