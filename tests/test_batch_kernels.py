@@ -22,13 +22,24 @@ CONFIG = {
 }  # fmt: skip
 
 
-def run(n_envs: int, steps: int, batched: bool, monkeypatch: pytest.MonkeyPatch) -> list[np.ndarray]:
+# Four robots in a square that drive apart: every robot always intersects (up to three teammates, a
+# round each), and the envs' round counts differ within a step.
+SQUARE = {
+    "n_robots": 4, "max_cycles": 40, "start_poses": [[5.0, 5.0, 0.0], [6.5, 5.0, 1.5], [5.0, 6.5, -1.5], [6.5, 6.5, 3.0]],
+    "sensors": {"n_rays": 8, "full_circle": True, "range_max_m": 3.0},
+    "filter": {"n_particles": 256, "fusion": "all", "teammate_combination": "intersection", "injection": True},
+}  # fmt: skip
+
+
+def run(
+    n_envs: int, steps: int, batched: bool, monkeypatch: pytest.MonkeyPatch, config: dict = CONFIG, slowest: float = -0.3
+) -> list[np.ndarray]:
     if not batched:  # the engine then evaluates and updates env by env, through the localizer's own phases
         monkeypatch.setattr(FilterBank, "can_batch", lambda self, filters: False)
-    env = coopnav_env.vector_env(n_envs, **CONFIG)
+    env = coopnav_env.vector_env(n_envs, **config)
     env.reset(seed=11)
-    # Slow, converging drives: the robots stay in each other's range and see each other often.
-    actions = np.random.default_rng(2).uniform(-0.3, 0.6, (steps, n_envs, 3, 2))
+    # Slow, converging drives (by default): the robots stay in each other's range and see each other often.
+    actions = np.random.default_rng(2).uniform(slowest, 0.6, (steps, n_envs, config["n_robots"], 2))
     out = []
     teammate_terms = 0
     for t in range(steps):
@@ -45,6 +56,29 @@ def test_batched_stage_equals_the_per_env_reference_bitwise(monkeypatch: pytest.
     assert n_envs * 3 * 256 >= kernels.PARALLEL_MIN_PARTICLES
     batched = run(n_envs, 60, True, monkeypatch)
     reference = run(n_envs, 60, False, monkeypatch)
+    for k, (a, b) in enumerate(zip(batched, reference, strict=True)):
+        np.testing.assert_array_equal(a, b, err_msg=f"output {k % 6} of step {k // 6}")
+
+
+def test_batched_intersection_equals_the_per_env_reference_bitwise(monkeypatch: pytest.MonkeyPatch) -> None:
+    # FilterBank.intersect runs every env's round r in one call (16 x 4 x 256 particles: a full round threads);
+    # the reference is each localizer's own _intersect.
+    rounds: list[list[int]] = []
+    widened: list[int] = []
+    intersect = FilterBank.intersect
+
+    def spy(self: FilterBank, filters: list, model: object, env_rounds: list) -> None:
+        rounds.append([len(each) for each in env_rounds])
+        before = self.particles.copy()
+        intersect(self, filters, model, env_rounds)  # type: ignore[arg-type]
+        widened.append(int((self.particles != before).any(axis=(1, 2)).sum()))
+
+    monkeypatch.setattr(FilterBank, "intersect", spy)
+    batched = run(16, 60, True, monkeypatch, SQUARE, slowest=-1.0)
+    counts = np.array(rounds)
+    assert counts.max() == 3 and sum(len(set(step)) > 1 for step in counts) >= 5, "envs must differ in round counts"
+    assert sum(widened) >= 100, "the rounds must widen and reweight particles"
+    reference = run(16, 60, False, monkeypatch, SQUARE, slowest=-1.0)
     for k, (a, b) in enumerate(zip(batched, reference, strict=True)):
         np.testing.assert_array_equal(a, b, err_msg=f"output {k % 6} of step {k // 6}")
 

@@ -19,8 +19,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from coopnav_env.filter import batch_kernels, kernels
+from coopnav_env.filter.intersection import split_intersection_weight, spread_about_mean
 from coopnav_env.filter.kinematics import FloatArray, MotionModel, wrap_angle
-from coopnav_env.filter.likelihood import MeasurementModel, extra_variances
+from coopnav_env.filter.likelihood import MeasurementModel, extra_variances, range_bearing_jacobian
 from coopnav_env.filter.localization import PendingUpdate
 from coopnav_env.filter.measurements import BEACON
 from coopnav_env.filter.particle_filter import (
@@ -33,6 +34,10 @@ from coopnav_env.filter.particle_filter import (
     weighted_pose_mean,
 )
 from coopnav_env.filter.resampling import effective_sample_size, systematic_resample
+from coopnav_env.filter.terms import TermBatch
+
+Rounds = list[tuple[TermBatch, FloatArray, FloatArray]]
+"""One env's intersection rounds (:meth:`CooperativeLocalizer.intersection_rounds`)."""
 
 
 class FilterBank:
@@ -111,6 +116,67 @@ class FilterBank:
     def can_batch(self, filters: Sequence[ParticleFilter]) -> bool:
         """Whether the batched kernels serve ``filters`` (numba available, every filter on the numba backend)."""
         return kernels.AVAILABLE and all(pf.backend == "numba" for pf in filters)
+
+    def intersect(self, filters: Sequence[ParticleFilter], model: MeasurementModel, rounds: Sequence[Rounds]) -> None:
+        """Every env's :meth:`CooperativeLocalizer._intersect` of its ``rounds[e]``, round by round for all envs at once.
+
+        Round r of every env that has one is one call each of the pose mean, the intersection weight,
+        the widening, the likelihood kernel and the update: each env's rows and terms keep their order
+        and every step is row by row (or term by term), so env e's numbers are those of its own
+        ``_intersect``. Call with the filters on the numba backend (:meth:`can_batch`).
+        """
+        self.sync(filters)
+        n = self.n_filters
+        for r in range(max((len(each) for each in rounds), default=0)):
+            envs = [e for e, each in enumerate(rounds) if len(each) > r]
+            parts = [rounds[e][r] for e in envs]
+            robots = np.concatenate([terms.robots + e * n for e, (terms, _, _) in zip(envs, parts, strict=True)])
+            observes = np.concatenate([terms.robot_observes for terms, _, _ in parts])
+            ranges = np.concatenate([terms.ranges for terms, _, _ in parts])
+            bearings = np.concatenate([terms.bearings for terms, _, _ in parts])
+            anchors = np.concatenate([poses for _, poses, _ in parts])
+            covariances = np.concatenate([covs for *_, covs in parts])
+            rows, term_rows = np.unique(robots, return_inverse=True)
+            term_rows = term_rows.ravel()
+            mean, prior_covariance = weighted_pose_mean(self.particles[rows], np.exp(self.log_weights[rows]))
+            range_var, bearing_var = extra_variances(len(anchors), observes, ranges, covariances)
+            measurement_var = np.tile([model.range_sigma_m**2, model.bearing_sigma_rad**2], (len(anchors), 1))
+            jacobians = range_bearing_jacobian(mean[term_rows], anchors, observes)
+            omegas = split_intersection_weight(
+                prior_covariance, jacobians, term_rows, measurement_var, np.stack([range_var, bearing_var], axis=1)
+            )
+            moved = omegas < 1.0
+            if not moved.any():
+                continue
+            widened = rows[moved]
+            self.particles[widened] = spread_about_mean(self.particles[widened], mean[moved], 1.0 / np.sqrt(omegas[moved]))
+            used = moved[term_rows]
+            inflation = 1.0 / (1.0 - omegas[term_rows[used]])
+            self._update_rows(model, robots[used], anchors[used], observes[used], ranges[used], bearings[used],
+                              covariances[used] * inflation[:, None, None])  # fmt: skip
+        for pf in filters:
+            pf.weights_changed()
+
+    def _update_rows(
+        self, model: MeasurementModel, robots: NDArray[np.int64], anchors: FloatArray, observes: NDArray[np.bool_],
+        ranges: FloatArray, bearings: FloatArray, covariances: FloatArray,
+    ) -> None:
+        """The rows' ``ParticleFilter.update`` by their terms (sorted by row, a row's pairs adjacent), one kernel call each."""
+        range_var, bearing_var = extra_variances(len(robots), observes, ranges, covariances)
+        rows, starts = np.unique(robots, return_index=True)
+        bounds = np.append(starts, len(robots)).astype(np.int64)
+        pair_next = np.zeros(len(robots), dtype=np.bool_)
+        pair_next[:-1] = (robots[:-1] == robots[1:]) & np.all(anchors[:-1] == anchors[1:], axis=1)
+        total = np.empty(self.log_weights.shape)  # only the listed rows are written and read
+        params, kind = batch_kernels.kernel_parameters(model)
+        rows = rows.astype(np.int64)
+        batch_kernels.row_log_likelihood(
+            self.particles, rows, bounds, bounds[1:], np.ascontiguousarray(anchors), np.ascontiguousarray(observes), ranges,
+            bearings, range_var, bearing_var, params, kind, pair_next, total,
+        )  # fmt: skip
+        if np.isnan(total[rows]).any():
+            raise ValueError("log_likelihood contains NaN")
+        batch_kernels.add_and_normalize_rows(self.log_weights, total, rows, self.rejected_updates)
 
     def product_log_likelihood(
         self, filters: Sequence[ParticleFilter], model: MeasurementModel, pendings: Sequence[PendingUpdate | None],

@@ -78,6 +78,8 @@ class PendingUpdate:
     covariances: list[FloatArray]
     belief: FloatArray | None
     sessions: FloatArray | None = None
+    intersected: TermBatch | None = None  # with ``defer_intersection``: the terms left to the caller
+    in_session: TermBatch | None = None
 
 
 class CooperativeLocalizer:
@@ -200,12 +202,14 @@ class CooperativeLocalizer:
         return np.array([config.roughening_min_std_m, config.roughening_min_std_m, config.roughening_min_std_rad])
 
     def prepare_update(
-        self, controls: FloatArray, dt: float, detections: Detections, predicted: bool = False
+        self, controls: FloatArray, dt: float, detections: Detections, predicted: bool = False, defer_intersection: bool = False
     ) -> PendingUpdate | None:
         """Predict (unless ``predicted``), select this step's terms and intersect; None when no term applies.
 
         The multiplied terms come back unevaluated (:class:`PendingUpdate`): their log
         likelihood is :meth:`product_log_likelihood`, or a batched engine's one kernel call.
+        ``defer_intersection``: leave the intersection (:meth:`intersection_rounds`), then
+        :meth:`session_log_likelihood`, to a batched engine (not with ``teammate_fusion="belief"``).
         """
         config = self.config
         controls = np.asarray(controls, dtype=np.float64)
@@ -245,9 +249,12 @@ class CooperativeLocalizer:
         shared = np.zeros(len(robot_idx), dtype=bool)
         rest = teammate & ~session
         shared[rest] = self._intersected(robot_idx[rest], anchor_idx[rest] - 1)
-        if shared.any():
-            self._intersect(batch.select(shared), controls, dt)
-        sessions = self._session_log_likelihood(batch.select(session), controls, dt) if session.any() else None
+        intersected, in_session, sessions = batch.select(shared), batch.select(session), None
+        if not defer_intersection:
+            self._intersect(intersected, controls, dt)
+            sessions = self.session_log_likelihood(in_session, controls, dt) if session.any() else None
+        elif config.teammate_fusion == "belief":
+            raise ValueError("defer_intersection needs teammate_fusion 'point': belief terms draw the intersected particles")
         multiplied = rest & ~shared
         groups: list[TermBatch] = []
         poses: list[FloatArray] = []
@@ -265,7 +272,8 @@ class CooperativeLocalizer:
         mask = np.zeros(self.n_robots, dtype=bool)
         mask[robot_idx] = True
         self.updated = mask
-        return PendingUpdate(robot_idx, anchor_idx, mask, groups, poses, covariances, belief, sessions)
+        deferred = (intersected, in_session) if defer_intersection else (None, None)
+        return PendingUpdate(robot_idx, anchor_idx, mask, groups, poses, covariances, belief, sessions, *deferred)
 
     def product_log_likelihood(self, pending: PendingUpdate) -> FloatArray:
         """The terms' log likelihood ``(N, M)``: teammate products, then beacon terms, then the sessions' increments."""
@@ -329,6 +337,18 @@ class CooperativeLocalizer:
             backend=self.filter.backend,
         )
 
+    def intersection_rounds(
+        self, terms: TermBatch, controls: FloatArray, dt: float
+    ) -> list[tuple[TermBatch, FloatArray, FloatArray]]:
+        """Intersected ``terms`` by round (one teammate per robot a round), each with its anchor poses and covariances."""
+        pair = terms.robots * (self.n_robots + 1) + terms.anchors
+        unique_pairs, pair_of_term = np.unique(pair, return_inverse=True)
+        pair_robot = unique_pairs // (self.n_robots + 1)
+        first_of_robot = np.searchsorted(pair_robot, pair_robot)  # pairs are sorted by robot
+        round_of_term = (np.arange(len(unique_pairs)) - first_of_robot)[pair_of_term.ravel()]
+        rounds = [terms.select(round_of_term == r) for r in range(int(round_of_term.max(initial=-1)) + 1)]
+        return [(t, *self._anchor_poses(t.robots, t.anchors, controls, dt)) for t in rounds]
+
     def _intersect(self, terms: TermBatch, controls: FloatArray, dt: float) -> None:
         """Split-covariance-intersect each robot's belief with its teammate terms, one teammate a round.
 
@@ -338,17 +358,10 @@ class CooperativeLocalizer:
         Each round widens the particles of robots with omega < 1 by ``1 / sqrt(omega)`` and weights
         them by the terms with the teammate's covariance inflated by ``1 / (1 - omega)``.
         """
-        pair = terms.robots * (self.n_robots + 1) + terms.anchors
-        unique_pairs, pair_of_term = np.unique(pair, return_inverse=True)
-        pair_robot = unique_pairs // (self.n_robots + 1)
-        first_of_robot = np.searchsorted(pair_robot, pair_robot)  # pairs are sorted by robot
-        round_of_term = (np.arange(len(unique_pairs)) - first_of_robot)[pair_of_term.ravel()]
         model = self.measurement_model
-        for round_number in range(int(round_of_term.max()) + 1):
-            this_round = terms.select(round_of_term == round_number)
+        for this_round, anchors, covariances in self.intersection_rounds(terms, controls, dt):
             rows, term_rows = np.unique(this_round.robots, return_inverse=True)
             term_rows = term_rows.ravel()
-            anchors, covariances = self._anchor_poses(this_round.robots, this_round.anchors, controls, dt)
             mean, prior_covariance = weighted_pose_mean(self.filter.particles[rows], self.filter.weights[rows])
             range_var, bearing_var = extra_variances(len(anchors), this_round.robot_observes, this_round.ranges, covariances)
             measurement_var = np.tile([model.range_sigma_m**2, model.bearing_sigma_rad**2], (len(anchors), 1))
@@ -365,19 +378,11 @@ class CooperativeLocalizer:
             used = moved[term_rows]
             inflation = 1.0 / (1.0 - omegas[term_rows[used]])
             log_likelihood = accumulate_term_log_likelihood(
-                model,
-                self.filter.particles,
-                this_round.robots[used],
-                anchors[used],
-                this_round.robot_observes[used],
-                this_round.ranges[used],
-                this_round.bearings[used],
-                covariances[used] * inflation[:, None, None],
+                model, self.filter.particles, this_round.robots[used], anchors[used], this_round.robot_observes[used],
+                this_round.ranges[used], this_round.bearings[used], covariances[used] * inflation[:, None, None],
                 backend=self.filter.backend,
-            )
-            mask = np.zeros(self.n_robots, dtype=bool)
-            mask[rows[moved]] = True
-            self.filter.update(log_likelihood, mask)
+            )  # fmt: skip
+            self.filter.update(log_likelihood, np.isin(np.arange(self.n_robots), rows[moved]))
 
     def _in_session(self, mates: NDArray[np.int64], controls: FloatArray) -> NDArray[np.bool_]:
         """Teammate terms ``(K,)`` fused by an anchor session (``teammate_combination="session"``)."""
@@ -385,7 +390,7 @@ class CooperativeLocalizer:
             return np.zeros(len(mates), dtype=bool)
         return self.stationary.in_session(mates, controls)
 
-    def _session_log_likelihood(self, terms: TermBatch, controls: FloatArray, dt: float) -> FloatArray:
+    def session_log_likelihood(self, terms: TermBatch, controls: FloatArray, dt: float) -> FloatArray:
         """Terms ``(N, M)`` against stationary teammates, each one's error marginalized once (:mod:`.anchor_session`)."""
         anchors, _ = self._anchor_poses(terms.robots, terms.anchors, controls, dt)
         model = self.measurement_model

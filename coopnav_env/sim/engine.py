@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from coopnav_env.config import EnvConfig
-from coopnav_env.filter.filter_bank import FilterBank
+from coopnav_env.filter.filter_bank import FilterBank, Rounds
 from coopnav_env.filter.kinematics import BicycleModel, FloatArray, wrap_angle
 from coopnav_env.filter.localization import CooperativeLocalizer
 from coopnav_env.filter.measurements import BEACON, Detections
@@ -242,7 +242,7 @@ class BatchEngine:
     def _filter_step(self, commands: FloatArray) -> None:
         """Every env's localizer step (:meth:`CooperativeLocalizer.step`'s phases), each stage batched over all E*N filters.
 
-        Term selection and intersection stay per env; predict, the multiplied terms' likelihood,
+        Term selection stays per env; predict, each intersection round, the multiplied terms' likelihood,
         update, resample and roughen, and estimate are one kernel call each for the whole bank.
         """
         config, localizers, bank = self.config, self.localizers, self.bank
@@ -251,8 +251,20 @@ class BatchEngine:
         controls = commands.reshape(-1, 2)
         first = localizers[0]
         bank.predict(filters, self.motion_model, controls, first.control_std(controls), config.dt_s, first.steering_limit)
-        pendings = [loc.prepare_update(commands[e], config.dt_s, self.detections.env(e), predicted=True)
-                    for e, loc in enumerate(localizers)]  # fmt: skip
+        # Intersection batched across envs (one call per round and stage), then each env's sessions, as in its own order.
+        defer = bank.can_batch(filters) and config.filter.teammate_fusion != "belief"
+        pendings = [loc.prepare_update(commands[e], config.dt_s, self.detections.env(e), predicted=True,
+                                       defer_intersection=defer) for e, loc in enumerate(localizers)]  # fmt: skip
+        if defer:
+            deferred = [(e, loc, p) for e, (loc, p) in enumerate(zip(localizers, pendings, strict=True)) if p is not None]
+            rounds: list[Rounds] = [[] for _ in localizers]
+            for e, loc, p in deferred:
+                if p.intersected is not None:
+                    rounds[e] = loc.intersection_rounds(p.intersected, commands[e], config.dt_s)
+            bank.intersect(filters, first.measurement_model, rounds)
+            for e, loc, p in deferred:
+                if p.in_session is not None and len(p.in_session.robots):
+                    p.sessions = loc.session_log_likelihood(p.in_session, commands[e], config.dt_s)
         if any(p is not None for p in pendings):
             if any(p is not None and p.belief is not None for p in pendings) or not bank.can_batch(filters):
                 total = np.zeros(bank.log_weights.shape)
