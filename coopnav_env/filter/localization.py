@@ -346,8 +346,10 @@ class CooperativeLocalizer:
         pair_robot = unique_pairs // (self.n_robots + 1)
         first_of_robot = np.searchsorted(pair_robot, pair_robot)  # pairs are sorted by robot
         round_of_term = (np.arange(len(unique_pairs)) - first_of_robot)[pair_of_term.ravel()]
-        rounds = [terms.select(round_of_term == r) for r in range(int(round_of_term.max(initial=-1)) + 1)]
-        return [(t, *self._anchor_poses(t.robots, t.anchors, controls, dt)) for t in rounds]
+        # A pair's terms share a round, so anchor covariances counted over all terms are those of each round.
+        anchors, covariances = self._anchor_poses(terms.robots, terms.anchors, controls, dt)
+        rounds = [round_of_term == r for r in range(int(round_of_term.max(initial=-1)) + 1)]
+        return [(terms.select(chosen), anchors[chosen], covariances[chosen]) for chosen in rounds]
 
     def _intersect(self, terms: TermBatch, controls: FloatArray, dt: float) -> None:
         """Split-covariance-intersect each robot's belief with its teammate terms, one teammate a round.
@@ -366,15 +368,13 @@ class CooperativeLocalizer:
             range_var, bearing_var = extra_variances(len(anchors), this_round.robot_observes, this_round.ranges, covariances)
             measurement_var = np.tile([model.range_sigma_m**2, model.bearing_sigma_rad**2], (len(anchors), 1))
             jacobians = range_bearing_jacobian(mean[term_rows], anchors, this_round.robot_observes)
-            omegas = split_intersection_weight(
-                prior_covariance, jacobians, term_rows, measurement_var, np.stack([range_var, bearing_var], axis=1)
-            )
+            teammate_var = np.stack([range_var, bearing_var], axis=1)
+            omegas = split_intersection_weight(prior_covariance, jacobians, term_rows, measurement_var, teammate_var)
             moved = omegas < 1.0
             if not moved.any():
                 continue
-            self.filter.particles[rows[moved]] = spread_about_mean(
-                self.filter.particles[rows[moved]], mean[moved], 1.0 / np.sqrt(omegas[moved])
-            )
+            widened, particles = rows[moved], self.filter.particles
+            particles[widened] = spread_about_mean(particles[widened], mean[moved], 1.0 / np.sqrt(omegas[moved]))
             used = moved[term_rows]
             inflation = 1.0 / (1.0 - omegas[term_rows[used]])
             log_likelihood = accumulate_term_log_likelihood(
@@ -382,7 +382,7 @@ class CooperativeLocalizer:
                 this_round.ranges[used], this_round.bearings[used], covariances[used] * inflation[:, None, None],
                 backend=self.filter.backend,
             )  # fmt: skip
-            self.filter.update(log_likelihood, np.isin(np.arange(self.n_robots), rows[moved]))
+            self.filter.update(log_likelihood, np.isin(np.arange(self.n_robots), widened))
 
     def _in_session(self, mates: NDArray[np.int64], controls: FloatArray) -> NDArray[np.bool_]:
         """Teammate terms ``(K,)`` fused by an anchor session (``teammate_combination="session"``)."""

@@ -259,7 +259,7 @@ class BatchEngine:
             deferred = [(e, loc, p) for e, (loc, p) in enumerate(zip(localizers, pendings, strict=True)) if p is not None]
             rounds: list[Rounds] = [[] for _ in localizers]
             for e, loc, p in deferred:
-                if p.intersected is not None:
+                if p.intersected is not None and len(p.intersected.robots):
                     rounds[e] = loc.intersection_rounds(p.intersected, commands[e], config.dt_s)
             bank.intersect(filters, first.measurement_model, rounds)
             for e, loc, p in deferred:
