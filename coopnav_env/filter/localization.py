@@ -209,7 +209,7 @@ class CooperativeLocalizer:
         The multiplied terms come back unevaluated (:class:`PendingUpdate`): their log
         likelihood is :meth:`product_log_likelihood`, or a batched engine's one kernel call.
         ``defer_intersection``: leave the intersection (:meth:`intersection_rounds`), then
-        :meth:`session_log_likelihood`, to a batched engine (not with ``teammate_fusion="belief"``).
+        :meth:`session_log_likelihood`, to a batched engine (belief fusion, a product only, has neither).
         """
         config = self.config
         controls = np.asarray(controls, dtype=np.float64)
@@ -253,8 +253,6 @@ class CooperativeLocalizer:
         if not defer_intersection:
             self._intersect(intersected, controls, dt)
             sessions = self.session_log_likelihood(in_session, controls, dt) if session.any() else None
-        elif config.teammate_fusion == "belief":
-            raise ValueError("defer_intersection needs teammate_fusion 'point': belief terms draw the intersected particles")
         multiplied = rest & ~shared
         groups: list[TermBatch] = []
         poses: list[FloatArray] = []

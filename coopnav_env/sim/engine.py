@@ -252,7 +252,7 @@ class BatchEngine:
         first = localizers[0]
         bank.predict(filters, self.motion_model, controls, first.control_std(controls), config.dt_s, first.steering_limit)
         # Intersection batched across envs (one call per round and stage), then each env's sessions, as in its own order.
-        defer = bank.can_batch(filters) and config.filter.teammate_fusion != "belief"
+        defer = bank.can_batch(filters)
         pendings = [loc.prepare_update(commands[e], config.dt_s, self.detections.env(e), predicted=True,
                                        defer_intersection=defer) for e, loc in enumerate(localizers)]  # fmt: skip
         if defer:
