@@ -251,7 +251,8 @@ class CooperativeLocalizer:
         shared[rest] = self._intersected(robot_idx[rest], anchor_idx[rest] - 1)
         intersected, in_session, sessions = batch.select(shared), batch.select(session), None
         if not defer_intersection:
-            self._intersect(intersected, controls, dt)
+            if shared.any():
+                self._intersect(intersected, controls, dt)
             sessions = self.session_log_likelihood(in_session, controls, dt) if session.any() else None
         multiplied = rest & ~shared
         groups: list[TermBatch] = []
