@@ -260,7 +260,9 @@ class CooperativeLocalizer:
         covariances: list[FloatArray] = []
         belief = None
         if multiplied.any() and config.teammate_fusion == "belief":
-            belief = self._teammate_log_likelihood(batch.select(multiplied), controls, dt)
+            belief_terms = batch.select(multiplied)
+            belief = self._belief_log_likelihood(belief_terms.robots, belief_terms.anchors - 1, belief_terms.robot_observes,
+                                                 belief_terms.ranges, belief_terms.bearings)  # fmt: skip
         for chosen in ((multiplied if belief is None else None), ~teammate):  # teammate products first, as summed
             if chosen is not None and chosen.any():
                 group = batch.select(chosen)
@@ -312,29 +314,6 @@ class CooperativeLocalizer:
     def finish_step(self, controls: FloatArray) -> None:
         """Last phase of every step, with or without terms: version the beliefs (ends sessions on changed ones)."""
         self.stationary.track(np.asarray(controls, dtype=np.float64), self.updated, self.injected)
-
-    def _teammate_log_likelihood(self, terms: TermBatch, controls: FloatArray, dt: float) -> FloatArray:
-        """Teammate terms ``(N, M)`` at the current particles, by the configured ``teammate_fusion``."""
-        if self.config.teammate_fusion == "belief":
-            return self._belief_log_likelihood(
-                terms.robots, terms.anchors - 1, terms.robot_observes, terms.ranges, terms.bearings
-            )
-        return self._direct_log_likelihood(terms, controls, dt)
-
-    def _direct_log_likelihood(self, terms: TermBatch, controls: FloatArray, dt: float) -> FloatArray:
-        """Terms ``(N, M)`` against one anchor pose each: the beacon, or a teammate's communicated estimate."""
-        anchor_poses, anchor_covariances = self._anchor_poses(terms.robots, terms.anchors, controls, dt)
-        return accumulate_term_log_likelihood(
-            self.measurement_model,
-            self.filter.particles,
-            terms.robots,
-            anchor_poses,
-            terms.robot_observes,
-            terms.ranges,
-            terms.bearings,
-            anchor_covariances if self.config.teammate_uncertainty else None,
-            backend=self.filter.backend,
-        )
 
     def intersection_rounds(
         self, terms: TermBatch, controls: FloatArray, dt: float
