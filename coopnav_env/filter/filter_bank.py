@@ -19,9 +19,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from coopnav_env.filter import batch_kernels, kernels
-from coopnav_env.filter.intersection import split_intersection_weight, spread_about_mean
+from coopnav_env.filter.intersection import widen_for_round
 from coopnav_env.filter.kinematics import FloatArray, MotionModel, wrap_angle
-from coopnav_env.filter.likelihood import MeasurementModel, extra_variances, range_bearing_jacobian
+from coopnav_env.filter.likelihood import MeasurementModel, extra_variances
 from coopnav_env.filter.localization import PendingUpdate
 from coopnav_env.filter.measurements import BEACON
 from coopnav_env.filter.particle_filter import (
@@ -127,6 +127,7 @@ class FilterBank:
         """
         self.sync(filters)
         n = self.n_filters
+        noise = np.array([model.range_sigma_m**2, model.bearing_sigma_rad**2])
         for r in range(max((len(each) for each in rounds), default=0)):
             envs = [e for e, each in enumerate(rounds) if len(each) > r]
             parts = [rounds[e][r] for e in envs]
@@ -137,23 +138,12 @@ class FilterBank:
             anchors = np.concatenate([poses for _, poses, _ in parts])
             covariances = np.concatenate([covs for *_, covs in parts])
             rows, term_rows = np.unique(robots, return_inverse=True)
-            term_rows = term_rows.ravel()
-            mean, prior_covariance = weighted_pose_mean(self.particles[rows], np.exp(self.log_weights[rows]))
-            range_var, bearing_var = extra_variances(len(anchors), observes, ranges, covariances)
-            measurement_var = np.tile([model.range_sigma_m**2, model.bearing_sigma_rad**2], (len(anchors), 1))
-            jacobians = range_bearing_jacobian(mean[term_rows], anchors, observes)
-            omegas = split_intersection_weight(
-                prior_covariance, jacobians, term_rows, measurement_var, np.stack([range_var, bearing_var], axis=1)
-            )
-            moved = omegas < 1.0
-            if not moved.any():
-                continue
-            widened = rows[moved]
-            self.particles[widened] = spread_about_mean(self.particles[widened], mean[moved], 1.0 / np.sqrt(omegas[moved]))
-            used = moved[term_rows]
-            inflation = 1.0 / (1.0 - omegas[term_rows[used]])
-            self._update_rows(model, robots[used], anchors[used], observes[used], ranges[used], bearings[used],
-                              covariances[used] * inflation[:, None, None])  # fmt: skip
+            used, inflated = widen_for_round(
+                self.particles, np.exp(self.log_weights[rows]), rows, term_rows.ravel(), anchors, observes, ranges,
+                covariances, noise,
+            )  # fmt: skip
+            if used.any():
+                self._update_rows(model, robots[used], anchors[used], observes[used], ranges[used], bearings[used], inflated)
         for pf in filters:
             pf.weights_changed()
 
@@ -261,7 +251,7 @@ class FilterBank:
         ess = effective_sample_size(np.exp(self.log_weights))
         chosen = np.flatnonzero(ess < threshold_fraction * n_particles)
         for pf in filters:
-            pf._ess = None
+            pf.weights_changed()
         if len(chosen) == 0:
             return [None] * len(filters)
         env_of = chosen // self.n_filters
@@ -277,8 +267,9 @@ class FilterBank:
         followed = [None] * len(filters)
         for i, e in enumerate(envs.tolist()):
             part = slice(bounds[i], bounds[i + 1])
-            followed[e] = (chosen[part] - e * self.n_filters, indexes[part])
-            filters[e].gather_speed_scale(*followed[e])  # type: ignore[misc]
+            own_rows, own_indexes = chosen[part] - e * self.n_filters, indexes[part]
+            followed[e] = (own_rows, own_indexes)
+            filters[e].gather_speed_scale(own_rows, own_indexes)
         if roughening_scale <= 0:
             return followed
         clouds = self.particles[chosen]

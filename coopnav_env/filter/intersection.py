@@ -42,6 +42,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from coopnav_env.filter.kinematics import FloatArray, wrap_angle
+from coopnav_env.filter.likelihood import extra_variances, range_bearing_jacobian
+from coopnav_env.filter.particle_filter import weighted_pose_mean
 
 OMEGA_GRID: FloatArray = np.linspace(0.1, 1.0, 10)
 """Candidate prior weights (1: the teammate term changes nothing)."""
@@ -123,3 +125,43 @@ def spread_about_mean(particles: FloatArray, mean: FloatArray, factor: FloatArra
     spread = mean[:, None, :] + np.asarray(factor, dtype=np.float64)[:, None, None] * offsets
     spread[..., 2] = wrap_angle(spread[..., 2])
     return spread
+
+
+def widen_for_round(
+    particles: FloatArray,
+    weights: FloatArray,
+    rows: NDArray[np.int64],
+    term_rows: NDArray[np.int64],
+    anchors: FloatArray,
+    robot_observes: NDArray[np.bool_],
+    ranges: FloatArray,
+    covariances: FloatArray,
+    measurement_variance: FloatArray,
+) -> tuple[NDArray[np.bool_], FloatArray]:
+    """The prior side of one split-intersection round: omega per row, and the rows with omega < 1 widened in place.
+
+    Args:
+        particles: ``(B, M, 3)`` every filter's particles (rows ``rows`` are widened in place).
+        weights: ``(R, M)`` the weights of ``rows (R,)``, the distinct rows the round updates.
+        term_rows: ``(K,)`` each term's index into ``rows``.
+        anchors, robot_observes, ranges, covariances: the round's terms ``(K, ...)`` (teammate
+            covariances already counted per pair, see ``CooperativeLocalizer._anchor_poses``).
+        measurement_variance: ``(2,)`` range [m^2] and bearing [rad^2] noise.
+
+    Returns:
+        ``used (K,)``, the terms whose row was widened (omega < 1), and their covariances
+        inflated by ``1 / (1 - omega)``, the term side the caller multiplies in.
+    """
+    mean, prior_covariance = weighted_pose_mean(particles[rows], weights)
+    range_var, bearing_var = extra_variances(len(anchors), robot_observes, ranges, covariances)
+    measurement_var = np.tile(measurement_variance, (len(anchors), 1))
+    jacobians = range_bearing_jacobian(mean[term_rows], anchors, robot_observes)
+    teammate_var = np.stack([range_var, bearing_var], axis=1)
+    omegas = split_intersection_weight(prior_covariance, jacobians, term_rows, measurement_var, teammate_var)
+    moved = omegas < 1.0
+    if moved.any():
+        widened = rows[moved]
+        particles[widened] = spread_about_mean(particles[widened], mean[moved], 1.0 / np.sqrt(omegas[moved]))
+    used = moved[term_rows]
+    inflation = 1.0 / (1.0 - omegas[term_rows[used]])
+    return used, covariances[used] * inflation[:, None, None]

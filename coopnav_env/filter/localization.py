@@ -42,16 +42,14 @@ from numpy.typing import NDArray
 from coopnav_env.config import FUSION_RULES, FilterConfig
 from coopnav_env.filter.anchor_session import StationaryAnchors
 from coopnav_env.filter.belief_fusion import belief_log_likelihood
-from coopnav_env.filter.intersection import split_intersection_weight, spread_about_mean
+from coopnav_env.filter.intersection import widen_for_round
 from coopnav_env.filter.kinematics import FloatArray, MotionModel
 from coopnav_env.filter.likelihood import (
     MeasurementModel,
     accumulate_term_log_likelihood,
-    extra_variances,
-    range_bearing_jacobian,
 )
 from coopnav_env.filter.measurements import BEACON, Detections
-from coopnav_env.filter.particle_filter import ParticleFilter, weighted_pose_mean
+from coopnav_env.filter.particle_filter import ParticleFilter
 from coopnav_env.filter.provenance import SharedInformation
 from coopnav_env.filter.recovery import LikelihoodMonitor, beacon_poses
 from coopnav_env.filter.terms import Term, TermBatch, select_terms
@@ -67,7 +65,8 @@ class PendingUpdate:
     robots they update. ``groups``: the multiplied terms in summation order (teammate, then
     beacon), with their anchor ``poses (K, 3)`` and ``covariances (K, 3, 3)``. ``belief``: the
     teammate terms' ``(N, M)`` log likelihood when ``teammate_fusion="belief"`` (already drawn);
-    ``sessions``: the anchor sessions' ``(N, M)`` log-likelihood increments (already evaluated).
+    ``sessions``: the anchor sessions' ``(N, M)`` log-likelihood increments (evaluated here, or by
+    the caller with ``defer_intersection``, which leaves it the ``intersected`` and ``in_session`` terms).
     """
 
     robots: NDArray[np.int64]
@@ -242,8 +241,8 @@ class CooperativeLocalizer:
         teammate = anchor_idx != BEACON
         batch = TermBatch(robot_idx, anchor_idx, robot_observes, detections.ranges[observer, target],
                           detections.bearings[observer, target])  # fmt: skip
-        # Intersected terms update the weights themselves, a teammate at a time; session terms are
-        # evaluated here (their running sums are per env); the rest multiply.
+        # Intersected terms update the weights themselves, a teammate at a time, and session terms are
+        # evaluated here (or by a batched caller, ``defer_intersection``); the rest multiply.
         session = np.zeros(len(robot_idx), dtype=bool)
         session[teammate] = self._in_session(anchor_idx[teammate] - 1, controls)
         shared = np.zeros(len(robot_idx), dtype=bool)
@@ -339,28 +338,20 @@ class CooperativeLocalizer:
         them by the terms with the teammate's covariance inflated by ``1 / (1 - omega)``.
         """
         model = self.measurement_model
+        noise = np.array([model.range_sigma_m**2, model.bearing_sigma_rad**2])
         for this_round, anchors, covariances in self.intersection_rounds(terms, controls, dt):
             rows, term_rows = np.unique(this_round.robots, return_inverse=True)
-            term_rows = term_rows.ravel()
-            mean, prior_covariance = weighted_pose_mean(self.filter.particles[rows], self.filter.weights[rows])
-            range_var, bearing_var = extra_variances(len(anchors), this_round.robot_observes, this_round.ranges, covariances)
-            measurement_var = np.tile([model.range_sigma_m**2, model.bearing_sigma_rad**2], (len(anchors), 1))
-            jacobians = range_bearing_jacobian(mean[term_rows], anchors, this_round.robot_observes)
-            teammate_var = np.stack([range_var, bearing_var], axis=1)
-            omegas = split_intersection_weight(prior_covariance, jacobians, term_rows, measurement_var, teammate_var)
-            moved = omegas < 1.0
-            if not moved.any():
+            used, inflated = widen_for_round(
+                self.filter.particles, self.filter.weights[rows], rows, term_rows.ravel(), anchors,
+                this_round.robot_observes, this_round.ranges, covariances, noise,
+            )  # fmt: skip
+            if not used.any():
                 continue
-            widened, particles = rows[moved], self.filter.particles
-            particles[widened] = spread_about_mean(particles[widened], mean[moved], 1.0 / np.sqrt(omegas[moved]))
-            used = moved[term_rows]
-            inflation = 1.0 / (1.0 - omegas[term_rows[used]])
             log_likelihood = accumulate_term_log_likelihood(
                 model, self.filter.particles, this_round.robots[used], anchors[used], this_round.robot_observes[used],
-                this_round.ranges[used], this_round.bearings[used], covariances[used] * inflation[:, None, None],
-                backend=self.filter.backend,
+                this_round.ranges[used], this_round.bearings[used], inflated, backend=self.filter.backend,
             )  # fmt: skip
-            self.filter.update(log_likelihood, np.isin(np.arange(self.n_robots), widened))
+            self.filter.update(log_likelihood, np.isin(np.arange(self.n_robots), this_round.robots[used]))
 
     def _in_session(self, mates: NDArray[np.int64], controls: FloatArray) -> NDArray[np.bool_]:
         """Teammate terms ``(K,)`` fused by an anchor session (``teammate_combination="session"``)."""
