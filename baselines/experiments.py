@@ -45,8 +45,8 @@ METRICS = (
 )
 CSV_FIELDS = (
     "setting", "scenario", "policy", "seed", "closed", "mean_error_m", "max_error_m", "loop_time_s", "nees_median",
-    "nees_fusion_median", "closure_error_m", "final_error_m", "loops_completed", "collisions", "figure", "clockwise",
-    "preset", "steps", "wall_s",
+    "nees_fusion_median", "closure_error_m", "final_error_m", "run_end_error_m", "loops_completed", "collisions", "figure",
+    "clockwise", "preset", "steps", "wall_s",
 )
 
 
@@ -130,6 +130,9 @@ def run_metrics(
             "mean_error_m": float(window.mean()) if len(window) else math.nan,
             "max_error_m": float(window.max()) if len(window) else math.nan,
             "closure_error_m": float(errors[end, i]) if end is not None else math.nan,
+            # Where the robot's measured run ends: its loop closure, or the last step if it never closed
+            # (a robot that closed goes on driving only until its teammates close theirs).
+            "final_error_m": float(errors[end if end is not None else -1, i]),
             "loop_time_s": float((hi - lo) * dt) if closed else math.nan,
             "loops_completed": int(np.floor((progress[-1] + CLOSE_TOL_M) / path.length)),
         })
@@ -149,7 +152,8 @@ def run_metrics(
         "loops_completed": int(min(r["loops_completed"] for r in per_robot)),
         "nees_median": float(np.median(all_nees)) if len(all_nees) else math.nan,
         "nees_fusion_median": float(np.median(all_fused)) if len(all_fused) else math.nan,
-        "final_error_m": float(np.max(errors[-1, tracked])),
+        "final_error_m": float(np.max([r["final_error_m"] for r in per_robot])),
+        "run_end_error_m": float(np.max(errors[-1, tracked])),
         "collisions": int(np.sum(trace.collisions)) if trace.collisions is not None else 0,
         "steps": len(errors),
         "per_robot": per_robot,
@@ -331,7 +335,8 @@ def main(argv: list[str] | None = None) -> int:
             + (f" ({len(done)} runs reused from an earlier invocation)" if done else "")
             + ". Cells: mean [95% Student-t CI] (median).\n",
             markdown_table(summary),
-            f"\nLargest final error: {worst['final_error_m']:.2f} m ({worst['setting']}, seed {worst['seed']}).",
+            f"\nLargest final error (a tracked robot's error where its measured loop ends): {worst['final_error_m']:.2f} m"
+            f" ({worst['setting']}, seed {worst['seed']}).",
             "\n## Findings (paired by seed, 95% interval of the difference excludes 0)\n"]
     for f in findings:
         text.append(f"- {'HOLDS' if f['holds'] else 'does not hold'}: {f['finding']}")

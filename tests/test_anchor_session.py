@@ -11,7 +11,7 @@ from coopnav_env.filter.kinematics import BicycleModel, wrap_angle
 from coopnav_env.filter.likelihood import simulated_range_bearing
 from coopnav_env.filter.localization import CooperativeLocalizer
 from coopnav_env.filter.measurements import Detections
-from coopnav_env.filter.particle_filter import ParticleFilter, weighted_pose_mean
+from coopnav_env.filter.particle_filter import ParticleFilter
 
 
 def test_anchor_jacobian_matches_finite_differences() -> None:
@@ -30,30 +30,70 @@ def test_anchor_jacobian_matches_finite_differences() -> None:
 
 
 def test_a_session_is_the_joint_gaussian_of_its_measurements_with_one_anchor_error() -> None:
-    """Summed increments = log N(nu; 0, R (x) I + H S H^T) of the stacked innovations, up to a shared constant."""
+    """Summed increments = log N(nu; -H e0, R (x) I + H S H^T) of each particle's stacked innovations.
+
+    Each particle linearizes about its own anchor error ``e0`` (its offset from the cloud's mean
+    position when the session opened), with ``H`` at its own pose: the Gaussian, its
+    log-determinant included, is per particle, up to one shared constant.
+    """
     rng = np.random.default_rng(4)
     anchor = np.array([5.0, 1.0, 0.3])
     anchor_cov = np.diag([0.2, 0.1, 0.02])
     noise = np.array([0.15**2, 0.06**2])
     sessions = AnchorSessions()
     particles = np.array([[0.0, 0.0, 0.1], [0.2, -0.1, 0.05], [-0.1, 0.3, 0.15]])
+    offsets = np.zeros((3, 3))
     innovations, jacobians, total = [], [], np.zeros(3)
     for step in range(4):
         particles = particles + np.array([0.3, 0.05, 0.01])  # the robot drives on; the anchor stands
+        if step == 0:
+            offsets[:, :2] = particles[:, :2] - particles[:, :2].mean(axis=0)
         observes = np.array([True, False]) if step % 2 == 0 else np.array([True])
         k = len(observes)
         ranges = 5.0 - 0.3 * step + 0.1 * rng.standard_normal(k)
         bearings = 0.2 * rng.standard_normal(k)
         total += sessions.increment(0, 1, 7, particles, anchor, anchor_cov, observes, ranges, bearings, noise)
-        r, b = simulated_range_bearing(np.repeat(particles[None], k, axis=0), np.repeat(anchor[None], k, axis=0), observes)
+        linearized = np.repeat((anchor + offsets)[None], k, axis=0)  # (k, M, 3)
+        r, b = simulated_range_bearing(np.repeat(particles[None], k, axis=0), linearized, observes)
         innovations.append(np.stack([ranges[:, None] - r, wrap_angle(bearings[:, None] - b)], axis=-1))  # (k, M, 2)
-        mean = weighted_pose_mean(particles[None], np.full((1, 3), 1 / 3))[0][0]
-        jacobians.append(anchor_jacobian(np.repeat(mean[None], k, axis=0), np.repeat(anchor[None], k, axis=0), observes))
+        jacobians.append(np.stack([
+            anchor_jacobian(np.repeat(particles[i][None], k, axis=0), linearized[:, i], observes) for i in range(3)
+        ]))  # (M, k, 2, 3)
     nu = np.concatenate([i.transpose(1, 0, 2).reshape(3, -1) for i in innovations], axis=1)  # (M, 2K)
-    h = np.concatenate([j.reshape(-1, 3) for j in jacobians])  # (2K, 3)
-    covariance = np.diag(np.tile(noise, len(h) // 2)) + h @ anchor_cov @ h.T
-    exact = -0.5 * np.einsum("mi,ij,mj->m", nu, np.linalg.inv(covariance), nu)
+    h = np.concatenate([j.reshape(3, -1, 3) for j in jacobians], axis=1)  # (M, 2K, 3)
+    exact = np.empty(3)
+    for i in range(3):
+        covariance = np.diag(np.tile(noise, h.shape[1] // 2)) + h[i] @ anchor_cov @ h[i].T
+        centred = nu[i] + h[i] @ offsets[i]
+        exact[i] = -0.5 * (centred @ np.linalg.solve(covariance, centred) + np.linalg.slogdet(covariance)[1])
     np.testing.assert_allclose(total - total[0], exact - exact[0], rtol=1e-7, atol=1e-9)
+
+
+def test_a_moving_robot_beside_a_standing_teammate_is_no_surer_than_the_teammate() -> None:
+    """The session alone, over a grid of positions: the robot's variance stays the anchor's.
+
+    Positions enter only through ``anchor + e - x``: a robot localized from a teammate alone
+    is exactly as uncertain in position as the teammate. Linearizing every particle about the
+    anchor's mean (the first version) let a robot driving past shrink to 0.6-0.7 of it.
+    """
+    covariance = np.diag([0.36, 0.36, 0.0025])
+    noise = np.array([0.15**2, 0.06**2])
+    anchor = np.array([3.0, 4.0, -np.pi / 2])
+    grid = np.linspace(-2.5, 2.5, 81)
+    x, y = (a.ravel() for a in np.meshgrid(grid, grid, indexing="ij"))
+    sessions, total = AnchorSessions(), np.zeros(x.size)
+    observes = np.array([True, False])
+    for step in range(60):
+        shift = 0.05 * step
+        particles = np.stack([x + shift, y, np.zeros_like(x)], axis=1)
+        truth = np.repeat(np.array([[[shift, 0.0, 0.0]]]), 2, axis=0)
+        ranges, bearings = simulated_range_bearing(truth, np.repeat(anchor[None], 2, axis=0), observes)
+        total += sessions.increment(0, 1, 1, particles, anchor, covariance, observes, ranges[:, 0], bearings[:, 0], noise)
+    weights = np.exp(total - total.max())
+    weights /= weights.sum()
+    for axis in (x, y):
+        variance = weights @ (axis - weights @ axis) ** 2
+        assert variance == pytest.approx(0.36, rel=0.05)
 
 
 def test_a_session_closes_when_the_teammates_belief_changes() -> None:

@@ -54,6 +54,19 @@ def test_master_stops_and_slaves_leapfrog() -> None:
     assert moving[:, 1].any() and moving[:, 2].any()
 
 
+def test_propagator_staggers_the_scouts_and_meets_each_of_them() -> None:
+    policy = make_policy("propagator", tiny_scenario())
+    trace = run_episode(policy, seed=2, **FAST)
+    true = np.asarray(trace.true_poses)
+    late = policy.departure_step[policy.agents[2]]
+    assert late > 50  # half a ~30 m loop at cruise speed
+    moved = np.linalg.norm(true[:, 2, :2] - true[0, 2, :2], axis=1)
+    assert moved[: late - 5].max() < 0.05 < moved[late + 20]  # the second scout waits, then leaves
+    assert min(policy.meetings.values()) >= 1, policy.meetings  # every scout was met at its tip
+    with pytest.raises(ValueError, match="stagger_frac"):
+        make_policy("propagator", tiny_scenario(), stagger_frac=1.0)
+
+
 def test_fusion_rules_come_from_the_config_and_survive_resets() -> None:
     policy = make_policy("propagator", tiny_scenario())
     env = coopnav_env.parallel_env(**policy.env_kwargs(0, **FAST))

@@ -3,31 +3,35 @@
 While a teammate stands still and its belief does not change, its pose error
 ``e ~ N(0, S)`` is the same at every step: the measurements ``z_t = h(x_t, a + e) +
 v_t`` of a session share one ``e`` and independent noise ``v_t ~ N(0, R)``.
-Linearized in ``e`` (``H_t``: the measurement differentiated by the anchor's pose),
-the innovations ``nu_t = z_t - h(x_t, a)`` of one particle's path are jointly
-Gaussian with covariance ``R (x) I + H S H^T``; by the Woodbury identity their log
-likelihood is
 
-``-1/2 [ sum_t nu_t^T R^-1 nu_t  -  b^T (S^-1 + G)^-1 b ]``,
-``b = sum_t H_t^T R^-1 nu_t``, ``G = sum_t H_t^T R^-1 H_t``,
+Each particle linearizes ``h`` in ``e`` about its own point ``e0``: its offset from the
+cloud's mean position when the session opened. Positions enter ``h`` only through
+``a + e - x``, so a particle ``d`` away from the mean explains the measurements with an
+anchor error ``d``, and about ``e0 = d`` every particle sees the mean's geometry, where the
+linear model holds. With ``H_t`` the measurement differentiated by the anchor's pose at the
+particle's pose and ``nu_t = z_t - h(x_t, a + e0)``, the innovations of one particle's
+path are jointly Gaussian, ``N(-H e0, R (x) I + H S H^T)``, and by the Woodbury identity
+and the determinant lemma their log likelihood is, up to one shared constant,
 
-up to a constant. So each particle carries two running sums (a scalar and ``b``),
-the session one ``G``, and the weight increment of a step is the change of that
-log likelihood. The teammate's error is counted once however long the session
-lasts, while the measurement noise averages out step after step: exactly what
-neither the point-estimate product (counts ``S`` every step) nor covariance
-intersection (discounts the averaging) achieves. The running sums follow the
-particles through resampling (:meth:`AnchorSessions.permute`).
+``-1/2 [ sum_t nu_t^T R^-1 nu_t + e0^T S^-1 e0 - c^T (S^-1 + G)^-1 c + log det(S^-1 + G) ]``,
+``c = b - S^-1 e0``, ``b = sum_t H_t^T R^-1 nu_t``, ``G = sum_t H_t^T R^-1 H_t``.
+
+So each particle carries running sums (a scalar, ``b``, ``G``) and its ``e0``; the weight
+increment of a step is the change of that log likelihood, and the sums follow the
+particles through resampling (:meth:`AnchorSessions.permute`). The teammate's error is
+counted once however long the session lasts, while the measurement noise averages out:
+what neither the point-estimate product (counts ``S`` every step) nor covariance
+intersection (discounts the averaging) achieves. One linearization about the anchor's
+mean for every particle (the first version) mis-modelled a particle 0.6 m off the mean by
+~15 % in ``H``, the same mismatch at every step, counted as independent noise every step:
+a robot driving past a standing teammate, localized from it alone, shrank to 0.6-0.7 of
+the teammate's variance, and long leapfrog chains grew overconfident hop after hop.
 
 :class:`StationaryAnchors` decides which terms form sessions (the teammate stood still
 and its belief did not change since the last step; any change ends its sessions) and
 combines a session with the robot's prior by covariance intersection
 (:data:`SESSION_PRIOR_WEIGHT`), two sessions on teammates that share information at 1/2
-each. Measured limits (docs/experiments.md): the fixed weight halves a long session's
-information (pessimistic on short chains), and on long chains single runs are still
-overconfident: the running sums live on resampled particle paths, which lose the
-spread of the teammate's error (the degeneracy that makes FastSLAM overconfident,
-Bailey et al., 2006).
+each.
 """
 
 from __future__ import annotations
@@ -73,9 +77,10 @@ class _Session:
     anchor: FloatArray  # (3,) the teammate's estimate at the session's start
     anchor_information: FloatArray  # (3, 3) inverse of its covariance
     version: int  # the teammate's belief version the session belongs to
+    offsets: FloatArray  # (M, 3) each particle's linearization point of the anchor's error
     squares: FloatArray  # (M,) sum of nu^T R^-1 nu
     projections: FloatArray  # (M, 3) sum of H^T R^-1 nu
-    gram: FloatArray  # (3, 3) sum of H^T R^-1 H
+    gram: FloatArray  # (M, 3, 3) sum of H^T R^-1 H, H at each particle's pose
     last: FloatArray  # (M,) the session's log likelihood after the previous step
 
 
@@ -122,25 +127,27 @@ class AnchorSessions:
                 anchor=np.asarray(anchor, dtype=np.float64).copy(),
                 anchor_information=np.linalg.inv(np.asarray(anchor_covariance, dtype=np.float64) + _JITTER).astype(np.float64),
                 version=version,
+                offsets=_linearization_points(particles),
                 squares=np.zeros(n_particles),
                 projections=np.zeros((n_particles, 3)),
-                gram=np.zeros((3, 3)),
+                gram=np.zeros((n_particles, 3, 3)),
                 last=np.zeros(n_particles),
             )
             self.sessions[(robot, mate)] = session
         k = len(ranges)
-        anchors = np.repeat(session.anchor[None], k, axis=0)
-        repeated = np.repeat(particles[None], k, axis=0)
+        anchors = np.broadcast_to(session.anchor + session.offsets, (k, n_particles, 3))  # (k, M, 3)
+        repeated = np.broadcast_to(particles, (k, n_particles, 3))
         simulated_range, simulated_bearing = simulated_range_bearing(repeated, anchors, robot_observes)
         innovation = np.stack([ranges[:, None] - simulated_range, wrap_angle(bearings[:, None] - simulated_bearing)], axis=-1)
         precision = 1.0 / np.asarray(noise_variance, dtype=np.float64)  # (2,)
-        mean = weighted_pose_mean(particles[None], np.full((1, n_particles), 1.0 / n_particles))[0][0]
-        jacobian = anchor_jacobian(np.repeat(mean[None], k, axis=0), anchors, robot_observes)  # (k, 2, 3)
+        jacobian = anchor_jacobian(
+            repeated.reshape(-1, 3), anchors.reshape(-1, 3), np.repeat(robot_observes, n_particles)
+        ).reshape(k, n_particles, 2, 3)
+        weighted = jacobian * precision[None, None, :, None]  # R^-1 H
         session.squares += np.einsum("kma,a->m", innovation**2, precision)
-        session.projections += np.einsum("kai,a,kma->mi", jacobian, precision, innovation)
-        session.gram += np.einsum("kai,a,kaj->ij", jacobian, precision, jacobian)
-        solved = np.linalg.solve(session.anchor_information + session.gram, session.projections.T).T
-        log_likelihood = -0.5 * (session.squares - np.einsum("mi,mi->m", session.projections, solved))
+        session.projections += np.einsum("kmai,kma->mi", weighted, innovation)
+        session.gram += np.einsum("kmai,kmaj->mij", weighted, jacobian)
+        log_likelihood = _marginal_log_likelihood(session)
         increment = log_likelihood - session.last
         session.last = log_likelihood
         return increment
@@ -152,12 +159,40 @@ class AnchorSessions:
                 if owner == row:
                     session.squares = session.squares[row_indexes]
                     session.projections = session.projections[row_indexes]
+                    session.gram = session.gram[row_indexes]
+                    session.offsets = session.offsets[row_indexes]
                     session.last = session.last[row_indexes]
 
     def close_changed(self, versions: NDArray[np.int64]) -> None:
         """Close the sessions whose teammate's belief changed (its version moved on)."""
         self.sessions = {pair: s for pair, s in self.sessions.items() if s.version == versions[pair[1]]}
 
+
+
+def _linearization_points(particles: FloatArray) -> FloatArray:
+    """Each particle's anchor error ``e0 (M, 3)`` to linearize about: its own offset from the cloud's mean position.
+
+    The measurements depend on positions only through ``anchor + e - x``: a particle off the
+    mean by ``d`` explains them with an anchor error ``d``, so linearizing there keeps every
+    particle's geometry that of the mean, where the linear model is accurate.
+    """
+    offsets = np.zeros_like(particles)
+    offsets[:, :2] = particles[:, :2] - particles[:, :2].mean(axis=0)
+    return offsets
+
+
+def _marginal_log_likelihood(session: _Session) -> FloatArray:
+    """The session's log likelihood ``(M,)`` with the anchor's error ``e = e0 + eps`` integrated out.
+
+    ``-1/2 [a + e0^T S^-1 e0 - c^T (S^-1 + G)^-1 c + log det(S^-1 + G)]``, ``c = b - S^-1 e0``.
+    """
+    information = session.anchor_information[None] + session.gram  # (M, 3, 3)
+    pulled = session.offsets @ session.anchor_information  # (M, 3): S^-1 e0 (S symmetric)
+    centred = session.projections - pulled
+    solved = np.linalg.solve(information, centred[..., None])[..., 0]
+    _, log_det = np.linalg.slogdet(information)
+    prior = np.einsum("mi,mi->m", session.offsets, pulled)
+    return -0.5 * (session.squares + prior - np.einsum("mi,mi->m", centred, solved) + log_det)
 
 
 class StationaryAnchors:
