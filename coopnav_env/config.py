@@ -212,8 +212,8 @@ class FilterConfig:
     n_particles: int = 1024
     init_position_std_m: float = 0.1
     init_heading_std_rad: float = 0.05
-    speed_noise_frac: float = 0.1  # xi_v std, fraction of |v| (eq. 7)
-    steering_noise_std_rad: float = 0.05  # xi_phi std (eq. 8)
+    speed_noise_frac: float = 0.07  # xi_v std, fraction of |v| (eq. 7); paper preset 0.1
+    steering_noise_std_rad: float = 0.04  # xi_phi std (eq. 8); paper preset 0.05
     speed_scale_std_frac: float = 0.02  # prior std of each particle's constant odometry scale error (0: none)
     steering_limit_rad: float = RobotConfig.max_steering_rad  # particle steering clipped like the true one; 0: no clip
     likelihood: str = "gaussian"  # "gaussian" or "paper" (eq. 11-13)
@@ -335,13 +335,15 @@ class FilterConfig:
             _require(low <= value < high, f"filter.{name} must be in [{low}, {high:.0f}), got {value!r}")
 
 
-# Fusion settings of each preset; every other FilterConfig key keeps its default.
+# Fusion and noise settings of each preset; every other FilterConfig key keeps its default.
 # "paper": the teammate's point estimate as exact (eq. 22-23) at every step, the inverse-error
-# likelihood (eq. 11-13), updates only while moving (4.1), no roughening.
+# likelihood (eq. 11-13), updates only while moving (4.1), no roughening, the filter noise of the
+# first rounds (2x the robots' speed noise, 2.5x their steering noise).
 # "consistent": the teammate's communicated estimate with its covariance, multiplied while the beliefs are
 # independent, split-covariance-intersected once they share information, a stationary teammate's error
 # marginalized once per session; each particle's own odometry scale error; Gaussian likelihood; roughening
-# after resampling (Musso et al. 2001). See filter.localization.
+# after resampling (Musso et al. 2001); input noise 1.4x (speed) and 2x (steering) the robots' own, measurement
+# noise 3x the sensors' (the teammate terms' linearizations need it; docs/experiments.md). See filter.localization.
 FILTER_PRESETS: dict[str, dict[str, Any]] = {
     "paper": {
         "likelihood": "paper",
@@ -353,6 +355,8 @@ FILTER_PRESETS: dict[str, dict[str, Any]] = {
         "update_only_when_moving": True,
         "roughening_scale": 0.0,
         "speed_scale_std_frac": 0.0,
+        "speed_noise_frac": 0.1,
+        "steering_noise_std_rad": 0.05,
     },
     "consistent": {
         "likelihood": "gaussian",
@@ -364,6 +368,8 @@ FILTER_PRESETS: dict[str, dict[str, Any]] = {
         "update_only_when_moving": False,
         "roughening_scale": 0.5,
         "speed_scale_std_frac": 0.02,
+        "speed_noise_frac": 0.07,
+        "steering_noise_std_rad": 0.04,
     },
 }
 
