@@ -127,3 +127,61 @@ def test_serial_and_threaded_builds_keep_their_own_cache_files() -> None:
         if None in names:
             pytest.skip("this numba version names its cache files differently")
         assert names[0] != names[1]
+
+
+def _reference_row_log_likelihood(particles, rows, starts, splits, anchors, observes, ranges, bearings, extra_r, extra_b,
+                                  params, kind, pair_next, out):  # fmt: skip
+    # The particle-major kernel the term-major one replaced, term by term through kernels._term_value (numba).
+    import math
+
+    sigma_r, sigma_b = params[0], params[1]
+    var_r = sigma_r * sigma_r + extra_r
+    var_b = sigma_b * sigma_b + extra_b
+    norm = np.array([-0.5 * (math.log(a) + math.log(b)) - kernels._LOG_2PI for a, b in zip(var_r, var_b)])
+
+    def group(px: float, py: float, pt: float, k: int, end: int) -> float:
+        total = 0.0
+        while k < end:
+            pair = k + 1 < end and pair_next[k]
+            dx, dy = anchors[k, 0] - px, anchors[k, 1] - py
+            direction, distance = math.atan2(dy, dx), math.sqrt(dx * dx + dy * dy)
+            value = 0.0
+            for j in (k, k + 1) if pair else (k,):
+                bearing = direction - pt if observes[j] else direction + math.pi - anchors[j, 2]
+                term = kernels._term_value(ranges[j] - distance, kernels._wrap(bearings[j] - bearing), var_r[j], var_b[j],
+                                           norm[j], params, kind)  # fmt: skip
+                value = term if j == k else value + term
+            total += value
+            k += 2 if pair else 1
+        return total
+
+    for r, b in enumerate(rows):
+        for m in range(particles.shape[1]):
+            px, py, pt = particles[b, m]
+            out[b, m] = (0.0 + group(px, py, pt, starts[r], splits[r])) + group(px, py, pt, splits[r], starts[r + 1])
+
+
+@pytest.mark.parametrize("kind", ["gaussian", "paper", "outliers"])
+def test_term_major_likelihood_has_the_particle_major_bits(kind: str) -> None:
+    # Headings and measured bearings far outside [-pi, pi) reach _wrap's fmod path as well as its selects.
+    rng = np.random.default_rng(1)
+    particles = rng.normal(0.0, 3.0, size=(5, 300, 3))
+    particles[..., 2] = rng.uniform(-9.0, 9.0, size=(5, 300))
+    rows, starts, splits = np.array([0, 2, 4]), np.array([0, 3, 5, 9]), np.array([2, 3, 7])
+    anchors = rng.normal(0.0, 3.0, size=(9, 3))
+    pair_next = np.array([True, False, False, True, False, True, False, False, False])
+    anchors[1], anchors[4], anchors[6] = anchors[0], anchors[3], anchors[5]
+    observes = np.array([True, False, True, False, True, True, False, True, False])
+    ranges, bearings = rng.uniform(0.0, 5.0, 9), rng.uniform(-8.0, 8.0, 9)
+    extra_r, extra_b = rng.uniform(0.0, 0.1, 9), rng.uniform(0.0, 0.01, 9)
+    model = coopnav_env.filter.likelihood.MeasurementModel(
+        kind="paper" if kind == "paper" else "gaussian", outlier_probability=0.1 if kind == "outliers" else 0.0,
+        outlier_range_max_m=8.0,
+    )  # fmt: skip
+    params, kernel_kind = batch_kernels.kernel_parameters(model)
+    out, expected = np.full((5, 300), 7.0), np.full((5, 300), 7.0)
+    args = (rows, starts, splits, anchors, observes, ranges, bearings, extra_r, extra_b, params, kernel_kind, pair_next)
+    batch_kernels.row_log_likelihood(particles, *args, out)
+    _reference_row_log_likelihood(particles, *args, expected)
+    np.testing.assert_array_equal(out, expected)
+    assert (out[[1, 3]] == 7.0).all()  # rows without terms are left alone

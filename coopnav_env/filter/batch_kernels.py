@@ -17,7 +17,7 @@ import numpy as np
 
 from coopnav_env.backend import threaded_twin
 from coopnav_env.filter import kernels
-from coopnav_env.filter.kernels import _LOG_2PI, _term_value, _wrap, prange
+from coopnav_env.filter.kernels import _FOUR_PI, _LOG_2PI, _TWO_PI, _term_value, _wrap, prange
 from coopnav_env.filter.likelihood import _LOG_2PI as _LOG_2PI_NUMPY
 from coopnav_env.filter.likelihood import MeasurementModel
 
@@ -32,32 +32,70 @@ def kernel_parameters(model: MeasurementModel) -> tuple[np.ndarray, int]:
     return params, kernels.KIND_PAPER if model.kind == "paper" else kernels.KIND_GAUSSIAN
 
 
-def _group_sum(
-    px: float, py: float, ptheta: float, k: int, end: int, anchors: np.ndarray, robot_observes: np.ndarray,
+def _add_group(
+    particles: np.ndarray, b: int, k: int, end: int, anchors: np.ndarray, robot_observes: np.ndarray,
     measured_range: np.ndarray, measured_bearing: np.ndarray, var_r: np.ndarray, var_b: np.ndarray, norm: np.ndarray,
-    params: np.ndarray, kind: int, pair_next: np.ndarray,
-) -> float:
-    # Terms k .. end at one particle, in order; the two directions of one observation are added together first.
-    total = 0.0
+    params: np.ndarray, kind: int, pair_next: np.ndarray, acc: np.ndarray, buffers: np.ndarray,
+) -> None:
+    # acc (M,) += the log likelihood of row b's terms k .. end, term after term; the two directions of one
+    # observation are added together first. Term-major, so that all but atan2 runs in loops the compiler
+    # vectorizes: a scalar loop of atan2 per geometry, then the arithmetic over all particles.
+    # buffers (4, M): directions, wrapped bearing errors, the pair's two values.
+    n_particles = particles.shape[1]
+    plain = kind == kernels.KIND_GAUSSIAN and params[2] <= 0.0  # the default: no outlier mixture, no logs
+    direction, first, second = buffers[0], buffers[2], buffers[3]
     while k < end:
         pair = k + 1 < end and pair_next[k]
-        dx = anchors[k, 0] - px
-        dy = anchors[k, 1] - py
-        direction = math.atan2(dy, dx)
-        distance = math.sqrt(dx * dx + dy * dy)
-        bearing = direction - ptheta if robot_observes[k] else direction + math.pi - anchors[k, 2]
-        value = _term_value(
-            measured_range[k] - distance, _wrap(measured_bearing[k] - bearing), var_r[k], var_b[k], norm[k], params, kind
-        )
+        ax, ay = anchors[k, 0], anchors[k, 1]
+        for m in range(n_particles):
+            direction[m] = math.atan2(ay - particles[b, m, 1], ax - particles[b, m, 0])
+        _term_values(particles, b, k, ax, ay, anchors, robot_observes, measured_range, measured_bearing, var_r, var_b,
+                     norm, params, kind, plain, buffers, first)  # fmt: skip
         if pair:
+            _term_values(particles, b, k + 1, ax, ay, anchors, robot_observes, measured_range, measured_bearing, var_r,
+                         var_b, norm, params, kind, plain, buffers, second)  # fmt: skip
+            for m in range(n_particles):
+                acc[m] += first[m] + second[m]
+            k += 2
+        else:
+            for m in range(n_particles):
+                acc[m] += first[m]
             k += 1
-            bearing = direction - ptheta if robot_observes[k] else direction + math.pi - anchors[k, 2]
-            value += _term_value(
-                measured_range[k] - distance, _wrap(measured_bearing[k] - bearing), var_r[k], var_b[k], norm[k], params, kind
-            )
-        total += value
-        k += 1
-    return total
+
+
+def _term_values(
+    particles: np.ndarray, b: int, k: int, ax: float, ay: float, anchors: np.ndarray, robot_observes: np.ndarray,
+    measured_range: np.ndarray, measured_bearing: np.ndarray, var_r: np.ndarray, var_b: np.ndarray, norm: np.ndarray,
+    params: np.ndarray, kind: int, plain: bool, buffers: np.ndarray, out: np.ndarray,
+) -> None:
+    # Term k's log likelihood at every particle of row b into out (M,), given buffers[0] = the atan2 directions
+    # to its anchor at (ax, ay). The bearing error is _wrap's, as selects wherever its fmod is one float
+    # operation (see _wrap), and _wrap itself in a scalar pass when some shifted angle is outside [-2 pi, 4 pi).
+    n_particles = particles.shape[1]
+    direction, wrapped = buffers[0], buffers[1]
+    observes, measured, reference = robot_observes[k], measured_range[k], measured_bearing[k]
+    anchor_theta = anchors[k, 2]
+    outside = False
+    for m in range(n_particles):
+        bearing = direction[m] - particles[b, m, 2] if observes else direction[m] + math.pi - anchor_theta
+        shifted = math.pi - (reference - bearing)
+        outside |= (shifted < -_TWO_PI) | (shifted >= _FOUR_PI) | (shifted != shifted)
+        folded = shifted + _TWO_PI if shifted < 0.0 else shifted
+        folded = folded - _TWO_PI if shifted >= _TWO_PI else folded
+        wrapped[m] = math.pi - folded
+    if outside:
+        for m in range(n_particles):
+            bearing = direction[m] - particles[b, m, 2] if observes else direction[m] + math.pi - anchor_theta
+            wrapped[m] = _wrap(reference - bearing)
+    vr, vb, nk = var_r[k], var_b[k], norm[k]
+    for m in range(n_particles):
+        dx = ax - particles[b, m, 0]
+        dy = ay - particles[b, m, 1]
+        error_r = measured - math.sqrt(dx * dx + dy * dy)
+        if plain:
+            out[m] = nk - 0.5 * (error_r * error_r / vr + wrapped[m] * wrapped[m] / vb)
+        else:
+            out[m] = _term_value(error_r, wrapped[m], vr, vb, nk, params, kind)
 
 
 def _row_log_likelihood(
@@ -89,13 +127,15 @@ def _row_log_likelihood(
         norm[k] = -0.5 * (math.log(var_r[k]) + math.log(var_b[k])) - _LOG_2PI
     for r in prange(rows.shape[0]):
         b = rows[r]
+        first = np.zeros(n_particles)
+        second = np.zeros(n_particles)
+        buffers = np.empty((4, n_particles))
+        _add_group(particles, b, starts[r], splits[r], anchors, robot_observes, measured_range, measured_bearing, var_r,
+                   var_b, norm, params, kind, pair_next, first, buffers)  # fmt: skip
+        _add_group(particles, b, splits[r], starts[r + 1], anchors, robot_observes, measured_range, measured_bearing,
+                   var_r, var_b, norm, params, kind, pair_next, second, buffers)  # fmt: skip
         for m in range(n_particles):
-            px, py, ptheta = particles[b, m, 0], particles[b, m, 1], particles[b, m, 2]
-            first = _group_sum(px, py, ptheta, starts[r], splits[r], anchors, robot_observes, measured_range,
-                               measured_bearing, var_r, var_b, norm, params, kind, pair_next)  # fmt: skip
-            second = _group_sum(px, py, ptheta, splits[r], starts[r + 1], anchors, robot_observes, measured_range,
-                                measured_bearing, var_r, var_b, norm, params, kind, pair_next)  # fmt: skip
-            out[b, m] = (0.0 + first) + second
+            out[b, m] = (0.0 + first[m]) + second[m]
 
 
 def _add_and_normalize_rows(log_weights: np.ndarray, log_likelihood: np.ndarray, rows: np.ndarray, rejected: np.ndarray) -> None:
@@ -126,7 +166,8 @@ _add_and_normalize_rows_parallel: Any = _add_and_normalize_rows
 if kernels.AVAILABLE:  # the njit dispatchers replace the plain functions (the plain ones serve without numba)
     import numba
 
-    _group_sum = numba.njit(cache=True, inline="always")(_group_sum)
+    _add_group = numba.njit(cache=True, inline="always")(_add_group)
+    _term_values = numba.njit(cache=True, inline="always")(_term_values)
     _row_log_likelihood_serial = numba.njit(cache=True)(_row_log_likelihood)
     _row_log_likelihood_parallel = numba.njit(cache=True, parallel=True)(threaded_twin(_row_log_likelihood))
     _add_and_normalize_rows_serial = numba.njit(cache=True)(_add_and_normalize_rows)
