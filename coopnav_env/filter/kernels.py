@@ -326,9 +326,9 @@ def _pose_mean_row(
             sc += w * math.cos(particles[b, m, 2])
     mx, my, mtheta = sx / total, sy / total, math.atan2(ss, sc)
     mean[out, 0], mean[out, 1], mean[out, 2] = mx, my, mtheta
-    for i in range(3):
-        for j in range(3):
-            cov[out, i, j] = 0.0
+    # Sums in locals, not in cov: the compiler cannot rule out that cov aliases the particles, so sums in cov
+    # would be stored and reloaded every particle. The same additions in the same order.
+    c00 = c01 = c02 = c11 = c12 = c22 = 0.0
     for m in range(n_particles):
         w = weights[r, m]
         if w > threshold:
@@ -336,13 +336,15 @@ def _pose_mean_row(
             r0 = particles[b, m, 0] - mx
             r1 = particles[b, m, 1] - my
             r2 = _wrap(particles[b, m, 2] - mtheta)
-            cov[out, 0, 0] += w * r0 * r0
-            cov[out, 0, 1] += w * r0 * r1
-            cov[out, 0, 2] += w * r0 * r2
-            cov[out, 1, 1] += w * r1 * r1
-            cov[out, 1, 2] += w * r1 * r2
-            cov[out, 2, 2] += w * r2 * r2
-    cov[out, 1, 0], cov[out, 2, 0], cov[out, 2, 1] = cov[out, 0, 1], cov[out, 0, 2], cov[out, 1, 2]
+            c00 += w * r0 * r0
+            c01 += w * r0 * r1
+            c02 += w * r0 * r2
+            c11 += w * r1 * r1
+            c12 += w * r1 * r2
+            c22 += w * r2 * r2
+    cov[out, 0, 0], cov[out, 0, 1], cov[out, 0, 2] = c00, c01, c02
+    cov[out, 1, 0], cov[out, 1, 1], cov[out, 1, 2] = c01, c11, c12
+    cov[out, 2, 0], cov[out, 2, 1], cov[out, 2, 2] = c02, c12, c22
 
 
 def _resample_roughen(
