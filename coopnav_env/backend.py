@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import os
 import types
 from collections.abc import Callable
 from typing import Any
@@ -10,6 +11,13 @@ from typing import Any
 from coopnav_env.config import BACKENDS
 
 NUMBA_AVAILABLE = importlib.util.find_spec("numba") is not None
+
+# numba's threaded kernels run on libgomp, whose idle workers spin (~300k iterations) after each kernel
+# for the next one. Between this package's kernels Python runs for milliseconds, so the spinning worker
+# burns a core for nothing (half the process's CPU time at 64 envs) and, on a shared machine, takes it
+# from the main thread. Passive workers sleep at once; results do not depend on it. libgomp reads the
+# variable when it loads (numba loads it at the first threaded kernel); a value already set wins.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 
 def resolve_backend(backend: str) -> str:

@@ -185,3 +185,27 @@ def test_term_major_likelihood_has_the_particle_major_bits(kind: str) -> None:
     _reference_row_log_likelihood(particles, *args, expected)
     np.testing.assert_array_equal(out, expected)
     assert (out[[1, 3]] == 7.0).all()  # rows without terms are left alone
+
+
+def test_threaded_kernels_leave_no_spinning_worker_behind() -> None:
+    # After a threaded kernel, an idle libgomp worker would spin while Python runs the rest of the step.
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import os, time, numpy as np\n"
+        "from coopnav_env.filter import kernels\n"
+        "p = np.zeros((32, 1024, 3)); w = np.full((32, 1024), 1 / 1024)\n"
+        "kernels.weighted_pose_mean_parallel(p, w, 0.0, np.empty((32, 3)), np.empty((32, 3, 3)))\n"
+        "start = time.process_time(); time.sleep(0.3)\n"
+        "print(os.environ['OMP_WAIT_POLICY'], time.process_time() - start)\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    policy, idle_cpu = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                                      check=True).stdout.split()  # fmt: skip
+    assert policy == "PASSIVE"
+    assert float(idle_cpu) < 1e-3  # libgomp's default spin after a kernel takes ~4 ms of CPU here (0.04 ms passive)
+    chosen = subprocess.run([sys.executable, "-c", code], env={**env, "OMP_WAIT_POLICY": "ACTIVE"}, capture_output=True,
+                            text=True, check=True).stdout.split()[0]  # fmt: skip
+    assert chosen == "ACTIVE"  # the user's choice wins
