@@ -54,6 +54,8 @@ class FilterBank:
         self.particles: FloatArray = np.zeros((n_envs * n_filters, n_particles, 3))
         self.log_weights: FloatArray = np.full((n_envs * n_filters, n_particles), -np.log(n_particles))
         self.rejected_updates = np.zeros(n_envs * n_filters, dtype=np.int64)
+        # Each filter's per-particle speed scales (ParticleFilter.speed_scale), when it has them.
+        self.speed_scale: FloatArray = np.ones((n_envs * n_filters, n_particles))
         self._noise = np.empty((n_envs * n_filters, n_particles, 2))
 
     def _rows(self, e: int) -> slice:
@@ -72,6 +74,13 @@ class FilterBank:
             if pf.rejected_updates.base is not self.rejected_updates:
                 self.rejected_updates[rows] = pf.rejected_updates
                 pf.rejected_updates = self.rejected_updates[rows]
+            if pf.speed_scale is not None and pf.speed_scale.base is not self.speed_scale:
+                self.speed_scale[rows] = pf.speed_scale
+                pf.speed_scale = self.speed_scale[rows]
+
+    def _scaled(self, filters: Sequence[ParticleFilter]) -> bool:
+        """Whether every filter has speed scales, as views on :attr:`speed_scale` (after :meth:`sync`)."""
+        return all(pf.speed_scale is not None and pf.speed_scale.base is self.speed_scale for pf in filters)
 
     def predict(
         self,
@@ -92,10 +101,14 @@ class FilterBank:
             self.sync(filters)
             return
         for e, pf in enumerate(filters):
-            rows = self._rows(e)
-            pf.rng.standard_normal(out=self._noise[rows])
-            if pf.speed_scale is not None:
-                fold_speed_scale(self._noise[rows], pf.speed_scale, controls[rows], control_std[rows])
+            kernels.standard_normal(pf.rng, self._noise[self._rows(e)])
+        if self._scaled(filters):  # the fold is elementwise: one call for all rows gives each env's numbers
+            fold_speed_scale(self._noise, self.speed_scale, controls, control_std)
+        else:
+            for e, pf in enumerate(filters):
+                if pf.speed_scale is not None:
+                    rows = self._rows(e)
+                    fold_speed_scale(self._noise[rows], pf.speed_scale, controls[rows], control_std[rows])
         limit = math.inf if second_limit is None else float(second_limit)
         predict_kernel(self.particles)(
             self.particles, np.ascontiguousarray(controls, dtype=np.float64),
@@ -265,11 +278,15 @@ class FilterBank:
         kernels.gather_rows(self.particles, chosen, indexes)
         self.log_weights[chosen] = -np.log(n_particles)
         followed = [None] * len(filters)
+        scaled = self._scaled(filters)
+        if scaled:  # a gather: one call for all rows
+            self.speed_scale[chosen] = np.take_along_axis(self.speed_scale[chosen], indexes, axis=1)
         for i, e in enumerate(envs.tolist()):
             part = slice(bounds[i], bounds[i + 1])
             own_rows, own_indexes = chosen[part] - e * self.n_filters, indexes[part]
             followed[e] = (own_rows, own_indexes)
-            filters[e].gather_speed_scale(own_rows, own_indexes)
+            if not scaled:
+                filters[e].gather_speed_scale(own_rows, own_indexes)
         if roughening_scale <= 0:
             return followed
         clouds = self.particles[chosen]

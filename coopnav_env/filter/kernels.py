@@ -427,6 +427,26 @@ def _predict_estimate(
     weighted_pose_mean(particles, weights, min_weight, mean, cov)
 
 
+def _fill_standard_normal(rng: np.random.Generator, flat: np.ndarray) -> None:
+    for i in range(flat.shape[0]):
+        flat[i] = rng.standard_normal()
+
+
+# From this many draws on, numba's inlined generator beats NumPy's fill loop (~5 against ~10 ns a draw) by
+# more than the ~8 us it costs to pass a Generator into a compiled function.
+FILL_MIN_DRAWS = 2048
+
+
+def standard_normal(rng: np.random.Generator, out: np.ndarray) -> np.ndarray:
+    """``rng.standard_normal(out=out)`` for a C-contiguous float64 ``out``: the same draws (numba's
+    Generator reproduces NumPy's stream), compiled when ``out`` is large. Returns ``out``."""
+    if AVAILABLE and out.size >= FILL_MIN_DRAWS:
+        fill_standard_normal(rng, out.reshape(-1))
+    else:
+        rng.standard_normal(out=out)
+    return out
+
+
 # The plain function, for Python callers (a dispatcher's call costs more than its arithmetic here).
 logaddexp_python = logaddexp
 
@@ -457,10 +477,12 @@ if AVAILABLE:
     systematic_resample_rows = numba.njit(cache=True)(_systematic_resample_rows)
     gather_rows = numba.njit(cache=True)(_gather_rows)
     resample_roughen = numba.njit(cache=True)(_resample_roughen)
+    fill_standard_normal = numba.njit(cache=True)(_fill_standard_normal)
 else:  # pragma: no cover
     systematic_resample_rows = _systematic_resample_rows  # type: ignore[assignment]
     gather_rows = _gather_rows  # type: ignore[assignment]
     resample_roughen = _resample_roughen  # type: ignore[assignment]
+    fill_standard_normal = _fill_standard_normal  # type: ignore[assignment]
     weighted_pose_mean_rows = _weighted_pose_mean_rows  # type: ignore[assignment]
     predict = predict_parallel = _predict  # type: ignore[assignment]
     predict_rows_drawn = _predict_rows_drawn  # type: ignore[assignment]

@@ -97,7 +97,7 @@ def roughening_jitter(
         _, covariance = weighted_pose_mean(particles, np.full((n_rows, n_particles), 1.0 / n_particles), 0.0)
     covariance = covariance + np.diag(np.asarray(min_std, dtype=np.float64) ** 2)[None]
     factor = np.linalg.cholesky(covariance)
-    draws = rng.standard_normal((n_rows, n_particles, 3))
+    draws = kernels.standard_normal(rng, np.empty((n_rows, n_particles, 3)))
     # (L z) for every particle as one batched matmul: the same sum as einsum("bij,bmj->bmi"), ~8x faster.
     return scale * regularization_bandwidth(n_particles) * (draws @ np.swapaxes(factor, -1, -2))
 
@@ -236,7 +236,7 @@ class ParticleFilter:
         if rows is not None:
             self._predict_rows(model, np.asarray(rows, dtype=np.int64), controls, control_std, dt, limit)
             return
-        noise = self.rng.standard_normal((*self.particles.shape[:2], 2))
+        noise = kernels.standard_normal(self.rng, np.empty((*self.particles.shape[:2], 2)))
         if self.speed_scale is not None:
             fold_speed_scale(noise, self.speed_scale, controls, control_std)
         if self.backend == "numba" and motion is not None:
@@ -425,7 +425,8 @@ class ParticleFilter:
             return
         spread = np.maximum(self.speed_scale[rows].std(axis=1, keepdims=True), 0.1 * self.speed_scale_std)
         bandwidth = scale * regularization_bandwidth(self.n_particles)
-        self.speed_scale[rows] += bandwidth * spread * self.rng.standard_normal((len(rows), self.n_particles))
+        draws = kernels.standard_normal(self.rng, np.empty((len(rows), self.n_particles)))
+        self.speed_scale[rows] += bandwidth * spread * draws
 
     def estimate(self, min_weight: float = 0.0, rows: IntArray | None = None) -> tuple[FloatArray, FloatArray]:
         """Pose estimate ``(B, 3)`` and covariance ``(B, 3, 3)`` (eq. 4); of filters ``rows (R,)`` only if given."""
