@@ -10,6 +10,7 @@ thread count. Nothing here draws random numbers.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -22,8 +23,9 @@ from coopnav_env.filter.likelihood import _LOG_2PI as _LOG_2PI_NUMPY
 from coopnav_env.filter.likelihood import MeasurementModel
 
 
+@functools.lru_cache(maxsize=16)
 def kernel_parameters(model: MeasurementModel) -> tuple[np.ndarray, int]:
-    """The likelihood kernels' ``params`` array and ``kind`` for ``model``."""
+    """The likelihood kernels' ``params`` array and ``kind`` for ``model`` (cached: callers must not write to it)."""
     params = np.array([
         model.range_sigma_m, model.bearing_sigma_rad, model.outlier_probability,
         -np.log(model.outlier_range_max_m) - _LOG_2PI_NUMPY, model.kappa_range, model.kappa_bearing, model.eta,

@@ -115,16 +115,19 @@ class FilterBank:
             np.ascontiguousarray(control_std, dtype=np.float64), self._noise, *motion, dt, limit,
         )  # fmt: skip
 
-    def estimate(self, filters: Sequence[ParticleFilter], min_weight: float = 0.0) -> tuple[FloatArray, FloatArray]:
-        """Means ``(E*B, 3)`` and covariances ``(E*B, 3, 3)`` of every filter (eq. 4), one kernel call."""
+    def estimate(
+        self, filters: Sequence[ParticleFilter], min_weight: float = 0.0
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Means ``(E*B, 3)``, covariances ``(E*B, 3, 3)`` (eq. 4, one kernel call) and ESS ``(E*B,)`` of every filter."""
         self.sync(filters)
+        weights = np.exp(self.log_weights)  # once for both
         if not all(pf.backend == "numba" for pf in filters):
             parts = [pf.estimate(min_weight) for pf in filters]
-            return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+            return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]), effective_sample_size(weights)
         n_rows = self.particles.shape[0]
         mean, covariance = np.empty((n_rows, 3)), np.empty((n_rows, 3, 3))
-        mean_kernel(self.particles)(self.particles, np.exp(self.log_weights), float(min_weight), mean, covariance)
-        return mean, covariance
+        mean_kernel(self.particles)(self.particles, weights, float(min_weight), mean, covariance)
+        return mean, covariance, effective_sample_size(weights)
 
     def can_batch(self, filters: Sequence[ParticleFilter]) -> bool:
         """Whether the batched kernels serve ``filters`` (numba available, every filter on the numba backend)."""
@@ -207,8 +210,8 @@ class FilterBank:
         bearings = np.concatenate([group.bearings for _, group, _, _ in groups])[order]
         covariances = np.concatenate([covs for *_, covs in groups])[order] if anchor_uncertainty else None
         range_var, bearing_var = extra_variances(len(row_of), observes, ranges, covariances)
-        rows, starts = np.unique(row_of, return_index=True)
-        ends = np.append(starts[1:], len(row_of))
+        starts = np.flatnonzero(np.concatenate(([True], row_of[1:] != row_of[:-1])))  # row_of is sorted
+        rows, bounds = row_of[starts], np.append(starts, len(row_of))
         # A row's first-group terms end where its second group (beacon terms) begins.
         splits = starts + np.add.reduceat(group_of == 0, starts)
         pair_next = np.zeros(len(row_of), dtype=np.bool_)
@@ -216,7 +219,7 @@ class FilterBank:
         pair_next[:-1] = same_group & np.all(anchors[:-1] == anchors[1:], axis=1)
         params, kind = batch_kernels.kernel_parameters(model)
         batch_kernels.row_log_likelihood(
-            self.particles, rows.astype(np.int64), np.append(starts, ends[-1]).astype(np.int64), splits.astype(np.int64), anchors,
+            self.particles, rows.astype(np.int64), bounds.astype(np.int64), splits.astype(np.int64), anchors,
             observes, ranges, bearings, range_var, bearing_var, params, kind, pair_next, total,
         )  # fmt: skip
         return self._add_sessions(total, pendings)
@@ -298,8 +301,3 @@ class FilterBank:
         clouds[..., 2] = wrap_angle(clouds[..., 2])
         self.particles[chosen] = clouds
         return followed
-
-    def effective_sample_size(self) -> FloatArray:
-        """ESS ``(E*B,)`` of every row (eq. 2-3)."""
-        return effective_sample_size(np.exp(self.log_weights))
-

@@ -57,6 +57,10 @@ from coopnav_env.filter.terms import Term, TermBatch, select_terms
 __all__ = ["CooperativeLocalizer", "PendingUpdate", "Term", "TermBatch", "select_terms"]
 
 
+def _term_order(term: Term) -> tuple[int, bool]:
+    return term.anchor, term.robot_observes
+
+
 @dataclass
 class PendingUpdate:
     """A step's multiplied terms, selected but not yet evaluated (see :meth:`CooperativeLocalizer.prepare_update`).
@@ -217,28 +221,31 @@ class CooperativeLocalizer:
         self.odometer += np.abs(controls[:, 0]) * dt
         updating = np.abs(controls[:, 0]) > 1e-9 if config.update_only_when_moving else np.ones(self.n_robots, dtype=bool)
         robots, anchors, observes = [], [], []
-        self.terms_used[:] = 0
         flags = detections.visible.tolist()
+        # Without a re-use distance the guard passes every term (odometers only grow), so it is not evaluated.
+        guarded = config.teammate_reuse_distance_m > 0
         for robot in np.flatnonzero(updating).tolist():
-            terms = [t for t in select_terms(flags, robot, self.fusion_rules[robot], self.propagators[robot])
-                     if t.anchor == BEACON or self._may_fuse(robot, t.anchor - 1)]
+            terms = select_terms(flags, robot, self.fusion_rules[robot], self.propagators[robot])
+            if guarded:
+                terms = [t for t in terms if t.anchor == BEACON or self._may_fuse(robot, t.anchor - 1)]
             # Adjacent directions of one observation share their geometry (and teammate draw) in the kernel.
-            for term in sorted(terms, key=lambda t: (t.anchor, t.robot_observes)):
+            for term in sorted(terms, key=_term_order):
                 robots.append(robot)
                 anchors.append(term.anchor)
                 observes.append(term.robot_observes)
-                self.terms_used[robot, 0 if term.anchor == BEACON else 1] += 1
-                if term.anchor != BEACON:
-                    self.fused_at[robot, term.anchor - 1] = self.odometer[robot] + self.odometer[term.anchor - 1]
         self.updated = np.zeros(self.n_robots, dtype=bool)
+        robot_idx = np.asarray(robots, dtype=np.int64)
+        anchor_idx = np.asarray(anchors, dtype=np.int64)
+        teammate = anchor_idx != BEACON
+        self.terms_used[:, 0] = np.bincount(robot_idx[~teammate], minlength=self.n_robots)
+        self.terms_used[:, 1] = np.bincount(robot_idx[teammate], minlength=self.n_robots)
         if not robots:
             return None
-        robot_idx = np.asarray(robots)
-        anchor_idx = np.asarray(anchors)
+        fusing, mates = robot_idx[teammate], anchor_idx[teammate] - 1
+        self.fused_at[fusing, mates] = self.odometer[fusing] + self.odometer[mates]
         robot_observes = np.asarray(observes, dtype=bool)
         observer = np.where(robot_observes, robot_idx + 1, anchor_idx)
         target = np.where(robot_observes, anchor_idx, robot_idx + 1)
-        teammate = anchor_idx != BEACON
         batch = TermBatch(robot_idx, anchor_idx, robot_observes, detections.ranges[observer, target],
                           detections.bearings[observer, target])  # fmt: skip
         # Intersected terms update the weights themselves, a teammate at a time, and session terms are

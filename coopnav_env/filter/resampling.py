@@ -77,7 +77,10 @@ def effective_sample_size(weights: FloatArray) -> FloatArray:
     """
     weights = np.asarray(weights, dtype=np.float64)
     m = weights.shape[-1]
-    cv2 = np.mean((m * weights - 1.0) ** 2, axis=-1)
+    spread = np.multiply(weights, m)  # (m w - 1)^2 in one buffer: the same operations as the expression
+    spread -= 1.0
+    np.square(spread, out=spread)
+    cv2 = np.mean(spread, axis=-1)
     return m / (1.0 + cv2)
 
 

@@ -290,8 +290,7 @@ class BatchEngine:
                         loc.inject(self.detections.env(e), pending.mask)
         for e, loc in enumerate(localizers):
             loc.finish_step(commands[e])
-        mean, covariance = bank.estimate(filters, config.filter.estimate_min_weight)
-        ess = bank.effective_sample_size()
+        mean, covariance, ess = bank.estimate(filters, config.filter.estimate_min_weight)
         for e, localizer in enumerate(localizers):
             rows = slice(e * n, (e + 1) * n)
             localizer.estimates, localizer.covariances = mean[rows], covariance[rows]
