@@ -220,3 +220,38 @@ def test_particle_steering_is_clipped_like_the_true_one(backend: str) -> None:
     pf.initialize(np.zeros((1, 3)), np.zeros(3))
     pf.predict(BicycleModel(wheelbase), controls, std, dt)
     assert pf.particles[0, :, 2].max() > dt * np.tan(limit) / wheelbase + 1e-3  # without the limit they turn further
+
+
+@pytest.mark.skipif(not kernels.AVAILABLE, reason="numba kernels")
+@pytest.mark.parametrize("shape", [(3, 1024, 2), (5, 7), (4, 256, 3)])
+def test_compiled_normal_draws_are_numpys_stream(shape: tuple[int, ...]) -> None:
+    # Large draws go through numba's generator, small ones through NumPy's: both give rng.standard_normal's numbers.
+    assert (np.prod(shape) >= kernels.FILL_MIN_DRAWS) == (shape[0] != 5)
+    ours, theirs = np.random.default_rng(3), np.random.default_rng(3)
+    for _ in range(3):
+        drawn = kernels.standard_normal(ours, np.empty(shape))
+        np.testing.assert_array_equal(drawn, theirs.standard_normal(shape))
+    assert ours.random() == theirs.random()  # both generators left in the same state
+
+
+@pytest.mark.skipif(not kernels.AVAILABLE, reason="numba kernels")
+@pytest.mark.parametrize("threaded", [False, True])
+def test_predict_kernel_folds_speed_scales_as_fold_speed_scale(threaded: bool) -> None:
+    # The kernel adds (s - 1) v / std to each speed draw itself; the reference folds the draws first.
+    from coopnav_env.filter.particle_filter import NO_SPEED_SCALE, fold_speed_scale, speed_scale_gain
+
+    rng = np.random.default_rng(4)
+    rows = 24 if threaded else 3
+    particles = rng.normal(size=(rows, 1024, 3))
+    controls = rng.uniform(-1.0, 1.0, (rows, 2))
+    controls[0, 0] = 0.0  # a robot at rest: no displacement to scale
+    control_std = np.abs(controls) * 0.1 + np.array([0.0, 0.05])
+    noise, scale = rng.standard_normal((rows, 1024, 2)), 1.0 + 0.02 * rng.standard_normal((rows, 1024))
+    kernel = kernels.predict_parallel if threaded else kernels.predict
+    fused, reference = particles.copy(), particles.copy()
+    kernel(fused, controls, control_std, noise, scale, speed_scale_gain(controls, control_std), 0, 0.3, 0.1, 0.5)
+    folded = noise.copy()
+    fold_speed_scale(folded, scale, controls, control_std)
+    kernel(reference, controls, control_std, folded, NO_SPEED_SCALE, np.zeros(rows), 0, 0.3, 0.1, 0.5)
+    np.testing.assert_array_equal(fused, reference)
+    assert not np.array_equal(folded, noise)  # the scales did change the draws

@@ -25,12 +25,14 @@ from coopnav_env.filter.likelihood import MeasurementModel, extra_variances
 from coopnav_env.filter.localization import PendingUpdate
 from coopnav_env.filter.measurements import BEACON
 from coopnav_env.filter.particle_filter import (
+    NO_SPEED_SCALE,
     ParticleFilter,
     fold_speed_scale,
     kernel_motion,
     mean_kernel,
     predict_kernel,
     roughening_jitter,
+    speed_scale_gain,
     weighted_pose_mean,
 )
 from coopnav_env.filter.resampling import effective_sample_size, systematic_resample
@@ -102,17 +104,20 @@ class FilterBank:
             return
         for e, pf in enumerate(filters):
             kernels.standard_normal(pf.rng, self._noise[self._rows(e)])
-        if self._scaled(filters):  # the fold is elementwise: one call for all rows gives each env's numbers
-            fold_speed_scale(self._noise, self.speed_scale, controls, control_std)
-        else:
+        scale = NO_SPEED_SCALE
+        if self._scaled(filters):  # the kernel folds the speed scales into the draws
+            scale = self.speed_scale
+        elif any(pf.speed_scale is not None for pf in filters):
             for e, pf in enumerate(filters):
                 if pf.speed_scale is not None:
                     rows = self._rows(e)
                     fold_speed_scale(self._noise[rows], pf.speed_scale, controls[rows], control_std[rows])
+        controls = np.ascontiguousarray(controls, dtype=np.float64)
+        control_std = np.ascontiguousarray(control_std, dtype=np.float64)
         limit = math.inf if second_limit is None else float(second_limit)
         predict_kernel(self.particles)(
-            self.particles, np.ascontiguousarray(controls, dtype=np.float64),
-            np.ascontiguousarray(control_std, dtype=np.float64), self._noise, *motion, dt, limit,
+            self.particles, controls, control_std, self._noise, scale, speed_scale_gain(controls, control_std), *motion,
+            dt, limit,
         )  # fmt: skip
 
     def estimate(

@@ -55,6 +55,8 @@ def _predict(
     controls: np.ndarray,
     control_std: np.ndarray,
     noise: np.ndarray,
+    speed_scale: np.ndarray,
+    scale_gain: np.ndarray,
     yaw_mode: int,
     wheelbase: float,
     dt: float,
@@ -62,9 +64,12 @@ def _predict(
 ) -> None:
     # noise (B, M, 2): standard normals drawn by the caller from each filter's generator (bulk
     # draws give the stream per-particle draws would, and leave the threaded rows free of RNG state).
-    # second_limit: |u1| is clipped to it (the steering stop; math.inf for none).
+    # speed_scale (B, M), scale_gain (B,): each particle's speed scale, folded into its speed draw as
+    # particle_filter.fold_speed_scale does (speed_scale (0, 0): none). second_limit: |u1| is clipped to it
+    # (the steering stop; math.inf for none).
     for b in prange(particles.shape[0]):
-        _advance_row(particles, b, controls, control_std, noise, b, yaw_mode, wheelbase, dt, second_limit)
+        _advance_row(particles, b, controls, control_std, noise, speed_scale, scale_gain, b, yaw_mode, wheelbase, dt,
+                     second_limit)  # fmt: skip
 
 
 def _predict_rows_drawn(
@@ -94,15 +99,19 @@ def _advance_row(
     controls: np.ndarray,
     control_std: np.ndarray,
     noise: np.ndarray,
+    speed_scale: np.ndarray,
+    scale_gain: np.ndarray,
     r: int,
     yaw_mode: int,
     wheelbase: float,
     dt: float,
     second_limit: float,
 ) -> None:
-    # Filter b's particles under input row r of controls, control_std and noise.
+    # Filter b's particles under input row r of controls, control_std, noise and the speed scales (see _predict).
+    scaled = speed_scale.shape[0] > 0
     for m in range(particles.shape[1]):
-        speed = controls[r, 0] + control_std[r, 0] * noise[r, m, 0]
+        draw = noise[r, m, 0] + (speed_scale[r, m] - 1.0) * scale_gain[r] if scaled else noise[r, m, 0]
+        speed = controls[r, 0] + control_std[r, 0] * draw
         second = controls[r, 1] + control_std[r, 1] * noise[r, m, 1]
         _advance(particles, b, m, speed, second, yaw_mode, wheelbase, dt, second_limit)
 

@@ -105,14 +105,22 @@ def roughening_jitter(
 def fold_speed_scale(noise: FloatArray, speed_scale: FloatArray, controls: FloatArray, control_std: FloatArray) -> None:
     """Add each particle's speed scale error to its standard-normal speed draw ``noise (B, M, 2)``, in place.
 
-    The predict kernels compute ``v + std * n``; ``n + (s - 1) v / std`` turns that into
-    ``s v + std * n`` without a kernel of its own. A robot at rest (``std = 0``) has no
-    displacement to scale.
+    The predict step computes ``v + std * n``; ``n + (s - 1) v / std`` turns that into
+    ``s v + std * n``. A robot at rest (``std = 0``) has no displacement to scale. The
+    predict kernel does the same addition itself (``kernels._predict``, :func:`speed_scale_gain`).
     """
+    noise[..., 0] += (speed_scale - 1.0) * speed_scale_gain(controls, control_std)[:, None]
+
+
+def speed_scale_gain(controls: FloatArray, control_std: FloatArray) -> FloatArray:
+    """``v / std`` per row ``(B,)`` of :func:`fold_speed_scale` (0 for a robot at rest)."""
     std = control_std[:, 0]
     moving = std > 0
-    per_std = np.where(moving, controls[:, 0] / np.where(moving, std, 1.0), 0.0)
-    noise[..., 0] += (speed_scale - 1.0) * per_std[:, None]
+    return np.where(moving, controls[:, 0] / np.where(moving, std, 1.0), 0.0)
+
+
+NO_SPEED_SCALE = np.zeros((0, 0))
+"""The predict kernel's ``speed_scale`` for filters without speed scales."""
 
 
 def _parallel(particles: FloatArray) -> bool:
@@ -237,11 +245,13 @@ class ParticleFilter:
             self._predict_rows(model, np.asarray(rows, dtype=np.int64), controls, control_std, dt, limit)
             return
         noise = kernels.standard_normal(self.rng, np.empty((*self.particles.shape[:2], 2)))
+        if self.backend == "numba" and motion is not None:
+            scale = NO_SPEED_SCALE if self.speed_scale is None else self.speed_scale
+            gain = speed_scale_gain(controls, control_std)
+            predict_kernel(self.particles)(self.particles, controls, control_std, noise, scale, gain, *motion, dt, limit)
+            return
         if self.speed_scale is not None:
             fold_speed_scale(noise, self.speed_scale, controls, control_std)
-        if self.backend == "numba" and motion is not None:
-            predict_kernel(self.particles)(self.particles, controls, control_std, noise, *motion, dt, limit)
-            return
         u = controls[:, None, :] + noise * control_std[:, None, :]
         self.particles = model.step(self.particles, u[..., 0], np.clip(u[..., 1], -limit, limit), dt)
 
