@@ -28,6 +28,7 @@ from coopnav_env.filter.particle_filter import (
     NO_SPEED_SCALE,
     ParticleFilter,
     fold_speed_scale,
+    jitter_speed_scale,
     kernel_motion,
     mean_kernel,
     predict_kernel,
@@ -299,10 +300,21 @@ class FilterBank:
             return followed
         clouds = self.particles[chosen]
         _, covariance = weighted_pose_mean(clouds, np.full(clouds.shape[:2], 1.0 / n_particles), 0.0)
-        for i, e in enumerate(envs.tolist()):  # after its offsets, env e draws its roughening noise
+        # After its offsets, env e draws its roughening noise, then its speed scales' (its own calls' order);
+        # the rest is row by row, so one call for all rows.
+        draws = np.empty((len(chosen), n_particles, 3))
+        scale_draws = np.empty((len(chosen), n_particles))
+        for i, e in enumerate(envs.tolist()):
             part = slice(bounds[i], bounds[i + 1])
-            clouds[part] += roughening_jitter(clouds[part], roughening_scale, min_std, filters[e].rng, covariance[part])
-            filters[e].roughen_speed_scale(chosen[part] - e * self.n_filters, roughening_scale)
+            kernels.standard_normal(filters[e].rng, draws[part])
+            if scaled:
+                kernels.standard_normal(filters[e].rng, scale_draws[part])
+            else:
+                filters[e].roughen_speed_scale(chosen[part] - e * self.n_filters, roughening_scale)
+        clouds += roughening_jitter(clouds, roughening_scale, min_std, None, covariance, draws)
+        if scaled:
+            prior_std = np.array([filters[e].speed_scale_std for e in env_of.tolist()])
+            jitter_speed_scale(self.speed_scale, chosen, roughening_scale, prior_std, scale_draws)
         clouds[..., 2] = wrap_angle(clouds[..., 2])
         self.particles[chosen] = clouds
         return followed

@@ -75,8 +75,9 @@ def roughening_jitter(
     particles: FloatArray,
     scale: float,
     min_std: FloatArray,
-    rng: np.random.Generator,
+    rng: np.random.Generator | None,
     covariance: FloatArray | None = None,
+    draws: FloatArray | None = None,
 ) -> FloatArray:
     """Gaussian jitter ``(B, M, 3)`` shaped like each cloud's spread, for roughening after resampling.
 
@@ -91,15 +92,33 @@ def roughening_jitter(
         rng: the filter's generator.
         covariance: ``(B, 3, 3)`` each cloud's covariance if the caller has it (e.g. from a
             kernel); None: computed here.
+        draws: ``(B, M, 3)`` the standard normals ``z`` if the caller drew them (from each
+            row's generator; ``rng`` is then unused); None: drawn from ``rng``.
     """
     n_rows, n_particles = particles.shape[:2]
     if covariance is None:
         _, covariance = weighted_pose_mean(particles, np.full((n_rows, n_particles), 1.0 / n_particles), 0.0)
     covariance = covariance + np.diag(np.asarray(min_std, dtype=np.float64) ** 2)[None]
     factor = np.linalg.cholesky(covariance)
-    draws = kernels.standard_normal(rng, np.empty((n_rows, n_particles, 3)))
+    if draws is None:
+        if rng is None:
+            raise ValueError("roughening_jitter needs rng or draws")
+        draws = kernels.standard_normal(rng, np.empty((n_rows, n_particles, 3)))
     # (L z) for every particle as one batched matmul: the same sum as einsum("bij,bmj->bmi"), ~8x faster.
     return scale * regularization_bandwidth(n_particles) * (draws @ np.swapaxes(factor, -1, -2))
+
+
+def jitter_speed_scale(
+    speed_scale: FloatArray, rows: IntArray, scale: float, prior_std: FloatArray, draws: FloatArray
+) -> None:
+    """Roughening of the speed scales ``speed_scale[rows]`` by standard normals ``draws (R, M)``, in place.
+
+    Each row's bandwidth times its scales' spread, floored at a tenth of its ``prior_std (R,)``
+    (:meth:`ParticleFilter.roughen_speed_scale`).
+    """
+    spread = np.maximum(speed_scale[rows].std(axis=1, keepdims=True), 0.1 * prior_std[:, None])
+    bandwidth = scale * regularization_bandwidth(speed_scale.shape[1])
+    speed_scale[rows] += bandwidth * spread * draws
 
 
 def fold_speed_scale(noise: FloatArray, speed_scale: FloatArray, controls: FloatArray, control_std: FloatArray) -> None:
@@ -433,10 +452,8 @@ class ParticleFilter:
         """
         if self.speed_scale is None or scale <= 0 or len(rows) == 0:
             return
-        spread = np.maximum(self.speed_scale[rows].std(axis=1, keepdims=True), 0.1 * self.speed_scale_std)
-        bandwidth = scale * regularization_bandwidth(self.n_particles)
         draws = kernels.standard_normal(self.rng, np.empty((len(rows), self.n_particles)))
-        self.speed_scale[rows] += bandwidth * spread * draws
+        jitter_speed_scale(self.speed_scale, rows, scale, np.full(len(rows), self.speed_scale_std), draws)
 
     def estimate(self, min_weight: float = 0.0, rows: IntArray | None = None) -> tuple[FloatArray, FloatArray]:
         """Pose estimate ``(B, 3)`` and covariance ``(B, 3, 3)`` (eq. 4); of filters ``rows (R,)`` only if given."""
