@@ -152,3 +152,20 @@ def test_presets_apply_under_explicit_keys_and_reject_unknown_names() -> None:
     assert back == FilterConfig()  # switching preset replaces the old preset's settings
     with pytest.raises(ConfigError, match=r"filter\.preset"):
         build_config(filter={"preset": "faithful"})
+
+
+def test_term_selection_follows_rule_changes_with_the_same_flags() -> None:
+    # Selections are remembered per (flags, moving robots, rules); a new rule must select anew.
+    loc = two_robots("consistent")
+    controls = np.array([[0.5, 0.0], [0.5, 0.0]])
+    sees = robot0_sees_robot1()
+    sees.visible[0, 2] = True  # and the beacon sees robot 1
+    loc.step(controls, 0.1, sees)
+    assert loc.terms_used.tolist() == [[0, 1], [1, 0]]  # beacon_first: robot 1 takes the beacon term only
+    loc.set_fusion_rule(1, "all")
+    loc.step(controls, 0.1, sees)
+    assert loc.terms_used.tolist() == [[0, 1], [1, 1]]
+    loc.set_fusion_rule(1, "none")
+    loc.step(controls, 0.1, sees)
+    assert loc.terms_used.tolist() == [[0, 1], [0, 0]]
+    assert loc.terms_used.flags.writeable  # the localizer's own counts, not the remembered selection's

@@ -61,6 +61,12 @@ def _term_order(term: Term) -> tuple[int, bool]:
     return term.anchor, term.robot_observes
 
 
+_Selection = tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_], NDArray[np.bool_], NDArray[np.int64]]
+# Term selections by (visibility flags, moving robots, rules, propagators), shared by every localizer.
+_SELECTIONS: dict[tuple[bytes, bytes, tuple[str, ...], tuple[int | None, ...]], _Selection] = {}
+_MAX_SELECTIONS = 4096
+
+
 @dataclass
 class PendingUpdate:
     """A step's multiplied terms, selected but not yet evaluated (see :meth:`CooperativeLocalizer.prepare_update`).
@@ -220,30 +226,13 @@ class CooperativeLocalizer:
             self.filter.predict(self.motion_model, controls, self.control_std(controls), dt, self.steering_limit)
         self.odometer += np.abs(controls[:, 0]) * dt
         updating = np.abs(controls[:, 0]) > 1e-9 if config.update_only_when_moving else np.ones(self.n_robots, dtype=bool)
-        robots, anchors, observes = [], [], []
-        flags = detections.visible.tolist()
-        # Without a re-use distance the guard passes every term (odometers only grow), so it is not evaluated.
-        guarded = config.teammate_reuse_distance_m > 0
-        for robot in np.flatnonzero(updating).tolist():
-            terms = select_terms(flags, robot, self.fusion_rules[robot], self.propagators[robot])
-            if guarded:
-                terms = [t for t in terms if t.anchor == BEACON or self._may_fuse(robot, t.anchor - 1)]
-            # Adjacent directions of one observation share their geometry (and teammate draw) in the kernel.
-            for term in sorted(terms, key=_term_order):
-                robots.append(robot)
-                anchors.append(term.anchor)
-                observes.append(term.robot_observes)
+        robot_idx, anchor_idx, robot_observes, teammate, terms_used = self._select(detections.visible, updating)
         self.updated = np.zeros(self.n_robots, dtype=bool)
-        robot_idx = np.asarray(robots, dtype=np.int64)
-        anchor_idx = np.asarray(anchors, dtype=np.int64)
-        teammate = anchor_idx != BEACON
-        self.terms_used[:, 0] = np.bincount(robot_idx[~teammate], minlength=self.n_robots)
-        self.terms_used[:, 1] = np.bincount(robot_idx[teammate], minlength=self.n_robots)
-        if not robots:
+        self.terms_used[:] = terms_used
+        if not len(robot_idx):
             return None
         fusing, mates = robot_idx[teammate], anchor_idx[teammate] - 1
         self.fused_at[fusing, mates] = self.odometer[fusing] + self.odometer[mates]
-        robot_observes = np.asarray(observes, dtype=bool)
         observer = np.where(robot_observes, robot_idx + 1, anchor_idx)
         target = np.where(robot_observes, anchor_idx, robot_idx + 1)
         batch = TermBatch(robot_idx, anchor_idx, robot_observes, detections.ranges[observer, target],
@@ -281,6 +270,40 @@ class CooperativeLocalizer:
         self.updated = mask
         deferred = (intersected, in_session) if defer_intersection else (None, None)
         return PendingUpdate(robot_idx, anchor_idx, mask, groups, poses, covariances, belief, sessions, *deferred)
+
+    def _select(self, visible: NDArray[np.bool_], updating: NDArray[np.bool_]) -> _Selection:
+        """This step's terms by the fusion rules (and the re-use guard): robots, anchors, directions, teammate
+        mask ``(K,)`` and the count of beacon and teammate terms per robot ``(N, 2)`` (read-only arrays)."""
+        # Without a re-use distance the guard passes every term (odometers only grow), so the terms are a
+        # function of the flags and rules alone and repeat from step to step: computed once per combination.
+        guarded = self.config.teammate_reuse_distance_m > 0
+        key = (visible.tobytes(), updating.tobytes(), tuple(self.fusion_rules), tuple(self.propagators))
+        if not guarded and (known := _SELECTIONS.get(key)) is not None:
+            return known
+        robots, anchors, observes = [], [], []
+        flags = visible.tolist()
+        for robot in np.flatnonzero(updating).tolist():
+            terms = select_terms(flags, robot, self.fusion_rules[robot], self.propagators[robot])
+            if guarded:
+                terms = [t for t in terms if t.anchor == BEACON or self._may_fuse(robot, t.anchor - 1)]
+            # Adjacent directions of one observation share their geometry (and teammate draw) in the kernel.
+            for term in sorted(terms, key=_term_order):
+                robots.append(robot)
+                anchors.append(term.anchor)
+                observes.append(term.robot_observes)
+        robot_idx = np.asarray(robots, dtype=np.int64)
+        anchor_idx = np.asarray(anchors, dtype=np.int64)
+        teammate = anchor_idx != BEACON
+        counts = np.stack([np.bincount(robot_idx[~teammate], minlength=self.n_robots),
+                           np.bincount(robot_idx[teammate], minlength=self.n_robots)], axis=1)  # fmt: skip
+        selection = (robot_idx, anchor_idx, np.asarray(observes, dtype=bool), teammate, counts)
+        for array in selection:
+            array.setflags(write=False)
+        if not guarded:
+            if len(_SELECTIONS) >= _MAX_SELECTIONS:
+                _SELECTIONS.clear()
+            _SELECTIONS[key] = selection
+        return selection
 
     def product_log_likelihood(self, pending: PendingUpdate) -> FloatArray:
         """The terms' log likelihood ``(N, M)``: teammate products, then beacon terms, then the sessions' increments."""
