@@ -409,6 +409,11 @@ class CooperativeLocalizer:
 
     def _count_fusions(self, robot_idx: NDArray[np.int64], anchor_idx: NDArray[np.int64]) -> None:
         teammate = anchor_idx != BEACON
+        if not teammate.any():  # only beacon terms: the robots they reweight start afresh, nothing else changes
+            independent = robot_idx
+            self.echoes[independent, :] = 0
+            self.echoes[:, independent] = 0
+            return
         fused = np.zeros((self.n_robots, self.n_robots), dtype=bool)
         fused[robot_idx[teammate], anchor_idx[teammate] - 1] = True
         mutual = fused & fused.T
