@@ -40,6 +40,7 @@ INFO_KEYS = (
     "seen_by_beacon", "sees_teammates", "beacon_terms", "teammate_terms", "injected", "collisions",
 )
 _ARRAY_KEYS = ("true_pose", "estimate", "covariance")
+assert INFO_KEYS[: len(_ARRAY_KEYS)] == _ARRAY_KEYS  # per_agent_infos builds each info in INFO_KEYS order
 _NEES_JITTER = 1e-9 * np.eye(3)  # keeps a collapsed cloud's covariance invertible in the NEES
 
 
@@ -52,12 +53,11 @@ def check_actions(parsed: FloatArray, agents: Sequence[str], warned: bool, stack
     Raises:
         ValueError: for a NaN or infinite entry.
     """
-    finite = np.isfinite(parsed).all(axis=-1)
-    if not finite.all():
-        where = np.argwhere(~finite)[0]
+    if not np.isfinite(parsed).all():  # then find the first bad action, to name it
+        where = np.argwhere(~np.isfinite(parsed).all(axis=-1))[0]
         env = f"env {int(where[0])}: " if len(where) > 1 else ""
         raise ValueError(f"{env}action of {agents[int(where[-1])]} is not finite: {parsed[tuple(where)].tolist()}")
-    if np.any(np.abs(parsed) > 1.0):
+    if np.abs(parsed).max(initial=0.0) > 1.0:
         if not warned:
             warnings.warn("actions outside [-1, 1] are clipped (warned once per env)", stacklevel=stacklevel)
             warned = True
@@ -71,11 +71,12 @@ def per_agent_infos(arrays: dict[str, np.ndarray], e: int, agents: Sequence[str]
     rows = [arrays[key][e] for key in _ARRAY_KEYS]
     infos = {}
     for i, agent in enumerate(agents):
+        # The array keys lead INFO_KEYS and the scalars follow in its order: the documented key order.
         info: dict[str, Any] = {key: row[i] for key, row in zip(_ARRAY_KEYS, rows)}
         for key, values in scalars.items():
             info[key] = values[i]
         info["sees_teammates"] = [a for a, seen in zip(agents, scalars["sees_teammates"][i]) if seen]
-        infos[agent] = {key: info[key] for key in INFO_KEYS}  # the documented key order
+        infos[agent] = info
     return infos
 
 
