@@ -447,10 +447,10 @@ FILL_MIN_DRAWS = 2048
 
 
 def standard_normal(rng: np.random.Generator, out: np.ndarray) -> np.ndarray:
-    """``rng.standard_normal(out=out)`` for a C-contiguous float64 ``out``: the same draws (numba's
-    Generator reproduces NumPy's stream), compiled when ``out`` is large. Returns ``out``."""
-    if AVAILABLE and out.size >= FILL_MIN_DRAWS:
-        fill_standard_normal(rng, out.reshape(-1))
+    """``rng.standard_normal(out=out)``: the same draws (numba's Generator reproduces NumPy's stream),
+    compiled when ``out`` is large, C-contiguous float64. Returns ``out``."""
+    if AVAILABLE and out.size >= FILL_MIN_DRAWS and out.flags.c_contiguous and out.dtype == np.float64:
+        fill_standard_normal(rng, out.reshape(-1))  # a view: out is contiguous
     else:
         rng.standard_normal(out=out)
     return out
