@@ -232,8 +232,8 @@ def test_compiled_normal_draws_are_numpys_stream(shape: tuple[int, ...]) -> None
         drawn = kernels.standard_normal(ours, np.empty(shape))
         np.testing.assert_array_equal(drawn, theirs.standard_normal(shape))
     assert ours.random() == theirs.random()  # both generators left in the same state
-    strided = np.zeros((4096, 2))[:, 0]  # not contiguous: NumPy fills it in place
-    np.testing.assert_array_equal(kernels.standard_normal(ours, strided), theirs.standard_normal(4096))
+    with pytest.raises(ValueError, match="contiguous"):  # as NumPy's out=, never a silent fill of a copy
+        kernels.standard_normal(ours, np.zeros((4096, 2))[:, 0])
 
 
 @pytest.mark.skipif(not kernels.AVAILABLE, reason="numba kernels")
