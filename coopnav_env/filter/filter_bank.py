@@ -25,12 +25,15 @@ from coopnav_env.filter.likelihood import MeasurementModel, extra_variances
 from coopnav_env.filter.localization import PendingUpdate
 from coopnav_env.filter.measurements import BEACON
 from coopnav_env.filter.particle_filter import (
+    NO_SPEED_SCALE,
     ParticleFilter,
     fold_speed_scale,
+    jitter_speed_scale,
     kernel_motion,
     mean_kernel,
     predict_kernel,
     roughening_jitter,
+    speed_scale_gain,
     weighted_pose_mean,
 )
 from coopnav_env.filter.resampling import effective_sample_size, systematic_resample
@@ -54,6 +57,8 @@ class FilterBank:
         self.particles: FloatArray = np.zeros((n_envs * n_filters, n_particles, 3))
         self.log_weights: FloatArray = np.full((n_envs * n_filters, n_particles), -np.log(n_particles))
         self.rejected_updates = np.zeros(n_envs * n_filters, dtype=np.int64)
+        # Each filter's per-particle speed scales (ParticleFilter.speed_scale), when it has them.
+        self.speed_scale: FloatArray = np.ones((n_envs * n_filters, n_particles))
         self._noise = np.empty((n_envs * n_filters, n_particles, 2))
 
     def _rows(self, e: int) -> slice:
@@ -72,6 +77,13 @@ class FilterBank:
             if pf.rejected_updates.base is not self.rejected_updates:
                 self.rejected_updates[rows] = pf.rejected_updates
                 pf.rejected_updates = self.rejected_updates[rows]
+            if pf.speed_scale is not None and pf.speed_scale.base is not self.speed_scale:
+                self.speed_scale[rows] = pf.speed_scale
+                pf.speed_scale = self.speed_scale[rows]
+
+    def _scaled(self, filters: Sequence[ParticleFilter]) -> bool:
+        """Whether every filter has speed scales, as views on :attr:`speed_scale` (after :meth:`sync`)."""
+        return all(pf.speed_scale is not None and pf.speed_scale.base is self.speed_scale for pf in filters)
 
     def predict(
         self,
@@ -92,26 +104,36 @@ class FilterBank:
             self.sync(filters)
             return
         for e, pf in enumerate(filters):
-            rows = self._rows(e)
-            pf.rng.standard_normal(out=self._noise[rows])
-            if pf.speed_scale is not None:
-                fold_speed_scale(self._noise[rows], pf.speed_scale, controls[rows], control_std[rows])
+            kernels.standard_normal(pf.rng, self._noise[self._rows(e)])
+        scale = NO_SPEED_SCALE
+        if self._scaled(filters):  # the kernel folds the speed scales into the draws
+            scale = self.speed_scale
+        elif any(pf.speed_scale is not None for pf in filters):
+            for e, pf in enumerate(filters):
+                if pf.speed_scale is not None:
+                    rows = self._rows(e)
+                    fold_speed_scale(self._noise[rows], pf.speed_scale, controls[rows], control_std[rows])
+        controls = np.ascontiguousarray(controls, dtype=np.float64)
+        control_std = np.ascontiguousarray(control_std, dtype=np.float64)
         limit = math.inf if second_limit is None else float(second_limit)
         predict_kernel(self.particles)(
-            self.particles, np.ascontiguousarray(controls, dtype=np.float64),
-            np.ascontiguousarray(control_std, dtype=np.float64), self._noise, *motion, dt, limit,
+            self.particles, controls, control_std, self._noise, scale, speed_scale_gain(controls, control_std), *motion,
+            dt, limit,
         )  # fmt: skip
 
-    def estimate(self, filters: Sequence[ParticleFilter], min_weight: float = 0.0) -> tuple[FloatArray, FloatArray]:
-        """Means ``(E*B, 3)`` and covariances ``(E*B, 3, 3)`` of every filter (eq. 4), one kernel call."""
+    def estimate(
+        self, filters: Sequence[ParticleFilter], min_weight: float = 0.0
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Means ``(E*B, 3)``, covariances ``(E*B, 3, 3)`` (eq. 4, one kernel call) and ESS ``(E*B,)`` of every filter."""
         self.sync(filters)
+        weights = np.exp(self.log_weights)  # once for both
         if not all(pf.backend == "numba" for pf in filters):
             parts = [pf.estimate(min_weight) for pf in filters]
-            return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+            return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]), effective_sample_size(weights)
         n_rows = self.particles.shape[0]
         mean, covariance = np.empty((n_rows, 3)), np.empty((n_rows, 3, 3))
-        mean_kernel(self.particles)(self.particles, np.exp(self.log_weights), float(min_weight), mean, covariance)
-        return mean, covariance
+        mean_kernel(self.particles)(self.particles, weights, float(min_weight), mean, covariance)
+        return mean, covariance, effective_sample_size(weights)
 
     def can_batch(self, filters: Sequence[ParticleFilter]) -> bool:
         """Whether the batched kernels serve ``filters`` (numba available, every filter on the numba backend)."""
@@ -194,8 +216,8 @@ class FilterBank:
         bearings = np.concatenate([group.bearings for _, group, _, _ in groups])[order]
         covariances = np.concatenate([covs for *_, covs in groups])[order] if anchor_uncertainty else None
         range_var, bearing_var = extra_variances(len(row_of), observes, ranges, covariances)
-        rows, starts = np.unique(row_of, return_index=True)
-        ends = np.append(starts[1:], len(row_of))
+        starts = np.flatnonzero(np.concatenate(([True], row_of[1:] != row_of[:-1])))  # row_of is sorted
+        rows, bounds = row_of[starts], np.append(starts, len(row_of))
         # A row's first-group terms end where its second group (beacon terms) begins.
         splits = starts + np.add.reduceat(group_of == 0, starts)
         pair_next = np.zeros(len(row_of), dtype=np.bool_)
@@ -203,7 +225,7 @@ class FilterBank:
         pair_next[:-1] = same_group & np.all(anchors[:-1] == anchors[1:], axis=1)
         params, kind = batch_kernels.kernel_parameters(model)
         batch_kernels.row_log_likelihood(
-            self.particles, rows.astype(np.int64), np.append(starts, ends[-1]).astype(np.int64), splits.astype(np.int64), anchors,
+            self.particles, rows.astype(np.int64), bounds.astype(np.int64), splits.astype(np.int64), anchors,
             observes, ranges, bearings, range_var, bearing_var, params, kind, pair_next, total,
         )  # fmt: skip
         return self._add_sessions(total, pendings)
@@ -265,24 +287,34 @@ class FilterBank:
         kernels.gather_rows(self.particles, chosen, indexes)
         self.log_weights[chosen] = -np.log(n_particles)
         followed = [None] * len(filters)
+        scaled = self._scaled(filters)
+        if scaled:  # a gather: one call for all rows
+            self.speed_scale[chosen] = np.take_along_axis(self.speed_scale[chosen], indexes, axis=1)
         for i, e in enumerate(envs.tolist()):
             part = slice(bounds[i], bounds[i + 1])
             own_rows, own_indexes = chosen[part] - e * self.n_filters, indexes[part]
             followed[e] = (own_rows, own_indexes)
-            filters[e].gather_speed_scale(own_rows, own_indexes)
+            if not scaled:
+                filters[e].gather_speed_scale(own_rows, own_indexes)
         if roughening_scale <= 0:
             return followed
         clouds = self.particles[chosen]
         _, covariance = weighted_pose_mean(clouds, np.full(clouds.shape[:2], 1.0 / n_particles), 0.0)
-        for i, e in enumerate(envs.tolist()):  # after its offsets, env e draws its roughening noise
+        # After its offsets, env e draws its roughening noise, then its speed scales' (its own calls' order);
+        # the rest is row by row, so one call for all rows.
+        draws = np.empty((len(chosen), n_particles, 3))
+        scale_draws = np.empty((len(chosen), n_particles))
+        for i, e in enumerate(envs.tolist()):
             part = slice(bounds[i], bounds[i + 1])
-            clouds[part] += roughening_jitter(clouds[part], roughening_scale, min_std, filters[e].rng, covariance[part])
-            filters[e].roughen_speed_scale(chosen[part] - e * self.n_filters, roughening_scale)
+            kernels.standard_normal(filters[e].rng, draws[part])
+            if scaled:
+                kernels.standard_normal(filters[e].rng, scale_draws[part])
+            else:
+                filters[e].roughen_speed_scale(chosen[part] - e * self.n_filters, roughening_scale)
+        clouds += roughening_jitter(clouds, roughening_scale, min_std, None, covariance, draws)
+        if scaled:
+            prior_std = np.array([filters[e].speed_scale_std for e in env_of.tolist()])
+            jitter_speed_scale(self.speed_scale, chosen, roughening_scale, prior_std, scale_draws)
         clouds[..., 2] = wrap_angle(clouds[..., 2])
         self.particles[chosen] = clouds
         return followed
-
-    def effective_sample_size(self) -> FloatArray:
-        """ESS ``(E*B,)`` of every row (eq. 2-3)."""
-        return effective_sample_size(np.exp(self.log_weights))
-

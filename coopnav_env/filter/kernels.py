@@ -31,6 +31,7 @@ except ImportError:  # pragma: no cover - numba is a core dependency; this keeps
 PARALLEL_MIN_PARTICLES = 16384
 
 _TWO_PI = 2.0 * math.pi
+_FOUR_PI = 2.0 * _TWO_PI
 _LOG_2PI = math.log(2.0 * math.pi)
 _LOG_2 = math.log(2.0)
 
@@ -54,6 +55,8 @@ def _predict(
     controls: np.ndarray,
     control_std: np.ndarray,
     noise: np.ndarray,
+    speed_scale: np.ndarray,
+    scale_gain: np.ndarray,
     yaw_mode: int,
     wheelbase: float,
     dt: float,
@@ -61,9 +64,12 @@ def _predict(
 ) -> None:
     # noise (B, M, 2): standard normals drawn by the caller from each filter's generator (bulk
     # draws give the stream per-particle draws would, and leave the threaded rows free of RNG state).
-    # second_limit: |u1| is clipped to it (the steering stop; math.inf for none).
+    # speed_scale (B, M), scale_gain (B,): each particle's speed scale, folded into its speed draw as
+    # particle_filter.fold_speed_scale does (speed_scale (0, 0): none). second_limit: |u1| is clipped to it
+    # (the steering stop; math.inf for none).
     for b in prange(particles.shape[0]):
-        _advance_row(particles, b, controls, control_std, noise, b, yaw_mode, wheelbase, dt, second_limit)
+        _advance_row(particles, b, controls, control_std, noise, speed_scale, scale_gain, b, yaw_mode, wheelbase, dt,
+                     second_limit)  # fmt: skip
 
 
 def _predict_rows_drawn(
@@ -93,15 +99,19 @@ def _advance_row(
     controls: np.ndarray,
     control_std: np.ndarray,
     noise: np.ndarray,
+    speed_scale: np.ndarray,
+    scale_gain: np.ndarray,
     r: int,
     yaw_mode: int,
     wheelbase: float,
     dt: float,
     second_limit: float,
 ) -> None:
-    # Filter b's particles under input row r of controls, control_std and noise.
+    # Filter b's particles under input row r of controls, control_std, noise and the speed scales (see _predict).
+    scaled = speed_scale.shape[0] > 0
     for m in range(particles.shape[1]):
-        speed = controls[r, 0] + control_std[r, 0] * noise[r, m, 0]
+        draw = noise[r, m, 0] + (speed_scale[r, m] - 1.0) * scale_gain[r] if scaled else noise[r, m, 0]
+        speed = controls[r, 0] + control_std[r, 0] * draw
         second = controls[r, 1] + control_std[r, 1] * noise[r, m, 1]
         _advance(particles, b, m, speed, second, yaw_mode, wheelbase, dt, second_limit)
 
@@ -325,9 +335,9 @@ def _pose_mean_row(
             sc += w * math.cos(particles[b, m, 2])
     mx, my, mtheta = sx / total, sy / total, math.atan2(ss, sc)
     mean[out, 0], mean[out, 1], mean[out, 2] = mx, my, mtheta
-    for i in range(3):
-        for j in range(3):
-            cov[out, i, j] = 0.0
+    # Sums in locals, not in cov: the compiler cannot rule out that cov aliases the particles, so sums in cov
+    # would be stored and reloaded every particle. The same additions in the same order.
+    c00 = c01 = c02 = c11 = c12 = c22 = 0.0
     for m in range(n_particles):
         w = weights[r, m]
         if w > threshold:
@@ -335,13 +345,15 @@ def _pose_mean_row(
             r0 = particles[b, m, 0] - mx
             r1 = particles[b, m, 1] - my
             r2 = _wrap(particles[b, m, 2] - mtheta)
-            cov[out, 0, 0] += w * r0 * r0
-            cov[out, 0, 1] += w * r0 * r1
-            cov[out, 0, 2] += w * r0 * r2
-            cov[out, 1, 1] += w * r1 * r1
-            cov[out, 1, 2] += w * r1 * r2
-            cov[out, 2, 2] += w * r2 * r2
-    cov[out, 1, 0], cov[out, 2, 0], cov[out, 2, 1] = cov[out, 0, 1], cov[out, 0, 2], cov[out, 1, 2]
+            c00 += w * r0 * r0
+            c01 += w * r0 * r1
+            c02 += w * r0 * r2
+            c11 += w * r1 * r1
+            c12 += w * r1 * r2
+            c22 += w * r2 * r2
+    cov[out, 0, 0], cov[out, 0, 1], cov[out, 0, 2] = c00, c01, c02
+    cov[out, 1, 0], cov[out, 1, 1], cov[out, 1, 2] = c01, c11, c12
+    cov[out, 2, 0], cov[out, 2, 1], cov[out, 2, 2] = c02, c12, c22
 
 
 def _resample_roughen(
@@ -424,6 +436,26 @@ def _predict_estimate(
     weighted_pose_mean(particles, weights, min_weight, mean, cov)
 
 
+def _fill_standard_normal(rng: np.random.Generator, flat: np.ndarray) -> None:
+    for i in range(flat.shape[0]):
+        flat[i] = rng.standard_normal()
+
+
+# From this many draws on, numba's inlined generator beats NumPy's fill loop (~5 against ~10 ns a draw) by
+# more than the ~8 us it costs to pass a Generator into a compiled function.
+FILL_MIN_DRAWS = 2048
+
+
+def standard_normal(rng: np.random.Generator, out: np.ndarray) -> np.ndarray:
+    """``rng.standard_normal(out=out)``: the same draws (numba's Generator reproduces NumPy's stream),
+    compiled when ``out`` is large, C-contiguous float64. Returns ``out``."""
+    if AVAILABLE and out.size >= FILL_MIN_DRAWS and out.flags.c_contiguous and out.dtype == np.float64:
+        fill_standard_normal(rng, out.reshape(-1))  # a view: out is contiguous
+    else:
+        rng.standard_normal(out=out)
+    return out
+
+
 # The plain function, for Python callers (a dispatcher's call costs more than its arithmetic here).
 logaddexp_python = logaddexp
 
@@ -454,10 +486,12 @@ if AVAILABLE:
     systematic_resample_rows = numba.njit(cache=True)(_systematic_resample_rows)
     gather_rows = numba.njit(cache=True)(_gather_rows)
     resample_roughen = numba.njit(cache=True)(_resample_roughen)
+    fill_standard_normal = numba.njit(cache=True)(_fill_standard_normal)
 else:  # pragma: no cover
     systematic_resample_rows = _systematic_resample_rows  # type: ignore[assignment]
     gather_rows = _gather_rows  # type: ignore[assignment]
     resample_roughen = _resample_roughen  # type: ignore[assignment]
+    fill_standard_normal = _fill_standard_normal  # type: ignore[assignment]
     weighted_pose_mean_rows = _weighted_pose_mean_rows  # type: ignore[assignment]
     predict = predict_parallel = _predict  # type: ignore[assignment]
     predict_rows_drawn = _predict_rows_drawn  # type: ignore[assignment]
