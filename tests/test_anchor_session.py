@@ -183,3 +183,19 @@ def test_the_speed_scale_needs_a_speed_noise_channel() -> None:
     with pytest.raises(ConfigError, match=r"speed_scale_std_frac.*speed_noise_frac"):
         FilterConfig(speed_noise_frac=0.0)
     assert FilterConfig(speed_noise_frac=0.0, speed_scale_std_frac=0.0).speed_noise_frac == 0.0
+
+
+@pytest.mark.parametrize("n_terms", [1, 2, 3])
+def test_a_steps_sums_repeat_the_einsum_bits(n_terms: int) -> None:
+    """The session's per-step sums add in ``np.einsum``'s order: the experiment tables' bits."""
+    from coopnav_env.filter.anchor_session import _step_sums
+
+    rng = np.random.default_rng(n_terms)
+    jacobian = rng.normal(size=(n_terms, 257, 2, 3))
+    innovation = rng.normal(size=(n_terms, 257, 2))
+    precision = np.array([1 / 0.15**2, 1 / 0.06**2])
+    weighted = jacobian * precision[None, None, :, None]
+    squares, projections, gram = _step_sums(innovation, precision, weighted, jacobian)
+    assert np.array_equal(squares, np.einsum("kma,a->m", innovation**2, precision))
+    assert np.array_equal(projections, np.einsum("kmai,kma->mi", weighted, innovation))
+    assert np.array_equal(gram, np.einsum("kmai,kmaj->mij", weighted, jacobian))

@@ -144,9 +144,10 @@ class AnchorSessions:
             repeated.reshape(-1, 3), anchors.reshape(-1, 3), np.repeat(robot_observes, n_particles)
         ).reshape(k, n_particles, 2, 3)
         weighted = jacobian * precision[None, None, :, None]  # R^-1 H
-        session.squares += np.einsum("kma,a->m", innovation**2, precision)
-        session.projections += np.einsum("kmai,kma->mi", weighted, innovation)
-        session.gram += np.einsum("kmai,kmaj->mij", weighted, jacobian)
+        squares, projections, gram = _step_sums(innovation, precision, weighted, jacobian)
+        session.squares += squares
+        session.projections += projections
+        session.gram += gram
         log_likelihood = _marginal_log_likelihood(session)
         increment = log_likelihood - session.last
         session.last = log_likelihood
@@ -167,6 +168,30 @@ class AnchorSessions:
         """Close the sessions whose teammate's belief changed (its version moved on)."""
         self.sessions = {pair: s for pair, s in self.sessions.items() if s.version == versions[pair[1]]}
 
+
+
+def _step_sums(
+    innovation: FloatArray, precision: FloatArray, weighted: FloatArray, jacobian: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """One step's ``nu^T R^-1 nu (M,)``, ``H^T R^-1 nu (M, 3)`` and ``H^T R^-1 H (M, 3, 3)``, summed over its terms.
+
+    ``innovation (k, M, 2)``, ``weighted = R^-1 H`` and ``jacobian = H`` ``(k, M, 2, 3)``. The
+    additions run in the order ``np.einsum`` makes them (the same bits, tested), at a fraction
+    of its cost on these shapes.
+    """
+    squared = innovation * innovation * precision  # (k, M, 2)
+    squares = projections = gram = None
+    for term in range(innovation.shape[0]):
+        square = squared[term, :, 0] + squared[term, :, 1]
+        squares = square if squares is None else squares + square
+        for axis in range(2):
+            row = weighted[term, :, axis]
+            projection = row * innovation[term, :, axis, None]
+            outer = row[:, :, None] * jacobian[term, :, axis, None, :]
+            projections = projection if projections is None else projections + projection
+            gram = outer if gram is None else gram + outer
+    assert squares is not None and projections is not None and gram is not None
+    return squares, projections, gram
 
 
 def _linearization_points(particles: FloatArray) -> FloatArray:
