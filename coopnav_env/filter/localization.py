@@ -52,19 +52,9 @@ from coopnav_env.filter.measurements import BEACON, Detections
 from coopnav_env.filter.particle_filter import ParticleFilter
 from coopnav_env.filter.provenance import SharedInformation
 from coopnav_env.filter.recovery import LikelihoodMonitor, beacon_poses
-from coopnav_env.filter.terms import Term, TermBatch, select_terms
+from coopnav_env.filter.terms import Term, TermBatch, TermSelection, select_team_terms, select_terms
 
 __all__ = ["CooperativeLocalizer", "PendingUpdate", "Term", "TermBatch", "select_terms"]
-
-
-def _term_order(term: Term) -> tuple[int, bool]:
-    return term.anchor, term.robot_observes
-
-
-_Selection = tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_], NDArray[np.bool_], NDArray[np.int64]]
-# Term selections by (visibility flags, moving robots, rules, propagators), shared by every localizer.
-_SELECTIONS: dict[tuple[bytes, bytes, tuple[str, ...], tuple[int | None, ...]], _Selection] = {}
-_MAX_SELECTIONS = 4096
 
 
 @dataclass
@@ -271,39 +261,10 @@ class CooperativeLocalizer:
         deferred = (intersected, in_session) if defer_intersection else (None, None)
         return PendingUpdate(robot_idx, anchor_idx, mask, groups, poses, covariances, belief, sessions, *deferred)
 
-    def _select(self, visible: NDArray[np.bool_], updating: NDArray[np.bool_]) -> _Selection:
-        """This step's terms by the fusion rules (and the re-use guard): robots, anchors, directions, teammate
-        mask ``(K,)`` and the count of beacon and teammate terms per robot ``(N, 2)`` (read-only arrays)."""
-        # Without a re-use distance the guard passes every term (odometers only grow), so the terms are a
-        # function of the flags and rules alone and repeat from step to step: computed once per combination.
-        guarded = self.config.teammate_reuse_distance_m > 0
-        key = (visible.tobytes(), updating.tobytes(), tuple(self.fusion_rules), tuple(self.propagators))
-        if not guarded and (known := _SELECTIONS.get(key)) is not None:
-            return known
-        robots, anchors, observes = [], [], []
-        flags = visible.tolist()
-        for robot in np.flatnonzero(updating).tolist():
-            terms = select_terms(flags, robot, self.fusion_rules[robot], self.propagators[robot])
-            if guarded:
-                terms = [t for t in terms if t.anchor == BEACON or self._may_fuse(robot, t.anchor - 1)]
-            # Adjacent directions of one observation share their geometry (and teammate draw) in the kernel.
-            for term in sorted(terms, key=_term_order):
-                robots.append(robot)
-                anchors.append(term.anchor)
-                observes.append(term.robot_observes)
-        robot_idx = np.asarray(robots, dtype=np.int64)
-        anchor_idx = np.asarray(anchors, dtype=np.int64)
-        teammate = anchor_idx != BEACON
-        counts = np.stack([np.bincount(robot_idx[~teammate], minlength=self.n_robots),
-                           np.bincount(robot_idx[teammate], minlength=self.n_robots)], axis=1)  # fmt: skip
-        selection = (robot_idx, anchor_idx, np.asarray(observes, dtype=bool), teammate, counts)
-        for array in selection:
-            array.setflags(write=False)
-        if not guarded:
-            if len(_SELECTIONS) >= _MAX_SELECTIONS:
-                _SELECTIONS.clear()
-            _SELECTIONS[key] = selection
-        return selection
+    def _select(self, visible: NDArray[np.bool_], updating: NDArray[np.bool_]) -> TermSelection:
+        """This step's terms by the fusion rules and, if set, the re-use guard (:func:`.terms.select_team_terms`)."""
+        may_fuse = self._may_fuse if self.config.teammate_reuse_distance_m > 0 else None
+        return select_team_terms(visible, updating, self.fusion_rules, self.propagators, may_fuse)
 
     def product_log_likelihood(self, pending: PendingUpdate) -> FloatArray:
         """The terms' log likelihood ``(N, M)``: teammate products, then beacon terms, then the sessions' increments."""

@@ -13,6 +13,7 @@ Fusion rules (which measurement terms reweight robot j's particles):
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,6 +21,7 @@ from numpy.typing import NDArray
 
 from coopnav_env.config import FUSION_RULES
 from coopnav_env.filter.kinematics import FloatArray
+from coopnav_env.filter.measurements import BEACON
 
 
 @dataclass(frozen=True)
@@ -79,3 +81,63 @@ def select_terms(
     if rule == "all":
         return beacon_terms + teammate_terms
     return beacon_terms if beacon_terms else teammate_terms
+
+
+TermSelection = tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_], NDArray[np.bool_], NDArray[np.int64]]
+"""Robots ``(K,)``, anchors, directions, teammate mask, and beacon and teammate term counts per robot ``(N, 2)``."""
+
+# Selections by (visibility flags, updating robots, rules, propagators), shared by every localizer.
+_SELECTIONS: dict[tuple[bytes, bytes, tuple[str, ...], tuple[int | None, ...]], TermSelection] = {}
+_MAX_SELECTIONS = 4096
+
+
+def _term_order(term: Term) -> tuple[int, bool]:
+    return term.anchor, term.robot_observes
+
+
+def select_team_terms(
+    visible: NDArray[np.bool_],
+    updating: NDArray[np.bool_],
+    rules: Sequence[str],
+    propagators: Sequence[int | None],
+    may_fuse: Callable[[int, int], bool] | None = None,
+) -> TermSelection:
+    """Every updating robot's terms (:func:`select_terms`) as read-only arrays, with one beacon.
+
+    Args:
+        visible: ``(N + 1, N + 1)`` visibility flags (entity 0 the beacon).
+        updating: ``(N,)`` robots whose weights this step's terms may change.
+        rules, propagators: each robot's fusion rule and propagator.
+        may_fuse: ``may_fuse(robot, mate)``, the re-use guard on teammate terms; None: none.
+
+    Without a guard the terms are a function of the flags and rules alone and repeat from step
+    to step, so each combination is computed once (for every localizer).
+    """
+    key = (visible.tobytes(), updating.tobytes(), tuple(rules), tuple(propagators))
+    if may_fuse is None and (known := _SELECTIONS.get(key)) is not None:
+        return known
+    robots, anchors, observes = [], [], []
+    flags = visible.tolist()
+    for robot in np.flatnonzero(updating).tolist():
+        terms = select_terms(flags, robot, rules[robot], propagators[robot])
+        if may_fuse is not None:
+            terms = [t for t in terms if t.anchor == BEACON or may_fuse(robot, t.anchor - 1)]
+        # Adjacent directions of one observation share their geometry (and teammate draw) in the kernel.
+        for term in sorted(terms, key=_term_order):
+            robots.append(robot)
+            anchors.append(term.anchor)
+            observes.append(term.robot_observes)
+    robot_idx = np.asarray(robots, dtype=np.int64)
+    anchor_idx = np.asarray(anchors, dtype=np.int64)
+    teammate = anchor_idx != BEACON
+    n_robots = len(updating)
+    counts = np.stack([np.bincount(robot_idx[~teammate], minlength=n_robots),
+                       np.bincount(robot_idx[teammate], minlength=n_robots)], axis=1)  # fmt: skip
+    selection = (robot_idx, anchor_idx, np.asarray(observes, dtype=bool), teammate, counts)
+    for array in selection:
+        array.setflags(write=False)
+    if may_fuse is None:
+        if len(_SELECTIONS) >= _MAX_SELECTIONS:
+            _SELECTIONS.clear()
+        _SELECTIONS[key] = selection
+    return selection
