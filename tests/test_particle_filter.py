@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from coopnav_env.filter import kernels
+from coopnav_env.filter import kernels, resample_kernels
 from coopnav_env.filter.kinematics import BicycleModel, UnicycleModel
 from coopnav_env.filter.particle_filter import ParticleFilter, regularization_bandwidth, weighted_pose_mean
 from coopnav_env.filter.resampling import (
@@ -111,7 +111,7 @@ def test_systematic_numba_kernel_matches_numpy() -> None:
         a = systematic_resample(w, np.random.default_rng(trial))
         offsets = np.random.default_rng(trial).random((3, 1))[:, 0]
         b = np.empty((3, 30), dtype=np.int64)
-        kernels.systematic_resample_rows(w, offsets, b)
+        resample_kernels.systematic_resample_rows(w, offsets, b)
         np.testing.assert_array_equal(a, b)
 
 
@@ -226,14 +226,14 @@ def test_particle_steering_is_clipped_like_the_true_one(backend: str) -> None:
 @pytest.mark.parametrize("shape", [(3, 1024, 2), (5, 7), (4, 256, 3)])
 def test_compiled_normal_draws_are_numpys_stream(shape: tuple[int, ...]) -> None:
     # Large draws go through numba's generator, small ones through NumPy's: both give rng.standard_normal's numbers.
-    assert (np.prod(shape) >= kernels.FILL_MIN_DRAWS) == (shape[0] != 5)
+    assert (np.prod(shape) >= resample_kernels.FILL_MIN_DRAWS) == (shape[0] != 5)
     ours, theirs = np.random.default_rng(3), np.random.default_rng(3)
     for _ in range(3):
-        drawn = kernels.standard_normal(ours, np.empty(shape))
+        drawn = resample_kernels.standard_normal(ours, np.empty(shape))
         np.testing.assert_array_equal(drawn, theirs.standard_normal(shape))
     assert ours.random() == theirs.random()  # both generators left in the same state
     with pytest.raises(ValueError, match="contiguous"):  # as NumPy's out=, never a silent fill of a copy
-        kernels.standard_normal(ours, np.zeros((4096, 2))[:, 0])
+        resample_kernels.standard_normal(ours, np.zeros((4096, 2))[:, 0])
 
 
 @pytest.mark.skipif(not kernels.AVAILABLE, reason="numba kernels")

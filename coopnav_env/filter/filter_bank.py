@@ -18,7 +18,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from coopnav_env.filter import batch_kernels, kernels
+from coopnav_env.filter import batch_kernels, kernels, resample_kernels
 from coopnav_env.filter.intersection import widen_for_round
 from coopnav_env.filter.kinematics import FloatArray, MotionModel, wrap_angle
 from coopnav_env.filter.likelihood import MeasurementModel, extra_variances
@@ -104,7 +104,7 @@ class FilterBank:
             self.sync(filters)
             return
         for e, pf in enumerate(filters):
-            kernels.standard_normal(pf.rng, self._noise[self._rows(e)])
+            resample_kernels.standard_normal(pf.rng, self._noise[self._rows(e)])
         scale = NO_SPEED_SCALE
         if self._scaled(filters):  # the kernel folds the speed scales into the draws
             scale = self.speed_scale
@@ -283,8 +283,8 @@ class FilterBank:
             [filters[e].rng.random((bounds[i + 1] - bounds[i], 1))[:, 0] for i, e in enumerate(envs.tolist())]
         )
         indexes = np.empty((len(chosen), n_particles), dtype=np.int64)
-        kernels.systematic_resample_rows(np.exp(self.log_weights[chosen]), offsets, indexes)
-        kernels.gather_rows(self.particles, chosen, indexes)
+        resample_kernels.systematic_resample_rows(np.exp(self.log_weights[chosen]), offsets, indexes)
+        resample_kernels.gather_rows(self.particles, chosen, indexes)
         self.log_weights[chosen] = -np.log(n_particles)
         followed = [None] * len(filters)
         scaled = self._scaled(filters)
@@ -306,9 +306,9 @@ class FilterBank:
         scale_draws = np.empty((len(chosen), n_particles))
         for i, e in enumerate(envs.tolist()):
             part = slice(bounds[i], bounds[i + 1])
-            kernels.standard_normal(filters[e].rng, draws[part])
+            resample_kernels.standard_normal(filters[e].rng, draws[part])
             if scaled:
-                kernels.standard_normal(filters[e].rng, scale_draws[part])
+                resample_kernels.standard_normal(filters[e].rng, scale_draws[part])
             else:
                 filters[e].roughen_speed_scale(chosen[part] - e * self.n_filters, roughening_scale)
         clouds += roughening_jitter(clouds, roughening_scale, min_std, None, covariance, draws)

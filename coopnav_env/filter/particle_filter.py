@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from coopnav_env.backend import resolve_backend
-from coopnav_env.filter import kernels
+from coopnav_env.filter import kernels, resample_kernels
 from coopnav_env.filter.kinematics import BicycleModel, FloatArray, MotionModel, UnicycleModel, wrap_angle
 from coopnav_env.filter.resampling import (
     RESAMPLERS,
@@ -103,7 +103,7 @@ def roughening_jitter(
     if draws is None:
         if rng is None:
             raise ValueError("roughening_jitter needs rng or draws")
-        draws = kernels.standard_normal(rng, np.empty((n_rows, n_particles, 3)))
+        draws = resample_kernels.standard_normal(rng, np.empty((n_rows, n_particles, 3)))
     # (L z) for every particle as one batched matmul: the same sum as einsum("bij,bmj->bmi"), ~8x faster.
     return scale * regularization_bandwidth(n_particles) * (draws @ np.swapaxes(factor, -1, -2))
 
@@ -263,7 +263,7 @@ class ParticleFilter:
         if rows is not None:
             self._predict_rows(model, np.asarray(rows, dtype=np.int64), controls, control_std, dt, limit)
             return
-        noise = kernels.standard_normal(self.rng, np.empty((*self.particles.shape[:2], 2)))
+        noise = resample_kernels.standard_normal(self.rng, np.empty((*self.particles.shape[:2], 2)))
         if self.backend == "numba" and motion is not None:
             scale = NO_SPEED_SCALE if self.speed_scale is None else self.speed_scale
             gain = speed_scale_gain(controls, control_std)
@@ -377,10 +377,10 @@ class ParticleFilter:
                     # Same draws as systematic_resample: one uniform offset per row.
                     offsets = self.rng.random((len(chosen), 1))[:, 0]
                     indexes = np.empty((len(chosen), self.n_particles), dtype=np.int64)
-                    kernels.systematic_resample_rows(weights, offsets, indexes)
+                    resample_kernels.systematic_resample_rows(weights, offsets, indexes)
                 else:
                     indexes = self.resample_fn(weights, self.rng)
-                kernels.gather_rows(self.particles, chosen, indexes)
+                resample_kernels.gather_rows(self.particles, chosen, indexes)
             else:
                 indexes = self.resample_fn(weights, self.rng)
                 self.particles[chosen] = np.take_along_axis(self.particles[chosen], indexes[..., None], axis=1)
@@ -408,16 +408,17 @@ class ParticleFilter:
                 self.roughen(resampled, scale, min_std, self.estimate(rows=np.flatnonzero(resampled))[1])
         elif (resampled := ess < threshold).any():  # else no kernel call (passing the generator costs ~10 us)
             constants = self.roughening(scale, min_std)
-            kernels.resample_roughen(self.particles, self.log_weights, ess, threshold, self.rng, *constants, resampled)
+            resample_kernels.resample_roughen(self.particles, self.log_weights, ess, threshold, self.rng, *constants, resampled)
             self._ess = None
         return resampled
 
     def fused_resampling(self) -> bool:
-        """Whether :meth:`resample_and_roughen` runs as :func:`kernels.resample_roughen` (which callers may fuse)."""
+        """Whether :meth:`resample_and_roughen` runs as :func:`resample_kernels.resample_roughen` (which callers may fuse)."""
         return self.backend == "numba" and self.resample_fn is systematic_resample and self.speed_scale is None
 
     def roughening(self, scale: float, min_std: FloatArray) -> tuple[float, float, float, FloatArray]:
-        """:func:`kernels.resample_roughen`'s constants: ``log 1/M``, ``1/M``, ``scale * h`` (0: none), ``min_std**2``."""
+        """:func:`resample_kernels.resample_roughen`'s constants: ``log 1/M``, ``1/M``, ``scale * h`` (0: none),
+        ``min_std**2``."""
         log_uniform = -np.log(self.n_particles)
         uniform = float(np.exp(np.full(1, log_uniform))[0])  # 1/M as the weights' np.exp gives it
         factor = scale * regularization_bandwidth(self.n_particles) if scale > 0 else 0.0
@@ -452,7 +453,7 @@ class ParticleFilter:
         """
         if self.speed_scale is None or scale <= 0 or len(rows) == 0:
             return
-        draws = kernels.standard_normal(self.rng, np.empty((len(rows), self.n_particles)))
+        draws = resample_kernels.standard_normal(self.rng, np.empty((len(rows), self.n_particles)))
         jitter_speed_scale(self.speed_scale, rows, scale, np.full(len(rows), self.speed_scale_std), draws)
 
     def estimate(self, min_weight: float = 0.0, rows: IntArray | None = None) -> tuple[FloatArray, FloatArray]:

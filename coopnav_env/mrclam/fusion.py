@@ -33,7 +33,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from coopnav_env.filter import kernels
+from coopnav_env.filter import kernels, resample_kernels
 from coopnav_env.filter.kinematics import FloatArray, UnicycleModel
 from coopnav_env.filter.likelihood import extra_variances
 from coopnav_env.filter.particle_filter import ParticleFilter, weighted_pose_mean
@@ -126,7 +126,7 @@ def _fuse_step(
     best: np.ndarray, keep: np.ndarray, log_mean: np.ndarray, ess: np.ndarray, resampled: np.ndarray, rejected: np.ndarray,
 ) -> bool:
     # A whole measurement step, in Fuser.apply's order: the replay's predict of the filters rows (unicycle,
-    # integrated inputs: dt = 1; none if rows is empty), gated_update, kernels.resample_roughen (ESS below
+    # integrated inputs: dt = 1; none if rows is empty), gated_update, resample_kernels.resample_roughen (ESS below
     # resample_below; its constants as ParticleFilter.roughening gives them), and with watch, the recovery
     # monitor's update (LikelihoodMonitor.observe's arithmetic on its averages slow, fast (B,) and rates (4,);
     # counts (B,): the step's landmark terms per robot). Returns whether a landmark term was gated (then the
@@ -136,7 +136,7 @@ def _fuse_step(
     resampled[:] = False
     if keep.any():
         constants = (log_uniform, uniform, factor, min_var)
-        kernels.resample_roughen(particles, log_weights, ess, resample_below, rng, *constants, resampled)
+        resample_kernels.resample_roughen(particles, log_weights, ess, resample_below, rng, *constants, resampled)
     if not watch:
         return False
     # ... plus, for each gated one, its best particle's likelihood (an upper bound of the mean).
