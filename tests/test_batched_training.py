@@ -71,3 +71,5 @@ def test_train_batched_writes_the_env_seeds_it_reset_with(tmp_path) -> None:
     seeds = [env_seed(5, k) for k in range(2)]
     assert meta["train_reset_seeds"] == [min(seeds), max(seeds)]
     assert meta["n_robots"] == 2 and (tmp_path / "model.zip").exists()
+    # the rollout the run used, not PPO_DEFAULTS' (256): 8 steps x 4 slots, minibatch capped at one rollout
+    assert meta["ppo"]["n_steps"] == 8 and meta["ppo"]["batch_size"] == 32

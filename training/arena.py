@@ -32,12 +32,16 @@ from training.metrics import METRICS, EpisodeStats
 from training.policies import Controller, SB3Controller, make_controller
 
 __all__ = ["METRICS", "Entry", "episode_metrics", "evaluate", "held_out_violations", "load_entries", "task_for", "team_for",
-           "write_leaderboard"]
+           "trace_metrics", "write_leaderboard"]
 
 
 def episode_metrics(task: CoopNavTaskEnv, controller: Controller, seed: int) -> dict[str, float]:
     """One team episode by the shared runner; the metrics of :data:`METRICS` (return is the mean per robot)."""
-    trace = run_episode(task, controller, seed)
+    return trace_metrics(task, run_episode(task, controller, seed))
+
+
+def trace_metrics(task: CoopNavTaskEnv, trace: Any) -> dict[str, float]:
+    """The metrics of :data:`METRICS` of an episode ``trace`` (``coopnav_env.run_episode``) run on ``task``."""
     episode = EpisodeStats(len(task.possible_agents))
     for errors, rewards in zip(trace.errors, trace.rewards, strict=True):
         episode.add(errors, rewards)

@@ -166,7 +166,9 @@ def metadata(args: argparse.Namespace, model: PPO, seconds: float) -> dict[str, 
         "wall_time_s": round(seconds, 1),
         "training_reward": dataclasses.asdict(RewardConfig(error_weight_per_m=args.error_weight)),
         "init_from": None if args.init_from is None else str(args.init_from),
-        "ppo": {k: v for k, v in PPO_DEFAULTS.items() if k != "policy_kwargs"},
+        # The rollout size and minibatch the run used (``--n-steps`` overrides the default).
+        "ppo": {**{k: v for k, v in PPO_DEFAULTS.items() if k != "policy_kwargs"},
+                "n_steps": int(model.n_steps), "batch_size": int(model.batch_size)},
         "code_version": code_version(),
     }
 
