@@ -71,5 +71,19 @@ def test_train_batched_writes_the_env_seeds_it_reset_with(tmp_path) -> None:
     seeds = [env_seed(5, k) for k in range(2)]
     assert meta["train_reset_seeds"] == [min(seeds), max(seeds)]
     assert meta["n_robots"] == 2 and (tmp_path / "model.zip").exists()
-    # the rollout the run used, not PPO_DEFAULTS' (256): 8 steps x 4 slots, minibatch capped at one rollout
-    assert meta["ppo"]["n_steps"] == 8 and meta["ppo"]["batch_size"] == 32
+    # the rollout the run used, not PPO_DEFAULTS' (256); the minibatch is capped at n_steps x n_envs
+    assert meta["ppo"]["n_steps"] == 8 and meta["ppo"]["batch_size"] == 16
+
+
+def test_init_log_std_sets_the_continued_policy_exploration_and_keeps_its_mean(tmp_path) -> None:
+    import torch
+
+    model = make_model("tiny_loop", "guided", 2, seed=0, n_robots=2, batched=True, n_steps=8, batch_size=16, n_epochs=1)
+    model.save(tmp_path / "model.zip")
+    obs = model.get_env().reset()
+    continued = make_model("tiny_loop", "guided", 2, seed=1, n_robots=2, batched=True, init_from=tmp_path / "model.zip",
+                           log_std=-2.0)
+    torch.testing.assert_close(continued.policy.log_std, torch.full((2,), -2.0))
+    np.testing.assert_array_equal(continued.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+    with pytest.raises(ValueError, match="init_from"):
+        make_model("tiny_loop", "guided", 2, seed=0, n_robots=2, batched=True, log_std=-2.0)

@@ -98,6 +98,7 @@ def make_model(
     normalize: bool = False,
     task_overrides: dict[str, Any] | None = None,
     batched: bool = False,
+    log_std: float | None = None,
     **ppo_overrides: Any,
 ) -> PPO:
     """A seeded PPO model on a fresh :class:`MultiAgentVecEnv` (env seeds ``seed .. seed + n_envs - 1``).
@@ -106,7 +107,9 @@ def make_model(
     :class:`RewardConfig`); ``init_from`` continues from saved weights (and its ``VecNormalize``
     statistics beside it, if any); ``critic`` is ``local`` or ``central`` (see the module docstring).
     ``batched`` steps the copies as one task vector env (:class:`training.batched_vec_env.BatchedVecEnv`,
-    env seeds ``env_seed(seed, k)``; local critic only).
+    env seeds ``env_seed(seed, k)``; local critic only). ``log_std`` sets the Gaussian policy's log
+    standard deviation of every action component after loading ``init_from`` (a fine-tune that explores
+    less acts closer to its deterministic mean, which the arena scores).
     """
     if critic not in CRITICS:
         raise ValueError(f"critic must be one of {CRITICS}, got {critic!r}")
@@ -127,7 +130,12 @@ def make_model(
     if init_from is not None:
         model = PPO.load(init_from, env=venv, device="cpu", tensorboard_log=tensorboard_log, seed=seed)
         model.set_random_seed(seed)
+        if log_std is not None:
+            with torch.no_grad():
+                model.policy.log_std.fill_(log_std)
         return model
+    if log_std is not None:
+        raise ValueError("log_std applies to a model continued with init_from")
     kwargs = {**PPO_DEFAULTS, **ppo_overrides}
     policy: Any = CentralCriticPolicy if central else "MlpPolicy"
     return PPO(policy, venv, seed=seed, verbose=0, device="cpu", tensorboard_log=tensorboard_log, **kwargs)
@@ -166,6 +174,7 @@ def metadata(args: argparse.Namespace, model: PPO, seconds: float) -> dict[str, 
         "wall_time_s": round(seconds, 1),
         "training_reward": dataclasses.asdict(RewardConfig(error_weight_per_m=args.error_weight)),
         "init_from": None if args.init_from is None else str(args.init_from),
+        "init_log_std": args.init_log_std,
         # The rollout size and minibatch the run used (``--n-steps`` overrides the default).
         "ppo": {**{k: v for k, v in PPO_DEFAULTS.items() if k != "policy_kwargs"},
                 "n_steps": int(model.n_steps), "batch_size": int(model.batch_size)},
@@ -214,6 +223,8 @@ def main(argv: list[str] | None = None) -> None:
     default_weight = RewardConfig.error_weight_per_m
     parser.add_argument("--error-weight", type=float, default=default_weight, help="training reward only [1/m/step]")
     parser.add_argument("--init-from", type=Path, default=None, help="continue from this model.zip")
+    parser.add_argument("--init-log-std", type=float, default=None,
+                        help="with --init-from: set the policy's log standard deviation (less exploration)")
     parser.add_argument("--n-steps", type=int, default=PPO_DEFAULTS["n_steps"], help="PPO rollout steps per slot")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -221,7 +232,7 @@ def main(argv: list[str] | None = None) -> None:
     model = make_model(
         args.scenario, args.action_mode, args.n_envs, args.seed, args.n_robots, args.team, args.subprocess,
         str(args.out / "tb"), reward, args.init_from, critic=args.critic, normalize=args.normalize,
-        task_overrides=model_task_kwargs(args), batched=args.batched,
+        task_overrides=model_task_kwargs(args), batched=args.batched, log_std=args.init_log_std,
         n_steps=args.n_steps, batch_size=min(PPO_DEFAULTS["batch_size"], args.n_steps * args.n_envs),
     )
     venv = model.get_env()
