@@ -23,6 +23,8 @@ nav:
       - Training: training.md
       - RLlib and clusters: rllib.md
       - Arena leaderboard (short_loop): arena/short_loop/leaderboard.md
+      - Arena leaderboard (big_loop): arena/big_loop/leaderboard.md
+      - Arena leaderboard (far_loop): arena/far_loop/leaderboard.md
   - Real data (MRCLAM): real-data.md
   - Benchmarks: benchmarks.md
   - API reference:
