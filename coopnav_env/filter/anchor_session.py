@@ -55,7 +55,9 @@ SESSION_PRIOR_WEIGHT = 0.5
 The session and the prior are two estimates of unknown correlation (the teammate's belief
 may hold the robot's own); ``prior ** w * session ** (1 - w)`` is consistent for any
 weight. The determinant criterion cannot choose it when the session opens (the session is
-weak then and grows with every step), so the symmetric weight is used.
+weak then and grows with every step); choosing it with the anchor's covariance as the
+session's limit widened priors up to 3.2x and doubled the errors of long leapfrogs
+(docs/experiments.md), so the symmetric weight is used.
 """
 
 
@@ -169,7 +171,6 @@ class AnchorSessions:
         self.sessions = {pair: s for pair, s in self.sessions.items() if s.version == versions[pair[1]]}
 
 
-
 def _step_sums(
     innovation: FloatArray, precision: FloatArray, weighted: FloatArray, jacobian: FloatArray
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -262,8 +263,9 @@ class StationaryAnchors:
         session's log likelihood scaled by ``1 - w``; consistent whatever their correlation. In
         a leapfrog the stationary teammate's belief was built from the robot's own; treating the
         first session of two independent beliefs as independent too (the product, exact there)
-        measured worse: median NEES while fusing 9.9 / 7.6 / 12.0 against 5.8 / 5.0 / 10.7 (big
-        loop 2 and 3 robots, far loop; development seeds 0-9).
+        measured worse with the first, mean-point linearization: median NEES while fusing 9.9 /
+        7.6 / 12.0 against 5.8 / 5.0 / 10.7 (big loop 2 and 3 robots, far loop; development
+        seeds 0-9); not re-measured since.
 
         Args:
             terms: ``(robots, mates, robot_observes, ranges, bearings)``, ``(K,)`` each.
