@@ -2,7 +2,9 @@
 
 Run ``coopnav experiments --first-seed K --seeds N --preset P --jobs J --out DIR``
 (``--quick`` for a CI-sized check): seeds K .. K+N-1, the filter preset P
-(``paper`` or ``consistent``, see ``FilterConfig``). Odd seeds drive every path
+(``paper`` or ``consistent``, see ``FilterConfig``), with any ``FilterConfig`` key
+overridden by ``--filter KEY=VALUE`` (repeatable; e.g. ``--filter n_particles=4096``:
+a sensitivity study on the same seeds and noise streams). Odd seeds drive every path
 clockwise, even seeds anti-clockwise. Ground truth from ``info`` is used here for metrics
 only; the policies never see it.
 
@@ -36,6 +38,7 @@ import numpy as np
 from baselines import make_policy
 from baselines.runner import Trace, run_episode
 from coopnav_env import FILTER_PRESETS, Path, ProgressTracker, get_scenario, make_parser
+from coopnav_env.config import ConfigError, FilterConfig
 from coopnav_env.stats import Summary, bootstrap_summary, paired_difference
 
 CLOSE_TOL_M = 1.0
@@ -46,8 +49,9 @@ METRICS = (
 CSV_FIELDS = (
     "setting", "scenario", "policy", "seed", "closed", "mean_error_m", "max_error_m", "loop_time_s", "nees_median",
     "nees_fusion_median", "closure_error_m", "final_error_m", "run_end_error_m", "loops_completed", "collisions", "figure",
-    "clockwise", "preset", "steps", "wall_s",
+    "clockwise", "preset", "filter_overrides", "steps", "wall_s",
 )
+Job = tuple["Setting", int, str, bool, str, dict[str, Any]]  # setting, seed, out, keep trace, preset, filter overrides
 
 
 @dataclass(frozen=True)
@@ -160,16 +164,17 @@ def run_metrics(
     }
 
 
-def _job(args: tuple[Setting, int, str, bool, str]) -> dict[str, Any]:
-    setting, seed, out, keep_trace, preset = args
+def _job(args: Job) -> dict[str, Any]:
+    setting, seed, out, keep_trace, preset, filter_overrides = args
     scenario = get_scenario(setting.scenario, clockwise=bool(seed % 2))
     policy = make_policy(setting.policy, scenario, seed=seed, **setting.options)
     overrides = dict(setting.env_overrides)
-    overrides["filter"] = {"preset": preset, **overrides.get("filter", {})}
+    overrides["filter"] = {"preset": preset, **overrides.get("filter", {}), **filter_overrides}
     t0 = time.perf_counter()
     trace = run_episode(policy, seed, snapshot_every=150 if keep_trace else 0, **overrides)
     result = run_metrics(setting, seed, trace, policy.reference_paths(), policy.tracked, policy.measure_loop)
     result["preset"] = preset
+    result["filter_overrides"] = filter_overrides
     result["wall_s"] = time.perf_counter() - t0
     run_file(FsPath(out), setting, seed).write_text(json.dumps(result, indent=1))
     if keep_trace:
@@ -182,14 +187,38 @@ def run_file(out: FsPath, setting: Setting, seed: int, suffix: str = ".json") ->
     return out / "runs" / f"{setting.key}__seed{seed}{suffix}"
 
 
-def _finished_run(out: FsPath, job: tuple[Setting, int, str, bool, str]) -> dict[str, Any] | None:
-    """The saved result of ``job`` if an earlier run of the same preset left it in ``out/runs``."""
-    setting, seed, _, keep_trace, preset = job
+def _finished_run(out: FsPath, job: Job) -> dict[str, Any] | None:
+    """The saved result of ``job`` if an earlier run of the same preset and filter overrides left it in ``out/runs``."""
+    setting, seed, _, keep_trace, preset, filter_overrides = job
     path = run_file(out, setting, seed)
     if not path.exists() or (keep_trace and not run_file(out, setting, seed, "_trace.npz").exists()):
         return None
     result: dict[str, Any] = json.loads(path.read_text())
-    return result if result.get("preset") == preset else None
+    same = result.get("preset") == preset and result.get("filter_overrides", {}) == filter_overrides
+    return result if same else None
+
+
+def parse_filter_overrides(pairs: list[str], preset: str) -> dict[str, Any]:
+    """``KEY=VALUE`` strings as ``FilterConfig`` overrides (VALUE read as JSON, else kept as text).
+
+    Raises:
+        ConfigError: for a malformed pair, an unknown key or an impossible value (checked
+            against ``preset``'s settings).
+    """
+    overrides: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, text = pair.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"--filter takes KEY=VALUE, got {pair!r}")
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = text
+        overrides[key.strip()] = value
+    if "preset" in overrides:
+        raise ConfigError("--filter cannot set the preset: use --preset")
+    FilterConfig.from_preset(preset, **overrides)
+    return overrides
 
 
 def summarize_runs(results: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
@@ -294,8 +323,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="2 seeds, the short settings only (a CI-time check)")
     parser.add_argument("--extensions", action="store_true", help="also run the settings beyond the paper")
     parser.add_argument("--only", default="", help="comma-separated setting keys or figure names to run")
-    parser.add_argument("--resume", action="store_true", help="reuse the runs already in DIR/runs with the same preset")
+    parser.add_argument("--filter", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a FilterConfig key of the preset (repeatable), e.g. n_particles=4096")
+    parser.add_argument("--resume", action="store_true",
+                        help="reuse the runs already in DIR/runs with the same preset and --filter overrides")
     args = parser.parse_args(argv)
+    filter_overrides = parse_filter_overrides(args.filter, args.preset)
     settings = list(SETTINGS) + (list(EXTENSIONS) if args.extensions else [])
     seeds = args.seeds
     if args.quick:
@@ -308,7 +341,9 @@ def main(argv: list[str] | None = None) -> int:
     (out / "runs").mkdir(parents=True, exist_ok=True)
     first = args.first_seed
     seed_list = list(range(first, first + seeds))
-    jobs = [(s, seed, str(out), seed == first, args.preset) for s in settings for seed in seed_list]
+    jobs: list[Job] = [
+        (s, seed, str(out), seed == first, args.preset, filter_overrides) for s in settings for seed in seed_list
+    ]
     jobs.sort(key=lambda j: "master_slaves" not in j[0].policy)  # long runs first keeps both cores busy
     done = [r for r in (_finished_run(out, job) for job in jobs) if r is not None] if args.resume else []
     finished = {(r["setting"], r["seed"]) for r in done}
@@ -324,14 +359,15 @@ def main(argv: list[str] | None = None) -> int:
     with open(out / "results.csv", "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=list(CSV_FIELDS), extrasaction="ignore")
         writer.writeheader()
-        writer.writerows(results)
+        writer.writerows({**r, "filter_overrides": json.dumps(r.get("filter_overrides", {}))} for r in results)
     summary = summarize_runs(results)
     order = {s.key: i for i, s in enumerate(SETTINGS + EXTENSIONS)}
     summary = dict(sorted(summary.items(), key=lambda kv: order.get(kv[0], 99)))
     findings = check_findings(results)
     worst = max(results, key=lambda r: r["final_error_m"])
-    text = [f"# Paper experiments, preset `{args.preset}`\n\nSeeds {first}..{first + seeds - 1} per setting, "
-            f"{elapsed:.0f} s wall time with {args.jobs} jobs"
+    changed = ", ".join(f"{k}={v!r}" for k, v in filter_overrides.items())
+    title = f"# Paper experiments, preset `{args.preset}`" + (f" with {changed}" if changed else "")
+    text = [f"{title}\n\nSeeds {first}..{first + seeds - 1} per setting, {elapsed:.0f} s wall time with {args.jobs} jobs"
             + (f" ({len(done)} runs reused from an earlier invocation)" if done else "")
             + ". Cells: mean [95% Student-t CI] (median).\n",
             markdown_table(summary),

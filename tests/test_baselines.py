@@ -181,6 +181,13 @@ def test_experiment_cli_writes_results_table_and_figures(tmp_path: Any) -> None:
     consistent = [a if a != "paper" else "consistent" for a in args]
     assert main([*consistent, "--only", "far_loop__single_robot", "--out", str(tmp_path), "--resume"]) == 0
     assert "reused" not in (tmp_path / "tables.md").read_text()
+    # A --filter override is a different experiment: run afresh, named in the table and recorded per run.
+    wider = [*consistent, "--only", "far_loop__single_robot", "--out", str(tmp_path), "--resume", "--filter", "n_particles=256"]
+    assert main(wider) == 0
+    table = (tmp_path / "tables.md").read_text()
+    assert "reused" not in table and "with n_particles=256" in table
+    assert '"{""n_particles"": 256}"' in (tmp_path / "results.csv").read_text()
+    assert main(wider) == 0 and "1 runs reused" in (tmp_path / "tables.md").read_text()
 
 
 def test_loop_ends_only_back_home_with_the_beacon(monkeypatch) -> None:
@@ -210,3 +217,18 @@ def test_demo_prints_per_robot_errors_and_writes_a_png(tmp_path, capsys) -> None
     printed = capsys.readouterr().out
     assert "robot_0" in printed and "mean error [m]" in printed and "not back home" in printed
     assert out.stat().st_size > 5000 and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_experiment_filter_overrides_are_parsed_checked_and_refuse_the_preset() -> None:
+    from baselines.experiments import parse_filter_overrides
+
+    parsed = parse_filter_overrides(["n_particles=4096", "resampler=stratified", "roughening_scale=0.25"], "consistent")
+    assert parsed == {"n_particles": 4096, "resampler": "stratified", "roughening_scale": 0.25}
+    with pytest.raises(coopnav_env.ConfigError, match="no_such_key"):
+        parse_filter_overrides(["no_such_key=1"], "consistent")
+    with pytest.raises(coopnav_env.ConfigError, match="KEY=VALUE"):
+        parse_filter_overrides(["n_particles"], "paper")
+    with pytest.raises(coopnav_env.ConfigError, match="--preset"):
+        parse_filter_overrides(["preset=paper"], "consistent")
+    with pytest.raises(coopnav_env.ConfigError, match="n_particles"):
+        parse_filter_overrides(["n_particles=0"], "consistent")
