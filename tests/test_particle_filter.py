@@ -237,6 +237,27 @@ def test_compiled_normal_draws_are_numpys_stream(shape: tuple[int, ...]) -> None
 
 
 @pytest.mark.skipif(not kernels.AVAILABLE, reason="numba kernels")
+def test_normal_blocks_of_many_generators_are_each_generators_stream() -> None:
+    # Generator g fills its rows of the first block, then of the second: rng.standard_normal(out=...) on each,
+    # in that order (values and the generators' states after), across a million draws (the ziggurat's tails).
+    bounds = np.array([0, 2, 2, 5, 6])
+    first, second = np.empty((6, 200_000)), np.empty((6, 7))
+    ours = [np.random.default_rng(seed) for seed in range(4)]
+    theirs = [np.random.default_rng(seed) for seed in range(4)]
+    resample_kernels.fill_normal_blocks(resample_kernels.handles_for(ours), bounds, first, second)
+    for g, rng in enumerate(theirs):
+        part = slice(bounds[g], bounds[g + 1])
+        np.testing.assert_array_equal(first[part], rng.standard_normal((bounds[g + 1] - bounds[g], 200_000)))
+        np.testing.assert_array_equal(second[part], rng.standard_normal((bounds[g + 1] - bounds[g], 7)))
+    assert [rng.random() for rng in ours] == [rng.random() for rng in theirs]
+    assert resample_kernels.handles_for(ours) is resample_kernels.handles_for(list(ours))  # kept per generators
+    with pytest.raises(ValueError, match="C-contiguous"):  # never a silent fill of a copy
+        resample_kernels.fill_normal_blocks(resample_kernels.handles_for(ours), bounds, np.zeros((6, 8))[:, ::2])
+    with pytest.raises(ValueError, match="one entry per generator"):
+        resample_kernels.fill_normal_blocks(resample_kernels.handles_for(ours), bounds[:-1], first)
+
+
+@pytest.mark.skipif(not kernels.AVAILABLE, reason="numba kernels")
 @pytest.mark.parametrize("threaded", [False, True])
 def test_predict_kernel_folds_speed_scales_as_fold_speed_scale(threaded: bool) -> None:
     # The kernel adds (s - 1) v / std to each speed draw itself; the reference folds the draws first.

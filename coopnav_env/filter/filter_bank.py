@@ -81,6 +81,10 @@ class FilterBank:
                 self.speed_scale[rows] = pf.speed_scale
                 pf.speed_scale = self.speed_scale[rows]
 
+    def _handles(self, filters: Sequence[ParticleFilter]) -> NDArray[np.uint64]:
+        """The filters' generators as :func:`.resample_kernels.generator_handles`."""
+        return resample_kernels.handles_for([pf.rng for pf in filters])
+
     def _scaled(self, filters: Sequence[ParticleFilter]) -> bool:
         """Whether every filter has speed scales, as views on :attr:`speed_scale` (after :meth:`sync`)."""
         return all(pf.speed_scale is not None and pf.speed_scale.base is self.speed_scale for pf in filters)
@@ -103,8 +107,8 @@ class FilterBank:
                 pf.predict(model, controls[rows], control_std[rows], dt, second_limit)
             self.sync(filters)
             return
-        for e, pf in enumerate(filters):
-            resample_kernels.standard_normal(pf.rng, self._noise[self._rows(e)])
+        envs = np.arange(len(filters) + 1)  # env e's draws fill its rows of the noise, in order
+        resample_kernels.fill_normal_blocks(self._handles(filters), envs, self._noise.reshape(len(filters), -1))
         scale = NO_SPEED_SCALE
         if self._scaled(filters):  # the kernel folds the speed scales into the draws
             scale = self.speed_scale
@@ -303,13 +307,14 @@ class FilterBank:
         # After its offsets, env e draws its roughening noise, then its speed scales' (its own calls' order);
         # the rest is row by row, so one call for all rows.
         draws = np.empty((len(chosen), n_particles, 3))
-        scale_draws = np.empty((len(chosen), n_particles))
-        for i, e in enumerate(envs.tolist()):
-            part = slice(bounds[i], bounds[i + 1])
-            resample_kernels.standard_normal(filters[e].rng, draws[part])
-            if scaled:
-                resample_kernels.standard_normal(filters[e].rng, scale_draws[part])
-            else:
+        scale_draws = np.empty((len(chosen), n_particles if scaled else 0))
+        if scaled or all(pf.speed_scale is None for pf in filters):  # one call: no filter draws in between
+            handles = self._handles(filters)[envs]
+            resample_kernels.fill_normal_blocks(handles, bounds, draws.reshape(len(chosen), -1), scale_draws)
+        else:
+            for i, e in enumerate(envs.tolist()):
+                part = slice(bounds[i], bounds[i + 1])
+                resample_kernels.standard_normal(filters[e].rng, draws[part])
                 filters[e].roughen_speed_scale(chosen[part] - e * self.n_filters, roughening_scale)
         clouds += roughening_jitter(clouds, roughening_scale, min_std, None, covariance, draws)
         if scaled:

@@ -125,6 +125,7 @@ class CooperativeLocalizer:
         self.echoes: NDArray[np.int64] = np.zeros((n_robots, n_robots), dtype=np.int64)
         self.shared_information = SharedInformation(n_robots)
         self.stationary = StationaryAnchors(n_robots)
+        self._beacon_anchor_cache: dict[int, tuple[FloatArray, FloatArray]] = {}
 
     @property
     def n_robots(self) -> int:
@@ -216,30 +217,34 @@ class CooperativeLocalizer:
             self.filter.predict(self.motion_model, controls, self.control_std(controls), dt, self.steering_limit)
         self.odometer += np.abs(controls[:, 0]) * dt
         updating = np.abs(controls[:, 0]) > 1e-9 if config.update_only_when_moving else np.ones(self.n_robots, dtype=bool)
-        robot_idx, anchor_idx, robot_observes, teammate, terms_used = self._select(detections.visible, updating)
+        selection = self._select(detections.visible, updating)
+        robot_idx, anchor_idx, robot_observes, teammate, terms_used = selection
         self.updated = np.zeros(self.n_robots, dtype=bool)
         self.terms_used[:] = terms_used
         if not len(robot_idx):
             return None
-        fusing, mates = robot_idx[teammate], anchor_idx[teammate] - 1
-        self.fused_at[fusing, mates] = self.odometer[fusing] + self.odometer[mates]
-        observer = np.where(robot_observes, robot_idx + 1, anchor_idx)
-        target = np.where(robot_observes, anchor_idx, robot_idx + 1)
-        batch = TermBatch(robot_idx, anchor_idx, robot_observes, detections.ranges[observer, target],
-                          detections.bearings[observer, target])  # fmt: skip
+        layout = _layout(selection, detections.ranges.shape[1])
+        batch = TermBatch(robot_idx, anchor_idx, robot_observes, detections.ranges.ravel()[layout.measured],
+                          detections.bearings.ravel()[layout.measured])  # fmt: skip
         # Intersected terms update the weights themselves, a teammate at a time, and session terms are
         # evaluated here (or by a batched caller, ``defer_intersection``); the rest multiply.
-        session = np.zeros(len(robot_idx), dtype=bool)
-        session[teammate] = self._in_session(anchor_idx[teammate] - 1, controls)
-        shared = np.zeros(len(robot_idx), dtype=bool)
-        rest = teammate & ~session
-        shared[rest] = self._intersected(robot_idx[rest], anchor_idx[rest] - 1)
-        intersected, in_session, sessions = batch.select(shared), batch.select(session), None
+        if layout.any_teammate:
+            fusing, mates = robot_idx[teammate], anchor_idx[teammate] - 1
+            self.fused_at[fusing, mates] = self.odometer[fusing] + self.odometer[mates]
+            session = np.zeros(len(robot_idx), dtype=bool)
+            session[teammate] = self._in_session(anchor_idx[teammate] - 1, controls)
+            shared = np.zeros(len(robot_idx), dtype=bool)
+            rest = teammate & ~session
+            shared[rest] = self._intersected(robot_idx[rest], anchor_idx[rest] - 1)
+            multiplied = rest & ~shared
+        else:  # beacon terms only (the common step): nothing intersected, in session or multiplied with a teammate
+            session = shared = multiplied = layout.none
+            self._forget_links()
+        intersected, in_session, sessions = _subset(batch, shared), _subset(batch, session), None
         if not defer_intersection:
             if shared.any():
                 self._intersect(intersected, controls, dt)
             sessions = self.session_log_likelihood(in_session, controls, dt) if session.any() else None
-        multiplied = rest & ~shared
         groups: list[TermBatch] = []
         poses: list[FloatArray] = []
         covariances: list[FloatArray] = []
@@ -248,15 +253,14 @@ class CooperativeLocalizer:
             belief_terms = batch.select(multiplied)
             belief = self._belief_log_likelihood(belief_terms.robots, belief_terms.anchors - 1, belief_terms.robot_observes,
                                                  belief_terms.ranges, belief_terms.bearings)  # fmt: skip
-        for chosen in ((multiplied if belief is None else None), ~teammate):  # teammate products first, as summed
+        for chosen in ((multiplied if belief is None else None), layout.beacon):  # teammate products first, as summed
             if chosen is not None and chosen.any():
-                group = batch.select(chosen)
+                group = _subset(batch, chosen)
                 pose, covariance = self._anchor_poses(group.robots, group.anchors, controls, dt)
                 groups.append(group)
                 poses.append(pose)
                 covariances.append(covariance)
-        mask = np.zeros(self.n_robots, dtype=bool)
-        mask[robot_idx] = True
+        mask = layout.mask.copy()
         self.updated = mask
         deferred = (intersected, in_session) if defer_intersection else (None, None)
         return PendingUpdate(robot_idx, anchor_idx, mask, groups, poses, covariances, belief, sessions, *deferred)
@@ -286,7 +290,8 @@ class CooperativeLocalizer:
         robot_idx, anchor_idx = pending.robots, pending.anchors
         teammate = anchor_idx != BEACON
         self._count_fusions(robot_idx, anchor_idx)
-        self.shared_information.record(robot_idx[teammate], anchor_idx[teammate] - 1, self.covariances)
+        if teammate.any():
+            self.shared_information.record(robot_idx[teammate], anchor_idx[teammate] - 1, self.covariances)
         if self.config.injection:
             # The recovery monitor watches the multiplied terms (beacon ones above all): an intersected
             # term is a discounted mix of prior and teammate, no evidence of being lost.
@@ -368,9 +373,17 @@ class CooperativeLocalizer:
             return np.full(len(robot_idx), combination == "intersection")
         return self.shared_information.shared(robot_idx, mates, self.covariances)
 
+    def _forget_links(self) -> None:
+        """The forgetting of expired links that :meth:`_intersected` does on every step, without terms to ask about."""
+        if self.config.teammate_combination in ("adaptive", "session") and self.shared_information.links.any():
+            empty = np.zeros(0, dtype=np.int64)
+            self.shared_information.shared(empty, empty, self.covariances)
+
     def _count_fusions(self, robot_idx: NDArray[np.int64], anchor_idx: NDArray[np.int64]) -> None:
         teammate = anchor_idx != BEACON
         if not teammate.any():  # only beacon terms: the robots they reweight start afresh, nothing else changes
+            if not self.echoes.any():  # already afresh (no teammate fused yet)
+                return
             independent = robot_idx
             self.echoes[independent, :] = 0
             self.echoes[:, independent] = 0
@@ -401,6 +414,8 @@ class CooperativeLocalizer:
         terms, so the two together carry its uncertainty once rather than halve it.
         """
         teammate = anchor_idx != BEACON
+        if not teammate.any():
+            return self._beacon_anchors(len(anchor_idx))
         mates = anchor_idx[teammate] - 1
         poses = np.repeat(self.beacon_pose[None, :], len(anchor_idx), axis=0)
         covariances = np.zeros((len(anchor_idx), 3, 3))
@@ -412,6 +427,16 @@ class CooperativeLocalizer:
             _, inverse, counts = np.unique(pair, return_inverse=True, return_counts=True)
             covariances[teammate] = self.covariances[mates] * counts[inverse.ravel()][:, None, None]
         return poses, covariances
+
+    def _beacon_anchors(self, count: int) -> tuple[FloatArray, FloatArray]:
+        """:meth:`_anchor_poses` of ``count`` beacon terms (read-only, kept: the beacon does not move)."""
+        known = self._beacon_anchor_cache.get(count)
+        if known is None:
+            known = (np.repeat(self.beacon_pose[None, :], count, axis=0), np.zeros((count, 3, 3)))
+            for array in known:
+                array.setflags(write=False)
+            self._beacon_anchor_cache[count] = known
+        return known
 
     def _belief_log_likelihood(
         self,
@@ -450,3 +475,52 @@ class CooperativeLocalizer:
             if poses is not None:
                 self.filter.replace(int(robot), indexes, poses)
                 self.injected[robot] += count
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """What :meth:`CooperativeLocalizer.prepare_update` derives from a term selection alone (read-only arrays)."""
+
+    measured: NDArray[np.int64]  # each term's (observer, target) entry of the flattened detection arrays
+    any_teammate: bool
+    beacon: NDArray[np.bool_]  # the beacon terms
+    none: NDArray[np.bool_]  # no term
+    mask: NDArray[np.bool_]  # the robots the terms update
+
+
+# Layouts by selection: the selections repeat (``select_team_terms`` caches them), their layouts with them.
+# Each entry keeps its selection's arrays alive, so their ids cannot be reused while the entry exists.
+_LAYOUTS: dict[tuple[int, int], tuple[NDArray[np.int64], _Layout]] = {}
+_MAX_LAYOUTS = 4096
+
+
+def _layout(selection: TermSelection, n_entities: int) -> _Layout:
+    """The terms' layout of ``selection`` (:func:`.terms.select_team_terms`) among ``n_entities`` detection entities."""
+    robot_idx, anchor_idx, robot_observes, teammate, terms_used = selection
+    key = (id(anchor_idx), n_entities)
+    known = _LAYOUTS.get(key)
+    if known is not None and known[0] is anchor_idx:
+        return known[1]
+    observer = np.where(robot_observes, robot_idx + 1, anchor_idx)
+    target = np.where(robot_observes, anchor_idx, robot_idx + 1)
+    mask = np.zeros(len(terms_used), dtype=bool)
+    mask[robot_idx] = True
+    layout = _Layout(observer * n_entities + target, bool(teammate.any()), ~teammate, np.zeros(len(robot_idx), dtype=bool),
+                     mask)  # fmt: skip
+    for array in (layout.measured, layout.beacon, layout.none, layout.mask):
+        array.setflags(write=False)
+    if len(_LAYOUTS) >= _MAX_LAYOUTS:
+        _LAYOUTS.clear()
+    _LAYOUTS[key] = (anchor_idx, layout)
+    return layout
+
+
+def _subset(batch: TermBatch, chosen: NDArray[np.bool_]) -> TermBatch:
+    """``batch.select(chosen)``; the batch itself when every term is chosen, a shared empty one when none is."""
+    if not chosen.any():
+        return _NO_TERMS
+    return batch if chosen.all() else batch.select(chosen)
+
+
+_NO_TERMS = TermBatch(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool), np.zeros(0),
+                      np.zeros(0))  # fmt: skip

@@ -7,7 +7,10 @@ numpy code, so both backends follow one random sequence.
 
 from __future__ import annotations
 
+import ctypes
 import math
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -15,6 +18,10 @@ from coopnav_env.filter.kernels import AVAILABLE, _pose_mean_row, _wrap
 
 if AVAILABLE:
     import numba
+    from llvmlite import ir
+    from numba.core import types
+    from numba.extending import intrinsic
+    from numba.np.random._constants import fi_double, ki_double, wi_double, ziggurat_nor_inv_r, ziggurat_nor_r
 
 
 def _resample_roughen(
@@ -106,7 +113,114 @@ def standard_normal(rng: np.random.Generator, out: np.ndarray) -> np.ndarray:
     return out
 
 
+def generator_handles(rngs: Sequence[np.random.Generator]) -> np.ndarray:
+    """``(E, 3)`` uint64 per generator: its bit generator's state address and ``next_uint64``, ``next_double`` functions.
+
+    What :func:`fill_normal_blocks` draws through, instead of the generators themselves: passing a
+    Generator into a compiled function costs ~10 us (typing it, reading its ctypes interface), its
+    addresses ~0.1 us. Valid while the generators live (the caller keeps them).
+    """
+    handles = np.empty((len(rngs), 3), dtype=np.uint64)
+    for e, rng in enumerate(rngs):
+        interface = rng.bit_generator.ctypes
+        handles[e, 0] = interface.state_address
+        handles[e, 1] = ctypes.cast(interface.next_uint64, ctypes.c_void_p).value or 0
+        handles[e, 2] = ctypes.cast(interface.next_double, ctypes.c_void_p).value or 0
+    return handles
+
+
+# Handles by the generators' identities; each entry keeps its generators alive, so their ids are not reused.
+_HANDLES: dict[tuple[int, ...], tuple[tuple[np.random.Generator, ...], np.ndarray]] = {}
+_MAX_HANDLES = 256
+
+
+def handles_for(rngs: Sequence[np.random.Generator]) -> np.ndarray:
+    """:func:`generator_handles` of ``rngs``, kept for the next call with the same generators (read-only)."""
+    key = tuple(map(id, rngs))
+    known = _HANDLES.get(key)
+    if known is None:
+        if len(_HANDLES) >= _MAX_HANDLES:
+            _HANDLES.clear()
+        known = (tuple(rngs), generator_handles(rngs))
+        known[1].setflags(write=False)
+        _HANDLES[key] = known
+    return known[1]
+
+
+def _standard_normal(handle: np.ndarray) -> float:
+    # NumPy's ziggurat (random_standard_normal: 256 layers, its tables), drawn through the bit generator's own
+    # functions, so the draws and the generator's state after them are those of rng.standard_normal().
+    state, next_uint64, next_double = handle[0], handle[1], handle[2]
+    while True:
+        r = _call_uint64(next_uint64, state)
+        idx = r & 0xFF
+        r >>= 8
+        rabs = (r >> 1) & 0x000FFFFFFFFFFFFF
+        x = rabs * wi_double[idx]
+        if r & 0x1:
+            x = -x
+        if rabs < ki_double[idx]:
+            return x
+        if idx == 0:  # the tail beyond the last layer
+            while True:
+                xx = -ziggurat_nor_inv_r * math.log1p(-_call_double(next_double, state))
+                yy = -math.log1p(-_call_double(next_double, state))
+                if yy + yy > xx * xx:
+                    return -(ziggurat_nor_r + xx) if (rabs >> 8) & 0x1 else ziggurat_nor_r + xx
+        elif (fi_double[idx - 1] - fi_double[idx]) * _call_double(next_double, state) + fi_double[idx] < math.exp(-0.5 * x * x):
+            return x
+
+
+def _fill_normal_blocks(handles: np.ndarray, bounds: np.ndarray, first: np.ndarray, second: np.ndarray) -> None:
+    # For generator g: rows bounds[g] .. bounds[g + 1] of first (R, L1), then those rows of second (R, L2), in
+    # row-major order: the draws of rng.standard_normal(out=first[part]), then of (out=second[part]).
+    for g in range(handles.shape[0]):
+        for block in (first, second):
+            for r in range(bounds[g], bounds[g + 1]):
+                for i in range(block.shape[1]):
+                    block[r, i] = _standard_normal(handles[g])
+
+
+def fill_normal_blocks(
+    handles: np.ndarray, bounds: np.ndarray, first: np.ndarray, second: np.ndarray | None = None
+) -> None:
+    """Standard normals from several generators in one call (``handles``: :func:`generator_handles`, ``(G, 3)``).
+
+    Generator g fills rows ``bounds[g] .. bounds[g + 1]`` of ``first (R, L1)``, then the same rows of
+    ``second (R, L2)`` (optional): the values and generator states of ``rng.standard_normal(out=...)``
+    on those blocks in that order. Both arrays C-contiguous float64.
+    """
+    if second is None:
+        second = np.empty((first.shape[0], 0))
+    for name, block in (("first", first), ("second", second)):
+        if block.ndim != 2 or block.dtype != np.float64 or not block.flags.c_contiguous:
+            raise ValueError(f"{name} must be a C-contiguous 2-d float64 array, got {block.dtype} {block.shape}")
+    if len(bounds) != len(handles) + 1:
+        raise ValueError(f"bounds needs one entry per generator and one more ({len(handles) + 1}), got {len(bounds)}")
+    if not AVAILABLE:  # pragma: no cover - numba is a core dependency
+        raise RuntimeError("fill_normal_blocks needs numba")
+    fill_normal_blocks_kernel(handles, np.asarray(bounds, dtype=np.int64), first, second)
+
+
 if AVAILABLE:
+
+    def _bit_call(return_type: types.Type, llvm_return: ir.Type) -> Any:
+        @intrinsic
+        def call(typingctx: object, function: types.Type, state: types.Type) -> object:
+            # Calls the C function at address ``function`` with the pointer ``state``, as numba's own Generator does.
+            def codegen(context: object, builder: ir.IRBuilder, signature: object, args: list[ir.Value]) -> ir.Value:
+                void_ptr = ir.IntType(8).as_pointer()
+                fn = builder.inttoptr(args[0], ir.FunctionType(llvm_return, [void_ptr]).as_pointer())
+                return builder.call(fn, [builder.inttoptr(args[1], void_ptr)])
+
+            return return_type(types.uint64, types.uint64), codegen
+
+        return call
+
+    _call_uint64: Any = _bit_call(types.uint64, ir.IntType(64))
+    _call_double: Any = _bit_call(types.float64, ir.DoubleType())
+    _standard_normal = numba.njit(cache=True, inline="always")(_standard_normal)
+    fill_normal_blocks_kernel = numba.njit(cache=True)(_fill_normal_blocks)
     systematic_resample_rows = numba.njit(cache=True)(_systematic_resample_rows)
     gather_rows = numba.njit(cache=True)(_gather_rows)
     resample_roughen = numba.njit(cache=True)(_resample_roughen)

@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 
 from coopnav_env.backend import resolve_backend
 from coopnav_env.config import EnvConfig, SensorConfig
+from coopnav_env.filter import resample_kernels
 from coopnav_env.filter.kinematics import FloatArray, wrap_angle
 from coopnav_env.filter.measurements import BEACON, Detections
 from coopnav_env.sim.detection_kernels import detection_geometry, noisy_detections
@@ -75,8 +76,12 @@ def _check_batch(world: BatchWorld, poses: FloatArray, rngs: Sequence[np.random.
 def _draw_normals(rngs: Sequence[np.random.Generator], shape: tuple[int, ...]) -> FloatArray:
     """``(E, *shape)`` standard normals, env e's drawn from ``rngs[e]`` alone (as a single env draws them)."""
     out = np.empty((len(rngs), *shape))
-    for rng, block in zip(rngs, out):
-        rng.standard_normal(out=block)
+    if len(rngs) == 1 or not resample_kernels.AVAILABLE:  # one env: NumPy's own call is as cheap
+        for rng, block in zip(rngs, out):
+            rng.standard_normal(out=block)
+        return out
+    envs = np.arange(len(rngs) + 1)
+    resample_kernels.fill_normal_blocks(resample_kernels.handles_for(rngs), envs, out.reshape(len(rngs), -1))
     return out
 
 
