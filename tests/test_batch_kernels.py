@@ -131,8 +131,11 @@ def test_serial_and_threaded_builds_keep_their_own_cache_files() -> None:
 
 def _reference_row_log_likelihood(particles, rows, starts, splits, anchors, observes, ranges, bearings, extra_r, extra_b,
                                   params, kind, pair_next, out):  # fmt: skip
-    # The particle-major kernel the term-major one replaced, term by term through kernels._term_value (numba).
+    # The particle-major kernel the term-major one replaced, term by term through kernels._term_value (numba),
+    # with the kernels' atan2 (fast_math's, not libm's).
     import math
+
+    from coopnav_env.filter import fast_math
 
     sigma_r, sigma_b = params[0], params[1]
     var_r = sigma_r * sigma_r + extra_r
@@ -144,7 +147,7 @@ def _reference_row_log_likelihood(particles, rows, starts, splits, anchors, obse
         while k < end:
             pair = k + 1 < end and pair_next[k]
             dx, dy = anchors[k, 0] - px, anchors[k, 1] - py
-            direction, distance = math.atan2(dy, dx), math.sqrt(dx * dx + dy * dy)
+            direction, distance = fast_math.atan2(dy, dx), math.sqrt(dx * dx + dy * dy)
             value = 0.0
             for j in (k, k + 1) if pair else (k,):
                 bearing = direction - pt if observes[j] else direction + math.pi - anchors[j, 2]

@@ -17,8 +17,8 @@ from typing import Any
 import numpy as np
 
 from coopnav_env.backend import threaded_twin
-from coopnav_env.filter import kernels
-from coopnav_env.filter.kernels import _FOUR_PI, _LOG_2PI, _TWO_PI, _term_value, _wrap, prange
+from coopnav_env.filter import fast_math, kernels
+from coopnav_env.filter.kernels import _LOG_2PI, _term_value, prange
 from coopnav_env.filter.likelihood import _LOG_2PI as _LOG_2PI_NUMPY
 from coopnav_env.filter.likelihood import MeasurementModel
 
@@ -35,26 +35,27 @@ def kernel_parameters(model: MeasurementModel) -> tuple[np.ndarray, int]:
 
 
 def _add_group(
-    particles: np.ndarray, b: int, k: int, end: int, anchors: np.ndarray, robot_observes: np.ndarray,
+    pose: np.ndarray, k: int, end: int, anchors: np.ndarray, robot_observes: np.ndarray,
     measured_range: np.ndarray, measured_bearing: np.ndarray, var_r: np.ndarray, var_b: np.ndarray, norm: np.ndarray,
     params: np.ndarray, kind: int, pair_next: np.ndarray, acc: np.ndarray, buffers: np.ndarray,
 ) -> None:
-    # acc (M,) += the log likelihood of row b's terms k .. end, term after term; the two directions of one
-    # observation are added together first. Term-major, so that all but atan2 runs in loops the compiler
-    # vectorizes: a scalar loop of atan2 per geometry, then the arithmetic over all particles.
+    # acc (M,) += the log likelihood of a row's terms k .. end, term after term; the two directions of one
+    # observation are added together first. Term-major, in loops over contiguous buffers that the compiler
+    # vectorizes (fast_math's atan2 included). pose (3, M): the row's particles' x, y, heading;
     # buffers (4, M): directions, wrapped bearing errors, the pair's two values.
-    n_particles = particles.shape[1]
+    n_particles = pose.shape[1]
     plain = kind == kernels.KIND_GAUSSIAN and params[2] <= 0.0  # the default: no outlier mixture, no logs
+    xs, ys = pose[0], pose[1]
     direction, first, second = buffers[0], buffers[2], buffers[3]
     while k < end:
         pair = k + 1 < end and pair_next[k]
         ax, ay = anchors[k, 0], anchors[k, 1]
         for m in range(n_particles):
-            direction[m] = math.atan2(ay - particles[b, m, 1], ax - particles[b, m, 0])
-        _term_values(particles, b, k, ax, ay, anchors, robot_observes, measured_range, measured_bearing, var_r, var_b,
+            direction[m] = fast_math.atan2(ay - ys[m], ax - xs[m])
+        _term_values(pose, k, ax, ay, anchors, robot_observes, measured_range, measured_bearing, var_r, var_b,
                      norm, params, kind, plain, buffers, first)  # fmt: skip
         if pair:
-            _term_values(particles, b, k + 1, ax, ay, anchors, robot_observes, measured_range, measured_bearing, var_r,
+            _term_values(pose, k + 1, ax, ay, anchors, robot_observes, measured_range, measured_bearing, var_r,
                          var_b, norm, params, kind, plain, buffers, second)  # fmt: skip
             for m in range(n_particles):
                 acc[m] += first[m] + second[m]
@@ -66,38 +67,32 @@ def _add_group(
 
 
 def _term_values(
-    particles: np.ndarray, b: int, k: int, ax: float, ay: float, anchors: np.ndarray, robot_observes: np.ndarray,
+    pose: np.ndarray, k: int, ax: float, ay: float, anchors: np.ndarray, robot_observes: np.ndarray,
     measured_range: np.ndarray, measured_bearing: np.ndarray, var_r: np.ndarray, var_b: np.ndarray, norm: np.ndarray,
     params: np.ndarray, kind: int, plain: bool, buffers: np.ndarray, out: np.ndarray,
 ) -> None:
-    # Term k's log likelihood at every particle of row b into out (M,), given buffers[0] = the atan2 directions
-    # to its anchor at (ax, ay). The bearing error is _wrap's, as selects wherever its fmod is one float
-    # operation (see _wrap), and _wrap itself in a scalar pass when some shifted angle is outside [-2 pi, 4 pi).
-    n_particles = particles.shape[1]
+    # Term k's log likelihood at every particle of the row (pose (3, M)) into out (M,), given buffers[0] = the
+    # directions to its anchor at (ax, ay).
+    n_particles = pose.shape[1]
+    xs, ys, headings = pose[0], pose[1], pose[2]
     direction, wrapped = buffers[0], buffers[1]
     observes, measured, reference = robot_observes[k], measured_range[k], measured_bearing[k]
     anchor_theta = anchors[k, 2]
-    outside = False
     for m in range(n_particles):
-        bearing = direction[m] - particles[b, m, 2] if observes else direction[m] + math.pi - anchor_theta
-        shifted = math.pi - (reference - bearing)
-        outside |= (shifted < -_TWO_PI) | (shifted >= _FOUR_PI) | (shifted != shifted)
-        folded = shifted + _TWO_PI if shifted < 0.0 else shifted
-        folded = folded - _TWO_PI if shifted >= _TWO_PI else folded
-        wrapped[m] = math.pi - folded
-    if outside:
-        for m in range(n_particles):
-            bearing = direction[m] - particles[b, m, 2] if observes else direction[m] + math.pi - anchor_theta
-            wrapped[m] = _wrap(reference - bearing)
+        bearing = direction[m] - headings[m] if observes else direction[m] + math.pi - anchor_theta
+        wrapped[m] = fast_math.wrap(reference - bearing)
     vr, vb, nk = var_r[k], var_b[k], norm[k]
-    for m in range(n_particles):
-        dx = ax - particles[b, m, 0]
-        dy = ay - particles[b, m, 1]
-        error_r = measured - math.sqrt(dx * dx + dy * dy)
-        if plain:
+    if plain:  # two loops, so that the plain one has no libm call in it
+        for m in range(n_particles):
+            dx = ax - xs[m]
+            dy = ay - ys[m]
+            error_r = measured - math.sqrt(dx * dx + dy * dy)
             out[m] = nk - 0.5 * (error_r * error_r / vr + wrapped[m] * wrapped[m] / vb)
-        else:
-            out[m] = _term_value(error_r, wrapped[m], vr, vb, nk, params, kind)
+    else:
+        for m in range(n_particles):
+            dx = ax - xs[m]
+            dy = ay - ys[m]
+            out[m] = _term_value(measured - math.sqrt(dx * dx + dy * dy), wrapped[m], vr, vb, nk, params, kind)
 
 
 def _row_log_likelihood(
@@ -132,9 +127,12 @@ def _row_log_likelihood(
         first = np.zeros(n_particles)
         second = np.zeros(n_particles)
         buffers = np.empty((4, n_particles))
-        _add_group(particles, b, starts[r], splits[r], anchors, robot_observes, measured_range, measured_bearing, var_r,
+        pose = np.empty((3, n_particles))  # the row's particles, de-interleaved once for all its terms
+        for m in range(n_particles):
+            pose[0, m], pose[1, m], pose[2, m] = particles[b, m, 0], particles[b, m, 1], particles[b, m, 2]
+        _add_group(pose, starts[r], splits[r], anchors, robot_observes, measured_range, measured_bearing, var_r,
                    var_b, norm, params, kind, pair_next, first, buffers)  # fmt: skip
-        _add_group(particles, b, splits[r], starts[r + 1], anchors, robot_observes, measured_range, measured_bearing,
+        _add_group(pose, splits[r], starts[r + 1], anchors, robot_observes, measured_range, measured_bearing,
                    var_r, var_b, norm, params, kind, pair_next, second, buffers)  # fmt: skip
         for m in range(n_particles):
             out[b, m] = (0.0 + first[m]) + second[m]
@@ -142,23 +140,10 @@ def _row_log_likelihood(
 
 def _add_and_normalize_rows(log_weights: np.ndarray, log_likelihood: np.ndarray, rows: np.ndarray, rejected: np.ndarray) -> None:
     # kernels.add_and_normalize for the listed rows, threaded: the same arithmetic per row.
-    n_particles = log_weights.shape[1]
     for r in prange(rows.shape[0]):
         b = rows[r]
-        peak = -math.inf
-        for m in range(n_particles):
-            value = log_weights[b, m] + log_likelihood[b, m]
-            if value > peak:
-                peak = value
-        if not math.isfinite(peak):
+        if not kernels._normalize_row(log_weights, b, log_likelihood[b]):
             rejected[b] += 1
-            continue
-        total = 0.0
-        for m in range(n_particles):
-            total += math.exp(log_weights[b, m] + log_likelihood[b, m] - peak)
-        shift = peak + math.log(total)
-        for m in range(n_particles):
-            log_weights[b, m] = log_weights[b, m] + log_likelihood[b, m] - shift
 
 
 _row_log_likelihood_serial: Any = _row_log_likelihood
@@ -168,12 +153,15 @@ _add_and_normalize_rows_parallel: Any = _add_and_normalize_rows
 if kernels.AVAILABLE:  # the njit dispatchers replace the plain functions (the plain ones serve without numba)
     import numba
 
-    _add_group = numba.njit(cache=True, inline="always")(_add_group)
-    _term_values = numba.njit(cache=True, inline="always")(_term_values)
-    _row_log_likelihood_serial = numba.njit(cache=True)(_row_log_likelihood)
-    _row_log_likelihood_parallel = numba.njit(cache=True, parallel=True)(threaded_twin(_row_log_likelihood))
-    _add_and_normalize_rows_serial = numba.njit(cache=True)(_add_and_normalize_rows)
-    _add_and_normalize_rows_parallel = numba.njit(cache=True, parallel=True)(threaded_twin(_add_and_normalize_rows))
+    # error_model="numpy" (divisions free of side effects): the particle loops vectorize (see kernels).
+    _add_group = numba.njit(cache=True, inline="always", error_model="numpy")(_add_group)
+    _term_values = numba.njit(cache=True, inline="always", error_model="numpy")(_term_values)
+    _row_log_likelihood_serial = numba.njit(cache=True, error_model="numpy")(_row_log_likelihood)
+    _row_log_likelihood_parallel = numba.njit(cache=True, parallel=True, error_model="numpy")(threaded_twin(_row_log_likelihood))
+    _add_and_normalize_rows_serial = numba.njit(cache=True, error_model="numpy")(_add_and_normalize_rows)
+    _add_and_normalize_rows_parallel = numba.njit(cache=True, parallel=True, error_model="numpy")(
+        threaded_twin(_add_and_normalize_rows)
+    )
 
 
 def _threaded(n_rows: int, n_particles: int) -> bool:

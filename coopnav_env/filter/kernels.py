@@ -2,7 +2,10 @@
 
 Each kernel does in one pass what the numpy reference functions in
 ``kinematics``, ``likelihood`` and ``particle_filter`` do in several array
-passes; tests check both agree. Random draws use the caller's
+passes; tests check both agree. The per-particle sin, cos, tan, atan2, exp and
+angle wrap come from :mod:`.fast_math` (branch-free, so the particle loops
+vectorize), which agree with NumPy's to ~1e-13 but not to the last bit: the two
+backends' numbers agree to rounding, not bit for bit. Random draws use the caller's
 ``np.random.Generator`` in the same order as the numpy code (numba's Generator
 reproduces NumPy's stream), so both backends follow one random sequence.
 
@@ -16,6 +19,7 @@ import math
 import numpy as np
 
 from coopnav_env.backend import threaded_twin
+from coopnav_env.filter import fast_math
 
 try:
     import numba
@@ -43,11 +47,8 @@ KIND_PAPER = 1
 
 
 def _wrap(angle: float) -> float:
-    shifted = math.pi - angle
-    # x % 2 pi is x itself for x in [0, 2 pi): skip the fmod there (the common case), same bits.
-    if 0.0 <= shifted < _TWO_PI:
-        return math.pi - shifted
-    return math.pi - shifted % _TWO_PI
+    # fast_math.wrap: NumPy's wrap_angle bits wherever pi - angle is in [-2 pi, 4 pi), branch-free.
+    return fast_math.wrap(angle)
 
 
 def _predict(
@@ -107,13 +108,42 @@ def _advance_row(
     dt: float,
     second_limit: float,
 ) -> None:
-    # Filter b's particles under input row r of controls, control_std, noise and the speed scales (see _predict).
-    scaled = speed_scale.shape[0] > 0
-    for m in range(particles.shape[1]):
-        draw = noise[r, m, 0] + (speed_scale[r, m] - 1.0) * scale_gain[r] if scaled else noise[r, m, 0]
-        speed = controls[r, 0] + control_std[r, 0] * draw
-        second = controls[r, 1] + control_std[r, 1] * noise[r, m, 1]
-        _advance(particles, b, m, speed, second, yaw_mode, wheelbase, dt, second_limit)
+    # Filter b's particles under input row r of controls, control_std, noise and the speed scales (see _predict):
+    # _advance's arithmetic in three passes over contiguous row buffers. The compiler vectorizes fast_math's
+    # polynomials only on contiguous operands (read from the interleaved noise or particles they stay scalar).
+    n_particles = particles.shape[1]
+    buffers = np.empty((5, n_particles))
+    speed, second, theta, dx, dy = buffers[0], buffers[1], buffers[2], buffers[3], buffers[4]
+    if speed_scale.shape[0] > 0:  # two loops, not a select: speed_scale (0, 0) must not be read
+        for m in range(n_particles):
+            speed[m] = controls[r, 0] + control_std[r, 0] * (noise[r, m, 0] + (speed_scale[r, m] - 1.0) * scale_gain[r])
+    else:
+        for m in range(n_particles):
+            speed[m] = controls[r, 0] + control_std[r, 0] * noise[r, m, 0]
+    for m in range(n_particles):
+        second[m] = controls[r, 1] + control_std[r, 1] * noise[r, m, 1]
+        theta[m] = particles[b, m, 2]
+    for m in range(n_particles):
+        half, chord = _arc(speed[m], second[m], yaw_mode, wheelbase, dt, second_limit)
+        sin_heading, cos_heading = fast_math.sin_cos(theta[m] + half)
+        dx[m], dy[m] = chord * cos_heading, chord * sin_heading
+        theta[m] = fast_math.wrap(theta[m] + 2.0 * half)
+    for m in range(n_particles):
+        particles[b, m, 0] += dx[m]
+        particles[b, m, 1] += dy[m]
+        particles[b, m, 2] = theta[m]
+
+
+def _arc(speed: float, second: float, yaw_mode: int, wheelbase: float, dt: float, second_limit: float) -> tuple[float, float]:
+    # Half the heading change [rad] and the chord [m] of one particle's exact arc under noisy inputs (speed, second).
+    # fast_math's branch-free functions instead of libm's, so that the particle loops around this vectorize.
+    second = min(max(second, -second_limit), second_limit)
+    yaw_rate = speed * fast_math.tan(second) / wheelbase if yaw_mode == YAW_FROM_STEERING else second
+    half = 0.5 * yaw_rate * dt
+    h2 = half * half
+    # sin(h)/h: the Taylor series is exact to 1e-12 for |h| < 0.05.
+    sinc = 1.0 - h2 / 6.0 * (1.0 - h2 / 20.0) if abs(half) < 0.05 else fast_math.sin(half) / half
+    return half, speed * dt * sinc
 
 
 def _advance(
@@ -127,18 +157,13 @@ def _advance(
     dt: float,
     second_limit: float,
 ) -> None:
-    # One particle's exact arc under its noisy inputs (speed, second).
-    second = min(max(second, -second_limit), second_limit)
-    yaw_rate = speed * math.tan(second) / wheelbase if yaw_mode == YAW_FROM_STEERING else second
-    half = 0.5 * yaw_rate * dt
-    h2 = half * half
-    # sin(h)/h: the Taylor series is exact to 1e-12 for |h| < 0.05 and saves a sin call.
-    sinc = 1.0 - h2 / 6.0 * (1.0 - h2 / 20.0) if abs(half) < 0.05 else math.sin(half) / half
-    chord = speed * dt * sinc
+    # One particle's exact arc under its noisy inputs (speed, second): _advance_row's arithmetic for one particle.
+    half, chord = _arc(speed, second, yaw_mode, wheelbase, dt, second_limit)
     theta = particles[b, m, 2]
-    particles[b, m, 0] += chord * math.cos(theta + half)
-    particles[b, m, 1] += chord * math.sin(theta + half)
-    particles[b, m, 2] = _wrap(theta + 2.0 * half)
+    sin_heading, cos_heading = fast_math.sin_cos(theta + half)
+    particles[b, m, 0] += chord * cos_heading
+    particles[b, m, 1] += chord * sin_heading
+    particles[b, m, 2] = fast_math.wrap(theta + 2.0 * half)
 
 
 def _term_value(
@@ -183,7 +208,7 @@ def _geometry(particles: np.ndarray, b: int, m: int, ax: float, ay: float) -> tu
     # Direction [rad] and distance [m] from particle (b, m) to the anchor position (ax, ay).
     dx = ax - particles[b, m, 0]
     dy = ay - particles[b, m, 1]
-    return math.atan2(dy, dx), math.sqrt(dx * dx + dy * dy)
+    return fast_math.atan2(dy, dx), math.sqrt(dx * dx + dy * dy)
 
 
 def _bearing(direction: float, theta: float, anchor_theta: float, robot_observes: bool) -> float:
@@ -263,9 +288,13 @@ def _normalize_row(log_weights: np.ndarray, b: int, log_likelihood: np.ndarray) 
             peak = value
     if not math.isfinite(peak):
         return False
+    # The exponentials in a loop of their own (vectorized, fast_math's exp), then summed in order.
+    scaled = np.empty(n_particles)
+    for m in range(n_particles):
+        scaled[m] = fast_math.exp(log_weights[b, m] + log_likelihood[m] - peak)
     total = 0.0
     for m in range(n_particles):
-        total += math.exp(log_weights[b, m] + log_likelihood[m] - peak)
+        total += scaled[m]
     shift = peak + math.log(total)
     for m in range(n_particles):
         log_weights[b, m] = log_weights[b, m] + log_likelihood[m] - shift
@@ -315,8 +344,15 @@ def _weighted_pose_mean_rows(
 def _pose_mean_row(
     particles: np.ndarray, b: int, weights: np.ndarray, r: int, min_weight: float, mean: np.ndarray, cov: np.ndarray, out: int
 ) -> None:
-    # Filter b's estimate under the weights of row r, into mean[out], cov[out].
+    # Filter b's estimate under the weights of row r, into mean[out], cov[out]. The headings' sines, cosines and
+    # wrapped residuals in loops of their own over contiguous buffers (vectorized), the sums in order.
     n_particles = particles.shape[1]
+    buffers = np.empty((3, n_particles))
+    heading, sines, cosines = buffers[0], buffers[1], buffers[2]
+    for m in range(n_particles):
+        heading[m] = particles[b, m, 2]
+    for m in range(n_particles):
+        sines[m], cosines[m] = fast_math.sin_cos(heading[m])
     total = 0.0
     for m in range(n_particles):
         if weights[r, m] > min_weight:
@@ -331,10 +367,12 @@ def _pose_mean_row(
         if w > threshold:
             sx += w * particles[b, m, 0]
             sy += w * particles[b, m, 1]
-            ss += w * math.sin(particles[b, m, 2])
-            sc += w * math.cos(particles[b, m, 2])
+            ss += w * sines[m]
+            sc += w * cosines[m]
     mx, my, mtheta = sx / total, sy / total, math.atan2(ss, sc)
     mean[out, 0], mean[out, 1], mean[out, 2] = mx, my, mtheta
+    for m in range(n_particles):  # the heading residuals, over the sines' buffer
+        sines[m] = fast_math.wrap(heading[m] - mtheta)
     # Sums in locals, not in cov: the compiler cannot rule out that cov aliases the particles, so sums in cov
     # would be stored and reloaded every particle. The same additions in the same order.
     c00 = c01 = c02 = c11 = c12 = c22 = 0.0
@@ -344,7 +382,7 @@ def _pose_mean_row(
             w /= total
             r0 = particles[b, m, 0] - mx
             r1 = particles[b, m, 1] - my
-            r2 = _wrap(particles[b, m, 2] - mtheta)
+            r2 = sines[m]
             c00 += w * r0 * r0
             c01 += w * r0 * r1
             c02 += w * r0 * r2
@@ -372,28 +410,31 @@ logaddexp_python = logaddexp
 
 # The njit dispatchers replace the plain functions; mypy sees the plain signatures.
 if AVAILABLE:
-    _wrap = numba.njit(cache=True, inline="always")(_wrap)
-    _term_log_value = numba.njit(cache=True, inline="always")(_term_log_value)
-    _term_value = numba.njit(cache=True, inline="always")(_term_value)
-    _mixture_logs = numba.njit(cache=True, inline="always")(_mixture_logs)
-    _geometry = numba.njit(cache=True, inline="always")(_geometry)
-    _variances = numba.njit(cache=True, inline="always")(_variances)
-    _bearing = numba.njit(cache=True, inline="always")(_bearing)
-    _advance = numba.njit(cache=True, inline="always")(_advance)
-    _advance_row = numba.njit(cache=True, inline="always")(_advance_row)
-    predict = numba.njit(cache=True)(_predict)
-    predict_rows_drawn = numba.njit(cache=True)(_predict_rows_drawn)
-    predict_parallel = numba.njit(cache=True, parallel=True)(threaded_twin(_predict))  # its own cache file
-    accumulate_log_likelihood = numba.njit(cache=True)(_accumulate_log_likelihood)
-    _pose_mean_row = numba.njit(cache=True, inline="always")(_pose_mean_row)
-    weighted_pose_mean = numba.njit(cache=True)(_weighted_pose_mean)
-    weighted_pose_mean_rows = numba.njit(cache=True)(_weighted_pose_mean_rows)
-    weighted_pose_mean_parallel = numba.njit(cache=True, parallel=True)(threaded_twin(_weighted_pose_mean))
-    _normalize_row = numba.njit(cache=True, inline="always")(_normalize_row)
-    _term_row = numba.njit(cache=True, inline="always")(_term_row)
-    logaddexp = numba.njit(cache=True)(logaddexp)
-    add_and_normalize = numba.njit(cache=True)(_add_and_normalize)
-    predict_estimate = numba.njit(cache=True)(_predict_estimate)
+    # error_model="numpy": a float division by zero gives inf or NaN instead of raising, so a division is free of
+    # side effects and the particle loops around fast_math's functions can vectorize. No fast-math flags.
+    _wrap = numba.njit(cache=True, inline="always", error_model="numpy")(_wrap)
+    _term_log_value = numba.njit(cache=True, inline="always", error_model="numpy")(_term_log_value)
+    _term_value = numba.njit(cache=True, inline="always", error_model="numpy")(_term_value)
+    _mixture_logs = numba.njit(cache=True, inline="always", error_model="numpy")(_mixture_logs)
+    _geometry = numba.njit(cache=True, inline="always", error_model="numpy")(_geometry)
+    _variances = numba.njit(cache=True, inline="always", error_model="numpy")(_variances)
+    _bearing = numba.njit(cache=True, inline="always", error_model="numpy")(_bearing)
+    _arc = numba.njit(cache=True, inline="always", error_model="numpy")(_arc)
+    _advance = numba.njit(cache=True, inline="always", error_model="numpy")(_advance)
+    _advance_row = numba.njit(cache=True, inline="always", error_model="numpy")(_advance_row)
+    predict = numba.njit(cache=True, error_model="numpy")(_predict)
+    predict_rows_drawn = numba.njit(cache=True, error_model="numpy")(_predict_rows_drawn)
+    predict_parallel = numba.njit(cache=True, parallel=True, error_model="numpy")(threaded_twin(_predict))  # its own cache file
+    accumulate_log_likelihood = numba.njit(cache=True, error_model="numpy")(_accumulate_log_likelihood)
+    _pose_mean_row = numba.njit(cache=True, inline="always", error_model="numpy")(_pose_mean_row)
+    weighted_pose_mean = numba.njit(cache=True, error_model="numpy")(_weighted_pose_mean)
+    weighted_pose_mean_rows = numba.njit(cache=True, error_model="numpy")(_weighted_pose_mean_rows)
+    weighted_pose_mean_parallel = numba.njit(cache=True, parallel=True, error_model="numpy")(threaded_twin(_weighted_pose_mean))
+    _normalize_row = numba.njit(cache=True, inline="always", error_model="numpy")(_normalize_row)
+    _term_row = numba.njit(cache=True, inline="always", error_model="numpy")(_term_row)
+    logaddexp = numba.njit(cache=True, error_model="numpy")(logaddexp)
+    add_and_normalize = numba.njit(cache=True, error_model="numpy")(_add_and_normalize)
+    predict_estimate = numba.njit(cache=True, error_model="numpy")(_predict_estimate)
 else:  # pragma: no cover
     weighted_pose_mean_rows = _weighted_pose_mean_rows  # type: ignore[assignment]
     predict = predict_parallel = _predict  # type: ignore[assignment]

@@ -223,7 +223,7 @@ if AVAILABLE:
     fill_normal_blocks_kernel = numba.njit(cache=True)(_fill_normal_blocks)
     systematic_resample_rows = numba.njit(cache=True)(_systematic_resample_rows)
     gather_rows = numba.njit(cache=True)(_gather_rows)
-    resample_roughen = numba.njit(cache=True)(_resample_roughen)
+    resample_roughen = numba.njit(cache=True, error_model="numpy")(_resample_roughen)  # as its inlined kernels
     fill_standard_normal = numba.njit(cache=True)(_fill_standard_normal)
 else:  # pragma: no cover
     systematic_resample_rows = _systematic_resample_rows  # type: ignore[assignment]
