@@ -34,8 +34,6 @@ except ImportError:  # pragma: no cover - numba is a core dependency; this keeps
 # draw nothing at random and rows are independent, so results do not depend on the thread count.
 PARALLEL_MIN_PARTICLES = 16384
 
-_TWO_PI = 2.0 * math.pi
-_FOUR_PI = 2.0 * _TWO_PI
 _LOG_2PI = math.log(2.0 * math.pi)
 _LOG_2 = math.log(2.0)
 
