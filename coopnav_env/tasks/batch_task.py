@@ -47,6 +47,9 @@ LAP_FRACTION = 0.95  # credited progress that closes a lap: leaves room for deto
 ROUTE_CORRIDOR_M = 2.5  # progress counts within this distance of the route [m]
 CROSS_TRACK_SCALE_M = 3.0  # the cross-track feature saturates at this distance [m]
 MAX_OFFSET_M = 1.0  # lateral offset at a_offset = 1 [m]
+# After a longest standstill W a robot drives at full speed for RELEASE_FRACTION * W: a policy that stops whenever
+# it may still drives a quarter of the time, one loop in the budget of four loop times (tasks.teams).
+RELEASE_FRACTION = 1.0 / 3.0
 
 
 @dataclass(frozen=True)
@@ -70,12 +73,16 @@ def _decode_pose(row: Float32Array, pos: int, head: int, half_w: np.float32, hal
 
 
 def _commands(raw: Float32Array, actions: FloatArray, modes: NDArray[np.int64], active: NDArray[np.bool_],
-              state: FloatArray, hold_left: NDArray[np.int64], path_index: NDArray[np.int64], points: FloatArray,
+              state: FloatArray, hold_left: NDArray[np.int64], wait: NDArray[np.int64], release_left: NDArray[np.int64],
+              path_index: NDArray[np.int64], points: FloatArray,
               seg: FloatArray, seg_len: FloatArray, cum: FloatArray, n_seg: NDArray[np.int64], length: FloatArray,
               closed: NDArray[np.bool_], params: FloatArray, cos_a: FloatArray, sin_a: FloatArray, forward: FloatArray,
               front: NDArray[np.bool_], layout: NDArray[np.int64], half_w: np.float32, half_h: np.float32,
-              range_max: float, min_hold_steps: int, hold_threshold: float, direct: FloatArray) -> None:
+              range_max: float, min_hold_steps: int, hold_threshold: float, max_wait_steps: int,
+              release_steps: int, direct: FloatArray) -> None:
     # Guided actions of the active robots -> direct [speed, steering] (see tasks.guided); direct mode passes through.
+    # max_wait_steps > 0 caps a standstill (hold or stop): after that many steps the robot drives at full speed
+    # for release_steps (release_left), whatever it asks, and may then stop again.
     n_rays, pos, head = layout[0], layout[1], layout[2]
     ranges = np.empty(n_rays)
     for e in range(raw.shape[0]):
@@ -90,11 +97,20 @@ def _commands(raw: Float32Array, actions: FloatArray, modes: NDArray[np.int64], 
             a1 = min(max(actions[e, i, 1], -1.0), 1.0)
             if mode == 3:
                 hold_left[e, i] = max(hold_left[e, i] - 1, 0)
-                if hold_left[e, i] == 0 and min(max(actions[e, i, 2], -1.0), 1.0) > hold_threshold:
+                if hold_left[e, i] == 0 and release_left[e, i] == 0 and min(max(actions[e, i, 2], -1.0), 1.0) > hold_threshold:
                     hold_left[e, i] = min_hold_steps
             speed = min(max(a0, 0.0), 1.0) if mode == 2 else min(max((a0 + 1.0) / 2.0, 0.0), 1.0)
             if hold_left[e, i] > 0:
                 speed = 0.0
+            if release_left[e, i] > 0:  # no hold starts while released; one under way ends
+                release_left[e, i] -= 1
+                hold_left[e, i] = 0
+                speed = 1.0
+            if max_wait_steps > 0:
+                wait[e, i] = wait[e, i] + 1 if speed < STOP_FRACTION else 0
+                if wait[e, i] >= max_wait_steps:  # the longest standstill: this step is its last
+                    wait[e, i] = 0
+                    release_left[e, i] = release_steps
             offset = a1 * MAX_OFFSET_M
             row = raw[e, i]
             x, y, theta = _decode_pose(row, pos, head, half_w, half_h)
@@ -171,12 +187,19 @@ class BatchTask:
         observation_version: 0 or 1 (:func:`coopnav_env.tasks.guided.task_parts`).
         min_hold_s: shortest beacon hold in ``guided_hold`` [s].
         hold_threshold: ``a_hold`` above this starts a hold.
+        max_wait_s: longest standstill of a robot in a guided mode [s] (a hold, its extensions and speeds below
+            ``STOP_FRACTION`` alike); then it drives at full speed for a third of it (``RELEASE_FRACTION``)
+            before it may stop again. None: no limit.
     """
 
     def __init__(self, paths: Sequence[Path], required: Sequence[bool], config: EnvConfig, layout: ObservationLayout,
-                 n_envs: int, reward: RewardConfig, observation_version: int, min_hold_s: float, hold_threshold: float) -> None:
+                 n_envs: int, reward: RewardConfig, observation_version: int, min_hold_s: float, hold_threshold: float,
+                 max_wait_s: float | None = None) -> None:
         if not (math.isfinite(min_hold_s) and min_hold_s > 0):
             raise ValueError(f"min_hold_s must be > 0 [s], got {min_hold_s!r}")
+        if max_wait_s is not None and not (math.isfinite(max_wait_s) and max_wait_s >= min_hold_s):
+            raise ValueError(f"max_wait_s must be None or a finite time >= min_hold_s ({min_hold_s} s) [s], "
+                             f"got {max_wait_s!r}")
         if not -1.0 <= hold_threshold < 1.0:
             raise ValueError(f"hold_threshold must be in [-1, 1), got {hold_threshold!r}")
         n = len(paths)
@@ -204,11 +227,15 @@ class BatchTask:
         self.tracker_window_m, self.tracker_max_step_m = max(3.0, 4 * max_step), max_step
         self.min_hold_steps = max(math.ceil(min_hold_s / config.dt_s - 1e-9), 1)
         self.hold_threshold = hold_threshold
+        self.max_wait_steps = 0 if max_wait_s is None else max(math.ceil(max_wait_s / config.dt_s - 1e-9), 1)
+        self.release_steps = math.ceil(RELEASE_FRACTION * self.max_wait_steps - 1e-9)
         self.cap_m = reward.laps_required * LAP_FRACTION * self.lengths
         self.n_envs = n_envs
         shape = (n_envs, n)
         self.follower = np.zeros((*shape, 7))
         self.hold_left = np.zeros(shape, dtype=np.int64)
+        self.wait = np.zeros(shape, dtype=np.int64)  # steps of the current standstill (with max_wait_s)
+        self.release_left = np.zeros(shape, dtype=np.int64)  # steps of forced driving after a longest standstill
         self.track_s, self.track_total = np.zeros(shape), np.zeros(shape)
         self.loop_time_s = np.full(shape, np.nan)
         self.collisions = np.zeros(shape, dtype=np.int64)
@@ -230,6 +257,8 @@ class BatchTask:
         _nearest_rows(decoded, self.path_index, *self._packed, starts)
         self.follower[e, :, S_PROGRESS] = starts
         self.hold_left[e] = 0
+        self.wait[e] = 0
+        self.release_left[e] = 0
         self.loop_time_s[e] = np.nan
         self.collisions[e] = 0
         self.t[e] = 0
@@ -256,10 +285,11 @@ class BatchTask:
         codes = np.array([MODE_CODES[m] for m in modes], dtype=np.int64)
         mask = np.ones((n_envs, n), dtype=bool) if active is None else active
         direct = np.zeros((n_envs, n, 2))
-        _commands(np.ascontiguousarray(raw), padded, codes, mask, self.follower, self.hold_left, self.path_index,
+        _commands(np.ascontiguousarray(raw), padded, codes, mask, self.follower, self.hold_left, self.wait, self.release_left,
+                  self.path_index,
                   *self._packed, self._params, self._rays.cos, self._rays.sin, self._rays.forward, self._rays.front,
                   self._layout, self._half[0], self._half[1], self._range_max, self.min_hold_steps, self.hold_threshold,
-                  direct)
+                  self.max_wait_steps, self.release_steps, direct)
         return direct
 
     def set_broadcast(self, direct: FloatArray) -> None:

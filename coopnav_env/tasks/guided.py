@@ -17,6 +17,10 @@ least ``min_hold_s`` [s] whatever its other actions say; a hold that ends while
 the beacon is one decision per hold instead of one per step, which is what exploring
 policies find (a per-step stop, ``guided_stop``, mostly learned to crawl).
 
+With ``max_wait_s`` (every guided mode) a standstill has a maximum: a robot stopped (speed below
+``STOP_FRACTION`` or holding) for that long drives at full speed for a third of it before it may stop
+again (:class:`coopnav_env.tasks.batch_task.BatchTask`), so a waiting robot cannot stall for good.
+
 The offset is applied by handing the follower the estimated pose shifted by
 ``-offset`` along the path normal: pure pursuit then converges to the path
 displaced by ``+offset``, and the follower's progress stays on the path.

@@ -77,6 +77,8 @@ class CoopNavTaskEnv(ParallelEnv):  # type: ignore[misc]
             0 is the layout of models trained before (agent id and route features only).
         min_hold_s: shortest beacon hold in ``guided_hold`` [s].
         hold_threshold: ``a_hold`` above this starts a hold.
+        max_wait_s: guided modes: longest standstill of a robot [s] (hold or stop), then it drives at full
+            speed for ``min_hold_s``; None (default): no limit.
         **overrides: env config entries and sections (``filter={...}``, ``dt_s``, ...) over the team's.
     """
 
@@ -95,6 +97,7 @@ class CoopNavTaskEnv(ParallelEnv):  # type: ignore[misc]
         observation_version: int = OBSERVATION_VERSION,
         min_hold_s: float = MIN_HOLD_S,
         hold_threshold: float = HOLD_THRESHOLD,
+        max_wait_s: float | None = None,
         **overrides: Any,
     ) -> None:
         if action_mode not in ACTION_MODES:
@@ -106,7 +109,7 @@ class CoopNavTaskEnv(ParallelEnv):  # type: ignore[misc]
         self.metadata = {**self.metadata, "name": name or f"{world.name}_v0"}
         self.action_mode = action_mode
         self.observation_version = observation_version
-        self._hold = (min_hold_s, hold_threshold)
+        self._hold = (min_hold_s, hold_threshold, max_wait_s)
         self.reward = reward or RewardConfig()
         self.render_mode = render_mode
         self._overrides = {**overrides, "render_mode": render_mode}
@@ -162,9 +165,8 @@ class CoopNavTaskEnv(ParallelEnv):  # type: ignore[misc]
         self.env.extra_render = ReferencePaths([p.points for p in self.team.paths])
         if old is not None:  # the arena is the same for every seed: keep the window or surface
             self.env._renderer, old._renderer = old._renderer, None
-        min_hold_s, threshold = self._hold
         self.core = BatchTask(self.team.paths, self.team.required, self.env.config, self.env.observation_layout, 1,
-                              self.reward, self.observation_version, min_hold_s, threshold)
+                              self.reward, self.observation_version, *self._hold)
         """The task's arrays: this env is the batch of one of the vector task env's logic."""
 
     # -- episode -----------------------------------------------------------

@@ -69,9 +69,8 @@ class VectorCoopNavTaskEnv:
         self.max_cycles = template.max_cycles
         self._config: EnvConfig = template.config
         self.engine = BatchEngine(self._config, n_envs)
-        min_hold_s, threshold = template._hold
         self.core = BatchTask(self.team.paths, self.team.required, self._config, template.env.observation_layout, n_envs,
-                              template.reward, template.observation_version, min_hold_s, threshold)
+                              template.reward, template.observation_version, *template._hold)
         self._low: Float32Array = self.single_observation_space.low.astype(np.float32)
         self._high: Float32Array = self.single_observation_space.high.astype(np.float32)
         self._seed_streams = [np.random.default_rng() for _ in range(n_envs)]
