@@ -35,7 +35,7 @@ def _speeds(mode: str, action: np.ndarray, steps: int, **kwargs) -> np.ndarray:
 
 def test_a_robot_that_stops_for_good_is_released_after_the_longest_wait() -> None:
     # 1 s wait = 10 steps at dt 0.1 s, then ceil(10 / 3) = 4 steps at full speed, then stopped again.
-    moving = _speeds("guided", STOP, 40, max_wait_s=1.0) > 0
+    moving = _speeds("guided", STOP, 40, max_wait_s=1.0, min_hold_s=0.5) > 0
     pattern = [False] * 10 + [True] * 4
     assert pytest.approx(1 / 3) == RELEASE_FRACTION
     assert moving.tolist() == (pattern * 3)[:40]
@@ -59,12 +59,13 @@ def test_a_chained_hold_ends_at_the_longest_wait_and_no_hold_starts_while_releas
 
 def test_short_stops_and_crawling_do_not_count_and_bad_limits_are_named() -> None:
     # Stopping 9 of every 10 steps never reaches a 10-step wait: the rule leaves such a robot alone.
-    env = tiny_loop_v0.parallel_env(n_robots=2, action_mode="guided", max_cycles=400, max_wait_s=1.0, **FAST)
+    env = tiny_loop_v0.parallel_env(n_robots=2, action_mode="guided", max_cycles=400, max_wait_s=1.0, min_hold_s=0.5, **FAST)
     env.reset(seed=5)
     for step in range(40):
         env.step({"robot_0": GO if step % 10 == 9 else STOP, "robot_1": GO})
         assert (env.core.broadcast[0, 0, 0] > 0) == (step % 10 == 9)
-    assert (_speeds("guided", np.array([-0.85, 0.0]), 30, max_wait_s=1.0) > 0).all()  # 7.5 % speed: a crawl, not a wait
+    crawl = np.array([-0.85, 0.0])  # 7.5 % of full speed: a crawl, not a wait
+    assert (_speeds("guided", crawl, 30, max_wait_s=1.0, min_hold_s=0.5) > 0).all()
     with pytest.raises(ValueError, match=r"max_wait_s must be None or a finite time >= min_hold_s \(3.0 s\)"):
         tiny_loop_v0.parallel_env(n_robots=2, max_wait_s=2.0)
     with pytest.raises(ValueError, match="max_wait_s must be None"):
@@ -98,9 +99,14 @@ def test_training_records_the_rule_and_the_arena_rebuilds_it(tmp_path) -> None:
     from training.policies import make_controller
 
     out = tmp_path / "run"
-    train.main(["--scenario", "tiny_loop", "--n-robots", "2", "--action-mode", "guided", "--max-wait-s", "4",
-                "--timesteps", "128", "--n-envs", "1", "--n-steps", "64", "--out", str(out), "--no-progress-bar"])
+    common = ["--scenario", "tiny_loop", "--n-robots", "2", "--action-mode", "guided", "--max-wait-s", "4",
+              "--timesteps", "128", "--n-envs", "1", "--n-steps", "64", "--no-progress-bar"]
+    train.main([*common, "--gamma", "0.99", "--out", str(out)])
     meta = json.loads((out / "model.json").read_text())
-    assert meta["task_kwargs"] == {"max_wait_s": 4.0}
+    assert meta["task_kwargs"] == {"max_wait_s": 4.0} and meta["ppo"]["gamma"] == 0.99
     task = arena.task_for(make_controller(str(out / "model.zip")), "tiny_loop")
     assert task is not None and task.core.max_wait_steps == 40 and task.core.release_steps == 14
+    # A continuation keeps the saved discount unless --gamma changes it (the rollout buffer's too).
+    kept = train.make_model("tiny_loop", "guided", 1, 0, 2, init_from=out / "model.zip")
+    changed = train.make_model("tiny_loop", "guided", 1, 0, 2, init_from=out / "model.zip", gamma=0.999)
+    assert kept.gamma == 0.99 and changed.gamma == 0.999 and changed.rollout_buffer.gamma == 0.999

@@ -23,6 +23,9 @@ __all__ = ["ConstantController", "Controller", "RandomController", "SB3Controlle
            "find_vecnormalize", "make_controller"]
 
 
+STOCHASTIC_SUFFIX = "~stochastic"  # after a model path: sample the policy's Gaussian (name suffix too)
+
+
 class RandomController:
     """Uniform random direct actions from a Generator seeded per episode."""
 
@@ -65,7 +68,11 @@ class ScriptedController:
 
 
 class SB3Controller:
-    """A saved SB3 model (``model.zip`` or a checkpoint), acting deterministically on task observations.
+    """A saved SB3 model (``model.zip`` or a checkpoint), acting on task observations.
+
+    Deterministic by default (the Gaussian policy's mean). ``deterministic=False`` samples the Gaussian
+    with a numpy Generator seeded by the episode's seed (never torch's global RNG), so a stochastic
+    policy's episodes are as reproducible as a deterministic one's; recurrent policies act deterministically only.
 
     The task comes from ``model.json`` (:func:`find_metadata`): scenario, team, action mode,
     observation version, algorithm (default ``PPO``; any of ``stable_baselines3`` or ``sb3_contrib``,
@@ -100,7 +107,13 @@ class SB3Controller:
         run = path.parent.parent.name if path.parent.name == "checkpoints" else path.parent.name
         label = self.algorithm.lower()
         self.name = name or (f"{label}:{run}" if path.stem == "model" else f"{label}:{run}/{path.stem}")
+        if not deterministic:
+            self.name += STOCHASTIC_SUFFIX
+            if not isinstance(getattr(self.model.policy, "log_std", None), torch.nn.Parameter):
+                raise ValueError(f"{path}: stochastic scoring needs a Gaussian policy with a state-independent log_std "
+                                 f"(a {type(self.model.policy).__name__} has none)")
         self.deterministic = deterministic
+        self._rng = np.random.default_rng(0)
         self._hidden: Any = None
         self._starts: np.ndarray | None = None
 
@@ -128,6 +141,7 @@ class SB3Controller:
 
     def reset(self, env: Any, seed: int, observations: dict[str, np.ndarray]) -> None:
         self._hidden, self._starts = None, np.ones(len(env.possible_agents), dtype=bool)
+        self._rng = np.random.default_rng(seed)  # the episode's own draws for a stochastic policy
 
     def act(self, env: Any, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         from training.central_critic import actor_observation
@@ -135,10 +149,26 @@ class SB3Controller:
         batch = actor_observation(self.model.observation_space, np.stack([observations[a] for a in env.agents]))
         if self.normalizer is not None:
             batch = self.normalizer.normalize_obs(batch)
-        actions, self._hidden = self.model.predict(batch, state=self._hidden, episode_start=self._starts,
-                                                   deterministic=self.deterministic)
+        if self.deterministic:
+            actions, self._hidden = self.model.predict(batch, state=self._hidden, episode_start=self._starts,
+                                                       deterministic=True)
+        else:
+            actions = self._sample(batch)
         self._starts = np.zeros(len(env.agents), dtype=bool)
         return {a: actions[i] for i, a in enumerate(env.agents)}
+
+
+    def _sample(self, batch: Any) -> np.ndarray:
+        """The Gaussian's mean (unclipped, as in training) + std * N(0, 1) from the episode's Generator, clipped."""
+        import torch
+
+        policy = self.model.policy
+        tensor, _ = policy.obs_to_tensor(batch)
+        with torch.no_grad():
+            mean = policy.get_distribution(tensor).distribution.mean.cpu().numpy()
+        std = np.exp(policy.log_std.detach().cpu().numpy())
+        space = self.model.action_space
+        return np.clip(mean + std * self._rng.standard_normal(mean.shape), space.low, space.high)
 
 
 def find_metadata(path: Path) -> Path:
@@ -222,10 +252,12 @@ def _team_on(scenario_name: str, team: str, n_robots: int | None) -> Team:
 def make_controller(spec: str) -> Controller:
     """``random``, ``still``, ``route_follower``, ``scripted:<strategy>`` or a path to ``model.zip``.
 
-    A suffix ``@<team>:<n>`` (e.g. ``route_follower@convoy:2``) picks the team it plays in
-    (see :func:`coopnav_env.make_team`); the default is the strategy's own team or ``single``.
+    A model path ending in ``~stochastic`` (``runs/x/model.zip~stochastic``) samples its Gaussian
+    (:class:`SB3Controller` with ``deterministic=False``). A suffix ``@<team>:<n>`` (e.g.
+    ``route_follower@convoy:2``) picks the team it plays in (see :func:`coopnav_env.make_team`); the default
+    is the strategy's own team or ``single``.
     """
-    if "@" in spec and not spec.endswith(".zip"):
+    if "@" in spec and not spec.endswith((".zip", ".zip" + STOCHASTIC_SUFFIX)):
         base, team_spec = spec.split("@", 1)
         team, _, n = team_spec.partition(":")
         controller = make_controller(base)
@@ -246,4 +278,6 @@ def make_controller(spec: str) -> Controller:
         return ScriptedController(name, strategy, **options)
     if spec.endswith(".zip"):
         return SB3Controller(spec)
+    if spec.endswith(".zip" + STOCHASTIC_SUFFIX):
+        return SB3Controller(spec[: -len(STOCHASTIC_SUFFIX)], deterministic=False)
     raise ValueError(f"unknown policy spec {spec!r}")

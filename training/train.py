@@ -128,7 +128,9 @@ def make_model(
         stats = None if init_from is None else Path(init_from).with_name(VECNORMALIZE_FILE)
         venv = VecNormalize.load(str(stats), venv) if stats is not None and stats.exists() else VecNormalize(venv)
     if init_from is not None:
-        model = PPO.load(init_from, env=venv, device="cpu", tensorboard_log=tensorboard_log, seed=seed)
+        # A continued run keeps the saved PPO settings except a discount given here (a longer horizon).
+        changed = {"gamma": ppo_overrides["gamma"]} if ppo_overrides.get("gamma") is not None else {}
+        model = PPO.load(init_from, env=venv, device="cpu", tensorboard_log=tensorboard_log, seed=seed, **changed)
         model.set_random_seed(seed)
         if log_std is not None:
             with torch.no_grad():
@@ -136,7 +138,7 @@ def make_model(
         return model
     if log_std is not None:
         raise ValueError("log_std applies to a model continued with init_from")
-    kwargs = {**PPO_DEFAULTS, **ppo_overrides}
+    kwargs = {**PPO_DEFAULTS, **{k: v for k, v in ppo_overrides.items() if v is not None}}
     policy: Any = CentralCriticPolicy if central else "MlpPolicy"
     return PPO(policy, venv, seed=seed, verbose=0, device="cpu", tensorboard_log=tensorboard_log, **kwargs)
 
@@ -177,7 +179,7 @@ def metadata(args: argparse.Namespace, model: PPO, seconds: float) -> dict[str, 
         "init_log_std": args.init_log_std,
         # The rollout size and minibatch the run used (``--n-steps`` overrides the default).
         "ppo": {**{k: v for k, v in PPO_DEFAULTS.items() if k != "policy_kwargs"},
-                "n_steps": int(model.n_steps), "batch_size": int(model.batch_size)},
+                "n_steps": int(model.n_steps), "batch_size": int(model.batch_size), "gamma": float(model.gamma)},
         "code_version": code_version(),
     }
 
@@ -230,6 +232,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--init-log-std", type=float, default=None,
                         help="with --init-from: set the policy's log standard deviation (less exploration)")
     parser.add_argument("--n-steps", type=int, default=PPO_DEFAULTS["n_steps"], help="PPO rollout steps per slot")
+    parser.add_argument("--gamma", type=float, default=None,
+                        help=f"PPO discount (default {PPO_DEFAULTS['gamma']}; with --init-from: the saved model's)")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     reward = RewardConfig(error_weight_per_m=args.error_weight)
@@ -237,7 +241,7 @@ def main(argv: list[str] | None = None) -> None:
         args.scenario, args.action_mode, args.n_envs, args.seed, args.n_robots, args.team, args.subprocess,
         str(args.out / "tb"), reward, args.init_from, critic=args.critic, normalize=args.normalize,
         task_overrides=model_task_kwargs(args), batched=args.batched, log_std=args.init_log_std,
-        n_steps=args.n_steps, batch_size=min(PPO_DEFAULTS["batch_size"], args.n_steps * args.n_envs),
+        n_steps=args.n_steps, batch_size=min(PPO_DEFAULTS["batch_size"], args.n_steps * args.n_envs), gamma=args.gamma,
     )
     venv = model.get_env()
     assert venv is not None
