@@ -52,7 +52,15 @@ from coopnav_env.filter.measurements import BEACON, Detections
 from coopnav_env.filter.particle_filter import ParticleFilter
 from coopnav_env.filter.provenance import SharedInformation
 from coopnav_env.filter.recovery import LikelihoodMonitor, beacon_poses
-from coopnav_env.filter.terms import Term, TermBatch, TermSelection, select_team_terms, select_terms
+from coopnav_env.filter.terms import (
+    Term,
+    TermBatch,
+    TermSelection,
+    select_team_terms,
+    select_terms,
+    subset_terms,
+    term_layout,
+)
 
 __all__ = ["CooperativeLocalizer", "PendingUpdate", "Term", "TermBatch", "select_terms"]
 
@@ -223,7 +231,7 @@ class CooperativeLocalizer:
         self.terms_used[:] = terms_used
         if not len(robot_idx):
             return None
-        layout = _layout(selection, detections.ranges.shape[1])
+        layout = term_layout(selection, detections.ranges.shape[1])
         batch = TermBatch(robot_idx, anchor_idx, robot_observes, detections.ranges.ravel()[layout.measured],
                           detections.bearings.ravel()[layout.measured])  # fmt: skip
         # Intersected terms update the weights themselves, a teammate at a time, and session terms are
@@ -240,7 +248,7 @@ class CooperativeLocalizer:
         else:  # beacon terms only (the common step): nothing intersected, in session or multiplied with a teammate
             session = shared = multiplied = layout.none
             self._forget_links()
-        intersected, in_session, sessions = _subset(batch, shared), _subset(batch, session), None
+        intersected, in_session, sessions = subset_terms(batch, shared), subset_terms(batch, session), None
         if not defer_intersection:
             if shared.any():
                 self._intersect(intersected, controls, dt)
@@ -255,7 +263,7 @@ class CooperativeLocalizer:
                                                  belief_terms.ranges, belief_terms.bearings)  # fmt: skip
         for chosen in ((multiplied if belief is None else None), layout.beacon):  # teammate products first, as summed
             if chosen is not None and chosen.any():
-                group = _subset(batch, chosen)
+                group = subset_terms(batch, chosen)
                 pose, covariance = self._anchor_poses(group.robots, group.anchors, controls, dt)
                 groups.append(group)
                 poses.append(pose)
@@ -476,51 +484,3 @@ class CooperativeLocalizer:
                 self.filter.replace(int(robot), indexes, poses)
                 self.injected[robot] += count
 
-
-@dataclass(frozen=True)
-class _Layout:
-    """What :meth:`CooperativeLocalizer.prepare_update` derives from a term selection alone (read-only arrays)."""
-
-    measured: NDArray[np.int64]  # each term's (observer, target) entry of the flattened detection arrays
-    any_teammate: bool
-    beacon: NDArray[np.bool_]  # the beacon terms
-    none: NDArray[np.bool_]  # no term
-    mask: NDArray[np.bool_]  # the robots the terms update
-
-
-# Layouts by selection: the selections repeat (``select_team_terms`` caches them), their layouts with them.
-# Each entry keeps its selection's arrays alive, so their ids cannot be reused while the entry exists.
-_LAYOUTS: dict[tuple[int, int], tuple[NDArray[np.int64], _Layout]] = {}
-_MAX_LAYOUTS = 4096
-
-
-def _layout(selection: TermSelection, n_entities: int) -> _Layout:
-    """The terms' layout of ``selection`` (:func:`.terms.select_team_terms`) among ``n_entities`` detection entities."""
-    robot_idx, anchor_idx, robot_observes, teammate, terms_used = selection
-    key = (id(anchor_idx), n_entities)
-    known = _LAYOUTS.get(key)
-    if known is not None and known[0] is anchor_idx:
-        return known[1]
-    observer = np.where(robot_observes, robot_idx + 1, anchor_idx)
-    target = np.where(robot_observes, anchor_idx, robot_idx + 1)
-    mask = np.zeros(len(terms_used), dtype=bool)
-    mask[robot_idx] = True
-    layout = _Layout(observer * n_entities + target, bool(teammate.any()), ~teammate, np.zeros(len(robot_idx), dtype=bool),
-                     mask)  # fmt: skip
-    for array in (layout.measured, layout.beacon, layout.none, layout.mask):
-        array.setflags(write=False)
-    if len(_LAYOUTS) >= _MAX_LAYOUTS:
-        _LAYOUTS.clear()
-    _LAYOUTS[key] = (anchor_idx, layout)
-    return layout
-
-
-def _subset(batch: TermBatch, chosen: NDArray[np.bool_]) -> TermBatch:
-    """``batch.select(chosen)``; the batch itself when every term is chosen, a shared empty one when none is."""
-    if not chosen.any():
-        return _NO_TERMS
-    return batch if chosen.all() else batch.select(chosen)
-
-
-_NO_TERMS = TermBatch(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool), np.zeros(0),
-                      np.zeros(0))  # fmt: skip

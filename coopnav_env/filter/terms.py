@@ -1,4 +1,4 @@
-"""Which measurement terms reweight which robot: the paper's fusion rules (eq. 24-26).
+"""Which measurement terms reweight which robot: the paper's fusion rules (eq. 24-26), and their layout.
 
 Fusion rules (which measurement terms reweight robot j's particles):
 
@@ -141,3 +141,52 @@ def select_team_terms(
             _SELECTIONS.clear()
         _SELECTIONS[key] = selection
     return selection
+
+
+@dataclass(frozen=True)
+class TermLayout:
+    """What :meth:`.localization.CooperativeLocalizer.prepare_update` derives from a term selection alone (read-only arrays)."""
+
+    measured: NDArray[np.int64]  # each term's (observer, target) entry of the flattened detection arrays
+    any_teammate: bool
+    beacon: NDArray[np.bool_]  # the beacon terms
+    none: NDArray[np.bool_]  # no term
+    mask: NDArray[np.bool_]  # the robots the terms update
+
+
+# Layouts by selection: the selections repeat (``select_team_terms`` caches them), their layouts with them.
+# Each entry keeps its selection's arrays alive, so their ids cannot be reused while the entry exists.
+_LAYOUTS: dict[tuple[int, int], tuple[NDArray[np.int64], TermLayout]] = {}
+_MAX_LAYOUTS = 4096
+
+
+def term_layout(selection: TermSelection, n_entities: int) -> TermLayout:
+    """The terms' layout of ``selection`` (:func:`select_team_terms`) among ``n_entities`` detection entities."""
+    robot_idx, anchor_idx, robot_observes, teammate, terms_used = selection
+    key = (id(anchor_idx), n_entities)
+    known = _LAYOUTS.get(key)
+    if known is not None and known[0] is anchor_idx:
+        return known[1]
+    observer = np.where(robot_observes, robot_idx + 1, anchor_idx)
+    target = np.where(robot_observes, anchor_idx, robot_idx + 1)
+    mask = np.zeros(len(terms_used), dtype=bool)
+    mask[robot_idx] = True
+    layout = TermLayout(observer * n_entities + target, bool(teammate.any()), ~teammate, np.zeros(len(robot_idx), dtype=bool),
+                     mask)  # fmt: skip
+    for array in (layout.measured, layout.beacon, layout.none, layout.mask):
+        array.setflags(write=False)
+    if len(_LAYOUTS) >= _MAX_LAYOUTS:
+        _LAYOUTS.clear()
+    _LAYOUTS[key] = (anchor_idx, layout)
+    return layout
+
+
+def subset_terms(batch: TermBatch, chosen: NDArray[np.bool_]) -> TermBatch:
+    """``batch.select(chosen)``; the batch itself when every term is chosen, a shared empty one when none is."""
+    if not chosen.any():
+        return _NO_TERMS
+    return batch if chosen.all() else batch.select(chosen)
+
+
+_NO_TERMS = TermBatch(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool), np.zeros(0),
+                      np.zeros(0))  # fmt: skip
