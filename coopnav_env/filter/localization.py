@@ -55,11 +55,11 @@ from coopnav_env.filter.recovery import LikelihoodMonitor, beacon_poses
 from coopnav_env.filter.terms import (
     Term,
     TermBatch,
+    TermLayout,
     TermSelection,
     select_team_terms,
     select_terms,
     subset_terms,
-    term_layout,
 )
 
 __all__ = ["CooperativeLocalizer", "PendingUpdate", "Term", "TermBatch", "select_terms"]
@@ -225,13 +225,12 @@ class CooperativeLocalizer:
             self.filter.predict(self.motion_model, controls, self.control_std(controls), dt, self.steering_limit)
         self.odometer += np.abs(controls[:, 0]) * dt
         updating = np.abs(controls[:, 0]) > 1e-9 if config.update_only_when_moving else np.ones(self.n_robots, dtype=bool)
-        selection = self._select(detections.visible, updating)
+        selection, layout = self._select(detections.visible, updating)
         robot_idx, anchor_idx, robot_observes, teammate, terms_used = selection
         self.updated = np.zeros(self.n_robots, dtype=bool)
         self.terms_used[:] = terms_used
         if not len(robot_idx):
             return None
-        layout = term_layout(selection, detections.ranges.shape[1])
         batch = TermBatch(robot_idx, anchor_idx, robot_observes, detections.ranges.ravel()[layout.measured],
                           detections.bearings.ravel()[layout.measured])  # fmt: skip
         # Intersected terms update the weights themselves, a teammate at a time, and session terms are
@@ -273,7 +272,7 @@ class CooperativeLocalizer:
         deferred = (intersected, in_session) if defer_intersection else (None, None)
         return PendingUpdate(robot_idx, anchor_idx, mask, groups, poses, covariances, belief, sessions, *deferred)
 
-    def _select(self, visible: NDArray[np.bool_], updating: NDArray[np.bool_]) -> TermSelection:
+    def _select(self, visible: NDArray[np.bool_], updating: NDArray[np.bool_]) -> tuple[TermSelection, TermLayout]:
         """This step's terms by the fusion rules and, if set, the re-use guard (:func:`.terms.select_team_terms`)."""
         may_fuse = self._may_fuse if self.config.teammate_reuse_distance_m > 0 else None
         return select_team_terms(visible, updating, self.fusion_rules, self.propagators, may_fuse)
@@ -483,4 +482,3 @@ class CooperativeLocalizer:
             if poses is not None:
                 self.filter.replace(int(robot), indexes, poses)
                 self.injected[robot] += count
-

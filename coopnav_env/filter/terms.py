@@ -86,8 +86,20 @@ def select_terms(
 TermSelection = tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_], NDArray[np.bool_], NDArray[np.int64]]
 """Robots ``(K,)``, anchors, directions, teammate mask, and beacon and teammate term counts per robot ``(N, 2)``."""
 
-# Selections by (visibility flags, updating robots, rules, propagators), shared by every localizer.
-_SELECTIONS: dict[tuple[bytes, bytes, tuple[str, ...], tuple[int | None, ...]], TermSelection] = {}
+
+@dataclass(frozen=True)
+class TermLayout:
+    """What an update derives from a term selection alone (read-only arrays)."""
+
+    measured: NDArray[np.int64]  # each term's (observer, target) entry of the flattened (N + 1, N + 1) detection arrays
+    any_teammate: bool
+    beacon: NDArray[np.bool_]  # the beacon terms
+    none: NDArray[np.bool_]  # no term
+    mask: NDArray[np.bool_]  # the robots the terms update
+
+
+# Selections and their layouts by (visibility flags, updating robots, rules, propagators), shared by every localizer.
+_SELECTIONS: dict[tuple[bytes, bytes, tuple[str, ...], tuple[int | None, ...]], tuple[TermSelection, TermLayout]] = {}
 _MAX_SELECTIONS = 4096
 
 
@@ -101,8 +113,8 @@ def select_team_terms(
     rules: Sequence[str],
     propagators: Sequence[int | None],
     may_fuse: Callable[[int, int], bool] | None = None,
-) -> TermSelection:
-    """Every updating robot's terms (:func:`select_terms`) as read-only arrays, with one beacon.
+) -> tuple[TermSelection, TermLayout]:
+    """Every updating robot's terms (:func:`select_terms`) as read-only arrays, with one beacon, and their layout.
 
     Args:
         visible: ``(N + 1, N + 1)`` visibility flags (entity 0 the beacon).
@@ -133,52 +145,21 @@ def select_team_terms(
     n_robots = len(updating)
     counts = np.stack([np.bincount(robot_idx[~teammate], minlength=n_robots),
                        np.bincount(robot_idx[teammate], minlength=n_robots)], axis=1)  # fmt: skip
-    selection = (robot_idx, anchor_idx, np.asarray(observes, dtype=bool), teammate, counts)
-    for array in selection:
+    robot_observes = np.asarray(observes, dtype=bool)
+    observer = np.where(robot_observes, robot_idx + 1, anchor_idx)
+    target = np.where(robot_observes, anchor_idx, robot_idx + 1)
+    mask = np.zeros(n_robots, dtype=bool)
+    mask[robot_idx] = True
+    layout = TermLayout(observer * visible.shape[0] + target, bool(teammate.any()), ~teammate,
+                        np.zeros(len(robot_idx), dtype=bool), mask)  # fmt: skip
+    selection = (robot_idx, anchor_idx, robot_observes, teammate, counts)
+    for array in (*selection, layout.measured, layout.beacon, layout.none, layout.mask):
         array.setflags(write=False)
     if may_fuse is None:
         if len(_SELECTIONS) >= _MAX_SELECTIONS:
             _SELECTIONS.clear()
-        _SELECTIONS[key] = selection
-    return selection
-
-
-@dataclass(frozen=True)
-class TermLayout:
-    """What :meth:`.localization.CooperativeLocalizer.prepare_update` derives from a term selection alone (read-only arrays)."""
-
-    measured: NDArray[np.int64]  # each term's (observer, target) entry of the flattened detection arrays
-    any_teammate: bool
-    beacon: NDArray[np.bool_]  # the beacon terms
-    none: NDArray[np.bool_]  # no term
-    mask: NDArray[np.bool_]  # the robots the terms update
-
-
-# Layouts by selection: the selections repeat (``select_team_terms`` caches them), their layouts with them.
-# Each entry keeps its selection's arrays alive, so their ids cannot be reused while the entry exists.
-_LAYOUTS: dict[tuple[int, int], tuple[NDArray[np.int64], TermLayout]] = {}
-_MAX_LAYOUTS = 4096
-
-
-def term_layout(selection: TermSelection, n_entities: int) -> TermLayout:
-    """The terms' layout of ``selection`` (:func:`select_team_terms`) among ``n_entities`` detection entities."""
-    robot_idx, anchor_idx, robot_observes, teammate, terms_used = selection
-    key = (id(anchor_idx), n_entities)
-    known = _LAYOUTS.get(key)
-    if known is not None and known[0] is anchor_idx:
-        return known[1]
-    observer = np.where(robot_observes, robot_idx + 1, anchor_idx)
-    target = np.where(robot_observes, anchor_idx, robot_idx + 1)
-    mask = np.zeros(len(terms_used), dtype=bool)
-    mask[robot_idx] = True
-    layout = TermLayout(observer * n_entities + target, bool(teammate.any()), ~teammate, np.zeros(len(robot_idx), dtype=bool),
-                     mask)  # fmt: skip
-    for array in (layout.measured, layout.beacon, layout.none, layout.mask):
-        array.setflags(write=False)
-    if len(_LAYOUTS) >= _MAX_LAYOUTS:
-        _LAYOUTS.clear()
-    _LAYOUTS[key] = (anchor_idx, layout)
-    return layout
+        _SELECTIONS[key] = (selection, layout)
+    return selection, layout
 
 
 def subset_terms(batch: TermBatch, chosen: NDArray[np.bool_]) -> TermBatch:
