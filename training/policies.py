@@ -157,7 +157,6 @@ class SB3Controller:
         self._starts = np.zeros(len(env.agents), dtype=bool)
         return {a: actions[i] for i, a in enumerate(env.agents)}
 
-
     def _sample(self, batch: Any) -> np.ndarray:
         """The Gaussian's mean (unclipped, as in training) + std * N(0, 1) from the episode's Generator, clipped."""
         import torch

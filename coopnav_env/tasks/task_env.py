@@ -78,7 +78,7 @@ class CoopNavTaskEnv(ParallelEnv):  # type: ignore[misc]
         min_hold_s: shortest beacon hold in ``guided_hold`` [s].
         hold_threshold: ``a_hold`` above this starts a hold.
         max_wait_s: guided modes: longest standstill of a robot [s] (hold or stop), then it drives at full
-            speed for ``min_hold_s``; None (default): no limit.
+            speed for a third of it (``batch_task.RELEASE_FRACTION``); None (default): no limit.
         **overrides: env config entries and sections (``filter={...}``, ``dt_s``, ...) over the team's.
     """
 
