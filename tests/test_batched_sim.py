@@ -35,7 +35,10 @@ def test_single_env_reproduces_the_trajectory_recorded_before_batching() -> None
         replay = recorder.record(name, overrides, seed)
         assert replay.keys() == {k for k in recorded.files if k.startswith(f"{name}_")}
         for key, value in replay.items():
-            np.testing.assert_array_equal(value, recorded[key], err_msg=key)
+            if value.dtype.kind == "f":  # NumPy builds' vectorized atan2 may differ in the last ulp
+                np.testing.assert_allclose(value, recorded[key], rtol=0, atol=1e-12, err_msg=key)
+            else:
+                np.testing.assert_array_equal(value, recorded[key], err_msg=key)
     assert recorded["default_collisions"][-1].sum() > 0  # the trajectory does exercise contacts
 
 

@@ -109,6 +109,28 @@ def test_same_seed_same_trajectory_across_processes(small_config) -> None:
     assert results[0] == results[1] and results[0].strip()
 
 
+def test_a_robot_drives_with_the_same_actuation_noise_in_a_team_of_any_size() -> None:
+    # Common random numbers: robot 0's speed and steering noise and its biases come from its own stream, so a lone
+    # robot and a team's robot 0 on one seed make the same true path (the paired comparisons rest on it).
+    robot = {"speed_bias_std_frac": 0.05, "steering_bias_std_rad": 0.01, "steering_noise_std_rad": 0.03}
+    team_poses = np.array([[3.0, 3.0, 0.0], [3.0, 6.0, 0.0], [3.0, 9.0, 0.0]])
+    paths = []
+    for n_robots in (1, 2, 3):
+        env = coopnav_env.parallel_env(n_robots=n_robots, start_poses=team_poses[:n_robots].tolist(), robot=robot,
+                                       filter={"n_particles": 64}, sensors={"n_rays": 8})  # fmt: skip
+        env.reset(seed=11)
+        path = []
+        for step in range(40):
+            actions = {a: np.zeros(2, dtype=np.float32) for a in env.agents}
+            actions["robot_0"] = np.array([0.6, 0.5 * np.sin(step / 6)], dtype=np.float32)
+            infos = env.step(actions)[4]
+            path.append(infos["robot_0"]["true_pose"])
+        paths.append(np.array(path))
+    assert np.ptp(paths[0][:, 0]) > 1.0  # it drove
+    np.testing.assert_allclose(paths[1], paths[0], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(paths[2], paths[0], rtol=0, atol=1e-9)
+
+
 def test_pickle_round_trip_mid_episode(small_config) -> None:
     env = coopnav_env.parallel_env(**small_config)
     env.reset(seed=4)

@@ -9,7 +9,11 @@ and returns rewards, observations and infos as ``(E, N, ...)`` arrays.
 
 Env e draws every random number from its own generator ``rngs[e]``, in the order
 a single env draws them, so env e of a batch equals a batch of one with that
-generator bit for bit. :class:`~coopnav_env.sim.env.CoopNavEnv` is the batch of
+generator bit for bit. Robot k's actuation (its per-episode biases and per-step
+speed and steering noise) comes from ``motion_rngs[e][k]``, the k-th stream
+spawned from ``rngs[e]`` at reset: robot k drives with the same noise in a team
+of any size, so a lone robot and a team's robot 0 on the same seed share their
+dead-reckoning errors (common random numbers for paired comparisons). :class:`~coopnav_env.sim.env.CoopNavEnv` is the batch of
 one; :class:`~coopnav_env.sim.vector_env.VectorCoopNavEnv` adds autoreset.
 """
 
@@ -101,6 +105,8 @@ class BatchEngine:
         self.layout = ObservationLayout.for_config(config)
         self.motion_model = BicycleModel(config.robot.wheelbase_m)
         self.rngs: list[np.random.Generator] = [np.random.default_rng(0)] * n_envs  # replaced by reset_env
+        self.motion_rngs: list[list[np.random.Generator]] = [[]] * n_envs  # robot k's actuation stream, per env
+        self._flat_motion_rngs: list[np.random.Generator] | None = None  # motion_rngs row by row, rebuilt on reset
         self.worlds: list[World] = []
         self.localizers: list[CooperativeLocalizer] = []
         self._started = np.zeros(n_envs, dtype=bool)
@@ -144,8 +150,10 @@ class BatchEngine:
         start_poses = default_start_poses(config)
         world = World(config, start_poses, rng)
         robot = config.robot
-        self.speed_scale[e] = 1.0 + robot.speed_bias_std_frac * rng.standard_normal(config.n_robots)
-        self.steering_offset[e] = robot.steering_bias_std_rad * rng.standard_normal(config.n_robots)
+        motion_rngs = rng.spawn(config.n_robots)
+        biases = np.array([stream.standard_normal(2) for stream in motion_rngs]).reshape(config.n_robots, 2)
+        self.speed_scale[e] = 1.0 + robot.speed_bias_std_frac * biases[:, 0]
+        self.steering_offset[e] = robot.steering_bias_std_rad * biases[:, 1]
         localizer = CooperativeLocalizer(
             config.filter,
             world.beacon_xy,
@@ -166,6 +174,8 @@ class BatchEngine:
         else:
             self.worlds[e], self.localizers[e] = world, localizer
         self.rngs[e] = rng
+        self.motion_rngs[e] = motion_rngs
+        self._flat_motion_rngs = None
         self._started[e] = True
         self._restarted.append(e)  # new obstacles: swapped into the batch (once) at the next step
         self.last_actions[e] = 0.0
@@ -219,7 +229,9 @@ class BatchEngine:
         robot = config.robot
         batch, laser = self._world_batch()
         commands = actions * self._scales
-        noise = _draw_normals(self.rngs, (config.n_robots, 2))
+        if self._flat_motion_rngs is None:
+            self._flat_motion_rngs = [stream for streams in self.motion_rngs for stream in streams]
+        noise = _draw_normals(self._flat_motion_rngs, (2,)).reshape(self.n_envs, config.n_robots, 2)
         true_speed = commands[..., 0] * (self.speed_scale + robot.speed_noise_frac * noise[..., 0])
         true_steering = np.clip(
             commands[..., 1] + self.steering_offset + robot.steering_noise_std_rad * noise[..., 1],
