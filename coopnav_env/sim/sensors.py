@@ -166,10 +166,12 @@ class LaserScanner:
         return self._batch.scan(np.asarray(poses)[None], [rng])[0]
 
 
-_CONSTANTS: dict[int, tuple[EnvConfig, tuple[FloatArray, ...]]] = {}
+# detection range, range noise std, bearing noise std (each (K, 1)) and the (K, K) off-diagonal mask
+DetectionConstants = tuple[FloatArray, FloatArray, FloatArray, NDArray[np.bool_]]
+_CONSTANTS: dict[int, tuple[EnvConfig, DetectionConstants]] = {}
 
 
-def _detection_constants(config: EnvConfig) -> tuple[FloatArray, ...]:
+def _detection_constants(config: EnvConfig) -> DetectionConstants:
     """Per observer ``(K, 1)``: detection range [m], range noise std [m], bearing noise std [rad]
     (beacon first), and the ``(K, K)`` off-diagonal mask (no entity detects itself).
 
