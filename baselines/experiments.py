@@ -4,7 +4,9 @@ Run ``coopnav experiments --first-seed K --seeds N --preset P --jobs J --out DIR
 (``--quick`` for a CI-sized check): seeds K .. K+N-1, the filter preset P
 (``paper`` or ``consistent``, see ``FilterConfig``), with any ``FilterConfig`` key
 overridden by ``--filter KEY=VALUE`` (repeatable; e.g. ``--filter n_particles=4096``:
-a sensitivity study on the same seeds and noise streams). Odd seeds drive every path
+a sensitivity study on the same seeds and noise streams). Every run has
+:data:`EXPERIMENT_FILTER`'s 2048 particles per robot unless ``--filter`` says otherwise
+(recorded per run as ``n_particles``). Odd seeds drive every path
 clockwise, even seeds anti-clockwise. Ground truth from ``info`` is used here for metrics
 only; the policies never see it.
 
@@ -49,9 +51,12 @@ METRICS = (
 CSV_FIELDS = (
     "setting", "scenario", "policy", "seed", "closed", "mean_error_m", "max_error_m", "loop_time_s", "nees_median",
     "nees_fusion_median", "closure_error_m", "final_error_m", "run_end_error_m", "loops_completed", "collisions", "figure",
-    "clockwise", "preset", "filter_overrides", "steps", "wall_s",
+    "clockwise", "preset", "n_particles", "filter_overrides", "steps", "wall_s",
 )
 Job = tuple["Setting", int, str, bool, str, dict[str, Any]]  # setting, seed, out, keep trace, preset, filter overrides
+# The experiments' particle budget, beneath --filter (the scenarios' 256 is the training tasks' budget): at 256 the
+# long leapfrogs' NEES is Monte Carlo error (docs/experiments.md, Round 6), not the fusion rule's.
+EXPERIMENT_FILTER: dict[str, Any] = {"n_particles": 2048}
 
 
 @dataclass(frozen=True)
@@ -169,12 +174,13 @@ def _job(args: Job) -> dict[str, Any]:
     scenario = get_scenario(setting.scenario, clockwise=bool(seed % 2))
     policy = make_policy(setting.policy, scenario, seed=seed, **setting.options)
     overrides = dict(setting.env_overrides)
-    overrides["filter"] = {"preset": preset, **overrides.get("filter", {}), **filter_overrides}
+    overrides["filter"] = {"preset": preset, **EXPERIMENT_FILTER, **overrides.get("filter", {}), **filter_overrides}
     t0 = time.perf_counter()
     trace = run_episode(policy, seed, snapshot_every=150 if keep_trace else 0, **overrides)
     result = run_metrics(setting, seed, trace, policy.reference_paths(), policy.tracked, policy.measure_loop)
     result["preset"] = preset
     result["filter_overrides"] = filter_overrides
+    result["n_particles"] = particle_budget(filter_overrides)
     result["wall_s"] = time.perf_counter() - t0
     run_file(FsPath(out), setting, seed).write_text(json.dumps(result, indent=1))
     if keep_trace:
@@ -194,8 +200,14 @@ def _finished_run(out: FsPath, job: Job) -> dict[str, Any] | None:
     if not path.exists() or (keep_trace and not run_file(out, setting, seed, "_trace.npz").exists()):
         return None
     result: dict[str, Any] = json.loads(path.read_text())
-    same = result.get("preset") == preset and result.get("filter_overrides", {}) == filter_overrides
+    same = (result.get("preset") == preset and result.get("filter_overrides", {}) == filter_overrides
+            and result.get("n_particles") == particle_budget(filter_overrides))
     return result if same else None
+
+
+def particle_budget(filter_overrides: dict[str, Any]) -> int:
+    """Particles per robot of a run with these ``--filter`` overrides."""
+    return int({**EXPERIMENT_FILTER, **filter_overrides}["n_particles"])
 
 
 def parse_filter_overrides(pairs: list[str], preset: str) -> dict[str, Any]:
@@ -367,9 +379,11 @@ def main(argv: list[str] | None = None) -> int:
     worst = max(results, key=lambda r: r["final_error_m"])
     changed = ", ".join(f"{k}={v!r}" for k, v in filter_overrides.items())
     title = f"# Paper experiments, preset `{args.preset}`" + (f" with {changed}" if changed else "")
-    text = [f"{title}\n\nSeeds {first}..{first + seeds - 1} per setting, {elapsed:.0f} s wall time with {args.jobs} jobs"
+    text = [f"{title}\n\nSeeds {first}..{first + seeds - 1} per setting, {particle_budget(filter_overrides)} particles"
+            f" per robot, {elapsed:.0f} s wall time with {args.jobs} jobs"
             + (f" ({len(done)} runs reused from an earlier invocation)" if done else "")
-            + ". Cells: mean [95% Student-t CI] (median).\n",
+            + ". Cells: mean [95% percentile-bootstrap CI of the mean] (median); the findings' paired differences"
+            " use Student-t intervals.\n",
             markdown_table(summary),
             f"\nLargest final error (a tracked robot's error where its measured loop ends): {worst['final_error_m']:.2f} m"
             f" ({worst['setting']}, seed {worst['seed']}).",

@@ -173,7 +173,8 @@ def test_experiment_cli_writes_results_table_and_figures(tmp_path: Any) -> None:
     lines = (tmp_path / "results.csv").read_text().splitlines()
     head = "setting,scenario,policy,seed,closed,mean_error_m,max_error_m,loop_time_s,nees_median"
     assert len(lines) == 2 and lines[0].startswith(head)
-    assert ",3," in lines[1] and ",paper," in lines[1]
+    assert ",3," in lines[1] and ",paper,2048," in lines[1]  # the experiments' particle budget, recorded per run
+    assert "2048 particles per robot" in table
     assert (tmp_path / "figures" / "traj_far_loop__single_robot.png").stat().st_size > 10_000
     # --resume reuses the saved run (same preset) instead of running it again; another preset is run afresh.
     assert main([*args, "--only", "far_loop__single_robot", "--out", str(tmp_path), "--resume"]) == 0
@@ -185,7 +186,7 @@ def test_experiment_cli_writes_results_table_and_figures(tmp_path: Any) -> None:
     wider = [*consistent, "--only", "far_loop__single_robot", "--out", str(tmp_path), "--resume", "--filter", "n_particles=256"]
     assert main(wider) == 0
     table = (tmp_path / "tables.md").read_text()
-    assert "reused" not in table and "with n_particles=256" in table
+    assert "reused" not in table and "with n_particles=256" in table and "256 particles per robot" in table
     assert '"{""n_particles"": 256}"' in (tmp_path / "results.csv").read_text()
     assert main(wider) == 0 and "1 runs reused" in (tmp_path / "tables.md").read_text()
 
