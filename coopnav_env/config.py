@@ -212,13 +212,13 @@ class FilterConfig:
     n_particles: int = 1024
     init_position_std_m: float = 0.1
     init_heading_std_rad: float = 0.05
-    speed_noise_frac: float = 0.07  # xi_v std, fraction of |v| (eq. 7); paper preset 0.1
-    steering_noise_std_rad: float = 0.04  # xi_phi std (eq. 8); paper preset 0.05
+    speed_noise_frac: float = 0.05  # xi_v std, fraction of |v| (eq. 7); paper preset 0.1
+    steering_noise_std_rad: float = 0.03  # xi_phi std (eq. 8); paper preset 0.05
     speed_scale_std_frac: float = 0.02  # prior std of each particle's constant odometry scale error (0: none)
     steering_limit_rad: float = RobotConfig.max_steering_rad  # particle steering clipped like the true one; 0: no clip
     likelihood: str = "gaussian"  # "gaussian" or "paper" (eq. 11-13)
-    range_sigma_m: float = 0.15  # Gaussian likelihood std of range
-    bearing_sigma_rad: float = 0.06  # Gaussian likelihood std of bearing
+    range_sigma_m: float = 0.1  # Gaussian likelihood std of range
+    bearing_sigma_rad: float = 0.04  # Gaussian likelihood std of bearing
     outlier_probability: float = 0.0  # Gaussian + uniform mixture weight of outliers
     paper_kappa_range: float = 1.0  # kappa_rho of eq. 11
     paper_kappa_bearing: float = 1.0  # kappa_phi of eq. 12
@@ -342,8 +342,9 @@ class FilterConfig:
 # "consistent": the teammate's communicated estimate with its covariance, multiplied while the beliefs are
 # independent, split-covariance-intersected once they share information, a stationary teammate's error
 # marginalized once per session; each particle's own odometry scale error; Gaussian likelihood; roughening
-# after resampling (Musso et al. 2001); input noise 1.4x (speed) and 2x (steering) the robots' own, measurement
-# noise 3x the sensors' (the teammate terms' linearizations need it; docs/experiments.md). See filter.localization.
+# after resampling (Musso et al. 2001); input noise 1x (speed: each particle's scale state covers the bias) and 1.5x
+# (steering) the robots' own, measurement noise 2x the sensors' (the teammate terms' linearizations need it), chosen
+# at the experiments' 2048 particles on development seeds (docs/experiments.md). See filter.localization.
 FILTER_PRESETS: dict[str, dict[str, Any]] = {
     "paper": {
         "likelihood": "paper",
@@ -368,8 +369,10 @@ FILTER_PRESETS: dict[str, dict[str, Any]] = {
         "update_only_when_moving": False,
         "roughening_scale": 0.5,
         "speed_scale_std_frac": 0.02,
-        "speed_noise_frac": 0.07,
-        "steering_noise_std_rad": 0.04,
+        "speed_noise_frac": 0.05,
+        "steering_noise_std_rad": 0.03,
+        "range_sigma_m": 0.1,
+        "bearing_sigma_rad": 0.04,
     },
 }
 

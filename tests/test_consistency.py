@@ -2,7 +2,8 @@
 
 A consistent 3-DOF filter has NEES near 3 (median of chi-square(3): 2.37); the
 paper's point-estimate fusion, re-used at every step, sits in the thousands.
-Seeds 5 and 6 are development seeds, not the acceptance seeds of docs/experiments.md. The
+Seeds 5 and 6 are development seeds, not the acceptance seeds of docs/experiments.md; the
+particle budget is the experiments' (``EXPERIMENT_FILTER``). The
 leapfrogging checks fail if the consistent preset multiplies teammate terms instead of
 intersecting them (NEES 111 on these seeds), and on the big loop if it drops the anchor
 sessions (intersection alone: consistent but inaccurate).
@@ -14,6 +15,7 @@ import numpy as np
 import pytest
 
 from baselines import make_policy
+from baselines.experiments import EXPERIMENT_FILTER
 from baselines.runner import run_episode
 from coopnav_env.tasks.scenarios import get_scenario
 
@@ -25,7 +27,7 @@ def fusion_nees(scenario: str, filter_section: dict[str, object], strategy: str 
     pooled = []
     for seed in SEEDS:
         policy = make_policy(strategy, get_scenario(scenario, clockwise=bool(seed % 2)), seed=seed, **options)
-        trace = run_episode(policy, seed, filter=filter_section)
+        trace = run_episode(policy, seed, filter={**EXPERIMENT_FILTER, **filter_section})
         nees, fused = np.asarray(trace.nees), np.asarray(trace.teammate_terms) > 0
         pooled.append(nees[fused])
     values = np.concatenate(pooled)
@@ -59,7 +61,8 @@ def leapfrog(combination: str) -> tuple[float, float]:
     nees_fused, errors = [], []
     for seed in SEEDS:
         policy = make_policy("master_slaves", get_scenario("big_loop", clockwise=bool(seed % 2)), seed=seed, n_robots=3)
-        trace = run_episode(policy, seed, filter={"preset": "consistent", "teammate_combination": combination})
+        section = {**EXPERIMENT_FILTER, "preset": "consistent", "teammate_combination": combination}
+        trace = run_episode(policy, seed, filter=section)
         nees, fused = np.asarray(trace.nees), np.asarray(trace.teammate_terms) > 0
         nees_fused.append(nees[fused])
         errors.append(np.asarray(trace.errors))
