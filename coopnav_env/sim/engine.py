@@ -13,8 +13,9 @@ generator bit for bit. Robot k's actuation (its per-episode biases and per-step
 speed and steering noise) comes from ``motion_rngs[e][k]``, the k-th stream
 spawned from ``rngs[e]`` at reset: robot k drives with the same noise in a team
 of any size, so a lone robot and a team's robot 0 on the same seed share their
-dead-reckoning errors (common random numbers for paired comparisons). :class:`~coopnav_env.sim.env.CoopNavEnv` is the batch of
-one; :class:`~coopnav_env.sim.vector_env.VectorCoopNavEnv` adds autoreset.
+dead-reckoning errors (common random numbers for paired comparisons).
+:class:`~coopnav_env.sim.env.CoopNavEnv` is the batch of one;
+:class:`~coopnav_env.sim.vector_env.VectorCoopNavEnv` adds autoreset.
 """
 
 from __future__ import annotations
@@ -151,7 +152,7 @@ class BatchEngine:
         world = World(config, start_poses, rng)
         robot = config.robot
         motion_rngs = rng.spawn(config.n_robots)
-        biases = np.array([stream.standard_normal(2) for stream in motion_rngs]).reshape(config.n_robots, 2)
+        biases = np.array([stream.standard_normal(2) for stream in motion_rngs])  # (N, 2): speed, steering
         self.speed_scale[e] = 1.0 + robot.speed_bias_std_frac * biases[:, 0]
         self.steering_offset[e] = robot.steering_bias_std_rad * biases[:, 1]
         localizer = CooperativeLocalizer(
