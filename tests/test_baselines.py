@@ -233,3 +233,24 @@ def test_experiment_filter_overrides_are_parsed_checked_and_refuse_the_preset() 
         parse_filter_overrides(["preset=paper"], "consistent")
     with pytest.raises(coopnav_env.ConfigError, match="n_particles"):
         parse_filter_overrides(["n_particles=0"], "consistent")
+
+
+@pytest.mark.parametrize(("overrides", "expected"), [({}, 2048), ({"n_particles": 512}, 512)])
+def test_every_experiment_run_builds_its_env_with_the_particle_budget(monkeypatch, tmp_path, overrides, expected) -> None:
+    # The env an experiment runs gets the budget (not the scenarios' 256 for the training tasks), under the preset,
+    # and --filter still overrides it.
+    import baselines.experiments as experiments
+
+    built: list[coopnav_env.EnvConfig] = []
+
+    def capture(policy: ScriptedPolicy, seed: int, snapshot_every: int = 0, **env_overrides: Any) -> Any:
+        built.append(coopnav_env.parallel_env(**policy.env_kwargs(seed, **env_overrides)).config)
+        raise StopIteration
+
+    monkeypatch.setattr(experiments, "run_episode", capture)
+    setting = next(s for s in experiments.SETTINGS if s.key == "short_loop__master_slaves_3")
+    with pytest.raises(StopIteration):
+        experiments._job((setting, 0, str(tmp_path), False, "paper", overrides))
+    assert built[0].filter.n_particles == expected and experiments.particle_budget(overrides) == expected
+    assert built[0].filter.preset == "paper" and built[0].filter.likelihood == "paper"
+    assert get_scenario("short_loop").filter["n_particles"] == 256  # the tasks keep theirs
