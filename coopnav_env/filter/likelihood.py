@@ -33,8 +33,8 @@ class MeasurementModel:
     """
 
     kind: str = "gaussian"
-    range_sigma_m: float = 0.1
-    bearing_sigma_rad: float = 0.04
+    range_sigma_m: float = FilterConfig.range_sigma_m
+    bearing_sigma_rad: float = FilterConfig.bearing_sigma_rad
     outlier_probability: float = 0.0
     outlier_range_max_m: float = 10.0
     kappa_range: float = 1.0

@@ -107,7 +107,6 @@ class BatchEngine:
         self.motion_model = BicycleModel(config.robot.wheelbase_m)
         self.rngs: list[np.random.Generator] = [np.random.default_rng(0)] * n_envs  # replaced by reset_env
         self.motion_rngs: list[list[np.random.Generator]] = [[]] * n_envs  # robot k's actuation stream, per env
-        self._flat_motion_rngs: list[np.random.Generator] | None = None  # motion_rngs row by row, rebuilt on reset
         self.worlds: list[World] = []
         self.localizers: list[CooperativeLocalizer] = []
         self._started = np.zeros(n_envs, dtype=bool)
@@ -176,7 +175,6 @@ class BatchEngine:
             self.worlds[e], self.localizers[e] = world, localizer
         self.rngs[e] = rng
         self.motion_rngs[e] = motion_rngs
-        self._flat_motion_rngs = None
         self._started[e] = True
         self._restarted.append(e)  # new obstacles: swapped into the batch (once) at the next step
         self.last_actions[e] = 0.0
@@ -230,9 +228,8 @@ class BatchEngine:
         robot = config.robot
         batch, laser = self._world_batch()
         commands = actions * self._scales
-        if self._flat_motion_rngs is None:
-            self._flat_motion_rngs = [stream for streams in self.motion_rngs for stream in streams]
-        noise = _draw_normals(self._flat_motion_rngs, (2,)).reshape(self.n_envs, config.n_robots, 2)
+        streams = [stream for robots in self.motion_rngs for stream in robots]  # env by env, robot by robot
+        noise = _draw_normals(streams, (2,)).reshape(self.n_envs, config.n_robots, 2)
         true_speed = commands[..., 0] * (self.speed_scale + robot.speed_noise_frac * noise[..., 0])
         true_steering = np.clip(
             commands[..., 1] + self.steering_offset + robot.steering_noise_std_rad * noise[..., 1],
