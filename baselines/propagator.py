@@ -5,13 +5,16 @@ beacon terms only (eq. 25). The scouts follow their own loops out of beacon
 range and never stop; they fuse beacon terms when available, else only the
 propagator's terms (eq. 26).
 
-The propagator keeps one meeting place per scout: an arc length on its own
-path, first the point nearest to that scout's path (known from the plan), then
-wherever it last actually met the scout (it remembers). It drives to the
-meeting place of the scout due there first (from the scout's communicated
-estimate and its known path: the paper's suggested improvement when poses are
-exchanged), waits until it has seen the scout for ``linger_s`` or the scout has
-gone past, then turns to the next.
+The propagator keeps one meeting place per scout: the arc length of its own path
+nearest to that scout's path (known from the plan). It drives to the meeting
+place of the scout due there first (from the scout's communicated estimate and
+its known path: the paper's suggested improvement when poses are exchanged),
+waits until it has seen the scout for ``linger_s`` or the scout has gone past,
+then turns to the next. Until round 8 it moved a meeting place to wherever it
+had last detected the scout: an encounter away from the tip (the first steps, in
+sight of a scout at its start) left it waiting 7 m from the tip, beyond laser
+range, and that scout was not met again (far loop, seeds 8310 and 8311: 5.8 and
+7.0 m at the loop's end; 0.10 and 0.13 m with the planned places).
 
 The scouts depart half a loop apart (``stagger_frac``): the paper asks that the scouts'
 paths be designed so that "meetings between the propagator and the scouts will be
@@ -110,9 +113,6 @@ class CertaintyPropagator(ScriptedPolicy):
         prop = self.agents[0]
         follower = self.followers[prop]
         s = follower.update_progress(self.pose(observations, prop))
-        for scout in self.agents[1:]:
-            if self.detects(observations, prop, scout):
-                self.meeting_s[scout] = s  # remember where they actually met
         passed = self._passed_tips(observations)
         for scout in passed:
             self.served[scout] = False  # a new lap: due for a meeting again

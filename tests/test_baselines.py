@@ -67,6 +67,19 @@ def test_propagator_staggers_the_scouts_and_meets_each_of_them() -> None:
         make_policy("propagator", tiny_scenario(), stagger_frac=1.0)
 
 
+def test_propagator_waits_at_the_planned_meeting_places_whatever_it_detected_elsewhere() -> None:
+    scenario = tiny_scenario()
+    policy = make_policy("propagator", scenario)
+    run_episode(policy, seed=2, **FAST)
+    own = scenario.path("propagator")
+    for scout, role in zip(policy.agents[1:], ("loop", "scout_west"), strict=True):
+        scout_path = scenario.path(role)
+        tip = scout_path.points[int(np.argmin(own.distance_to(scout_path.points)))]
+        # Detections on the way (a scout in sight at its start, a glimpse while driving) must not move it.
+        assert policy.meeting_s[scout] == pytest.approx(own.nearest(tip)), scout
+    assert min(policy.meetings.values()) >= 1, policy.meetings
+
+
 def test_fusion_rules_come_from_the_config_and_survive_resets() -> None:
     policy = make_policy("propagator", tiny_scenario())
     env = coopnav_env.parallel_env(**policy.env_kwargs(0, **FAST))
