@@ -106,16 +106,18 @@ def test_a_session_closes_when_the_teammates_belief_changes() -> None:
     assert not sessions.is_open(0, 1, 5)
 
 
-def _drive_past_a_standing_teammate(combination: str, steps: int = 60) -> tuple[float, float]:
+def _drive_past_a_standing_teammate(
+    combination: str, steps: int = 60, roughening: float = 0.0, seed: int = 1
+) -> tuple[float, float, float]:
     """Robot 0 drives along x while robot 1 stands 4 m off its path; exact detections both ways.
 
-    Returns robot 0's and robot 1's position variance (trace) [m^2] at the end.
+    Returns robot 0's and robot 1's position variance (trace) [m^2] and robot 0's position error [m] at the end.
     """
     config = FilterConfig(
-        n_particles=2000, init_position_std_m=0.6, roughening_scale=0.0, update_only_when_moving=True,
+        n_particles=2000, init_position_std_m=0.6, roughening_scale=roughening, update_only_when_moving=True,
         teammate_combination=combination, speed_scale_std_frac=0.0,
     )  # fmt: skip
-    loc = CooperativeLocalizer(config, np.array([100.0, 100.0]), 2, BicycleModel(0.5), np.random.default_rng(1), 10.0)
+    loc = CooperativeLocalizer(config, np.array([100.0, 100.0]), 2, BicycleModel(0.5), np.random.default_rng(seed), 10.0)
     truth = np.array([[0.0, 0.0, 0.0], [3.0, 4.0, -np.pi / 2]])
     loc.reset(truth)
     controls = np.array([[0.5, 0.0], [0.0, 0.0]])
@@ -129,7 +131,8 @@ def _drive_past_a_standing_teammate(combination: str, steps: int = 60) -> tuple[
             ranges[observer + 1, target + 1] = np.hypot(*d)
             bearings[observer + 1, target + 1] = wrap_angle(np.arctan2(d[1], d[0]) - truth[observer, 2])
         loc.step(controls, 0.1, Detections(visible, ranges, bearings))
-    return float(np.trace(loc.covariances[0][:2, :2])), float(np.trace(loc.covariances[1][:2, :2]))
+    error = float(np.linalg.norm(loc.estimates[0, :2] - truth[0, :2]))
+    return float(np.trace(loc.covariances[0][:2, :2])), float(np.trace(loc.covariances[1][:2, :2])), error
 
 
 def test_a_standing_teammates_error_is_counted_once_not_at_every_step() -> None:
@@ -139,10 +142,10 @@ def test_a_standing_teammates_error_is_counted_once_not_at_every_step() -> None:
     whatever the number of measurements the mover's variance cannot fall below P / 2 (the
     relative measurements are exact). The product counts the anchor's error at every step.
     """
-    mover, anchor = _drive_past_a_standing_teammate("session")
+    mover, anchor, _ = _drive_past_a_standing_teammate("session")
     bound = anchor / 2
     assert mover > 0.9 * bound
-    product_mover, _ = _drive_past_a_standing_teammate("product")
+    product_mover, _, _ = _drive_past_a_standing_teammate("product")
     assert product_mover < 0.1 * bound
 
 
@@ -199,3 +202,105 @@ def test_a_steps_sums_repeat_the_einsum_bits(n_terms: int) -> None:
     assert np.array_equal(squares, np.einsum("kma,a->m", innovation**2, precision))
     assert np.array_equal(projections, np.einsum("kmai,kma->mi", weighted, innovation))
     assert np.array_equal(gram, np.einsum("kmai,kmaj->mij", weighted, jacobian))
+
+
+def _session_along(path: list[np.ndarray], anchor: np.ndarray, covariance: np.ndarray) -> tuple[AnchorSessions, np.ndarray]:
+    """A session over ``path`` (a list of ``(M, 3)`` particle poses), each step one range-bearing pair both ways."""
+    sessions = AnchorSessions()
+    observes, noise = np.array([True, False]), np.array([0.1**2, 0.03**2])
+    total = np.zeros(len(path[0]))
+    for step, particles in enumerate(path):
+        ranges, bearings = np.array([3.0 - 0.1 * step, 3.1]), np.array([0.4, -0.2 + 0.05 * step])
+        total += sessions.increment(0, 1, 0, particles, anchor, covariance, observes, ranges, bearings, noise)
+    return sessions, total
+
+
+def test_a_moved_particles_session_is_that_of_its_path_moved_rigidly() -> None:
+    """After ``move`` the sums are exactly those of the particle's past path and anchor hypothesis moved rigidly.
+
+    The rigid motion turns about the particle's anchor hypothesis by the heading change and then
+    translates onto the moved pose: a session rebuilt along that moved path, with the moved
+    linearization points, has the same sums.
+    """
+    rng = np.random.default_rng(3)
+    anchor, covariance = np.array([1.0, 2.0, 0.3]), np.diag([0.04, 0.03, 0.01])
+    path = [rng.normal([4.0, 1.0, 1.0], 0.3, size=(6, 3))]
+    for step in range(5):
+        path.append(path[-1] + np.array([0.3, 0.1 * step, 0.05]))
+    sessions, _ = _session_along(path, anchor, covariance)
+    session = sessions.sessions[(0, 1)]
+    start_offsets = session.offsets.copy()
+    turn, shift = rng.normal(0.0, 0.1, 6), rng.normal(0.0, 0.2, (6, 2))
+    before, after = path[-1], path[-1] + np.column_stack([shift, turn])
+    sessions.move(0, before, after)
+
+    centre = anchor[:2] + start_offsets[:, :2]
+    cos, sin = np.cos(turn), np.sin(turn)
+
+    def turned(points: np.ndarray) -> np.ndarray:
+        relative = points - centre
+        x, y = relative[:, 0], relative[:, 1]
+        return centre + np.column_stack([cos * x - sin * y, sin * x + cos * y])
+
+    translation = after[:, :2] - turned(before[:, :2])
+    moved_path = [np.column_stack([turned(x[:, :2]) + translation, x[:, 2] + turn]) for x in path]
+    rebuilt = AnchorSessions()
+    rebuilt.increment(0, 1, 0, moved_path[0], anchor, covariance, np.array([True]), np.array([3.0]), np.array([0.0]), np.ones(2))
+    reference = rebuilt.sessions[(0, 1)]
+    reference.offsets[:] = session.offsets  # the moved linearization points, then the moved path's sums from scratch
+    reference.squares[:] = 0.0
+    reference.projections[:] = 0.0
+    reference.gram[:] = 0.0
+    observes, noise = np.array([True, False]), np.array([0.1**2, 0.03**2])
+    for step, particles in enumerate(moved_path):
+        ranges, bearings = np.array([3.0 - 0.1 * step, 3.1]), np.array([0.4, -0.2 + 0.05 * step])
+        rebuilt.increment(0, 1, 0, particles, anchor, covariance, observes, ranges, bearings, noise)
+    np.testing.assert_allclose(session.squares, reference.squares, rtol=1e-9)
+    np.testing.assert_allclose(session.projections, reference.projections, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(session.gram, reference.gram, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(session.offsets[:, 2], turn)
+
+
+def test_a_move_is_charged_once_for_its_anchor_error_not_again_at_every_step() -> None:
+    """Against an anchor of unknown position a translated particle scores the next steps as its parent does.
+
+    The session's measurements say where the robot is relative to the anchor, not where the anchor
+    is: moving a particle and its anchor hypothesis together leaves the evidence unchanged. Without
+    following the move, the particle's old sums and its new pose disagree by the shift, and every
+    later measurement charges it again, the harder the longer the session has run.
+    """
+    rng = np.random.default_rng(5)
+    anchor, vague = np.array([1.0, 2.0, 0.3]), np.diag([1e6, 1e6, 0.01])
+    path = [rng.normal([4.0, 1.0, 1.0], 0.3, size=(8, 3))]
+    for step in range(20):
+        path.append(path[-1] + np.array([0.2, 0.02 * step, 0.0]))
+    shift = np.column_stack([rng.normal(0.0, 0.3, (8, 2)), np.zeros(8)])
+    later = [path[-1] + np.array([0.2 * k, 0.0, 0.0]) for k in range(1, 6)]
+
+    def later_increments(moved: bool, follow: bool) -> np.ndarray:
+        sessions, _ = _session_along(path, anchor, vague)
+        if moved and follow:
+            sessions.move(0, path[-1], path[-1] + shift)
+        observes, noise = np.array([True, False]), np.array([0.1**2, 0.03**2])
+        total = np.zeros(8)
+        for k, particles in enumerate(later):
+            poses = particles + shift if moved else particles
+            ranges, bearings = np.array([2.5 - 0.1 * k, 2.6]), np.array([0.3, -0.1])
+            total += sessions.increment(0, 1, 0, poses, anchor, vague, observes, ranges, bearings, noise)
+        return total
+
+    parent = later_increments(moved=False, follow=False)
+    np.testing.assert_allclose(later_increments(moved=True, follow=True), parent, atol=1e-3)
+    stale = later_increments(moved=True, follow=False)
+    assert np.max(np.abs(stale - parent)) > 10.0
+
+
+def test_roughening_inside_a_session_does_not_pull_the_robot_off_its_teammate() -> None:
+    """Robot 0 drives past a standing teammate with roughening on: its estimate stays where the measurements put it.
+
+    Before the sessions followed the jitter (:meth:`AnchorSessions.move`), every later step charged
+    each jittered particle against the session's old sums: at full roughening the mover ended
+    0.05-0.33 m off (mean 0.22 m over these seeds) where without roughening it is 0.03 m off.
+    """
+    errors = [_drive_past_a_standing_teammate("session", steps=120, roughening=1.0, seed=seed)[2] for seed in range(3)]
+    assert np.mean(errors) < 0.1

@@ -18,7 +18,15 @@ and the determinant lemma their log likelihood is, up to one shared constant,
 
 So each particle carries running sums (a scalar, ``b``, ``G``) and its ``e0``; the weight
 increment of a step is the change of that log likelihood, and the sums follow the
-particles through resampling (:meth:`AnchorSessions.permute`). The teammate's error is
+particles through resampling (:meth:`AnchorSessions.permute`) and through moves outside the
+motion model (roughening, a prior widened for an intersection: :meth:`AnchorSessions.move`).
+A moved particle's sums were accumulated along its parent's path; kept as they are, every
+later measurement would charge the move again against the whole session's evidence (which
+the parent's weight already holds), an attraction back to the parent that grows with the
+session: the leapfrogs' NEES rose with session age (docs/experiments.md, rounds 9-10). The
+measurements depend only on the robot's pose relative to the anchor, so the particle's whole
+past path and its anchor hypothesis move with it as one rigid motion: the sums stay valid (the
+Jacobians rotate) and the move costs once, what the anchor error it implies costs under ``S``. The teammate's error is
 counted once however long the session lasts, while the measurement noise averages out:
 what neither the point-estimate product (counts ``S`` every step) nor covariance
 intersection (discounts the averaging) achieves. One linearization about the anchor's
@@ -166,6 +174,20 @@ class AnchorSessions:
                     session.offsets = session.offsets[row_indexes]
                     session.last = session.last[row_indexes]
 
+    def move(self, row: int, before: FloatArray, after: FloatArray) -> None:
+        """Robot ``row``'s particles moved outside the motion model, ``before`` -> ``after`` ``(M, 3)``: its sessions follow.
+
+        See :func:`follow_rigid_motion`. The sessions' last log likelihood is kept, so the next
+        increment charges each particle once for the anchor error its move implies.
+        """
+        for (owner, _), session in self.sessions.items():
+            if owner == row:
+                follow_rigid_motion(session, before, after)
+
+    def owners(self) -> set[int]:
+        """Robots with an open session."""
+        return {owner for owner, _ in self.sessions}
+
     def close_changed(self, versions: NDArray[np.int64]) -> None:
         """Close the sessions whose teammate's belief changed (its version moved on)."""
         self.sessions = {pair: s for pair, s in self.sessions.items() if s.version == versions[pair[1]]}
@@ -205,6 +227,33 @@ def _linearization_points(particles: FloatArray) -> FloatArray:
     offsets = np.zeros_like(particles)
     offsets[:, :2] = particles[:, :2] - particles[:, :2].mean(axis=0)
     return offsets
+
+
+def follow_rigid_motion(session: _Session, before: FloatArray, after: FloatArray) -> None:
+    """Re-express a session's sums for particles moved ``before`` -> ``after`` ``(M, 3)`` by one rigid motion each.
+
+    The motion turns the particle's past path and its anchor hypothesis ``anchor + e0`` about
+    that hypothesis by the heading change, then translates both onto ``after``. Ranges and
+    bearings depend only on relative poses, so every past innovation is unchanged and each
+    past Jacobian by the anchor's pose turns with the frame: ``b -> T b``, ``G -> T G T^T``,
+    ``T = diag(R(turn), 1)``; the linearization point moves with the anchor hypothesis (its
+    heading by the turn). The session's last log likelihood is left as it was (the caller's
+    next increment charges the move).
+    """
+    turn = wrap_angle(after[:, 2] - before[:, 2])
+    cos, sin = np.cos(turn), np.sin(turn)
+    centre = session.anchor[:2] + session.offsets[:, :2]
+    relative = before[:, :2] - centre
+    turned = centre + np.stack([cos * relative[:, 0] - sin * relative[:, 1], sin * relative[:, 0] + cos * relative[:, 1]], axis=1)
+    session.offsets[:, :2] += after[:, :2] - turned
+    session.offsets[:, 2] += turn
+    frame = np.zeros((len(turn), 3, 3))
+    frame[:, 0, 0] = frame[:, 1, 1] = cos
+    frame[:, 0, 1] = -sin
+    frame[:, 1, 0] = sin
+    frame[:, 2, 2] = 1.0
+    session.projections = np.einsum("mij,mj->mi", frame, session.projections)
+    session.gram = frame @ session.gram @ np.transpose(frame, (0, 2, 1))
 
 
 def _marginal_log_likelihood(session: _Session) -> FloatArray:
@@ -284,7 +333,9 @@ class StationaryAnchors:
             if not self.sessions.is_open(robot, mate, version):
                 rows = np.array([robot])
                 mean, _ = weighted_pose_mean(particles[rows], weights[rows])
+                before = particles[robot].copy()
                 particles[rows] = spread_about_mean(particles[rows], mean, np.array([1.0 / np.sqrt(SESSION_PRIOR_WEIGHT)]))
+                self.sessions.move(robot, before, particles[robot])  # the robot's other open sessions
             # The mate's covariance once per pair: the session counts its error once, whatever the number of terms.
             total[robot] += weight[robot] * (1.0 - SESSION_PRIOR_WEIGHT) * self.sessions.increment(
                 robot, mate, version, particles[robot], anchors[pick][0], covariances[mate],

@@ -241,6 +241,10 @@ class FilterBank:
                 total[self._rows(e)] += pending.sessions
         return total
 
+    roughened: tuple[NDArray[np.int64], FloatArray] | None = None
+    """After :meth:`update_and_resample`: the roughened rows ``(R,)`` and their particles before the jitter
+    ``(R, M, 3)`` (None: nothing roughened), for state that follows the particles' moves."""
+
     def update_and_resample(
         self,
         filters: Sequence[ParticleFilter],
@@ -261,15 +265,21 @@ class FilterBank:
         :meth:`predict` in the same step.
         """
         n_particles = self.particles.shape[1]
+        self.roughened = None
         if not self.can_batch(filters) or any(pf.resample_fn is not systematic_resample for pf in filters):
             followed: list[tuple[NDArray[np.int64], NDArray[np.int64]] | None] = []
+            moved_rows, moved_from = [], []
             for e, pf in enumerate(filters):
                 rows = self._rows(e)
                 pf.update(total[rows], mask[rows])
                 resampled = pf.resample(threshold_fraction)
                 followed.append(pf.last_resample)
+                moved_rows.append(np.flatnonzero(resampled) + e * self.n_filters)
+                moved_from.append(pf.particles[resampled].copy())
                 pf.roughen(resampled, roughening_scale, min_std)
             self.sync(filters)
+            if roughening_scale > 0:
+                self.roughened = (np.concatenate(moved_rows), np.concatenate(moved_from))
             return followed
         if np.isnan(total).any():
             raise ValueError("log_likelihood contains NaN")
@@ -303,6 +313,7 @@ class FilterBank:
         if roughening_scale <= 0:
             return followed
         clouds = self.particles[chosen]
+        self.roughened = (chosen, clouds.copy())
         _, covariance = weighted_pose_mean(clouds, np.full(clouds.shape[:2], 1.0 / n_particles), 0.0)
         # After its offsets, env e draws its roughening noise, then its speed scales' (its own calls' order);
         # the rest is row by row, so one call for all rows.

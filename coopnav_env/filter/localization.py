@@ -197,7 +197,11 @@ class CooperativeLocalizer:
             resampled = self.filter.resample(config.resample_threshold)
             if self.filter.last_resample is not None:
                 self.follow_resampling(*self.filter.last_resample)
+            rows = np.flatnonzero(resampled)
+            before = self.filter.particles[rows].copy() if self.has_sessions(rows) else None
             self.filter.roughen(resampled, config.roughening_scale, self.roughening_min_std)
+            if before is not None:
+                self.follow_moves(rows, before)
             self.inject(detections, pending.mask)
         self.finish_step(controls)
         if estimate:
@@ -308,6 +312,22 @@ class CooperativeLocalizer:
         """After resampling robots ``rows (R,)`` by ``indexes (R, M)``: the anchor sessions' sums follow the particles."""
         self.stationary.sessions.permute(rows, indexes)
 
+    def has_sessions(self, rows: NDArray[np.int64]) -> bool:
+        """Whether any of robots ``rows`` has an open anchor session (whose sums must follow its particles)."""
+        owners = self.stationary.sessions.owners()
+        return bool(owners) and any(row in owners for row in rows.tolist())
+
+    def follow_moves(self, rows: NDArray[np.int64], before: FloatArray) -> None:
+        """Robots ``rows (R,)`` moved outside the motion model from ``before (R, M, 3)`` (roughening, widening).
+
+        Their open anchor sessions follow each particle's move (:meth:`.AnchorSessions.move`).
+        """
+        sessions = self.stationary.sessions
+        owners = sessions.owners()
+        for row, start in zip(rows.tolist(), before, strict=True):
+            if row in owners:
+                sessions.move(row, start, self.filter.particles[row])
+
     def inject(self, detections: Detections, mask: NDArray[np.bool_]) -> None:
         """After resampling: augmented MCL's injection of beacon poses into the robots in ``mask`` (if enabled)."""
         if self.config.injection:
@@ -344,10 +364,13 @@ class CooperativeLocalizer:
         noise = np.array([model.range_sigma_m**2, model.bearing_sigma_rad**2])
         for this_round, anchors, covariances in self.intersection_rounds(terms, controls, dt):
             rows, term_rows = np.unique(this_round.robots, return_inverse=True)
+            before = self.filter.particles[rows].copy() if self.has_sessions(rows) else None
             used, inflated = widen_for_round(
                 self.filter.particles, self.filter.weights[rows], rows, term_rows.ravel(), anchors,
                 this_round.robot_observes, this_round.ranges, covariances, noise,
             )  # fmt: skip
+            if before is not None:
+                self.follow_moves(rows, before)
             if not used.any():
                 continue
             log_likelihood = accumulate_term_log_likelihood(

@@ -272,7 +272,11 @@ class BatchEngine:
             for e, loc, p in deferred:
                 if p.intersected is not None and len(p.intersected.robots):
                     rounds[e] = loc.intersection_rounds(p.intersected, commands[e], config.dt_s)
+            widened = [e for e, each in enumerate(rounds) if each and localizers[e].stationary.sessions.sessions]
+            before = {e: bank.particles[e * n : (e + 1) * n].copy() for e in widened}
             bank.intersect(filters, first.measurement_model, rounds)
+            for e, start in before.items():  # the sessions follow the particles that the widening moved
+                localizers[e].follow_moves(np.arange(n), start)
             for e, loc, p in deferred:
                 if p.in_session is not None and len(p.in_session.robots):
                     p.sessions = loc.session_log_likelihood(p.in_session, commands[e], config.dt_s)
@@ -295,6 +299,8 @@ class BatchEngine:
             for loc, resampling in zip(localizers, followed, strict=True):
                 if resampling is not None:
                     loc.follow_resampling(*resampling)
+            if bank.roughened is not None:
+                self._follow_roughening(*bank.roughened)
             if config.filter.injection:
                 for e, (loc, pending) in enumerate(zip(localizers, pendings, strict=True)):
                     if pending is not None:
@@ -311,6 +317,15 @@ class BatchEngine:
         self.estimates = mean.reshape(self.estimates.shape)
         self.covariances = covariance.reshape(self.covariances.shape)
         self.ess = ess.reshape(self.ess.shape)
+
+    def _follow_roughening(self, rows: NDArray[np.int64], before: FloatArray) -> None:
+        """The anchor sessions of the bank's roughened ``rows (R,)`` follow their particles' jitter from ``before``."""
+        n = self.config.n_robots
+        for e in np.unique(rows // n).tolist():
+            localizer = self.localizers[e]
+            if localizer.stationary.sessions.sessions:
+                mine = rows // n == e
+                localizer.follow_moves(rows[mine] - e * n, before[mine])
 
     # -- outputs --------------------------------------------------------------
     def observations(self) -> Float32Array:
