@@ -230,6 +230,9 @@ class FilterConfig:
     # the product while the two beliefs share no information, CI once they do; "session": "adaptive", but a
     # stationary teammate's error is marginalized once per session (filter.anchor_session; see filter.localization)
     teammate_combination: str = "session"
+    # "session": particles moved outside the motion model (roughening, widening) take their session sums along as a
+    # rigid motion of their path and anchor hypothesis (filter.anchor_session); False keeps the parent's sums (v1.x)
+    session_follows_moves: bool = False
     teammate_samples: int = 32  # "belief": teammate particles drawn by weight as kernel centres
     teammate_reuse_distance_m: float = 0.0  # same pair fused again only after this much travel (0: every step)
     teammate_reuse_decay: float = 1.0  # "belief": fusing a mate that absorbed my belief k times: decay**k (1: none)
@@ -283,6 +286,8 @@ class FilterConfig:
             "paper_min_error_bearing_rad",
         ):
             _positive(f"filter.{name}", getattr(self, name))
+        for name in ("teammate_uncertainty", "update_only_when_moving", "injection", "session_follows_moves"):
+            _require(isinstance(getattr(self, name), bool), f"filter.{name} must be a bool, got {getattr(self, name)!r}")
         _require(self.likelihood in LIKELIHOODS, f"filter.likelihood must be one of {LIKELIHOODS}, got {self.likelihood!r}")
         _require(self.fusion in FUSION_RULES, f"filter.fusion must be one of {FUSION_RULES}, got {self.fusion!r}")
         _require(

@@ -107,7 +107,7 @@ def test_a_session_closes_when_the_teammates_belief_changes() -> None:
 
 
 def _drive_past_a_standing_teammate(
-    combination: str, steps: int = 60, roughening: float = 0.0, seed: int = 1
+    combination: str, steps: int = 60, roughening: float = 0.0, seed: int = 1, follow: bool = False
 ) -> tuple[float, float, float]:
     """Robot 0 drives along x while robot 1 stands 4 m off its path; exact detections both ways.
 
@@ -115,7 +115,7 @@ def _drive_past_a_standing_teammate(
     """
     config = FilterConfig(
         n_particles=2000, init_position_std_m=0.6, roughening_scale=roughening, update_only_when_moving=True,
-        teammate_combination=combination, speed_scale_std_frac=0.0,
+        teammate_combination=combination, speed_scale_std_frac=0.0, session_follows_moves=follow,
     )  # fmt: skip
     loc = CooperativeLocalizer(config, np.array([100.0, 100.0]), 2, BicycleModel(0.5), np.random.default_rng(seed), 10.0)
     truth = np.array([[0.0, 0.0, 0.0], [3.0, 4.0, -np.pi / 2]])
@@ -295,12 +295,15 @@ def test_a_move_is_charged_once_for_its_anchor_error_not_again_at_every_step() -
     assert np.max(np.abs(stale - parent)) > 10.0
 
 
-def test_roughening_inside_a_session_does_not_pull_the_robot_off_its_teammate() -> None:
+def test_roughening_inside_a_followed_session_does_not_pull_the_robot_off_its_teammate() -> None:
     """Robot 0 drives past a standing teammate with roughening on: its estimate stays where the measurements put it.
 
-    Before the sessions followed the jitter (:meth:`AnchorSessions.move`), every later step charged
-    each jittered particle against the session's old sums: at full roughening the mover ended
-    0.05-0.33 m off (mean 0.22 m over these seeds) where without roughening it is 0.03 m off.
+    With ``session_follows_moves`` the sessions follow the jitter (:meth:`AnchorSessions.move`);
+    without it (the presets' setting) every later step charges each jittered particle against the
+    session's old sums, and at full roughening the mover ends 0.05-0.33 m off (mean 0.22 m over
+    these seeds), where without roughening it is 0.03 m off.
     """
-    errors = [_drive_past_a_standing_teammate("session", steps=120, roughening=1.0, seed=seed)[2] for seed in range(3)]
-    assert np.mean(errors) < 0.1
+    followed = [_drive_past_a_standing_teammate("session", 120, 1.0, seed, follow=True)[2] for seed in range(3)]
+    assert np.mean(followed) < 0.1
+    stale = [_drive_past_a_standing_teammate("session", 120, 1.0, seed, follow=False)[2] for seed in range(3)]
+    assert np.mean(stale) > 0.15

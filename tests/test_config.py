@@ -40,6 +40,8 @@ def test_unknown_nested_key_names_its_section() -> None:
         ({"start_poses": ((1.0, 1.0, 0.0),)}, "start_poses has 1 poses"),
         ({"beacon": {"position_m": (100.0, 1.0)}}, "outside the arena"),
         ({"render_mode": "ascii"}, "render_mode"),
+        ({"filter": {"session_follows_moves": "yes"}}, "filter.session_follows_moves must be a bool"),
+        ({"filter": {"injection": 1}}, "filter.injection must be a bool"),
     ],
 )
 def test_impossible_values_raise_precise_errors(overrides: dict, message: str) -> None:

@@ -277,8 +277,9 @@ class StationaryAnchors:
     particles; each change bumps the robot's belief version, which ends every session on it.
     """
 
-    def __init__(self, n_robots: int) -> None:
+    def __init__(self, n_robots: int, follow_moves: bool = False) -> None:
         self.sessions = AnchorSessions()
+        self.follow_moves = follow_moves  # sessions follow the spread of a prior when another session opens
         self.belief_version: NDArray[np.int64] = np.zeros(n_robots, dtype=np.int64)
         self.belief_changed: NDArray[np.bool_] = np.ones(n_robots, dtype=bool)
         self._injected_before: NDArray[np.int64] = np.zeros(n_robots, dtype=np.int64)
@@ -333,9 +334,10 @@ class StationaryAnchors:
             if not self.sessions.is_open(robot, mate, version):
                 rows = np.array([robot])
                 mean, _ = weighted_pose_mean(particles[rows], weights[rows])
-                before = particles[robot].copy()
+                before = particles[robot].copy() if self.follow_moves else particles[robot]
                 particles[rows] = spread_about_mean(particles[rows], mean, np.array([1.0 / np.sqrt(SESSION_PRIOR_WEIGHT)]))
-                self.sessions.move(robot, before, particles[robot])  # the robot's other open sessions
+                if self.follow_moves:  # the robot's other open sessions
+                    self.sessions.move(robot, before, particles[robot])
             # The mate's covariance once per pair: the session counts its error once, whatever the number of terms.
             total[robot] += weight[robot] * (1.0 - SESSION_PRIOR_WEIGHT) * self.sessions.increment(
                 robot, mate, version, particles[robot], anchors[pick][0], covariances[mate],

@@ -253,6 +253,7 @@ class FilterBank:
         threshold_fraction: float,
         roughening_scale: float,
         min_std: FloatArray,
+        keep_roughened: bool = False,
     ) -> list[tuple[NDArray[np.int64], NDArray[np.int64]] | None]:
         """Each filter's ``update(total, mask)``, ``resample`` and ``roughen``, batched over all rows.
 
@@ -262,7 +263,7 @@ class FilterBank:
 
         ``total (E*B, M)``, ``mask (E*B,)``. Env e draws its resampling offsets, then its
         roughening noise, from its own generator: the draws of its own three calls. Call after
-        :meth:`predict` in the same step.
+        :meth:`predict` in the same step. ``keep_roughened``: record :attr:`roughened`.
         """
         n_particles = self.particles.shape[1]
         self.roughened = None
@@ -274,11 +275,12 @@ class FilterBank:
                 pf.update(total[rows], mask[rows])
                 resampled = pf.resample(threshold_fraction)
                 followed.append(pf.last_resample)
-                moved_rows.append(np.flatnonzero(resampled) + e * self.n_filters)
-                moved_from.append(pf.particles[resampled].copy())
+                if keep_roughened:
+                    moved_rows.append(np.flatnonzero(resampled) + e * self.n_filters)
+                    moved_from.append(pf.particles[resampled].copy())
                 pf.roughen(resampled, roughening_scale, min_std)
             self.sync(filters)
-            if roughening_scale > 0:
+            if keep_roughened and roughening_scale > 0:
                 self.roughened = (np.concatenate(moved_rows), np.concatenate(moved_from))
             return followed
         if np.isnan(total).any():
@@ -313,7 +315,8 @@ class FilterBank:
         if roughening_scale <= 0:
             return followed
         clouds = self.particles[chosen]
-        self.roughened = (chosen, clouds.copy())
+        if keep_roughened:
+            self.roughened = (chosen, clouds.copy())
         _, covariance = weighted_pose_mean(clouds, np.full(clouds.shape[:2], 1.0 / n_particles), 0.0)
         # After its offsets, env e draws its roughening noise, then its speed scales' (its own calls' order);
         # the rest is row by row, so one call for all rows.

@@ -132,7 +132,7 @@ class CooperativeLocalizer:
         # echoes[j, n]: how often n absorbed j's belief, see the module docstring (tempering exponent).
         self.echoes: NDArray[np.int64] = np.zeros((n_robots, n_robots), dtype=np.int64)
         self.shared_information = SharedInformation(n_robots)
-        self.stationary = StationaryAnchors(n_robots)
+        self.stationary = StationaryAnchors(n_robots, config.session_follows_moves)
         self._beacon_anchor_cache: dict[int, tuple[FloatArray, FloatArray]] = {}
 
     @property
@@ -313,7 +313,9 @@ class CooperativeLocalizer:
         self.stationary.sessions.permute(rows, indexes)
 
     def has_sessions(self, rows: NDArray[np.int64]) -> bool:
-        """Whether any of robots ``rows`` has an open anchor session (whose sums must follow its particles)."""
+        """Whether any of robots ``rows`` has an open anchor session whose sums follow its particles' moves."""
+        if not self.config.session_follows_moves:
+            return False
         owners = self.stationary.sessions.owners()
         return bool(owners) and any(row in owners for row in rows.tolist())
 

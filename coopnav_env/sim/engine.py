@@ -272,7 +272,8 @@ class BatchEngine:
             for e, loc, p in deferred:
                 if p.intersected is not None and len(p.intersected.robots):
                     rounds[e] = loc.intersection_rounds(p.intersected, commands[e], config.dt_s)
-            widened = [e for e, each in enumerate(rounds) if each and localizers[e].stationary.sessions.sessions]
+            follows = config.filter.session_follows_moves
+            widened = [e for e, each in enumerate(rounds) if follows and each and localizers[e].stationary.sessions.sessions]
             before = {e: bank.particles[e * n : (e + 1) * n].copy() for e in widened}
             bank.intersect(filters, first.measurement_model, rounds)
             for e, start in before.items():  # the sessions follow the particles that the widening moved
@@ -295,7 +296,8 @@ class BatchEngine:
                     loc.record_update(pending, total[e * n : (e + 1) * n])
                     mask[e * n : (e + 1) * n] = pending.mask
             followed = bank.update_and_resample(filters, total, mask, config.filter.resample_threshold,
-                                                config.filter.roughening_scale, first.roughening_min_std)  # fmt: skip
+                                                config.filter.roughening_scale, first.roughening_min_std,
+                                                keep_roughened=config.filter.session_follows_moves)  # fmt: skip
             for loc, resampling in zip(localizers, followed, strict=True):
                 if resampling is not None:
                     loc.follow_resampling(*resampling)
