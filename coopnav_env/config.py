@@ -231,7 +231,7 @@ class FilterConfig:
     # stationary teammate's error is marginalized once per session (filter.anchor_session; see filter.localization)
     teammate_combination: str = "session"
     # "session": particles moved outside the motion model (roughening, widening) take their session sums along as a
-    # rigid motion of their path and anchor hypothesis (filter.anchor_session); False keeps the parent's sums (v1.x)
+    # rigid motion of their path and anchor hypothesis (filter.anchor_session); False (the presets) keeps the parent's
     session_follows_moves: bool = False
     teammate_samples: int = 32  # "belief": teammate particles drawn by weight as kernel centres
     teammate_reuse_distance_m: float = 0.0  # same pair fused again only after this much travel (0: every step)

@@ -18,18 +18,20 @@ and the determinant lemma their log likelihood is, up to one shared constant,
 
 So each particle carries running sums (a scalar, ``b``, ``G``) and its ``e0``; the weight
 increment of a step is the change of that log likelihood, and the sums follow the
-particles through resampling (:meth:`AnchorSessions.permute`) and through moves outside the
-motion model (roughening, a prior widened for an intersection: :meth:`AnchorSessions.move`).
-A moved particle's sums were accumulated along its parent's path; kept as they are, every
-later measurement would charge the move again against the whole session's evidence (which
-the parent's weight already holds), an attraction back to the parent that grows with the
-session: the leapfrogs' NEES rose with session age (docs/experiments.md, rounds 9-10). The
-measurements depend only on the robot's pose relative to the anchor, so the particle's whole
-past path and its anchor hypothesis move with it as one rigid motion: the sums stay valid (the
-Jacobians rotate) and the move costs once, what the anchor error it implies costs under ``S``. The teammate's error is
-counted once however long the session lasts, while the measurement noise averages out:
-what neither the point-estimate product (counts ``S`` every step) nor covariance
-intersection (discounts the averaging) achieves. One linearization about the anchor's
+particles through resampling (:meth:`AnchorSessions.permute`). With
+``FilterConfig.session_follows_moves`` they also follow moves outside the motion model
+(roughening, a prior widened for an intersection: :meth:`AnchorSessions.move`). Without it
+(the presets) a moved particle keeps sums accumulated along its parent's path, so every later
+measurement charges the move again against the whole session's evidence (which the parent's
+weight already holds): an attraction back to the parent that grows with the session
+(docs/experiments.md, round 10). The measurements depend only on the robot's pose relative to
+the anchor, so a followed particle's past path and anchor hypothesis move with it as one rigid
+motion: the sums stay valid (the Jacobians rotate) and the move costs once, what the anchor
+error it implies costs under ``S``. Injected particles keep the sums of the slot they replace.
+
+The teammate's error is counted once however long the session lasts, while the
+measurement noise averages out: what neither the point-estimate product (counts ``S``
+every step) nor covariance intersection (discounts the averaging) achieves. One linearization about the anchor's
 mean for every particle (the first version) mis-modelled a particle 0.6 m off the mean by
 ~15 % in ``H``, the same mismatch at every step, counted as independent noise every step:
 a robot driving past a standing teammate, localized from it alone, shrank to 0.6-0.7 of
@@ -334,9 +336,9 @@ class StationaryAnchors:
             if not self.sessions.is_open(robot, mate, version):
                 rows = np.array([robot])
                 mean, _ = weighted_pose_mean(particles[rows], weights[rows])
-                before = particles[robot].copy() if self.follow_moves else particles[robot]
+                before = particles[robot].copy() if self.follow_moves else None
                 particles[rows] = spread_about_mean(particles[rows], mean, np.array([1.0 / np.sqrt(SESSION_PRIOR_WEIGHT)]))
-                if self.follow_moves:  # the robot's other open sessions
+                if before is not None:  # the robot's other open sessions follow the spread
                     self.sessions.move(robot, before, particles[robot])
             # The mate's covariance once per pair: the session counts its error once, whatever the number of terms.
             total[robot] += weight[robot] * (1.0 - SESSION_PRIOR_WEIGHT) * self.sessions.increment(
