@@ -56,12 +56,12 @@ def test_leapfrogging_is_not_overconfident_under_the_consistent_preset() -> None
     assert fusion_nees("short_loop", {"preset": "paper"}, "master_slaves", n_robots=3) > 10.0
 
 
-def leapfrog(combination: str) -> tuple[float, float]:
+def leapfrog(combination: str, **overrides: object) -> tuple[float, float]:
     """Big loop, second strategy with 3 robots, SEEDS: median NEES while fusing and the team's mean error [m]."""
     nees_fused, errors = [], []
     for seed in SEEDS:
         policy = make_policy("master_slaves", get_scenario("big_loop", clockwise=bool(seed % 2)), seed=seed, n_robots=3)
-        section = {**EXPERIMENT_FILTER, "preset": "consistent", "teammate_combination": combination}
+        section = {**EXPERIMENT_FILTER, "preset": "consistent", "teammate_combination": combination, **overrides}
         trace = run_episode(policy, seed, filter=section)
         nees, fused = np.asarray(trace.nees), np.asarray(trace.teammate_terms) > 0
         nees_fused.append(nees[fused])
@@ -78,3 +78,13 @@ def test_anchor_sessions_leapfrog_accurately_without_overconfidence() -> None:
     assert product_nees > 10 * session_nees
     _, intersection_error = leapfrog("adaptive")
     assert session_error < 0.7 * intersection_error
+
+
+@pytest.mark.slow
+def test_sessions_that_follow_the_particles_moves_remove_the_leapfrogs_overconfidence() -> None:
+    # Roughened particles that keep their parents' session sums are pulled back to their parents at every later
+    # step (docs/experiments.md, round 10); following the moves removes most of the leapfrog's overconfidence.
+    stale_nees, stale_error = leapfrog("session")
+    followed_nees, followed_error = leapfrog("session", session_follows_moves=True)
+    assert followed_nees < 0.7 * stale_nees
+    assert followed_error < 1.5 * stale_error
