@@ -277,7 +277,7 @@ class FilterBank:
                 followed.append(pf.last_resample)
                 if keep_roughened:
                     moved_rows.append(np.flatnonzero(resampled) + e * self.n_filters)
-                    moved_from.append(pf.particles[resampled].copy())
+                    moved_from.append(pf.particles[resampled])  # a boolean mask: a copy
                 pf.roughen(resampled, roughening_scale, min_std)
             self.sync(filters)
             if keep_roughened and roughening_scale > 0:

@@ -198,7 +198,7 @@ class CooperativeLocalizer:
             if self.filter.last_resample is not None:
                 self.follow_resampling(*self.filter.last_resample)
             rows = np.flatnonzero(resampled)
-            before = self.filter.particles[rows].copy() if self.has_sessions(rows) else None
+            before = self.filter.particles[rows] if self.has_sessions(rows) else None  # an index array: a copy
             self.filter.roughen(resampled, config.roughening_scale, self.roughening_min_std)
             if before is not None:
                 self.follow_moves(rows, before)
@@ -366,7 +366,7 @@ class CooperativeLocalizer:
         noise = np.array([model.range_sigma_m**2, model.bearing_sigma_rad**2])
         for this_round, anchors, covariances in self.intersection_rounds(terms, controls, dt):
             rows, term_rows = np.unique(this_round.robots, return_inverse=True)
-            before = self.filter.particles[rows].copy() if self.has_sessions(rows) else None
+            before = self.filter.particles[rows] if self.has_sessions(rows) else None  # an index array: a copy
             used, inflated = widen_for_round(
                 self.filter.particles, self.filter.weights[rows], rows, term_rows.ravel(), anchors,
                 this_round.robot_observes, this_round.ranges, covariances, noise,

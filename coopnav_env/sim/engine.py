@@ -272,12 +272,12 @@ class BatchEngine:
             for e, loc, p in deferred:
                 if p.intersected is not None and len(p.intersected.robots):
                     rounds[e] = loc.intersection_rounds(p.intersected, commands[e], config.dt_s)
-            follows = config.filter.session_follows_moves
-            widened = [e for e, each in enumerate(rounds) if follows and each and localizers[e].stationary.sessions.sessions]
+            team = np.arange(n)
+            widened = [e for e, each in enumerate(rounds) if each and localizers[e].has_sessions(team)]
             before = {e: bank.particles[e * n : (e + 1) * n].copy() for e in widened}
             bank.intersect(filters, first.measurement_model, rounds)
             for e, start in before.items():  # the sessions follow the particles that the widening moved
-                localizers[e].follow_moves(np.arange(n), start)
+                localizers[e].follow_moves(team, start)
             for e, loc, p in deferred:
                 if p.in_session is not None and len(p.in_session.robots):
                     p.sessions = loc.session_log_likelihood(p.in_session, commands[e], config.dt_s)
@@ -324,10 +324,10 @@ class BatchEngine:
         """The anchor sessions of the bank's roughened ``rows (R,)`` follow their particles' jitter from ``before``."""
         n = self.config.n_robots
         for e in np.unique(rows // n).tolist():
-            localizer = self.localizers[e]
-            if localizer.stationary.sessions.sessions:
-                mine = rows // n == e
-                localizer.follow_moves(rows[mine] - e * n, before[mine])
+            mine = rows // n == e
+            own_rows = rows[mine] - e * n
+            if self.localizers[e].has_sessions(own_rows):
+                self.localizers[e].follow_moves(own_rows, before[mine])
 
     # -- outputs --------------------------------------------------------------
     def observations(self) -> Float32Array:
