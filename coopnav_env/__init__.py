@@ -32,6 +32,7 @@ from coopnav_env.sim.observation import ObservationLayout, ObservationView
 from coopnav_env.sim.recording import record_episode
 from coopnav_env.sim.rendering import Polyline, ReferencePaths
 from coopnav_env.sim.sensors import laser_ray_angles
+from coopnav_env.sim.sharded import ShardedVectorEnv
 from coopnav_env.sim.vector_env import VectorCoopNavEnv, env_seed
 from coopnav_env.tasks import registry as _task_registry
 from coopnav_env.tasks.episode import Controller, Trace, load_obstacles, run_episode
@@ -69,6 +70,7 @@ __all__ = [
     "ReferencePaths",
     "RewardConfig",
     "Scenario",
+    "ShardedVectorEnv",
     "SingleAgentTaskEnv",
     "SlotVectorEnv",
     "Team",
@@ -107,8 +109,14 @@ def parallel_env(**config: Any) -> CoopNavEnv:
     return CoopNavEnv(**config)
 
 
-def vector_env(n_envs: int, **config: Any) -> VectorCoopNavEnv:
-    """E = ``n_envs`` plain envs stepped together as arrays (:mod:`coopnav_env.sim.vector_env`); config as ``parallel_env``."""
+def vector_env(n_envs: int, workers: int = 1, **config: Any) -> VectorCoopNavEnv | ShardedVectorEnv:
+    """E = ``n_envs`` plain envs stepped together as arrays (:mod:`coopnav_env.sim.vector_env`); config as ``parallel_env``.
+
+    ``workers`` > 1 splits the envs across that many processes (:mod:`coopnav_env.sim.sharded`): the same
+    numbers, on more cores.
+    """
+    if workers != 1:
+        return ShardedVectorEnv(VectorCoopNavEnv, n_envs, workers, **config)
     return VectorCoopNavEnv(n_envs, **config)
 
 

@@ -3,7 +3,8 @@
 ``python -m coopnav_env.benchmark`` measures the default configuration (3 robots,
 1024 particles, 64 rays), sweeps particles (256, 1024, 4096) and robots
 (1, 2, 3, 4, 8), the batched env (``coopnav_env.vector_env``) for E = 1, 16, 64, 256
-at the default configuration and at 256 particles with its memory per env, and,
+at the default configuration and at 256 particles with its memory per env, the same points
+split across ``--workers`` processes (``vector_env(E, workers=W)``, wall time), and,
 when ``mpe2`` is installed (the ``bench`` extra), MPE2 simple_spread with random
 actions in the same run. Actions are pre-drawn so their sampling is not timed;
 times are this process's CPU time, and the load average is reported beside them.
@@ -67,13 +68,15 @@ def vector_env_steps_per_second(n_envs: int, env_steps: int, seed: int = 0, **co
     return vector_env_timing(n_envs, env_steps, seed, **config)[0]
 
 
-def vector_env_timing(n_envs: int, env_steps: int, seed: int = 0, **config: Any) -> tuple[float, float]:
+def vector_env_timing(n_envs: int, env_steps: int, seed: int = 0, workers: int = 1, **config: Any) -> tuple[float, float]:
     """:func:`vector_env_steps_per_second` by CPU time and by wall time, from one run.
 
     CPU time adds up every thread's time (numba's threaded kernels, and their workers' spinning
-    while they wait for work): it measures cost, wall time measures throughput.
+    while they wait for work): it measures cost, wall time measures throughput. With ``workers`` > 1
+    the envs step in worker processes, whose time this process's CPU clock does not see: only the
+    wall figure means anything then.
     """
-    env = coopnav_env.vector_env(n_envs, **config)
+    env = coopnav_env.vector_env(n_envs, workers=workers, **config)
     env.reset(seed=seed)
     steps = max(3, env_steps // n_envs)
     actions = np.random.default_rng(seed).uniform(-1, 1, (steps, n_envs, env.n_agents, 2))
@@ -82,7 +85,9 @@ def vector_env_timing(n_envs: int, env_steps: int, seed: int = 0, **config: Any)
     start, wall_start = time.process_time(), time.perf_counter()
     for k in range(steps):
         env.step(actions[k])
-    return steps * n_envs / (time.process_time() - start), steps * n_envs / (time.perf_counter() - wall_start)
+    cpu, wall = time.process_time() - start, time.perf_counter() - wall_start
+    env.close()
+    return steps * n_envs / cpu, steps * n_envs / wall
 
 
 def _rss_mb() -> float:
@@ -111,10 +116,26 @@ def memory_per_env_mb(n_envs: int = 64, **config: Any) -> float:
     return float(done.stdout.strip().splitlines()[-1])
 
 
-def batched(env_steps: int, n_envs: tuple[int, ...] = (1, 16, 64, 256)) -> dict[str, Any]:
-    """The batched env's env-steps/s per E at the default config and at 256 particles (CPU and wall time), memory per env."""
+def sharded(env_steps: int, n_envs: tuple[int, ...], workers: int) -> dict[str, Any]:
+    """Wall-time env-steps/s of ``vector_env(E, workers=workers)`` per E >= workers, at the default config and 256 particles."""
+    sizes = [e for e in n_envs if e >= workers]
+    return {
+        "workers": workers,
+        "clock": "wall time (the envs step in worker processes)",
+        "default_config": {str(e): round(vector_env_timing(e, env_steps, workers=workers)[1], 1) for e in sizes},
+        "particles_256": {str(e): round(vector_env_timing(e, env_steps, workers=workers, filter={"n_particles": 256})[1], 1)
+                          for e in sizes},
+    }
+
+
+def batched(env_steps: int, n_envs: tuple[int, ...] = (1, 16, 64, 256), workers: int = 1) -> dict[str, Any]:
+    """The batched env's env-steps/s per E at the default config and at 256 particles (CPU and wall time), memory per env.
+
+    ``workers`` > 1 adds the same points split across that many processes (``"sharded"``, wall time).
+    """
     default = {str(e): vector_env_timing(e, env_steps) for e in n_envs}
     small = {str(e): vector_env_timing(e, env_steps, filter={"n_particles": 256}) for e in n_envs}
+    extra = {"sharded": sharded(env_steps, n_envs, workers)} if workers > 1 else {}
     return {
         "env_steps_per_point": env_steps,
         "default_config": {e: round(cpu, 1) for e, (cpu, _) in default.items()},
@@ -124,16 +145,32 @@ def batched(env_steps: int, n_envs: tuple[int, ...] = (1, 16, 64, 256)) -> dict[
             "particles_256": {e: round(wall, 1) for e, (_, wall) in small.items()},
         },
         "memory_per_env_mb_at_64": round(memory_per_env_mb(64), 2),
+        **extra,
     }
+
+
+def mpe2_simple_spread() -> tuple[Any, str] | None:
+    """MPE2's simple_spread module and its name (``simple_spread_v3``, the issue's reference, else v4), or None without mpe2.
+
+    mpe2 1.2 replaced ``simple_spread_v3`` by ``simple_spread_v4`` (about 15 % slower here): the
+    name goes into the JSON, so a ratio is never read against the wrong reference.
+    """
+    import importlib
+
+    for name in ("simple_spread_v3", "simple_spread_v4"):
+        try:
+            return importlib.import_module(f"mpe2.{name}"), name
+        except ImportError:
+            continue
+    return None
 
 
 def mpe2_steps_per_second(steps: int, seed: int = 0) -> float | None:
     """Steps/s of MPE2 simple_spread (3 agents, continuous) or None without mpe2."""
-    try:
-        from mpe2 import simple_spread_v3
-    except ImportError:
+    found = mpe2_simple_spread()
+    if found is None:
         return None
-    env = simple_spread_v3.parallel_env(continuous_actions=True, max_cycles=steps + 1)
+    env = found[0].parallel_env(continuous_actions=True, max_cycles=steps + 1)
     env.reset(seed=seed)
     rng = np.random.default_rng(seed)
     spaces = {a: env.action_space(a) for a in env.possible_agents}
@@ -146,7 +183,8 @@ def mpe2_steps_per_second(steps: int, seed: int = 0) -> float | None:
     return steps / (time.process_time() - start)
 
 
-def run(steps: int, sweep_steps: int, vector_steps: int = 2000, n_envs: tuple[int, ...] = (1, 16, 64, 256)) -> dict[str, Any]:
+def run(steps: int, sweep_steps: int, vector_steps: int = 2000, n_envs: tuple[int, ...] = (1, 16, 64, 256),
+        workers: int = 1) -> dict[str, Any]:
     """All figures of the benchmark as a dict."""
     load_before = os.getloadavg()
     mpe2_first = mpe2_steps_per_second(steps)
@@ -168,17 +206,27 @@ def run(steps: int, sweep_steps: int, vector_steps: int = 2000, n_envs: tuple[in
             str(n): round(env_steps_per_second(sweep_steps, n_robots=n), 1) for n in (1, 2, 3, 4, 8)
         },
         "numpy_backend_default_config": round(env_steps_per_second(sweep_steps, backend="numpy"), 1),
-        "batched": batched(vector_steps, n_envs),
+        "batched": batched(vector_steps, n_envs, workers),
     }
     mpe2_last = mpe2_steps_per_second(steps)
     if mpe2_first is not None and mpe2_last is not None:
         mpe2 = 0.5 * (mpe2_first + mpe2_last)  # measured first and last: the load drifts during the run
-        result["mpe2_simple_spread_steps_per_s"] = {"first": round(mpe2_first, 1), "last": round(mpe2_last, 1)}
+        from importlib.metadata import version
+
+        found = mpe2_simple_spread()
+        assert found is not None
+        result["mpe2_simple_spread_steps_per_s"] = {"first": round(mpe2_first, 1), "last": round(mpe2_last, 1),
+                                                    "env": found[1], "mpe2_version": version("mpe2")}
         result["ratio_to_mpe2"] = round(default / mpe2, 3)
         result["batched"]["ratio_to_mpe2"] = {
             name: {e: round(v / mpe2, 3) for e, v in figures.items()}
             for name, figures in result["batched"].items() if name in ("default_config", "particles_256")
         }
+        if "sharded" in result["batched"]:
+            result["batched"]["sharded"]["ratio_to_mpe2"] = {
+                name: {e: round(v / mpe2, 3) for e, v in result["batched"]["sharded"][name].items()}
+                for name in ("default_config", "particles_256")
+            }
     result["load_average_1_5_15_min"] = {"before": [round(x, 2) for x in load_before],
                                          "after": [round(x, 2) for x in os.getloadavg()]}
     return result
@@ -196,6 +244,11 @@ def plot_throughput(result: dict[str, Any], path: str) -> None:
         if wall:
             ax.plot([int(e) for e in wall], list(wall.values()), marker="s", linestyle=":", color=line.get_color(),
                     label=f"{label} (wall time)")  # fmt: skip
+        split = result["batched"].get("sharded", {}).get(name)
+        if split:
+            workers = result["batched"]["sharded"]["workers"]
+            ax.plot([int(e) for e in split], list(split.values()), marker="^", linestyle="-.", color=line.get_color(),
+                    label=f"{label}, {workers} worker processes (wall time)")  # fmt: skip
     mpe2 = result.get("mpe2_simple_spread_steps_per_s")
     if mpe2:
         ax.axhline(0.5 * (mpe2["first"] + mpe2["last"]), color="grey", linestyle="--", label="MPE2 simple_spread, 1 env")
@@ -218,9 +271,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--sweep-steps", type=int, default=1000, help="steps for each sweep point")
     parser.add_argument("--vector-steps", type=int, default=2000, help="env-steps (all envs) per batched point")
     parser.add_argument("--envs", type=int, nargs="+", default=[1, 16, 64, 256], help="batch sizes E")
+    parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
+                        help="also time the batched points split across this many processes (1: not)")
     parser.add_argument("--plot", default=None, help="write the env-steps/s against E plot here (matplotlib)")
     args = parser.parse_args(argv)
-    result = run(args.steps, args.sweep_steps, args.vector_steps, tuple(args.envs))
+    result = run(args.steps, args.sweep_steps, args.vector_steps, tuple(args.envs), args.workers)
     print(json.dumps(result, indent=2))
     if args.plot:
         plot_throughput(result, args.plot)

@@ -28,6 +28,7 @@ LAYERS: dict[str, tuple[str, ...]] = {
         "recording",
         "env",
         "vector_env",
+        "sharded",
         "gym_vector",
     ),
     "nav": ("paths", "nav_kernels", "splines", "progress", "navigation"),

@@ -60,6 +60,26 @@ def test_make_model_batched_learns_and_refuses_the_central_critic() -> None:
         make_model("tiny_loop", "guided", 2, seed=0, n_robots=2, batched=True, critic="central")
 
 
+def test_training_on_two_worker_processes_learns_the_one_process_weights() -> None:
+    import torch
+
+    def trained(workers: int) -> tuple[list[torch.Tensor], list[dict]]:
+        model = make_model("tiny_loop", "guided", 3, seed=1, n_robots=2, batched=True, workers=workers,
+                           n_steps=8, batch_size=16, n_epochs=2, task_overrides={"max_cycles": 12})
+        model.learn(96)  # two rollouts, across the envs' truncation at step 12
+        weights = [p.detach().clone() for p in model.policy.parameters()]
+        episodes = [(float(e["r"]), int(e["l"])) for e in model.ep_info_buffer]  # VecMonitor's, per slot
+        model.get_env().close()
+        return weights, episodes
+
+    one, one_episodes = trained(1)
+    two, two_episodes = trained(2)
+    assert len(one_episodes) == 6 and one_episodes == two_episodes  # 3 envs x 2 slots, the same returns
+    assert all(torch.equal(a, b) for a, b in zip(one, two, strict=True))
+    with pytest.raises(ValueError, match="workers=2 needs batched=True"):
+        make_model("tiny_loop", "guided", 2, seed=0, n_robots=2, workers=2)
+
+
 def test_train_batched_writes_the_env_seeds_it_reset_with(tmp_path) -> None:
     import json
 

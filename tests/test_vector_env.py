@@ -130,7 +130,7 @@ def test_bad_actions_and_arguments_raise_precise_errors() -> None:
     with pytest.raises(RuntimeError, match="reset"):
         env.step(np.zeros((2, 3, 2)))
     env.reset(seed=0)
-    with pytest.raises(ValueError, match=r"\(n_envs, n_agents, 2\) = \(2, 3, 2\)"):
+    with pytest.raises(ValueError, match=r"\(n_envs, n_agents, action size\) = \(2, 3, 2\)"):
         env.step(np.zeros((2, 2)))
     bad = np.zeros((2, 3, 2))
     bad[1, 2, 0] = np.nan

@@ -27,7 +27,7 @@ import gymnasium
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
-from coopnav_env import VectorCoopNavEnv
+from coopnav_env import ShardedVectorEnv, VectorCoopNavEnv
 from coopnav_env.tasks.task_vector_env import VectorCoopNavTaskEnv
 from training.metrics import TEAM_EPISODE_KEY, EpisodeStats
 
@@ -39,17 +39,17 @@ class BatchedVecEnv(VecEnv):  # type: ignore[misc]
     """Parameter-sharing VecEnv over ``env`` (see the module docstring).
 
     Args:
-        env: a batched env, e.g. ``coopnav_env.vector_env(16, n_robots=3)``.
+        env: a batched env, e.g. ``coopnav_env.vector_env(16, n_robots=3)`` (``workers=W``: sharded across processes).
         team_reward: every slot of an env gets the team's mean reward (cooperative).
         info_keys: info arrays copied into each slot's dict every step.
     """
 
-    def __init__(self, env: VectorCoopNavEnv | VectorCoopNavTaskEnv, team_reward: bool = True,
+    def __init__(self, env: VectorCoopNavEnv | VectorCoopNavTaskEnv | ShardedVectorEnv, team_reward: bool = True,
                  info_keys: Sequence[str] | None = None) -> None:
         self.env = env
         self.n_agents = env.n_agents
         self.team_reward = team_reward
-        self.is_task = isinstance(env, VectorCoopNavTaskEnv)
+        self.is_task = getattr(env, "team", None) is not None  # a task vector env, in one process or sharded
         self.info_keys = tuple(info_keys if info_keys is not None else TASK_INFO_KEYS if self.is_task else INFO_KEYS)
         self._stats = [EpisodeStats(env.n_agents) for _ in range(env.n_envs)] if self.is_task else []
         super().__init__(env.n_envs * env.n_agents, env.single_observation_space, env.single_action_space)
@@ -103,7 +103,7 @@ class BatchedVecEnv(VecEnv):  # type: ignore[misc]
         step = infos["final_info"] if final.any() else infos  # this step's infos, before any reset
         errors = step["position_error"]
         ended: dict[int, dict[str, float]] = {}
-        assert isinstance(self.env, VectorCoopNavTaskEnv)
+        assert not isinstance(self.env, VectorCoopNavEnv), "team metrics need a task vector env"
         agents, required = self.env.possible_agents, self.env.team.required
         for e, stats in enumerate(self._stats):
             stats.add(errors[e], rewards[e])

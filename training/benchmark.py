@@ -2,6 +2,7 @@
 
     python -m training.benchmark --scenario short_loop --n-robots 2 --timesteps 8192
     python -m training.benchmark --scenario short_loop --n-robots 3 --n-envs 32 --batched --timesteps 65536
+    python -m training.benchmark --scenario short_loop --n-robots 3 --n-envs 32 --batched --workers 2 --timesteps 65536
 
 ``agent_steps_per_s`` counts every robot's step (PPO samples), including
 rollout collection, the guided controller and the PPO updates;
@@ -15,26 +16,37 @@ import json
 import os
 import platform
 import time
+from typing import Any
 
 import numpy as np
 import torch
 
-from coopnav_env import SCENARIOS, CoopNavTaskEnv, make_parser
+from coopnav_env import SCENARIOS, CoopNavTaskEnv, ShardedVectorEnv, make_parser
 from coopnav_env.tasks.task_vector_env import VectorCoopNavTaskEnv
 from training.train import make_model, task_arguments
 
 
-def task_throughput(scenario_name: str, n_robots: int, action_mode: str, steps: int, n_envs: int | None = None) -> float:
-    """Agent-steps/s of the task alone (no learning), constant action; ``n_envs``: the task vector env of that many."""
+def task_throughput(scenario_name: str, n_robots: int, action_mode: str, steps: int, n_envs: int | None = None,
+                    workers: int = 1) -> float:
+    """Agent-steps/s (wall time) of the task alone (no learning), constant action.
+
+    ``n_envs``: the task vector env of that many copies, split across ``workers`` processes if > 1.
+    """
     if n_envs is not None:
-        vector = VectorCoopNavTaskEnv(n_envs, **task_arguments(scenario_name, action_mode, n_robots))
+        kwargs = task_arguments(scenario_name, action_mode, n_robots)
+        vector: Any = ShardedVectorEnv(VectorCoopNavTaskEnv, n_envs, workers, **kwargs) if workers != 1 \
+            else VectorCoopNavTaskEnv(n_envs, **kwargs)
         vector.reset(seed=0)
         action = np.tile([0.5, 0.0], (n_envs, vector.n_agents, 1))
         rounds = max(steps // n_envs, 10)
+        for _ in range(3):  # warm-up: each worker loads its compiled kernels on its first steps
+            vector.step(action)
         start = time.perf_counter()
         for _ in range(rounds):
             vector.step(action)
-        return rounds * n_envs * vector.n_agents / (time.perf_counter() - start)
+        rate = rounds * n_envs * vector.n_agents / (time.perf_counter() - start)
+        vector.close()
+        return rate
     task = CoopNavTaskEnv(**task_arguments(scenario_name, action_mode, n_robots))
     task.reset(seed=0)
     start, done = time.perf_counter(), 0
@@ -55,11 +67,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--n-envs", type=int, default=2, help="task copies")
     parser.add_argument("--subprocess", action="store_true", help="run task copies in subprocesses")
     parser.add_argument("--batched", action="store_true", help="step the copies as one task vector env")
+    parser.add_argument("--workers", type=int, default=1, help="with --batched: processes the copies are split across")
     parser.add_argument("--n-steps", type=int, default=None, help="PPO rollout steps per slot (default: train's)")
     args = parser.parse_args(argv)
     ppo = {} if args.n_steps is None else {"n_steps": args.n_steps}
     model = make_model(args.scenario, args.action_mode, args.n_envs, seed=0, n_robots=args.n_robots, subprocess=args.subprocess,
-                       batched=args.batched, **ppo)
+                       batched=args.batched, workers=args.workers, **ppo)
     start = time.perf_counter()
     model.learn(args.timesteps)
     seconds = time.perf_counter() - start
@@ -73,12 +86,13 @@ def main(argv: list[str] | None = None) -> None:
         "n_envs": args.n_envs,
         "subprocess": args.subprocess,
         "batched": args.batched,
+        "workers": args.workers,
         "n_steps": model.n_steps,
         "timesteps": int(model.num_timesteps),
         "seconds": round(seconds, 2),
         "agent_steps_per_s": round(model.num_timesteps / seconds, 1),
         "task_agent_steps_per_s": round(task_throughput(args.scenario, args.n_robots, args.action_mode, 1000,
-                                                        args.n_envs if args.batched else None), 1),
+                                                        args.n_envs if args.batched else None, args.workers), 1),
         "torch_threads": torch.get_num_threads(),
         "cpus": os.cpu_count(),
         "python": platform.python_version(),

@@ -31,7 +31,7 @@ from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
 from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
 import coopnav_env
-from coopnav_env import ACTION_MODES, SCENARIOS, TEAMS, RewardConfig, make_parser
+from coopnav_env import ACTION_MODES, SCENARIOS, TEAMS, RewardConfig, ShardedVectorEnv, make_parser
 from coopnav_env.tasks.guided import HOLD_THRESHOLD, MIN_HOLD_S, OBSERVATION_VERSION
 from coopnav_env.tasks.task_vector_env import VectorCoopNavTaskEnv
 from training.batched_vec_env import BatchedVecEnv
@@ -99,6 +99,7 @@ def make_model(
     task_overrides: dict[str, Any] | None = None,
     batched: bool = False,
     log_std: float | None = None,
+    workers: int = 1,
     **ppo_overrides: Any,
 ) -> PPO:
     """A seeded PPO model on a fresh :class:`MultiAgentVecEnv` (env seeds ``seed .. seed + n_envs - 1``).
@@ -107,7 +108,8 @@ def make_model(
     :class:`RewardConfig`); ``init_from`` continues from saved weights (and its ``VecNormalize``
     statistics beside it, if any); ``critic`` is ``local`` or ``central`` (see the module docstring).
     ``batched`` steps the copies as one task vector env (:class:`training.batched_vec_env.BatchedVecEnv`,
-    env seeds ``env_seed(seed, k)``; local critic only). ``log_std`` sets the Gaussian policy's log
+    env seeds ``env_seed(seed, k)``; local critic only), split across ``workers`` processes if > 1 (the same
+    numbers, :mod:`coopnav_env.sim.sharded`). ``log_std`` sets the Gaussian policy's log
     standard deviation of every action component after loading ``init_from`` (a fine-tune that explores
     less acts closer to its deterministic mean, which the arena scores).
     """
@@ -119,8 +121,12 @@ def make_model(
     central = critic == "central"
     if batched and (central or subprocess):
         raise ValueError("batched training runs in-process with the local critic (no --critic central, no --subprocess)")
+    if workers != 1 and not batched:
+        raise ValueError(f"workers={workers} needs batched=True (--batched): the per-copy adapter has --subprocess")
     if batched:
-        base: Any = BatchedVecEnv(VectorCoopNavTaskEnv(n_envs, **task_kwargs))
+        vector: Any = ShardedVectorEnv(VectorCoopNavTaskEnv, n_envs, workers, **task_kwargs) if workers != 1 \
+            else VectorCoopNavTaskEnv(n_envs, **task_kwargs)
+        base: Any = BatchedVecEnv(vector)
     else:
         base = MultiAgentVecEnv(task_kwargs, n_copies=n_envs, subprocess=subprocess, central_state=central)
     venv: Any = VecMonitor(base)
@@ -224,6 +230,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=Path("runs/ppo"), help="run folder: model, checkpoints, logs")
     parser.add_argument("--subprocess", action="store_true", help="run task copies in subprocesses")
     parser.add_argument("--batched", action="store_true", help="step the task copies as one batched task vector env")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="with --batched: processes the copies are split across (same numbers, more cores)")
     parser.add_argument("--checkpoint-every", type=int, default=50_000, help="agent-steps between checkpoints")
     parser.add_argument("--no-progress-bar", action="store_true")
     default_weight = RewardConfig.error_weight_per_m
@@ -240,7 +248,7 @@ def main(argv: list[str] | None = None) -> None:
     model = make_model(
         args.scenario, args.action_mode, args.n_envs, args.seed, args.n_robots, args.team, args.subprocess,
         str(args.out / "tb"), reward, args.init_from, critic=args.critic, normalize=args.normalize,
-        task_overrides=model_task_kwargs(args), batched=args.batched, log_std=args.init_log_std,
+        task_overrides=model_task_kwargs(args), batched=args.batched, log_std=args.init_log_std, workers=args.workers,
         n_steps=args.n_steps, batch_size=min(PPO_DEFAULTS["batch_size"], args.n_steps * args.n_envs), gamma=args.gamma,
     )
     venv = model.get_env()

@@ -70,6 +70,30 @@ def check_actions(parsed: FloatArray, agents: Sequence[str], warned: bool, stack
     return parsed, warned
 
 
+def parse_batch_actions(actions: Any, n_envs: int, agents: Sequence[str], action_size: int, clip: bool, warned: bool,
+                        stacklevel: int = 4) -> tuple[FloatArray, bool]:
+    """Batched actions as a float64 ``(E, N, action_size)`` array, checked.
+
+    Args:
+        clip: clip to [-1, 1] with one warning (the plain env's and the direct mode's actions); else only
+            reject non-finite entries (a guided task's commands).
+        warned: whether the clipping warning was given already (pass the returned flag back).
+
+    Raises:
+        ValueError: for a wrong shape, or a NaN or infinite entry (naming the env and the agent).
+    """
+    parsed = np.asarray(actions, dtype=np.float64)
+    expected = (n_envs, len(agents), action_size)
+    if parsed.shape != expected:
+        raise ValueError(f"actions must have shape (n_envs, n_agents, action size) = {expected}, got {parsed.shape}")
+    if clip:
+        return check_actions(parsed, agents, warned, stacklevel=stacklevel + 1)
+    if not np.isfinite(parsed).all():
+        where = np.argwhere(~np.isfinite(parsed))[0]
+        raise ValueError(f"env {int(where[0])}: action of {agents[int(where[1])]} is not finite")
+    return parsed, warned
+
+
 def per_agent_infos(arrays: dict[str, np.ndarray], e: int, agents: Sequence[str]) -> dict[str, dict[str, Any]]:
     """Env ``e``'s infos as PettingZoo's dict per agent (``sees_teammates`` as agent names)."""
     scalars = {key: arrays[key][e].tolist() for key in INFO_KEYS if key not in _ARRAY_KEYS}

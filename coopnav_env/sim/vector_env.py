@@ -32,7 +32,7 @@ from coopnav_env.config import EnvConfig, build_config
 from coopnav_env.filter.kinematics import FloatArray
 from coopnav_env.filter.localization import CooperativeLocalizer
 from coopnav_env.filter.measurements import Detections
-from coopnav_env.sim.engine import BatchEngine, check_actions
+from coopnav_env.sim.engine import BatchEngine, parse_batch_actions
 from coopnav_env.sim.observation import Float32Array, ObservationLayout
 from coopnav_env.sim.rendering import ExtraRender, render_fps
 from coopnav_env.sim.world import World
@@ -82,6 +82,9 @@ class VectorCoopNavEnv:
     Args:
         n_envs: E.
         config: base configuration; ``overrides`` as for ``coopnav_env.parallel_env``.
+        render_env: the env that ``render()`` draws.
+        first_env_index: env k is seeded as env ``first_env_index + k`` of a larger batch (a worker's shard
+            of :class:`~coopnav_env.sim.sharded.ShardedVectorEnv`).
 
     Attributes ``n_envs``, ``n_agents``, ``possible_agents``, ``single_observation_space``
     (``Box (D,)``), ``single_action_space`` (``Box (2,)``), ``observation_space``
@@ -90,12 +93,19 @@ class VectorCoopNavEnv:
 
     metadata: dict[str, Any] = {"name": "coopnav_vector_v0", "autoreset_mode": AUTORESET_MODE}  # noqa: RUF012
 
-    def __init__(self, n_envs: int, config: EnvConfig | None = None, render_env: int = 0, **overrides: Any) -> None:
+    clips_actions = True
+    """Out-of-range actions are clipped with one warning (read by :class:`~coopnav_env.sim.sharded.ShardedVectorEnv`)."""
+
+    def __init__(self, n_envs: int, config: EnvConfig | None = None, render_env: int = 0, first_env_index: int = 0,
+                 **overrides: Any) -> None:
         self.config: EnvConfig = build_config(config, **overrides)
         if not isinstance(n_envs, int) or n_envs < 1:
             raise ValueError(f"n_envs must be an int >= 1, got {n_envs!r}")
         if self.config.render_mode not in (None, "rgb_array"):
             raise ValueError(f"the vector env renders 'rgb_array' only, got render_mode={self.config.render_mode!r}")
+        if not isinstance(first_env_index, int) or first_env_index < 0:
+            raise ValueError(f"first_env_index must be an int >= 0, got {first_env_index!r}")
+        self.first_env_index = first_env_index
         if not 0 <= render_env < n_envs:
             raise ValueError(f"render_env must be in [0, {n_envs}), got {render_env}")
         self.render_mode = self.config.render_mode
@@ -134,7 +144,7 @@ class VectorCoopNavEnv:
             self.engine = BatchEngine(self.config, self.n_envs)
             self._started = False
         if seed is not None:
-            self.env_seeds = [env_seed(seed, k) for k in range(self.n_envs)]
+            self.env_seeds = [env_seed(seed, self.first_env_index + k) for k in range(self.n_envs)]
             rngs = [seeding.np_random(s)[0] for s in self.env_seeds]
         elif not self._started:
             rngs = [seeding.np_random(None)[0] for _ in range(self.n_envs)]
@@ -148,11 +158,8 @@ class VectorCoopNavEnv:
         return self.engine.observations(), self.engine.info_arrays()
 
     def _parse(self, actions: Any) -> FloatArray:
-        parsed = np.asarray(actions, dtype=np.float64)
-        expected = (self.n_envs, self.n_agents, 2)
-        if parsed.shape != expected:
-            raise ValueError(f"actions must have shape (n_envs, n_agents, 2) = {expected}, got {parsed.shape}")
-        parsed, self._warned_clip = check_actions(parsed, self.possible_agents, self._warned_clip, stacklevel=5)
+        parsed, self._warned_clip = parse_batch_actions(actions, self.n_envs, self.possible_agents, 2, True,
+                                                        self._warned_clip, stacklevel=4)
         return parsed
 
     def step(self, actions: Any) -> StepResult:

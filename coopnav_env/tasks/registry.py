@@ -22,6 +22,7 @@ import gymnasium
 from pettingzoo.utils import parallel_to_aec, wrappers
 from pettingzoo.utils.env import AECEnv
 
+from coopnav_env.sim.sharded import ShardedVectorEnv
 from coopnav_env.tasks.task_env import CoopNavTaskEnv
 from coopnav_env.tasks.task_vector_env import VectorCoopNavTaskEnv
 
@@ -58,12 +59,18 @@ def task_api(scenario: str) -> tuple[Callable[..., CoopNavTaskEnv], Callable[...
     return parallel_env, raw_env, env
 
 
-def task_vector_api(scenario: str) -> Callable[..., VectorCoopNavTaskEnv]:
-    """``vector_env(n_envs, **kwargs)`` of the task on ``scenario``: E copies stepped together."""
+def task_vector_api(scenario: str) -> Callable[..., VectorCoopNavTaskEnv | ShardedVectorEnv]:
+    """``vector_env(n_envs, workers=1, **kwargs)`` of the task on ``scenario``: E copies stepped together."""
     name = f"{scenario}_v0"
 
-    def vector_env(n_envs: int, **kwargs: Any) -> VectorCoopNavTaskEnv:
-        """E copies of the task as arrays; kwargs as ``parallel_env`` (see :mod:`coopnav_env.tasks.task_vector_env`)."""
+    def vector_env(n_envs: int, workers: int = 1, **kwargs: Any) -> VectorCoopNavTaskEnv | ShardedVectorEnv:
+        """E copies of the task as arrays; kwargs as ``parallel_env`` (see :mod:`coopnav_env.tasks.task_vector_env`).
+
+        ``workers`` > 1 splits the copies across that many processes (:mod:`coopnav_env.sim.sharded`): the
+        same numbers, on more cores.
+        """
+        if workers != 1:
+            return ShardedVectorEnv(VectorCoopNavTaskEnv, n_envs, workers, scenario=scenario, name=name, **kwargs)
         return VectorCoopNavTaskEnv(n_envs, scenario, name=name, **kwargs)
 
     return vector_env

@@ -26,7 +26,7 @@ from gymnasium.utils import seeding
 
 from coopnav_env.config import EnvConfig, build_config
 from coopnav_env.filter.kinematics import FloatArray
-from coopnav_env.sim.engine import BatchEngine, check_actions
+from coopnav_env.sim.engine import BatchEngine, check_actions, parse_batch_actions
 from coopnav_env.sim.observation import Float32Array
 from coopnav_env.sim.vector_env import AUTORESET_MODE, env_seed
 from coopnav_env.tasks.batch_task import BatchTask
@@ -42,6 +42,8 @@ class VectorCoopNavTaskEnv:
         n_envs: E.
         scenario, **task_kwargs: as for :class:`CoopNavTaskEnv` (``team``, ``n_robots``, ``action_mode``,
             ``reward``, env sections; ``render_mode`` is not supported).
+        first_env_index: env k is seeded as env ``first_env_index + k`` of a larger batch (a worker's shard
+            of :class:`~coopnav_env.sim.sharded.ShardedVectorEnv`).
 
     Attributes ``n_envs``, ``n_agents``, ``possible_agents``, ``team``, ``action_mode``, ``max_cycles``,
     ``single_observation_space``, ``single_action_space``, ``observation_layout``.
@@ -49,9 +51,12 @@ class VectorCoopNavTaskEnv:
 
     metadata: dict[str, Any] = {"name": "coopnav_task_vector_v0", "autoreset_mode": AUTORESET_MODE}  # noqa: RUF012
 
-    def __init__(self, n_envs: int, scenario: str = "short_loop", **task_kwargs: Any) -> None:
+    def __init__(self, n_envs: int, scenario: str = "short_loop", first_env_index: int = 0, **task_kwargs: Any) -> None:
         if not isinstance(n_envs, int) or n_envs < 1:
             raise ValueError(f"n_envs must be an int >= 1, got {n_envs!r}")
+        if not isinstance(first_env_index, int) or first_env_index < 0:
+            raise ValueError(f"first_env_index must be an int >= 0, got {first_env_index!r}")
+        self.first_env_index = first_env_index
         if task_kwargs.get("render_mode") is not None:
             raise ValueError("the task vector env does not render; use parallel_env(render_mode=...) for videos")
         # The single task builds the team, spaces and per-episode configs: one place for all of them.
@@ -61,6 +66,8 @@ class VectorCoopNavTaskEnv:
         self.n_envs = n_envs
         self.team = template.team
         self.action_mode = template.action_mode
+        self.clips_actions = self.action_mode == "direct"
+        """Direct actions are clipped with one warning; guided commands are only checked to be finite."""
         self.possible_agents = list(template.possible_agents)
         self.n_agents = len(self.possible_agents)
         self.observation_layout = template.observation_layout
@@ -114,7 +121,7 @@ class VectorCoopNavTaskEnv:
             raise ValueError(f"the task vector env takes no reset options, got {sorted(options)}")
         for e in range(self.n_envs):
             if seed is not None:
-                episode_seed = env_seed(seed, e)
+                episode_seed = env_seed(seed, self.first_env_index + e)
                 self._seed_streams[e] = np.random.default_rng(episode_seed)
             else:
                 episode_seed = next_episode_seed(self._seed_streams[e])
@@ -123,15 +130,9 @@ class VectorCoopNavTaskEnv:
         return observations, self._infos()
 
     def _parse(self, actions: Any) -> FloatArray:
-        parsed = np.asarray(actions, dtype=np.float64)
-        expected = (self.n_envs, self.n_agents, self.single_action_space.shape[0])
-        if parsed.shape != expected:
-            raise ValueError(f"actions must have shape (n_envs, n_agents, action size) = {expected}, got {parsed.shape}")
-        if self.action_mode == "direct":
-            parsed, self._warned_clip = check_actions(parsed, self.possible_agents, self._warned_clip, stacklevel=5)
-        elif not np.isfinite(parsed).all():
-            where = np.argwhere(~np.isfinite(parsed))[0]
-            raise ValueError(f"env {int(where[0])}: action of {self.possible_agents[int(where[1])]} is not finite")
+        parsed, self._warned_clip = parse_batch_actions(actions, self.n_envs, self.possible_agents,
+                                                        self.single_action_space.shape[0], self.clips_actions,
+                                                        self._warned_clip, stacklevel=4)
         return parsed
 
     def step(self, actions: Any) -> StepResult:

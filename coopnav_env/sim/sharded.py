@@ -1,0 +1,258 @@
+"""A batched env split across worker processes: ``vector_env(n_envs, workers=W)``.
+
+The E envs are cut into W contiguous shards; worker w runs shard w as an ordinary batched
+env (:class:`~coopnav_env.sim.vector_env.VectorCoopNavEnv` or a task's
+:class:`~coopnav_env.tasks.task_vector_env.VectorCoopNavTaskEnv`) in its own process, so
+every stage (filters, lasers, fusion bookkeeping, pymunk) runs on W cores at once, Python
+included, which numba's threads cannot do. Shard w is built with ``first_env_index`` = its
+first global env, so env k is seeded from ``env_seed(seed, k)`` whatever W is: the outputs
+are those of the one-process batch bit for bit, for any worker count (tested).
+
+What crosses the process boundary per step: the validated actions down, the shard's step
+result (arrays) up, through one pipe per worker. Actions are checked in the caller's process
+first (shape, NaN, clipping with its one warning), so errors name the global env index and
+the warning is raised where the caller can catch it. Workers run their numba kernels on one
+thread each: the processes are the parallelism.
+
+Rendering needs ``workers=1`` (the rendered env's state lives in a worker).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+import traceback
+from collections.abc import Callable
+from multiprocessing.connection import Connection
+from typing import Any
+
+import gymnasium
+import numpy as np
+
+from coopnav_env.sim.engine import parse_batch_actions
+
+StepResult = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]
+ShardFactory = Callable[..., Any]
+"""``factory(n_envs, first_env_index=k, **kwargs)`` -> a batched env (the vector API)."""
+
+_SHARED_ATTRIBUTES = ("n_agents", "possible_agents", "single_observation_space", "single_action_space",
+                      "observation_layout", "metadata", "team", "action_mode", "max_cycles", "clips_actions")
+
+
+class WorkerError(RuntimeError):
+    """A worker's traceback: the cause of the exception re-raised in the caller (or the error itself if it could not be sent)."""
+
+
+def _report(connection: Connection, error: Exception) -> None:
+    """Send ``error`` and its traceback to the caller (as text alone if the exception does not pickle)."""
+    text = traceback.format_exc()
+    try:
+        connection.send(("error", (error, text)))
+    except Exception:
+        connection.send(("error", (WorkerError(f"{type(error).__name__}: {error}"), text)))
+
+
+def shard_sizes(n_envs: int, workers: int) -> list[int]:
+    """Envs per worker: contiguous and as even as possible (the first ``n_envs % workers`` get one more)."""
+    if not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an int >= 1, got {workers!r}")
+    if workers > n_envs:
+        raise ValueError(f"workers={workers} exceeds n_envs={n_envs}: every worker needs at least one env")
+    base, extra = divmod(n_envs, workers)
+    return [base + (w < extra) for w in range(workers)]
+
+
+def _serve(connection: Connection, factory: ShardFactory, n_envs: int, first_env_index: int, kwargs: dict[str, Any]) -> None:
+    """A worker's loop: build the shard, then answer (command, argument) messages until ``close``."""
+    import numba
+
+    numba.set_num_threads(1)  # the workers are the parallelism; threads would only contend for the cores
+    try:
+        shard = factory(n_envs, first_env_index=first_env_index, **kwargs)
+        connection.send(("ok", {name: getattr(shard, name, None) for name in _SHARED_ATTRIBUTES}))
+    except Exception as error:
+        _report(connection, error)
+        return
+    while True:
+        command, argument = connection.recv()
+        try:
+            if command == "step":
+                reply: Any = shard.step(argument)
+            elif command == "reset":
+                reply = shard.reset(**argument)
+            elif command == "getattr":
+                reply = getattr(shard, argument)
+            elif command == "close":
+                shard.close()
+                connection.send(("ok", None))
+                return
+            else:
+                raise ValueError(f"unknown worker command {command!r}")
+            connection.send(("ok", reply))
+        except Exception as error:
+            _report(connection, error)
+
+
+def _concatenate_infos(parts: list[dict[str, Any]]) -> dict[str, Any]:
+    """The shards' info dicts as one: every array joined along the env axis, nested dicts likewise."""
+    joined: dict[str, Any] = {}
+    for key, first in parts[0].items():
+        values = [part[key] for part in parts]
+        joined[key] = _concatenate_infos(values) if isinstance(first, dict) else np.concatenate(values, axis=0)
+    return joined
+
+
+def _with_final_keys(observations: np.ndarray, infos: dict[str, Any]) -> dict[str, Any]:
+    """A shard's infos with ``final_observation`` / ``final_info`` present (its current step where none ended)."""
+    if "final_observation" in infos:
+        return infos
+    current = {key: value for key, value in infos.items() if key != "_final"}
+    return {**current, "final_observation": observations, "final_info": current, "_final": infos["_final"]}
+
+
+def merge_steps(parts: list[StepResult]) -> StepResult:
+    """The shards' step results as the whole batch's, in shard order.
+
+    Where some shards had envs that ended and others not, the others' rows of ``final_observation`` and
+    ``final_info`` are their current step, as the one-process batch fills them.
+    """
+    observations = np.concatenate([part[0] for part in parts], axis=0)
+    rewards, terminations, truncations = (np.concatenate([part[i] for part in parts], axis=0) for i in (1, 2, 3))
+    infos = [part[4] for part in parts]
+    if any("final_observation" in part_infos for part_infos in infos):
+        infos = [_with_final_keys(part[0], part_infos) for part, part_infos in zip(parts, infos, strict=True)]
+    return observations, rewards, terminations, truncations, _concatenate_infos(infos)
+
+
+class ShardedVectorEnv:
+    """E envs of a batched env class in W worker processes (see the module docstring).
+
+    Args:
+        factory: builds one shard, ``factory(n, first_env_index=k, **kwargs)`` (a class or a picklable function).
+        n_envs: E, the total number of envs.
+        workers: W >= 2 processes (``shard_sizes`` splits the envs).
+        **kwargs: passed to every shard's factory (the env's or the task's configuration).
+
+    The vector API of the shard class: ``reset``, ``step``, ``close``, ``n_envs``, ``n_agents``,
+    ``possible_agents``, ``single_observation_space``, ``single_action_space``,
+    ``observation_space``, ``action_space``, and the task's ``team``, ``action_mode`` and
+    ``max_cycles`` where the shards have them. ``workers`` and ``shard_sizes`` say how it is split.
+    """
+
+    render_mode: str | None = None
+    render_env = 0
+
+    def __init__(self, factory: ShardFactory, n_envs: int, workers: int, **kwargs: Any) -> None:
+        if not isinstance(n_envs, int) or n_envs < 1:
+            raise ValueError(f"n_envs must be an int >= 1, got {n_envs!r}")
+        if kwargs.get("render_mode") is not None:
+            raise ValueError("rendering needs workers=1: the rendered env would live in a worker process")
+        self.shard_sizes = shard_sizes(n_envs, workers)
+        self.workers = workers
+        self.n_envs = n_envs
+        context = multiprocessing.get_context("spawn")  # fork would copy numba's OpenMP state into the child
+        self._connections: list[Connection] = []
+        self._processes: list[Any] = []
+        first = 0
+        for size in self.shard_sizes:
+            parent, child = context.Pipe()
+            process = context.Process(target=_serve, args=(child, factory, size, first, kwargs), daemon=True)
+            process.start()
+            child.close()
+            self._connections.append(parent)
+            self._processes.append(process)
+            first += size
+        self._closed = False
+        self._bounds = np.cumsum([0, *self.shard_sizes])
+        replies = self._gather()
+        shared = replies[0]
+        self.n_agents: int = shared["n_agents"]
+        self.possible_agents: list[str] = list(shared["possible_agents"])
+        self.single_observation_space: gymnasium.spaces.Box = shared["single_observation_space"]
+        self.single_action_space: gymnasium.spaces.Box = shared["single_action_space"]
+        self.observation_layout = shared["observation_layout"]
+        self.metadata: dict[str, Any] = {**shared["metadata"], "workers": workers}
+        self.team = shared["team"]
+        self.action_mode: str | None = shared["action_mode"]
+        self.max_cycles = shared["max_cycles"]
+        self._clips_actions = bool(shared["clips_actions"])
+        shape = (n_envs, self.n_agents)
+        low, high = self.single_observation_space.low, self.single_observation_space.high
+        self.observation_space = gymnasium.spaces.Box(
+            np.broadcast_to(low, (*shape, low.size)), np.broadcast_to(high, (*shape, high.size)), dtype=np.float32)
+        action = self.single_action_space
+        self.action_space = gymnasium.spaces.Box(
+            np.broadcast_to(action.low, (*shape, action.low.size)), np.broadcast_to(action.high, (*shape, action.high.size)),
+            dtype=np.float32)
+        self._started = False
+        self._warned_clip = False
+
+    def _gather(self) -> list[Any]:
+        """Every worker's reply, in shard order; the first worker's exception is re-raised here.
+
+        The exception keeps its type (a bad configuration is the ``ConfigError`` it is with one process);
+        its cause is a :class:`WorkerError` with the worker's index and traceback.
+        """
+        replies: list[Any] = []
+        failure: tuple[int, BaseException, str] | None = None
+        for w, connection in enumerate(self._connections):
+            status, reply = connection.recv()  # every worker answers, so the pipes stay in step after an error
+            if status == "error" and failure is None:
+                failure = (w, reply[0], reply[1])
+            replies.append(reply)
+        if failure is not None:
+            w, error, text = failure
+            raise error from WorkerError(f"worker {w} (envs {self._bounds[w]}-{self._bounds[w + 1] - 1}):\n{text}")
+        return replies
+
+    def _broadcast(self, command: str, arguments: list[Any]) -> list[Any]:
+        if self._closed:
+            raise RuntimeError("the sharded env is closed")
+        for connection, argument in zip(self._connections, arguments, strict=True):
+            connection.send((command, argument))
+        return self._gather()
+
+    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        """Start a new episode in every env; env k from ``env_seed(seed, k)`` as in the one-process batch."""
+        replies = self._broadcast("reset", [{"seed": seed, "options": options}] * self.workers)
+        self._started = True
+        return np.concatenate([r[0] for r in replies], axis=0), _concatenate_infos([r[1] for r in replies])
+
+    def step(self, actions: Any) -> StepResult:
+        """One step of every env with ``actions (E, N, A)``, validated here, stepped in the workers."""
+        if not self._started:
+            raise RuntimeError("step() before reset(); call reset() first")
+        parsed, self._warned_clip = parse_batch_actions(
+            actions, self.n_envs, self.possible_agents, self.single_action_space.shape[0], self._clips_actions,
+            self._warned_clip, stacklevel=3)
+        bounds = self._bounds
+        return merge_steps(self._broadcast("step", [parsed[bounds[w]:bounds[w + 1]] for w in range(self.workers)]))
+
+    def get_shard_attribute(self, name: str) -> list[Any]:
+        """Attribute ``name`` of every shard, in shard order (e.g. ``"env_seeds"``, ``"episode_seeds"``)."""
+        return self._broadcast("getattr", [name] * self.workers)
+
+    def render(self) -> None:
+        """Sharded envs do not render (``None``): build the env with ``workers=1`` for frames."""
+        gymnasium.logger.warn("a sharded vector env does not render; use workers=1")
+
+    def close(self) -> None:
+        """Stop the workers (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        for connection in self._connections:
+            try:
+                connection.send(("close", None))
+                connection.recv()
+            except (BrokenPipeError, EOFError, OSError):
+                pass
+            connection.close()
+        for process in self._processes:
+            process.join(timeout=10)
+            if process.is_alive():
+                process.terminate()
+
+    def __del__(self) -> None:
+        with contextlib.suppress(Exception):
+            self.close()
