@@ -10,6 +10,7 @@ import pytest
 
 import coopnav_env
 from coopnav_env.config import ConfigError
+from coopnav_env.sim.gym_vector import SlotVectorEnv
 from coopnav_env.sim.sharded import ShardedVectorEnv, WorkerError, merge_steps, shard_sizes
 from coopnav_env.tasks import short_loop_v0
 from training.batched_vec_env import BatchedVecEnv
@@ -108,6 +109,20 @@ def test_a_sharded_task_gives_the_task_vector_envs_numbers_and_trains_through_th
     assert observations.shape == (6, sharded.single_observation_space.shape[0]) and not dones.any()
     assert set(infos[0]) >= {"position_error", "collisions", "route_laps", "loop_time_s"}
     venv.close()
+
+
+def test_gymnasiums_vector_adapter_runs_on_a_sharded_env() -> None:
+    expected = SlotVectorEnv(coopnav_env.vector_env(2, **CONFIG))
+    adapter = SlotVectorEnv(coopnav_env.vector_env(2, workers=2, **CONFIG))
+    for env in (expected, adapter):
+        env.reset(seed=1)
+    actions = np.random.default_rng(0).uniform(-1, 1, (6, 2))
+    want, got = expected.step(actions), adapter.step(actions)
+    assert got[0].shape == (6, adapter.single_observation_space.shape[0])
+    assert np.array_equal(want[0], got[0]) and np.array_equal(want[1], got[1])
+    assert np.array_equal(want[4]["nees"], got[4]["nees"]) and got[4]["_nees"].all()
+    expected.close()
+    adapter.close()
 
 
 def test_bad_actions_are_refused_in_the_callers_process_naming_the_global_env() -> None:
