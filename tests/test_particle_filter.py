@@ -240,16 +240,27 @@ def test_compiled_normal_draws_are_numpys_stream(shape: tuple[int, ...]) -> None
 def test_normal_blocks_of_many_generators_are_each_generators_stream() -> None:
     # Generator g fills its rows of the first block, then of the second: rng.standard_normal(out=...) on each,
     # in that order (values and the generators' states after), across a million draws (the ziggurat's tails).
-    bounds = np.array([0, 2, 2, 5, 6])
-    first, second = np.empty((6, 200_000)), np.empty((6, 7))
-    ours = [np.random.default_rng(seed) for seed in range(4)]
-    theirs = [np.random.default_rng(seed) for seed in range(4)]
+    # PCG64s are stepped inline (their 128-bit words), other bit generators through their own functions.
+    bounds = np.array([0, 2, 2, 5, 6, 7])
+    first, second = np.empty((7, 200_000)), np.empty((7, 7))
+
+    def generators() -> list[np.random.Generator]:
+        return [np.random.default_rng(seed) for seed in range(3)] + [np.random.Generator(np.random.MT19937(3)),
+                                                                     np.random.Generator(np.random.PCG64DXSM(4))]
+
+    ours, theirs = generators(), generators()
+    for rng in (ours[0], theirs[0]):
+        rng.integers(0, 10, dtype=np.uint32)  # a buffered 32-bit half that next_uint64 does not touch
+    inline = resample_kernels.handles_for(ours)[:, 3] != 0
+    assert inline.tolist() == [True, True, True, False, False]
     resample_kernels.fill_normal_blocks(resample_kernels.handles_for(ours), bounds, first, second)
     for g, rng in enumerate(theirs):
         part = slice(bounds[g], bounds[g + 1])
         np.testing.assert_array_equal(first[part], rng.standard_normal((bounds[g + 1] - bounds[g], 200_000)))
         np.testing.assert_array_equal(second[part], rng.standard_normal((bounds[g + 1] - bounds[g], 7)))
     assert [rng.random() for rng in ours] == [rng.random() for rng in theirs]
+    assert [rng.integers(0, 2**31, dtype=np.uint32) for rng in ours] == [rng.integers(0, 2**31, dtype=np.uint32)
+                                                                        for rng in theirs]
     assert resample_kernels.handles_for(ours) is resample_kernels.handles_for(list(ours))  # kept per generators
     with pytest.raises(ValueError, match="C-contiguous"):  # never a silent fill of a copy
         resample_kernels.fill_normal_blocks(resample_kernels.handles_for(ours), bounds, np.zeros((6, 8))[:, ::2])

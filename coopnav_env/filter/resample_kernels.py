@@ -113,19 +113,45 @@ def standard_normal(rng: np.random.Generator, out: np.ndarray) -> np.ndarray:
     return out
 
 
+PCG64_MULTIPLIER = (2549297995355413924 << 64) + 4865540595714422341
+"""NumPy's PCG64 LCG multiplier (``PCG_DEFAULT_MULTIPLIER_128``)."""
+
+
+def pcg64_words_address(bit_generator: np.random.BitGenerator) -> int:
+    """Address of a PCG64's 128-bit ``state`` and ``inc`` (native little-endian words), or 0 if not verified so.
+
+    NumPy's ``pcg64_state`` holds a pointer to them; built with native 128-bit integers (gcc, clang on
+    64-bit) they are ``state`` low word, high word, then ``inc``. The words are read back and compared
+    with ``bit_generator.state``: any other layout (the emulated one stores the high word first), or
+    another bit generator, gives 0 and the draws go through the generator's own functions.
+    """
+    if type(bit_generator) is not np.random.PCG64:
+        return 0
+    address = ctypes.c_uint64.from_address(bit_generator.ctypes.state_address).value
+    low, high, inc_low, inc_high = (ctypes.c_uint64.from_address(address + 8 * i).value for i in range(4))
+    expected = bit_generator.state["state"]
+    if (high << 64) | low != expected["state"] or (inc_high << 64) | inc_low != expected["inc"]:
+        return 0
+    return address
+
+
 def generator_handles(rngs: Sequence[np.random.Generator]) -> np.ndarray:
-    """``(E, 3)`` uint64 per generator: its bit generator's state address and ``next_uint64``, ``next_double`` functions.
+    """``(E, 4)`` uint64 per generator: its bit generator's state address, ``next_uint64`` and ``next_double``
+    functions, and :func:`pcg64_words_address` (0: not a PCG64 of the native layout).
 
     What :func:`fill_normal_blocks` draws through, instead of the generators themselves: passing a
     Generator into a compiled function costs ~10 us (typing it, reading its ctypes interface), its
-    addresses ~0.1 us. Valid while the generators live (the caller keeps them).
+    addresses ~0.1 us. For a PCG64 the kernel steps its 128-bit state itself (the arithmetic of
+    ``pcg64_next64``, so the same stream), held in registers over a block, instead of calling
+    ``next_uint64`` through its address per draw. Valid while the generators live (the caller keeps them).
     """
-    handles = np.empty((len(rngs), 3), dtype=np.uint64)
+    handles = np.empty((len(rngs), 4), dtype=np.uint64)
     for e, rng in enumerate(rngs):
         interface = rng.bit_generator.ctypes
         handles[e, 0] = interface.state_address
         handles[e, 1] = ctypes.cast(interface.next_uint64, ctypes.c_void_p).value or 0
         handles[e, 2] = ctypes.cast(interface.next_double, ctypes.c_void_p).value or 0
+        handles[e, 3] = pcg64_words_address(rng.bit_generator)
     return handles
 
 
@@ -171,11 +197,70 @@ def _standard_normal(handle: np.ndarray) -> float:
             return x
 
 
+_MULTIPLIER_LOW = np.uint64(PCG64_MULTIPLIER & (2**64 - 1))
+_MULTIPLIER_HIGH = np.uint64(PCG64_MULTIPLIER >> 64)
+_ONE, _ZERO, _SIXTY_FOUR, _SIXTY_THREE, _FIFTY_EIGHT, _ELEVEN = (np.uint64(v) for v in (1, 0, 64, 63, 58, 11))
+
+
+def _pcg64_step(low: Any, high: Any, inc_low: Any, inc_high: Any) -> tuple[Any, Any, Any]:
+    # pcg64_next64 on a state held in two 64-bit words: state = state * multiplier + inc (mod 2^128), then the
+    # XSL-RR output rotr64(high ^ low, state >> 122). Returns the new words and the output.
+    new_low = low * _MULTIPLIER_LOW + inc_low
+    carry = _ONE if new_low < inc_low else _ZERO
+    new_high = _multiply_high(low, _MULTIPLIER_LOW) + low * _MULTIPLIER_HIGH + high * _MULTIPLIER_LOW + inc_high + carry
+    mixed = new_high ^ new_low
+    rotation = new_high >> _FIFTY_EIGHT
+    return new_low, new_high, (mixed >> rotation) | (mixed << ((_SIXTY_FOUR - rotation) & _SIXTY_THREE))
+
+
+def _pcg64_standard_normal(low: Any, high: Any, inc_low: Any, inc_high: Any) -> tuple[float, Any, Any]:
+    # _standard_normal's ziggurat on a PCG64 whose state is in locals (next_double = (next64 >> 11) * 2^-53):
+    # the draw and the new state words.
+    while True:
+        low, high, r = _pcg64_step(low, high, inc_low, inc_high)
+        idx = r & 0xFF
+        r >>= 8
+        rabs = (r >> 1) & 0x000FFFFFFFFFFFFF
+        # rabs < 2^52 converts exactly as a signed integer (one instruction, where uint64 needs several), and
+        # the sign as a factor of +-1 (exact) keeps an unpredictable branch out of the loop: the same bits.
+        x = np.int64(rabs) * wi_double[idx] * (1.0 - 2.0 * np.int64(r & 0x1))
+        if rabs < ki_double[idx]:
+            return x, low, high
+        if idx == 0:  # the tail beyond the last layer
+            while True:
+                low, high, u = _pcg64_step(low, high, inc_low, inc_high)
+                xx = -ziggurat_nor_inv_r * math.log1p(-((u >> _ELEVEN) * (1.0 / 9007199254740992.0)))
+                low, high, u = _pcg64_step(low, high, inc_low, inc_high)
+                yy = -math.log1p(-((u >> _ELEVEN) * (1.0 / 9007199254740992.0)))
+                if yy + yy > xx * xx:
+                    return (-(ziggurat_nor_r + xx) if (rabs >> 8) & 0x1 else ziggurat_nor_r + xx), low, high
+        else:
+            low, high, u = _pcg64_step(low, high, inc_low, inc_high)
+            if (fi_double[idx - 1] - fi_double[idx]) * ((u >> _ELEVEN) * (1.0 / 9007199254740992.0)) + fi_double[idx] \
+                    < math.exp(-0.5 * x * x):
+                return x, low, high
+
+
+def _fill_pcg64_rows(words: Any, block: np.ndarray, first_row: int, end_row: int) -> None:
+    # Rows first_row .. end_row of block from the PCG64 whose words are at address ``words``: the state is read
+    # once, kept in registers over the rows (a store per draw would chain every draw through memory), written back.
+    low, high = _load_word(words, 0), _load_word(words, 1)
+    inc_low, inc_high = _load_word(words, 2), _load_word(words, 3)
+    flat = block.reshape(block.size)  # C-contiguous: the rows are one run (a 1-d loop: ~4 against ~7 ns a draw)
+    for k in range(first_row * block.shape[1], end_row * block.shape[1]):
+        flat[k], low, high = _pcg64_standard_normal(low, high, inc_low, inc_high)
+    _store_word(words, 0, low)
+    _store_word(words, 1, high)
+
+
 def _fill_normal_blocks(handles: np.ndarray, bounds: np.ndarray, first: np.ndarray, second: np.ndarray) -> None:
     # For generator g: rows bounds[g] .. bounds[g + 1] of first (R, L1), then those rows of second (R, L2), in
     # row-major order: the draws of rng.standard_normal(out=first[part]), then of (out=second[part]).
     for g in range(handles.shape[0]):
         for block in (first, second):
+            if handles[g, 3] != 0:  # a PCG64 of known layout: its state stepped inline
+                _fill_pcg64_rows(handles[g, 3], block, bounds[g], bounds[g + 1])
+                continue
             for r in range(bounds[g], bounds[g + 1]):
                 for i in range(block.shape[1]):
                     block[r, i] = _standard_normal(handles[g])
@@ -217,9 +302,44 @@ if AVAILABLE:
 
         return call
 
+    @intrinsic
+    def _multiply_high_intrinsic(typingctx: object, a: types.Type, b: types.Type) -> object:
+        # The high 64 bits of the 128-bit product a * b (one mul on x86-64).
+        def codegen(context: object, builder: ir.IRBuilder, signature: object, args: list[ir.Value]) -> ir.Value:
+            i64, i128 = ir.IntType(64), ir.IntType(128)
+            product = builder.mul(builder.zext(args[0], i128), builder.zext(args[1], i128))
+            return builder.trunc(builder.lshr(product, ir.Constant(i128, 64)), i64)
+
+        return types.uint64(types.uint64, types.uint64), codegen
+
+    @intrinsic
+    def _load_word_intrinsic(typingctx: object, address: types.Type, index: types.Type) -> object:
+        # The uint64 at address + 8 * index.
+        def codegen(context: object, builder: ir.IRBuilder, signature: object, args: list[ir.Value]) -> ir.Value:
+            words = builder.inttoptr(args[0], ir.IntType(64).as_pointer())
+            return builder.load(builder.gep(words, [args[1]]))
+
+        return types.uint64(types.uint64, types.int64), codegen
+
+    @intrinsic
+    def _store_word_intrinsic(typingctx: object, address: types.Type, index: types.Type, value: types.Type) -> object:
+        # Store the uint64 value at address + 8 * index.
+        def codegen(context: Any, builder: ir.IRBuilder, signature: object, args: list[ir.Value]) -> ir.Value:
+            words = builder.inttoptr(args[0], ir.IntType(64).as_pointer())
+            builder.store(args[2], builder.gep(words, [args[1]]))
+            return context.get_dummy_value()
+
+        return types.none(types.uint64, types.int64, types.uint64), codegen
+
+    _multiply_high: Any = _multiply_high_intrinsic
+    _load_word: Any = _load_word_intrinsic
+    _store_word: Any = _store_word_intrinsic
     _call_uint64: Any = _bit_call(types.uint64, ir.IntType(64))
     _call_double: Any = _bit_call(types.float64, ir.DoubleType())
     _standard_normal = numba.njit(cache=True, inline="always")(_standard_normal)
+    _pcg64_step = numba.njit(cache=True, inline="always")(_pcg64_step)
+    _pcg64_standard_normal = numba.njit(cache=True, inline="always")(_pcg64_standard_normal)
+    _fill_pcg64_rows = numba.njit(cache=True)(_fill_pcg64_rows)
     fill_normal_blocks_kernel = numba.njit(cache=True)(_fill_normal_blocks)
     systematic_resample_rows = numba.njit(cache=True)(_systematic_resample_rows)
     gather_rows = numba.njit(cache=True)(_gather_rows)
