@@ -51,11 +51,15 @@ def run(
     return out
 
 
-def test_batched_stage_equals_the_per_env_reference_bitwise(monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize("injection", [True, False])
+def test_batched_stage_equals_the_per_env_reference_bitwise(monkeypatch: pytest.MonkeyPatch, injection: bool) -> None:
+    # Without injection the batched estimate reuses the update's weights and ESS (FilterBank.weights_after_update)
+    # where the reference computes them afresh: the same bits.
     n_envs = 24
     assert n_envs * 3 * 256 >= kernels.PARALLEL_MIN_PARTICLES
-    batched = run(n_envs, 60, True, monkeypatch)
-    reference = run(n_envs, 60, False, monkeypatch)
+    config = {**CONFIG, "filter": {**CONFIG["filter"], "injection": injection}}
+    batched = run(n_envs, 60, True, monkeypatch, config)
+    reference = run(n_envs, 60, False, monkeypatch, config)
     for k, (a, b) in enumerate(zip(batched, reference, strict=True)):
         np.testing.assert_array_equal(a, b, err_msg=f"output {k % 6} of step {k // 6}")
 

@@ -126,18 +126,24 @@ class FilterBank:
         )  # fmt: skip
 
     def estimate(
-        self, filters: Sequence[ParticleFilter], min_weight: float = 0.0
+        self, filters: Sequence[ParticleFilter], min_weight: float = 0.0,
+        known: tuple[FloatArray, FloatArray] | None = None,
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Means ``(E*B, 3)``, covariances ``(E*B, 3, 3)`` (eq. 4, one kernel call) and ESS ``(E*B,)`` of every filter."""
+        """Means ``(E*B, 3)``, covariances ``(E*B, 3, 3)`` (eq. 4, one kernel call) and ESS ``(E*B,)`` of every filter.
+
+        ``known``: :attr:`weights_after_update`, when no weight changed since (the caller knows: no injection).
+        """
         self.sync(filters)
-        weights = np.exp(self.log_weights)  # once for both
+        weights, ess = known if known is not None else (np.exp(self.log_weights), None)  # the exp once for both
+        if ess is None:
+            ess = effective_sample_size(weights)
         if not all(pf.backend == "numba" for pf in filters):
             parts = [pf.estimate(min_weight) for pf in filters]
-            return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]), effective_sample_size(weights)
+            return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]), ess
         n_rows = self.particles.shape[0]
         mean, covariance = np.empty((n_rows, 3)), np.empty((n_rows, 3, 3))
         mean_kernel(self.particles)(self.particles, weights, float(min_weight), mean, covariance)
-        return mean, covariance, effective_sample_size(weights)
+        return mean, covariance, ess
 
     def can_batch(self, filters: Sequence[ParticleFilter]) -> bool:
         """Whether the batched kernels serve ``filters`` (numba available, every filter on the numba backend)."""
@@ -241,6 +247,10 @@ class FilterBank:
                 total[self._rows(e)] += pending.sessions
         return total
 
+    weights_after_update: tuple[FloatArray, FloatArray] | None = None
+    """After the batched :meth:`update_and_resample`: every row's ``exp(log_weights)`` ``(E*B, M)`` and ESS
+    ``(E*B,)`` as they stand at its end, for :meth:`estimate` to reuse (None: not computed this step)."""
+
     roughened: tuple[NDArray[np.int64], FloatArray] | None = None
     """After :meth:`update_and_resample`: the roughened rows ``(R,)`` and their particles before the jitter
     ``(R, M, 3)`` (None: nothing roughened), for state that follows the particles' moves."""
@@ -267,6 +277,7 @@ class FilterBank:
         """
         n_particles = self.particles.shape[1]
         self.roughened = None
+        self.weights_after_update = None
         if not self.can_batch(filters) or any(pf.resample_fn is not systematic_resample for pf in filters):
             followed: list[tuple[NDArray[np.int64], NDArray[np.int64]] | None] = []
             moved_rows, moved_from = [], []
@@ -286,10 +297,12 @@ class FilterBank:
         if np.isnan(total).any():
             raise ValueError("log_likelihood contains NaN")
         batch_kernels.add_and_normalize_rows(self.log_weights, total, np.flatnonzero(mask), self.rejected_updates)
-        ess = effective_sample_size(np.exp(self.log_weights))
+        weights = np.exp(self.log_weights)
+        ess = effective_sample_size(weights)
         chosen = np.flatnonzero(ess < threshold_fraction * n_particles)
         for pf in filters:
             pf.weights_changed()
+        self.weights_after_update = (weights, ess)
         if len(chosen) == 0:
             return [None] * len(filters)
         env_of = chosen // self.n_filters
@@ -302,6 +315,10 @@ class FilterBank:
         resample_kernels.systematic_resample_rows(np.exp(self.log_weights[chosen]), offsets, indexes)
         resample_kernels.gather_rows(self.particles, chosen, indexes)
         self.log_weights[chosen] = -np.log(n_particles)
+        # The resampled rows' weights and ESS afresh (elementwise exp and a per-row mean: each row's values are
+        # those of the whole array's, so estimate's numbers do not change).
+        weights[chosen] = np.exp(self.log_weights[chosen])
+        ess[chosen] = effective_sample_size(weights[chosen])
         followed = [None] * len(filters)
         scaled = self._scaled(filters)
         if scaled:  # a gather: one call for all rows

@@ -285,6 +285,7 @@ class BatchEngine:
         filters = [loc.filter for loc in localizers]
         controls = commands.reshape(-1, 2)
         first = localizers[0]
+        bank.weights_after_update = None  # set again by this step's update, if it has one
         bank.predict(filters, self.motion_model, controls, first.control_std(controls), config.dt_s, first.steering_limit)
         # Intersection batched across envs (one call per round and stage), then each env's sessions, as in its own order.
         defer = bank.can_batch(filters)
@@ -333,7 +334,9 @@ class BatchEngine:
                         loc.inject(self.detections.env(e), pending.mask)
         for e, loc in enumerate(localizers):
             loc.finish_step(commands[e])
-        mean, covariance, ess = bank.estimate(filters, config.filter.estimate_min_weight)
+        # Injection reweights after the update; otherwise the update's weights and ESS still hold.
+        known = None if config.filter.injection else bank.weights_after_update
+        mean, covariance, ess = bank.estimate(filters, config.filter.estimate_min_weight, known)
         for e, localizer in enumerate(localizers):
             rows = slice(e * n, (e + 1) * n)
             localizer.estimates, localizer.covariances = mean[rows], covariance[rows]
