@@ -53,6 +53,7 @@ from coopnav_env.filter.particle_filter import ParticleFilter
 from coopnav_env.filter.provenance import SharedInformation
 from coopnav_env.filter.recovery import LikelihoodMonitor, beacon_poses
 from coopnav_env.filter.terms import (
+    NO_TERMS,
     Term,
     TermBatch,
     TermLayout,
@@ -134,6 +135,8 @@ class CooperativeLocalizer:
         self.shared_information = SharedInformation(n_robots)
         self.stationary = StationaryAnchors(n_robots, config.session_follows_moves)
         self._beacon_anchor_cache: dict[int, tuple[FloatArray, FloatArray]] = {}
+        self._everyone = np.ones(n_robots, dtype=bool)
+        self._everyone.setflags(write=False)
 
     @property
     def n_robots(self) -> int:
@@ -227,30 +230,33 @@ class CooperativeLocalizer:
         controls = np.asarray(controls, dtype=np.float64)
         if not predicted:
             self.filter.predict(self.motion_model, controls, self.control_std(controls), dt, self.steering_limit)
-        self.odometer += np.abs(controls[:, 0]) * dt
-        updating = np.abs(controls[:, 0]) > 1e-9 if config.update_only_when_moving else np.ones(self.n_robots, dtype=bool)
+        speeds = np.abs(controls[:, 0])
+        self.odometer += speeds * dt
+        updating = speeds > 1e-9 if config.update_only_when_moving else self._everyone
         selection, layout = self._select(detections.visible, updating)
         robot_idx, anchor_idx, robot_observes, teammate, terms_used = selection
-        self.updated = np.zeros(self.n_robots, dtype=bool)
         self.terms_used[:] = terms_used
         if not len(robot_idx):
+            self.updated = np.zeros(self.n_robots, dtype=bool)
             return None
         batch = TermBatch(robot_idx, anchor_idx, robot_observes, detections.ranges.ravel()[layout.measured],
                           detections.bearings.ravel()[layout.measured])  # fmt: skip
+        if not layout.any_teammate:  # beacon terms only (the common step): one multiplied group, the beacon's anchors
+            self._forget_links()
+            beacon_poses, beacon_covariances = self._beacon_anchors(len(robot_idx))
+            self.updated = mask = layout.mask.copy()
+            empty = (NO_TERMS, NO_TERMS) if defer_intersection else (None, None)
+            return PendingUpdate(robot_idx, anchor_idx, mask, [batch], [beacon_poses], [beacon_covariances], None, None, *empty)
         # Intersected terms update the weights themselves, a teammate at a time, and session terms are
         # evaluated here (or by a batched caller, ``defer_intersection``); the rest multiply.
-        if layout.any_teammate:
-            fusing, mates = robot_idx[teammate], anchor_idx[teammate] - 1
-            self.fused_at[fusing, mates] = self.odometer[fusing] + self.odometer[mates]
-            session = np.zeros(len(robot_idx), dtype=bool)
-            session[teammate] = self._in_session(anchor_idx[teammate] - 1, controls)
-            shared = np.zeros(len(robot_idx), dtype=bool)
-            rest = teammate & ~session
-            shared[rest] = self._intersected(robot_idx[rest], anchor_idx[rest] - 1)
-            multiplied = rest & ~shared
-        else:  # beacon terms only (the common step): nothing intersected, in session or multiplied with a teammate
-            session = shared = multiplied = layout.none
-            self._forget_links()
+        fusing, mates = robot_idx[teammate], anchor_idx[teammate] - 1
+        self.fused_at[fusing, mates] = self.odometer[fusing] + self.odometer[mates]
+        session = np.zeros(len(robot_idx), dtype=bool)
+        session[teammate] = self._in_session(anchor_idx[teammate] - 1, controls)
+        shared = np.zeros(len(robot_idx), dtype=bool)
+        rest = teammate & ~session
+        shared[rest] = self._intersected(robot_idx[rest], anchor_idx[rest] - 1)
+        multiplied = rest & ~shared
         intersected, in_session, sessions = subset_terms(batch, shared), subset_terms(batch, session), None
         if not defer_intersection:
             if shared.any():

@@ -165,9 +165,9 @@ def select_team_terms(
 def subset_terms(batch: TermBatch, chosen: NDArray[np.bool_]) -> TermBatch:
     """``batch.select(chosen)``; the batch itself when every term is chosen, a shared empty one when none is."""
     if not chosen.any():
-        return _NO_TERMS
+        return NO_TERMS
     return batch if chosen.all() else batch.select(chosen)
 
 
-_NO_TERMS = TermBatch(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool), np.zeros(0),
+NO_TERMS = TermBatch(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool), np.zeros(0),
                       np.zeros(0))  # fmt: skip
