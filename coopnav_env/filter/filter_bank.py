@@ -217,22 +217,36 @@ class FilterBank:
             return self._add_sessions(total, pendings)
         # Terms ordered by row, then group (teammate products first), then their order within the env.
         row_of = np.concatenate([group.robots + e * self.n_filters for e, group, _, _ in groups])
-        group_of = np.concatenate([np.full(len(group.robots), int(group.anchors[0] == BEACON)) for _, group, _, _ in groups])
-        order = np.lexsort((group_of, row_of))
-        row_of, group_of = row_of[order], group_of[order]
-        anchors = np.ascontiguousarray(np.concatenate([poses for _, _, poses, _ in groups])[order])
-        observes = np.concatenate([group.robot_observes for _, group, _, _ in groups])[order]
-        ranges = np.concatenate([group.ranges for _, group, _, _ in groups])[order]
-        bearings = np.concatenate([group.bearings for _, group, _, _ in groups])[order]
-        covariances = np.concatenate([covs for *_, covs in groups])[order] if anchor_uncertainty else None
+        beacon_only = all(group.anchors[0] == BEACON for _, group, _, _ in groups)
+        if beacon_only and bool((row_of[1:] >= row_of[:-1]).all()):
+            # The common step: beacon terms alone, already in row order (what the sort would leave), one group,
+            # every anchor the beacon's pose: the arrangement below without the sort and the gathers.
+            anchors = np.concatenate([poses for _, _, poses, _ in groups])
+            observes = np.concatenate([group.robot_observes for _, group, _, _ in groups])
+            ranges = np.concatenate([group.ranges for _, group, _, _ in groups])
+            bearings = np.concatenate([group.bearings for _, group, _, _ in groups])
+            covariances = np.concatenate([covs for *_, covs in groups]) if anchor_uncertainty else None
+            starts = np.flatnonzero(np.concatenate(([True], row_of[1:] != row_of[:-1])))
+            splits = starts  # no teammate products before a row's beacon terms
+            pair_next = np.zeros(len(row_of), dtype=np.bool_)
+            pair_next[:-1] = row_of[:-1] == row_of[1:]
+        else:
+            group_of = np.concatenate([np.full(len(group.robots), int(group.anchors[0] == BEACON)) for _, group, _, _ in groups])
+            order = np.lexsort((group_of, row_of))
+            row_of, group_of = row_of[order], group_of[order]
+            anchors = np.ascontiguousarray(np.concatenate([poses for _, _, poses, _ in groups])[order])
+            observes = np.concatenate([group.robot_observes for _, group, _, _ in groups])[order]
+            ranges = np.concatenate([group.ranges for _, group, _, _ in groups])[order]
+            bearings = np.concatenate([group.bearings for _, group, _, _ in groups])[order]
+            covariances = np.concatenate([covs for *_, covs in groups])[order] if anchor_uncertainty else None
+            starts = np.flatnonzero(np.concatenate(([True], row_of[1:] != row_of[:-1])))  # row_of is sorted
+            # A row's first-group terms end where its second group (beacon terms) begins.
+            splits = starts + np.add.reduceat(group_of == 0, starts)
+            pair_next = np.zeros(len(row_of), dtype=np.bool_)
+            same_group = (row_of[:-1] == row_of[1:]) & (group_of[:-1] == group_of[1:])
+            pair_next[:-1] = same_group & np.all(anchors[:-1] == anchors[1:], axis=1)
         range_var, bearing_var = extra_variances(len(row_of), observes, ranges, covariances)
-        starts = np.flatnonzero(np.concatenate(([True], row_of[1:] != row_of[:-1])))  # row_of is sorted
         rows, bounds = row_of[starts], np.append(starts, len(row_of))
-        # A row's first-group terms end where its second group (beacon terms) begins.
-        splits = starts + np.add.reduceat(group_of == 0, starts)
-        pair_next = np.zeros(len(row_of), dtype=np.bool_)
-        same_group = (row_of[:-1] == row_of[1:]) & (group_of[:-1] == group_of[1:])
-        pair_next[:-1] = same_group & np.all(anchors[:-1] == anchors[1:], axis=1)
         params, kind = batch_kernels.kernel_parameters(model)
         batch_kernels.row_log_likelihood(
             self.particles, rows.astype(np.int64), bounds.astype(np.int64), splits.astype(np.int64), anchors,
