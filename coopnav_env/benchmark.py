@@ -258,7 +258,7 @@ def plot_throughput(result: dict[str, Any], path: str) -> None:
     ax.set_ylabel("env-steps / s")
     load = result["load_average_1_5_15_min"]["before"][0]
     ax.set_title(f"vector_env throughput (3 robots, 64 rays; load {load:.1f} on {os.cpu_count()} cores)", fontsize=9)
-    ax.legend(fontsize=7, loc="lower right")
+    ax.legend(fontsize=7, loc="upper left")
     ax.grid(True, which="both", alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
