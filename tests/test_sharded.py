@@ -158,3 +158,14 @@ def test_a_workers_exception_is_raised_in_the_caller_with_its_message() -> None:
         coopnav_env.vector_env(2, workers=2, render_mode="rgb_array")
     with pytest.raises(RuntimeError, match="before reset"):
         ShardedVectorEnv(coopnav_env.VectorCoopNavEnv, 2, 2, **CONFIG).step(np.zeros((2, 3, 2)))
+
+
+def test_a_worker_that_dies_is_reported_instead_of_hanging_the_caller() -> None:
+    env = coopnav_env.vector_env(2, workers=2, **CONFIG)
+    env.reset(seed=0)
+    env._processes[1].kill()
+    env._processes[1].join(timeout=10)
+    with pytest.raises(WorkerError, match=r"worker 1 \(envs 1-1\) died \(exit code -9\)"):
+        env.step(np.zeros((2, 3, 2)))
+    with pytest.raises(RuntimeError, match="closed"):
+        env.step(np.zeros((2, 3, 2)))

@@ -196,7 +196,10 @@ class ShardedVectorEnv:
         replies: list[Any] = []
         failure: tuple[int, BaseException, str] | None = None
         for w, connection in enumerate(self._connections):
-            status, reply = connection.recv()  # every worker answers, so the pipes stay in step after an error
+            try:
+                status, reply = connection.recv()  # every worker answers, so the pipes stay in step after an error
+            except EOFError:  # the worker process is gone (killed, out of memory, a crash in compiled code)
+                raise self._died(w) from None
             if status == "error" and failure is None:
                 failure = (w, reply[0], reply[1])
             replies.append(reply)
@@ -205,11 +208,21 @@ class ShardedVectorEnv:
             raise error from WorkerError(f"worker {w} (envs {self._bounds[w]}-{self._bounds[w + 1] - 1}):\n{text}")
         return replies
 
+    def _died(self, w: int) -> WorkerError:
+        """The error for worker ``w``'s death, after closing the env (the other workers are stopped)."""
+        self._processes[w].join(timeout=1)
+        self.close()
+        return WorkerError(f"worker {w} (envs {self._bounds[w]}-{self._bounds[w + 1] - 1}) died "
+                           f"(exit code {self._processes[w].exitcode}); the sharded env is closed")
+
     def _broadcast(self, command: str, arguments: list[Any]) -> list[Any]:
         if self._closed:
             raise RuntimeError("the sharded env is closed")
-        for connection, argument in zip(self._connections, arguments, strict=True):
-            connection.send((command, argument))
+        for w, (connection, argument) in enumerate(zip(self._connections, arguments, strict=True)):
+            try:
+                connection.send((command, argument))
+            except (BrokenPipeError, ConnectionResetError):
+                raise self._died(w) from None
         return self._gather()
 
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
@@ -244,7 +257,9 @@ class ShardedVectorEnv:
         for connection in self._connections:
             try:
                 connection.send(("close", None))
-                connection.recv()
+                # A reply still pending (a step whose broadcast failed at another worker) comes first.
+                while connection.poll(10) and connection.recv()[1] is not None:
+                    pass
             except (BrokenPipeError, EOFError, OSError):
                 pass
             connection.close()
