@@ -103,9 +103,14 @@ def split_intersection_weight(
     shared = teammate_variance[None] * inflation[:, None, None]
     variance = measurement_variance[None] + np.where(teammate_variance[None] > 0, shared, 0.0)
     precision = 1.0 / variance
-    per_term = np.einsum("kai,cka,kaj->ckij", jacobians, precision, jacobians)  # (C, K, 3, 3)
-    one_hot = (term_rows[None, :] == np.arange(n_priors)[:, None]).astype(np.float64)  # (B, K)
-    term_information = np.einsum("bk,ckij->cbij", one_hot, per_term)
+    # (C, K, 3, 3): J^T diag(precision) J per term and candidate, (J_ai p_a) J_aj summed over a in order.
+    weighted = jacobians[None, :, :, :, None] * precision[:, :, :, None, None]
+    products = weighted * jacobians[None, :, :, None, :]
+    per_term = products[:, :, 0] + products[:, :, 1]
+    # Each prior's terms summed into it (a scatter: a one-hot product over all B x K pairs cost ~20x more).
+    by_prior = np.zeros((n_priors, len(omegas), 3, 3))
+    np.add.at(by_prior, term_rows, per_term.transpose(1, 0, 2, 3))
+    term_information = by_prior.transpose(1, 0, 2, 3)
     fused = omegas[:, None, None, None] * prior_information[None] + term_information
     determinant = np.linalg.det(fused)  # (C, B)
     near_best = determinant >= (1.0 - DETERMINANT_TOLERANCE) * np.max(determinant, axis=0, keepdims=True)
