@@ -433,7 +433,7 @@ class CooperativeLocalizer:
         # Mutual: each fusion feeds straight back, so the count keeps growing and the weights decay geometrically.
         self.echoes[fused & ~mutual] = 0
         self.echoes += fused.T.astype(np.int64)  # j fused n: j's belief now echoes n's
-        independent = np.unique(robot_idx[~teammate])
+        independent = robot_idx[~teammate]  # repeated rows are set twice: the same
         self.echoes[independent, :] = 0
         self.echoes[:, independent] = 0
 
@@ -462,8 +462,8 @@ class CooperativeLocalizer:
             communicated = self.motion_model.step(self.estimates, controls[:, 0], controls[:, 1], dt)
             poses[teammate] = communicated[mates]
             pair = robot_idx[teammate] * self.n_robots + mates
-            _, inverse, counts = np.unique(pair, return_inverse=True, return_counts=True)
-            covariances[teammate] = self.covariances[mates] * counts[inverse.ravel()][:, None, None]
+            counts = np.bincount(pair, minlength=self.n_robots * self.n_robots)[pair]  # each term's pair's term count
+            covariances[teammate] = self.covariances[mates] * counts[:, None, None]
         return poses, covariances
 
     def _beacon_anchors(self, count: int) -> tuple[FloatArray, FloatArray]:

@@ -68,15 +68,16 @@ class SharedInformation:
         """Robot ``robots[k]`` fused ``mates[k]``: it now holds the mate's information and all the mate held."""
         if len(robots) == 0:
             return
-        before = self.links.copy()  # what each mate held before this step's fusions
-        spread = position_spread(covariances)
+        before = self.links.tolist()  # what each mate held before this step's fusions (lists: a handful of robots)
+        spread = position_spread(covariances).tolist()
         for robot, mate in zip(robots.tolist(), mates.tolist(), strict=True):
             held = before[mate].copy()
             held[mate] = True
             held[robot] = False
-            self.links[robot] |= held
-            self.spread_at_link[robot, held] = spread[robot]
-            self.partner_spread_at_link[robot, held] = spread[held]
+            for other in [k for k, holds in enumerate(held) if holds]:
+                self.links[robot, other] = True
+                self.spread_at_link[robot, other] = spread[robot]
+                self.partner_spread_at_link[robot, other] = spread[other]
 
 
 def position_spread(covariances: FloatArray) -> FloatArray:
