@@ -94,7 +94,6 @@ class TermLayout:
     measured: NDArray[np.int64]  # each term's (observer, target) entry of the flattened (N + 1, N + 1) detection arrays
     any_teammate: bool
     beacon: NDArray[np.bool_]  # the beacon terms
-    none: NDArray[np.bool_]  # no term
     mask: NDArray[np.bool_]  # the robots the terms update
 
 
@@ -150,10 +149,9 @@ def select_team_terms(
     target = np.where(robot_observes, anchor_idx, robot_idx + 1)
     mask = np.zeros(n_robots, dtype=bool)
     mask[robot_idx] = True
-    layout = TermLayout(observer * visible.shape[0] + target, bool(teammate.any()), ~teammate,
-                        np.zeros(len(robot_idx), dtype=bool), mask)  # fmt: skip
+    layout = TermLayout(observer * visible.shape[0] + target, bool(teammate.any()), ~teammate, mask)
     selection = (robot_idx, anchor_idx, robot_observes, teammate, counts)
-    for array in (*selection, layout.measured, layout.beacon, layout.none, layout.mask):
+    for array in (*selection, layout.measured, layout.beacon, layout.mask):
         array.setflags(write=False)
     if may_fuse is None:
         if len(_SELECTIONS) >= _MAX_SELECTIONS:
