@@ -48,7 +48,7 @@ def _report(connection: Connection, error: Exception) -> None:
     text = traceback.format_exc()
     try:
         connection.send(("error", (error, text)))
-    except Exception:
+    except Exception:  # an exception that does not pickle: its type and message as text
         connection.send(("error", (WorkerError(f"{type(error).__name__}: {error}"), text)))
 
 
@@ -70,7 +70,7 @@ def _serve(connection: Connection, factory: ShardFactory, n_envs: int, first_env
     try:
         shard = factory(n_envs, first_env_index=first_env_index, **kwargs)
         connection.send(("ok", {name: getattr(shard, name, None) for name in _SHARED_ATTRIBUTES}))
-    except Exception as error:
+    except Exception as error:  # reported to the caller, who raises it
         _report(connection, error)
         return
     while True:
@@ -89,7 +89,7 @@ def _serve(connection: Connection, factory: ShardFactory, n_envs: int, first_env
             else:
                 raise ValueError(f"unknown worker command {command!r}")
             connection.send(("ok", reply))
-        except Exception as error:
+        except Exception as error:  # reported to the caller, who raises it; the worker serves on
             _report(connection, error)
 
 
@@ -269,5 +269,5 @@ class ShardedVectorEnv:
                 process.terminate()
 
     def __del__(self) -> None:
-        with contextlib.suppress(Exception):
+        with contextlib.suppress(Exception):  # at interpreter shutdown there is nobody left to tell
             self.close()
