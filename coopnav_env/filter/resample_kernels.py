@@ -117,6 +117,11 @@ PCG64_MULTIPLIER = (2549297995355413924 << 64) + 4865540595714422341
 """NumPy's PCG64 LCG multiplier (``PCG_DEFAULT_MULTIPLIER_128``)."""
 
 
+# pcg64_state starts with the pointer to the words in every NumPy from 1.17 to 2.x (read only there: a changed
+# struct could make the pointer read below point anywhere, before the words could be checked).
+_PCG64_LAYOUT_KNOWN = np.lib.NumpyVersion(np.__version__) < "3.0.0"
+
+
 def pcg64_words_address(bit_generator: np.random.BitGenerator) -> int:
     """Address of a PCG64's 128-bit ``state`` and ``inc`` (native little-endian words), or 0 if not verified so.
 
@@ -125,7 +130,7 @@ def pcg64_words_address(bit_generator: np.random.BitGenerator) -> int:
     with ``bit_generator.state``: any other layout (the emulated one stores the high word first), or
     another bit generator, gives 0 and the draws go through the generator's own functions.
     """
-    if type(bit_generator) is not np.random.PCG64:
+    if type(bit_generator) is not np.random.PCG64 or not _PCG64_LAYOUT_KNOWN:
         return 0
     address = ctypes.c_uint64.from_address(bit_generator.ctypes.state_address).value
     low, high, inc_low, inc_high = (ctypes.c_uint64.from_address(address + 8 * i).value for i in range(4))
