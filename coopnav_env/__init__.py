@@ -32,7 +32,7 @@ from coopnav_env.sim.observation import ObservationLayout, ObservationView
 from coopnav_env.sim.recording import record_episode
 from coopnav_env.sim.rendering import Polyline, ReferencePaths
 from coopnav_env.sim.sensors import laser_ray_angles
-from coopnav_env.sim.sharded import ShardedVectorEnv
+from coopnav_env.sim.sharded import ShardedVectorEnv, vector_env_of
 from coopnav_env.sim.vector_env import VectorCoopNavEnv, env_seed
 from coopnav_env.tasks import registry as _task_registry
 from coopnav_env.tasks.episode import Controller, Trace, load_obstacles, run_episode
@@ -115,9 +115,7 @@ def vector_env(n_envs: int, workers: int = 1, **config: Any) -> VectorCoopNavEnv
     ``workers`` > 1 splits the envs across that many processes (:mod:`coopnav_env.sim.sharded`): the same
     numbers, on more cores.
     """
-    if workers != 1:
-        return ShardedVectorEnv(VectorCoopNavEnv, n_envs, workers, **config)
-    return VectorCoopNavEnv(n_envs, **config)
+    return vector_env_of(VectorCoopNavEnv, n_envs, workers, **config)  # type: ignore[no-any-return]
 
 
 def raw_env(**config: Any) -> AECEnv:

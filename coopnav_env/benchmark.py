@@ -218,15 +218,10 @@ def run(steps: int, sweep_steps: int, vector_steps: int = 2000, n_envs: tuple[in
         result["mpe2_simple_spread_steps_per_s"] = {"first": round(mpe2_first, 1), "last": round(mpe2_last, 1),
                                                     "env": found[1], "mpe2_version": version("mpe2")}
         result["ratio_to_mpe2"] = round(default / mpe2, 3)
-        result["batched"]["ratio_to_mpe2"] = {
-            name: {e: round(v / mpe2, 3) for e, v in figures.items()}
-            for name, figures in result["batched"].items() if name in ("default_config", "particles_256")
-        }
-        if "sharded" in result["batched"]:
-            result["batched"]["sharded"]["ratio_to_mpe2"] = {
-                name: {e: round(v / mpe2, 3) for e, v in result["batched"]["sharded"][name].items()}
-                for name in ("default_config", "particles_256")
-            }
+        for section in (result["batched"], result["batched"].get("sharded")):
+            if section is not None:
+                section["ratio_to_mpe2"] = {name: {e: round(v / mpe2, 3) for e, v in section[name].items()}
+                                            for name in ("default_config", "particles_256")}
     result["load_average_1_5_15_min"] = {"before": [round(x, 2) for x in load_before],
                                          "after": [round(x, 2) for x in os.getloadavg()]}
     return result

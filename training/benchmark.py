@@ -16,12 +16,12 @@ import json
 import os
 import platform
 import time
-from typing import Any
 
 import numpy as np
 import torch
 
-from coopnav_env import SCENARIOS, CoopNavTaskEnv, ShardedVectorEnv, make_parser
+from coopnav_env import SCENARIOS, CoopNavTaskEnv, make_parser
+from coopnav_env.sim.sharded import vector_env_of
 from coopnav_env.tasks.task_vector_env import VectorCoopNavTaskEnv
 from training.train import make_model, task_arguments
 
@@ -34,8 +34,7 @@ def task_throughput(scenario_name: str, n_robots: int, action_mode: str, steps: 
     """
     if n_envs is not None:
         kwargs = task_arguments(scenario_name, action_mode, n_robots)
-        vector: Any = ShardedVectorEnv(VectorCoopNavTaskEnv, n_envs, workers, **kwargs) if workers != 1 \
-            else VectorCoopNavTaskEnv(n_envs, **kwargs)
+        vector = vector_env_of(VectorCoopNavTaskEnv, n_envs, workers, **kwargs)
         vector.reset(seed=0)
         action = np.tile([0.5, 0.0], (n_envs, vector.n_agents, 1))
         rounds = max(steps // n_envs, 10)

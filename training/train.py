@@ -31,7 +31,8 @@ from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
 from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
 import coopnav_env
-from coopnav_env import ACTION_MODES, SCENARIOS, TEAMS, RewardConfig, ShardedVectorEnv, make_parser
+from coopnav_env import ACTION_MODES, SCENARIOS, TEAMS, RewardConfig, make_parser
+from coopnav_env.sim.sharded import vector_env_of
 from coopnav_env.tasks.guided import HOLD_THRESHOLD, MIN_HOLD_S, OBSERVATION_VERSION
 from coopnav_env.tasks.task_vector_env import VectorCoopNavTaskEnv
 from training.batched_vec_env import BatchedVecEnv
@@ -124,9 +125,7 @@ def make_model(
     if workers != 1 and not batched:
         raise ValueError(f"workers={workers} needs batched=True (--batched): the per-copy adapter has --subprocess")
     if batched:
-        vector: Any = ShardedVectorEnv(VectorCoopNavTaskEnv, n_envs, workers, **task_kwargs) if workers != 1 \
-            else VectorCoopNavTaskEnv(n_envs, **task_kwargs)
-        base: Any = BatchedVecEnv(vector)
+        base: Any = BatchedVecEnv(vector_env_of(VectorCoopNavTaskEnv, n_envs, workers, **task_kwargs))
     else:
         base = MultiAgentVecEnv(task_kwargs, n_copies=n_envs, subprocess=subprocess, central_state=central)
     venv: Any = VecMonitor(base)

@@ -134,9 +134,11 @@ class FilterBank:
         ``known``: :attr:`weights_after_update`, when no weight changed since (the caller knows: no injection).
         """
         self.sync(filters)
-        weights, ess = known if known is not None else (np.exp(self.log_weights), None)  # the exp once for both
-        if ess is None:
+        if known is None:
+            weights = np.exp(self.log_weights)  # once for both
             ess = effective_sample_size(weights)
+        else:
+            weights, ess = known
         if not all(pf.backend == "numba" for pf in filters):
             parts = [pf.estimate(min_weight) for pf in filters]
             return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]), ess
@@ -217,28 +219,25 @@ class FilterBank:
             return self._add_sessions(total, pendings)
         # Terms ordered by row, then group (teammate products first), then their order within the env.
         row_of = np.concatenate([group.robots + e * self.n_filters for e, group, _, _ in groups])
+        anchors = np.concatenate([poses for _, _, poses, _ in groups])
+        observes = np.concatenate([group.robot_observes for _, group, _, _ in groups])
+        ranges = np.concatenate([group.ranges for _, group, _, _ in groups])
+        bearings = np.concatenate([group.bearings for _, group, _, _ in groups])
+        covariances = np.concatenate([covs for *_, covs in groups]) if anchor_uncertainty else None
         beacon_only = all(group.anchors[0] == BEACON for _, group, _, _ in groups)
         if beacon_only and bool((row_of[1:] >= row_of[:-1]).all()):
             # The common step: beacon terms alone, already in row order (what the sort would leave), one group,
-            # every anchor the beacon's pose: the arrangement below without the sort and the gathers.
-            anchors = np.concatenate([poses for _, _, poses, _ in groups])
-            observes = np.concatenate([group.robot_observes for _, group, _, _ in groups])
-            ranges = np.concatenate([group.ranges for _, group, _, _ in groups])
-            bearings = np.concatenate([group.bearings for _, group, _, _ in groups])
-            covariances = np.concatenate([covs for *_, covs in groups]) if anchor_uncertainty else None
+            # every anchor the beacon's pose: no sort, no gathers, no teammate products before a row's terms.
             starts = np.flatnonzero(np.concatenate(([True], row_of[1:] != row_of[:-1])))
-            splits = starts  # no teammate products before a row's beacon terms
+            splits = starts
             pair_next = np.zeros(len(row_of), dtype=np.bool_)
             pair_next[:-1] = row_of[:-1] == row_of[1:]
         else:
             group_of = np.concatenate([np.full(len(group.robots), int(group.anchors[0] == BEACON)) for _, group, _, _ in groups])
             order = np.lexsort((group_of, row_of))
             row_of, group_of = row_of[order], group_of[order]
-            anchors = np.ascontiguousarray(np.concatenate([poses for _, _, poses, _ in groups])[order])
-            observes = np.concatenate([group.robot_observes for _, group, _, _ in groups])[order]
-            ranges = np.concatenate([group.ranges for _, group, _, _ in groups])[order]
-            bearings = np.concatenate([group.bearings for _, group, _, _ in groups])[order]
-            covariances = np.concatenate([covs for *_, covs in groups])[order] if anchor_uncertainty else None
+            anchors, observes, ranges, bearings = anchors[order], observes[order], ranges[order], bearings[order]
+            covariances = covariances[order] if covariances is not None else None
             starts = np.flatnonzero(np.concatenate(([True], row_of[1:] != row_of[:-1])))  # row_of is sorted
             # A row's first-group terms end where its second group (beacon terms) begins.
             splits = starts + np.add.reduceat(group_of == 0, starts)

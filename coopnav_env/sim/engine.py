@@ -49,6 +49,14 @@ assert INFO_KEYS[: len(_ARRAY_KEYS)] == _ARRAY_KEYS  # per_agent_infos builds ea
 _NEES_JITTER = 1e-9 * np.eye(3)  # keeps a collapsed cloud's covariance invertible in the NEES
 
 
+def reject_non_finite(parsed: FloatArray, agents: Sequence[str]) -> None:
+    """Raise a ``ValueError`` naming the first agent (and env, for batches) whose action ``(..., N, A)`` has a NaN or inf."""
+    if not np.isfinite(parsed).all():  # then find the first bad action, to name it
+        where = np.argwhere(~np.isfinite(parsed).all(axis=-1))[0]
+        env = f"env {int(where[0])}: " if len(where) > 1 else ""
+        raise ValueError(f"{env}action of {agents[int(where[-1])]} is not finite: {parsed[tuple(where)].tolist()}")
+
+
 def check_actions(parsed: FloatArray, agents: Sequence[str], warned: bool, stacklevel: int = 4) -> tuple[FloatArray, bool]:
     """Reject non-finite actions ``(..., N, 2)`` (naming the agent) and clip to [-1, 1], warning once.
 
@@ -58,10 +66,7 @@ def check_actions(parsed: FloatArray, agents: Sequence[str], warned: bool, stack
     Raises:
         ValueError: for a NaN or infinite entry.
     """
-    if not np.isfinite(parsed).all():  # then find the first bad action, to name it
-        where = np.argwhere(~np.isfinite(parsed).all(axis=-1))[0]
-        env = f"env {int(where[0])}: " if len(where) > 1 else ""
-        raise ValueError(f"{env}action of {agents[int(where[-1])]} is not finite: {parsed[tuple(where)].tolist()}")
+    reject_non_finite(parsed, agents)
     if np.abs(parsed).max(initial=0.0) > 1.0:
         if not warned:
             warnings.warn("actions outside [-1, 1] are clipped (warned once per env)", stacklevel=stacklevel)
@@ -88,9 +93,7 @@ def parse_batch_actions(actions: Any, n_envs: int, agents: Sequence[str], action
         raise ValueError(f"actions must have shape (n_envs, n_agents, action size) = {expected}, got {parsed.shape}")
     if clip:
         return check_actions(parsed, agents, warned, stacklevel=stacklevel + 1)
-    if not np.isfinite(parsed).all():
-        where = np.argwhere(~np.isfinite(parsed))[0]
-        raise ValueError(f"env {int(where[0])}: action of {agents[int(where[1])]} is not finite")
+    reject_non_finite(parsed, agents)
     return parsed, warned
 
 
@@ -285,7 +288,6 @@ class BatchEngine:
         filters = [loc.filter for loc in localizers]
         controls = commands.reshape(-1, 2)
         first = localizers[0]
-        bank.weights_after_update = None  # set again by this step's update, if it has one
         bank.predict(filters, self.motion_model, controls, first.control_std(controls), config.dt_s, first.steering_limit)
         # Intersection batched across envs (one call per round and stage), then each env's sessions, as in its own order.
         defer = bank.can_batch(filters)
@@ -306,6 +308,7 @@ class BatchEngine:
             for e, loc, p in deferred:
                 if p.in_session is not None and len(p.in_session.robots):
                     p.sessions = loc.session_log_likelihood(p.in_session, commands[e], config.dt_s)
+        updated_weights = None  # this step's weights after its update (None: no update, or the per-env path)
         if any(p is not None for p in pendings):
             if any(p is not None and p.belief is not None for p in pendings) or not bank.can_batch(filters):
                 total = np.zeros(bank.log_weights.shape)
@@ -323,6 +326,7 @@ class BatchEngine:
             followed = bank.update_and_resample(filters, total, mask, config.filter.resample_threshold,
                                                 config.filter.roughening_scale, first.roughening_min_std,
                                                 keep_roughened=config.filter.session_follows_moves)  # fmt: skip
+            updated_weights = bank.weights_after_update
             for loc, resampling in zip(localizers, followed, strict=True):
                 if resampling is not None:
                     loc.follow_resampling(*resampling)
@@ -335,7 +339,7 @@ class BatchEngine:
         for e, loc in enumerate(localizers):
             loc.finish_step(commands[e])
         # Injection reweights after the update; otherwise the update's weights and ESS still hold.
-        known = None if config.filter.injection else bank.weights_after_update
+        known = None if config.filter.injection else updated_weights
         mean, covariance, ess = bank.estimate(filters, config.filter.estimate_min_weight, known)
         for e, localizer in enumerate(localizers):
             rows = slice(e * n, (e + 1) * n)

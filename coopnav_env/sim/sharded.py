@@ -124,6 +124,13 @@ def merge_steps(parts: list[StepResult]) -> StepResult:
     return observations, rewards, terminations, truncations, _concatenate_infos(infos)
 
 
+def vector_env_of(factory: ShardFactory, n_envs: int, workers: int = 1, **kwargs: Any) -> Any:
+    """``factory(n_envs, **kwargs)`` in this process (``workers`` 1), else a :class:`ShardedVectorEnv` of W of its shards."""
+    if workers != 1:
+        return ShardedVectorEnv(factory, n_envs, workers, **kwargs)
+    return factory(n_envs, **kwargs)
+
+
 class ShardedVectorEnv:
     """E envs of a batched env class in W worker processes (see the module docstring).
 

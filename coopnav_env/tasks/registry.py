@@ -22,7 +22,7 @@ import gymnasium
 from pettingzoo.utils import parallel_to_aec, wrappers
 from pettingzoo.utils.env import AECEnv
 
-from coopnav_env.sim.sharded import ShardedVectorEnv
+from coopnav_env.sim.sharded import ShardedVectorEnv, vector_env_of
 from coopnav_env.tasks.task_env import CoopNavTaskEnv
 from coopnav_env.tasks.task_vector_env import VectorCoopNavTaskEnv
 
@@ -69,9 +69,7 @@ def task_vector_api(scenario: str) -> Callable[..., VectorCoopNavTaskEnv | Shard
         ``workers`` > 1 splits the copies across that many processes (:mod:`coopnav_env.sim.sharded`): the
         same numbers, on more cores.
         """
-        if workers != 1:
-            return ShardedVectorEnv(VectorCoopNavTaskEnv, n_envs, workers, scenario=scenario, name=name, **kwargs)
-        return VectorCoopNavTaskEnv(n_envs, scenario, name=name, **kwargs)
+        return vector_env_of(VectorCoopNavTaskEnv, n_envs, workers, scenario=scenario, name=name, **kwargs)  # type: ignore[no-any-return]
 
     return vector_env
 
