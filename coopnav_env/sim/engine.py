@@ -75,6 +75,14 @@ def check_actions(parsed: FloatArray, agents: Sequence[str], warned: bool, stack
     return parsed, warned
 
 
+def check_batch_range(n_envs: Any, first_env_index: Any = 0) -> None:
+    """Raise a ``ValueError`` unless ``n_envs`` is an int >= 1 and ``first_env_index`` an int >= 0 (a batch's envs)."""
+    if not isinstance(n_envs, int) or n_envs < 1:
+        raise ValueError(f"n_envs must be an int >= 1, got {n_envs!r}")
+    if not isinstance(first_env_index, int) or first_env_index < 0:
+        raise ValueError(f"first_env_index must be an int >= 0, got {first_env_index!r}")
+
+
 def parse_batch_actions(actions: Any, n_envs: int, agents: Sequence[str], action_size: int, clip: bool, warned: bool,
                         stacklevel: int = 4) -> tuple[FloatArray, bool]:
     """Batched actions as a float64 ``(E, N, action_size)`` array, checked.

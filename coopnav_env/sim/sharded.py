@@ -29,7 +29,7 @@ from typing import Any
 import gymnasium
 import numpy as np
 
-from coopnav_env.sim.engine import parse_batch_actions
+from coopnav_env.sim.engine import check_batch_range, parse_batch_actions
 
 StepResult = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]
 ShardFactory = Callable[..., Any]
@@ -150,8 +150,7 @@ class ShardedVectorEnv:
     render_env = 0
 
     def __init__(self, factory: ShardFactory, n_envs: int, workers: int, **kwargs: Any) -> None:
-        if not isinstance(n_envs, int) or n_envs < 1:
-            raise ValueError(f"n_envs must be an int >= 1, got {n_envs!r}")
+        check_batch_range(n_envs)
         if kwargs.get("render_mode") is not None:
             raise ValueError("rendering needs workers=1: the rendered env would live in a worker process")
         self.shard_sizes = shard_sizes(n_envs, workers)

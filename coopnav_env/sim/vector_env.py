@@ -32,7 +32,7 @@ from coopnav_env.config import EnvConfig, build_config
 from coopnav_env.filter.kinematics import FloatArray
 from coopnav_env.filter.localization import CooperativeLocalizer
 from coopnav_env.filter.measurements import Detections
-from coopnav_env.sim.engine import BatchEngine, parse_batch_actions
+from coopnav_env.sim.engine import BatchEngine, check_batch_range, parse_batch_actions
 from coopnav_env.sim.observation import Float32Array, ObservationLayout
 from coopnav_env.sim.rendering import ExtraRender, render_fps
 from coopnav_env.sim.world import World
@@ -99,12 +99,9 @@ class VectorCoopNavEnv:
     def __init__(self, n_envs: int, config: EnvConfig | None = None, render_env: int = 0, first_env_index: int = 0,
                  **overrides: Any) -> None:
         self.config: EnvConfig = build_config(config, **overrides)
-        if not isinstance(n_envs, int) or n_envs < 1:
-            raise ValueError(f"n_envs must be an int >= 1, got {n_envs!r}")
+        check_batch_range(n_envs, first_env_index)
         if self.config.render_mode not in (None, "rgb_array"):
             raise ValueError(f"the vector env renders 'rgb_array' only, got render_mode={self.config.render_mode!r}")
-        if not isinstance(first_env_index, int) or first_env_index < 0:
-            raise ValueError(f"first_env_index must be an int >= 0, got {first_env_index!r}")
         self.first_env_index = first_env_index
         if not 0 <= render_env < n_envs:
             raise ValueError(f"render_env must be in [0, {n_envs}), got {render_env}")

@@ -26,7 +26,7 @@ from gymnasium.utils import seeding
 
 from coopnav_env.config import EnvConfig, build_config
 from coopnav_env.filter.kinematics import FloatArray
-from coopnav_env.sim.engine import BatchEngine, check_actions, parse_batch_actions
+from coopnav_env.sim.engine import BatchEngine, check_actions, check_batch_range, parse_batch_actions
 from coopnav_env.sim.observation import Float32Array
 from coopnav_env.sim.vector_env import AUTORESET_MODE, env_seed
 from coopnav_env.tasks.batch_task import BatchTask
@@ -52,10 +52,7 @@ class VectorCoopNavTaskEnv:
     metadata: dict[str, Any] = {"name": "coopnav_task_vector_v0", "autoreset_mode": AUTORESET_MODE}  # noqa: RUF012
 
     def __init__(self, n_envs: int, scenario: str = "short_loop", first_env_index: int = 0, **task_kwargs: Any) -> None:
-        if not isinstance(n_envs, int) or n_envs < 1:
-            raise ValueError(f"n_envs must be an int >= 1, got {n_envs!r}")
-        if not isinstance(first_env_index, int) or first_env_index < 0:
-            raise ValueError(f"first_env_index must be an int >= 0, got {first_env_index!r}")
+        check_batch_range(n_envs, first_env_index)
         self.first_env_index = first_env_index
         if task_kwargs.get("render_mode") is not None:
             raise ValueError("the task vector env does not render; use parallel_env(render_mode=...) for videos")
