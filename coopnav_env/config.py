@@ -237,6 +237,8 @@ class FilterConfig:
     teammate_reuse_distance_m: float = 0.0  # same pair fused again only after this much travel (0: every step)
     teammate_reuse_decay: float = 1.0  # "belief": fusing a mate that absorbed my belief k times: decay**k (1: none)
     teammate_uncertainty: bool = True  # widen teammate-term noise by the teammate's covariance (its Gaussian density)
+    # and by its second-order (curvature) term in the bearings (filter.likelihood.bearing_curvature_variance)
+    teammate_second_order: bool = False
     update_only_when_moving: bool = False  # paper 4.1: reweight only while the robot moves
     resample_threshold: float = 0.5
     resampler: str = "systematic"
@@ -286,7 +288,7 @@ class FilterConfig:
             "paper_min_error_bearing_rad",
         ):
             _positive(f"filter.{name}", getattr(self, name))
-        for name in ("teammate_uncertainty", "update_only_when_moving", "injection", "session_follows_moves"):
+        for name in ("teammate_uncertainty", "teammate_second_order", "update_only_when_moving", "injection", "session_follows_moves"):
             _require(isinstance(getattr(self, name), bool), f"filter.{name} must be a bool, got {getattr(self, name)!r}")
         _require(self.likelihood in LIKELIHOODS, f"filter.likelihood must be one of {LIKELIHOODS}, got {self.likelihood!r}")
         _require(self.fusion in FUSION_RULES, f"filter.fusion must be one of {FUSION_RULES}, got {self.fusion!r}")

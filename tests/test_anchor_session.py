@@ -29,18 +29,22 @@ def test_anchor_jacobian_matches_finite_differences() -> None:
         np.testing.assert_allclose(jacobian[:, 1, axis], wrap_angle(b1 - b0)[:, 0] / step, atol=1e-5)
 
 
-def test_a_session_is_the_joint_gaussian_of_its_measurements_with_one_anchor_error() -> None:
+@pytest.mark.parametrize("second_order", [False, True])
+def test_a_session_is_the_joint_gaussian_of_its_measurements_with_one_anchor_error(second_order: bool) -> None:
     """Summed increments = log N(nu; -H e0, R (x) I + H S H^T) of each particle's stacked innovations.
 
     Each particle linearizes about its own anchor error ``e0`` (its offset from the cloud's mean
     position when the session opened), with ``H`` at its own pose: the Gaussian, its
-    log-determinant included, is per particle, up to one shared constant.
+    log-determinant included, is per particle, up to one shared constant. With the curvature
+    term, each step's bearing noise is ``R_b + s^2 / r^4`` (``s`` the anchor's mean position
+    variance, ``r`` the measured range).
     """
     rng = np.random.default_rng(4)
     anchor = np.array([5.0, 1.0, 0.3])
     anchor_cov = np.diag([0.2, 0.1, 0.02])
     noise = np.array([0.15**2, 0.06**2])
-    sessions = AnchorSessions()
+    sessions = AnchorSessions(second_order)
+    step_noise: list[np.ndarray] = []
     particles = np.array([[0.0, 0.0, 0.1], [0.2, -0.1, 0.05], [-0.1, 0.3, 0.15]])
     offsets = np.zeros((3, 3))
     innovations, jacobians, total = [], [], np.zeros(3)
@@ -53,6 +57,8 @@ def test_a_session_is_the_joint_gaussian_of_its_measurements_with_one_anchor_err
         ranges = 5.0 - 0.3 * step + 0.1 * rng.standard_normal(k)
         bearings = 0.2 * rng.standard_normal(k)
         total += sessions.increment(0, 1, 7, particles, anchor, anchor_cov, observes, ranges, bearings, noise)
+        curvature = 0.15**2 / ranges**4 if second_order else np.zeros(k)
+        step_noise += [noise + np.array([0.0, c]) for c in curvature]
         linearized = np.repeat((anchor + offsets)[None], k, axis=0)  # (k, M, 3)
         r, b = simulated_range_bearing(np.repeat(particles[None], k, axis=0), linearized, observes)
         innovations.append(np.stack([ranges[:, None] - r, wrap_angle(bearings[:, None] - b)], axis=-1))  # (k, M, 2)
@@ -63,7 +69,7 @@ def test_a_session_is_the_joint_gaussian_of_its_measurements_with_one_anchor_err
     h = np.concatenate([j.reshape(3, -1, 3) for j in jacobians], axis=1)  # (M, 2K, 3)
     exact = np.empty(3)
     for i in range(3):
-        covariance = np.diag(np.tile(noise, h.shape[1] // 2)) + h[i] @ anchor_cov @ h[i].T
+        covariance = np.diag(np.concatenate(step_noise)) + h[i] @ anchor_cov @ h[i].T
         centred = nu[i] + h[i] @ offsets[i]
         exact[i] = -0.5 * (centred @ np.linalg.solve(covariance, centred) + np.linalg.slogdet(covariance)[1])
     np.testing.assert_allclose(total - total[0], exact - exact[0], rtol=1e-7, atol=1e-9)

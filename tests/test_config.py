@@ -42,6 +42,7 @@ def test_unknown_nested_key_names_its_section() -> None:
         ({"render_mode": "ascii"}, "render_mode"),
         ({"filter": {"session_follows_moves": "yes"}}, "filter.session_follows_moves must be a bool"),
         ({"filter": {"injection": 1}}, "filter.injection must be a bool"),
+        ({"filter": {"teammate_second_order": "on"}}, "filter.teammate_second_order must be a bool"),
     ],
 )
 def test_impossible_values_raise_precise_errors(overrides: dict, message: str) -> None:

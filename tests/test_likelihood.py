@@ -8,6 +8,8 @@ import pytest
 from coopnav_env.filter.likelihood import (
     MeasurementModel,
     accumulate_term_log_likelihood,
+    bearing_curvature_variance,
+    extra_variances,
     simulated_range_bearing,
     term_log_likelihood,
 )
@@ -115,3 +117,39 @@ def test_extra_range_variance_widens_range_only() -> None:
     sharp = term_log_likelihood(*args)
     wide = term_log_likelihood(*args, extra_range_var=np.array([0.5]))
     assert (sharp[0, 0] - sharp[0, 1]) > (wide[0, 0] - wide[0, 1]) > 0
+
+
+def test_bearing_curvature_variance_on_a_hand_computed_case() -> None:
+    """``s^2 / r^4``: a 0.3 m belief (s = 0.09 m^2) 2 m away adds 0.0081 / 16 rad^2; ranges floored at 0.1 m."""
+    np.testing.assert_allclose(bearing_curvature_variance(np.array([0.09, 0.09]), np.array([2.0, 0.01])), [0.0081 / 16, 0.0081 / 1e-4])
+
+
+@pytest.mark.parametrize(("sigma", "distance"), [(0.3, 1.0), (0.5, 1.5), (0.3, 0.9)])
+def test_second_order_bearing_variance_matches_the_sampled_spread_first_order_falls_short(sigma: float, distance: float) -> None:
+    """Bearings to an anchor whose position error is isotropic N(0, sigma^2 I), sampled: the curvature term closes the gap.
+
+    The first-order variance ``s / r^2`` falls short by more than 10 %; with ``s^2 / r^4`` it is within 8 %.
+    """
+    rng = np.random.default_rng(11)
+    anchor = np.array([distance, 0.0]) + rng.normal(0.0, sigma, (200_000, 2))
+    sampled = float(np.var(np.arctan2(anchor[:, 1], anchor[:, 0])))
+    covariance = np.diag([sigma**2, sigma**2, 0.0])[None]
+    args = (1, np.array([True]), np.array([distance]), covariance)
+    first = extra_variances(*args)[1][0]
+    second = extra_variances(*args, second_order=True)[1][0]
+    assert first < 0.9 * sampled
+    assert abs(second - sampled) < 0.08 * sampled
+    assert extra_variances(*args, second_order=True)[0][0] == extra_variances(*args)[0][0]  # ranges: first order only
+
+
+def test_the_second_order_model_widens_teammate_bearings_and_leaves_the_beacon_alone() -> None:
+    particles = np.array([[[0.0, 0.0, 0.0], [0.0, 0.3, 0.0]]])
+    args = (particles, np.array([[1.0, 0.0, np.pi]]), np.array([True]), np.array([1.0]), np.array([0.0]))
+    first, second = MeasurementModel(), MeasurementModel(teammate_second_order=True)
+    wide = np.diag([0.09, 0.09, 0.0])[None]
+    spread = [np.ptp(term_log_likelihood(model, *args, anchor_covariance=wide)) for model in (first, second)]
+    assert spread[0] > spread[1] > 0
+    exact = np.zeros((1, 3, 3))  # the beacon: a known pose
+    np.testing.assert_array_equal(
+        term_log_likelihood(first, *args, anchor_covariance=exact), term_log_likelihood(second, *args, anchor_covariance=exact)
+    )

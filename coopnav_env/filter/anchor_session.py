@@ -54,7 +54,7 @@ from numpy.typing import NDArray
 
 from coopnav_env.filter.intersection import spread_about_mean
 from coopnav_env.filter.kinematics import FloatArray, wrap_angle
-from coopnav_env.filter.likelihood import range_bearing_jacobian, simulated_range_bearing
+from coopnav_env.filter.likelihood import bearing_curvature_variance, range_bearing_jacobian, simulated_range_bearing
 from coopnav_env.filter.particle_filter import weighted_pose_mean
 
 _JITTER = np.diag([1e-8, 1e-8, 1e-10])  # keeps a collapsed teammate covariance invertible [m^2, m^2, rad^2]
@@ -88,6 +88,7 @@ def anchor_jacobian(poses: FloatArray, anchors: FloatArray, robot_observes: NDAr
 class _Session:
     anchor: FloatArray  # (3,) the teammate's estimate at the session's start
     anchor_information: FloatArray  # (3, 3) inverse of its covariance
+    anchor_position_var: float  # mean of its covariance's position variances [m^2]
     version: int  # the teammate's belief version the session belongs to
     offsets: FloatArray  # (M, 3) each particle's linearization point of the anchor's error
     squares: FloatArray  # (M,) sum of nu^T R^-1 nu
@@ -99,8 +100,9 @@ class _Session:
 class AnchorSessions:
     """Open sessions ``(robot, teammate)``: a robot measuring a teammate whose belief has not changed."""
 
-    def __init__(self) -> None:
+    def __init__(self, second_order: bool = False) -> None:
         self.sessions: dict[tuple[int, int], _Session] = {}
+        self.second_order = second_order  # bearings widened by the anchor's curvature term (bearing_curvature_variance)
 
     def reset(self) -> None:
         self.sessions.clear()
@@ -138,6 +140,7 @@ class AnchorSessions:
             session = _Session(
                 anchor=np.asarray(anchor, dtype=np.float64).copy(),
                 anchor_information=np.linalg.inv(np.asarray(anchor_covariance, dtype=np.float64) + _JITTER).astype(np.float64),
+                anchor_position_var=0.5 * float(anchor_covariance[0, 0] + anchor_covariance[1, 1]),
                 version=version,
                 offsets=_linearization_points(particles),
                 squares=np.zeros(n_particles),
@@ -151,11 +154,14 @@ class AnchorSessions:
         repeated = np.broadcast_to(particles, (k, n_particles, 3))
         simulated_range, simulated_bearing = simulated_range_bearing(repeated, anchors, robot_observes)
         innovation = np.stack([ranges[:, None] - simulated_range, wrap_angle(bearings[:, None] - simulated_bearing)], axis=-1)
-        precision = 1.0 / np.asarray(noise_variance, dtype=np.float64)  # (2,)
+        variance = np.broadcast_to(np.asarray(noise_variance, dtype=np.float64), (k, 2))
+        if self.second_order:  # the session's linear model of h in e leaves out its curvature: per-step noise
+            variance = variance + np.stack([np.zeros(k), bearing_curvature_variance(session.anchor_position_var, ranges)], axis=1)
+        precision = (1.0 / variance)[:, None, :]  # (k, 1, 2)
         jacobian = anchor_jacobian(
             repeated.reshape(-1, 3), anchors.reshape(-1, 3), np.repeat(robot_observes, n_particles)
         ).reshape(k, n_particles, 2, 3)
-        weighted = jacobian * precision[None, None, :, None]  # R^-1 H
+        weighted = jacobian * precision[..., None]  # R^-1 H
         squares, projections, gram = _step_sums(innovation, precision, weighted, jacobian)
         session.squares += squares
         session.projections += projections
@@ -200,7 +206,8 @@ def _step_sums(
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """One step's ``nu^T R^-1 nu (M,)``, ``H^T R^-1 nu (M, 3)`` and ``H^T R^-1 H (M, 3, 3)``, summed over its terms.
 
-    ``innovation (k, M, 2)``, ``weighted = R^-1 H`` and ``jacobian = H`` ``(k, M, 2, 3)``. The
+    ``innovation (k, M, 2)``, ``precision`` ``R^-1`` ``(2,)`` or per term ``(k, 1, 2)``, ``weighted = R^-1 H``
+    and ``jacobian = H`` ``(k, M, 2, 3)``. The
     additions run in the order ``np.einsum`` makes them (the same bits, tested), at a fraction
     of its cost on these shapes.
     """
@@ -279,8 +286,8 @@ class StationaryAnchors:
     particles; each change bumps the robot's belief version, which ends every session on it.
     """
 
-    def __init__(self, n_robots: int, follow_moves: bool = False) -> None:
-        self.sessions = AnchorSessions()
+    def __init__(self, n_robots: int, follow_moves: bool = False, second_order: bool = False) -> None:
+        self.sessions = AnchorSessions(second_order)
         self.follow_moves = follow_moves  # sessions follow the spread of a prior when another session opens
         self.belief_version: NDArray[np.int64] = np.zeros(n_robots, dtype=np.int64)
         self.belief_changed: NDArray[np.bool_] = np.ones(n_robots, dtype=bool)

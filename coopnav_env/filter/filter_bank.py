@@ -174,7 +174,7 @@ class FilterBank:
             rows, term_rows = np.unique(robots, return_inverse=True)
             used, inflated = widen_for_round(
                 self.particles, np.exp(self.log_weights[rows]), rows, term_rows.ravel(), anchors, observes, ranges,
-                covariances, noise,
+                covariances, noise, model.teammate_second_order,
             )  # fmt: skip
             if used.any():
                 self._update_rows(model, robots[used], anchors[used], observes[used], ranges[used], bearings[used], inflated)
@@ -186,7 +186,9 @@ class FilterBank:
         ranges: FloatArray, bearings: FloatArray, covariances: FloatArray,
     ) -> None:
         """The rows' ``ParticleFilter.update`` by their terms (sorted by row, a row's pairs adjacent), one kernel call each."""
-        range_var, bearing_var = extra_variances(len(robots), observes, ranges, covariances)
+        range_var, bearing_var = extra_variances(
+            len(robots), observes, ranges, covariances, second_order=model.teammate_second_order
+        )
         rows, starts = np.unique(robots, return_index=True)
         bounds = np.append(starts, len(robots)).astype(np.int64)
         pair_next = np.zeros(len(robots), dtype=np.bool_)
@@ -244,7 +246,9 @@ class FilterBank:
             pair_next = np.zeros(len(row_of), dtype=np.bool_)
             same_group = (row_of[:-1] == row_of[1:]) & (group_of[:-1] == group_of[1:])
             pair_next[:-1] = same_group & np.all(anchors[:-1] == anchors[1:], axis=1)
-        range_var, bearing_var = extra_variances(len(row_of), observes, ranges, covariances)
+        range_var, bearing_var = extra_variances(
+            len(row_of), observes, ranges, covariances, second_order=model.teammate_second_order
+        )
         rows, bounds = row_of[starts], np.append(starts, len(row_of))
         params, kind = batch_kernels.kernel_parameters(model)
         batch_kernels.row_log_likelihood(

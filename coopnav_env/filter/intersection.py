@@ -142,6 +142,7 @@ def widen_for_round(
     ranges: FloatArray,
     covariances: FloatArray,
     measurement_variance: FloatArray,
+    second_order: bool = False,
 ) -> tuple[NDArray[np.bool_], FloatArray]:
     """The prior side of one split-intersection round: omega per row, and the rows with omega < 1 widened in place.
 
@@ -152,13 +153,15 @@ def widen_for_round(
         anchors, robot_observes, ranges, covariances: the round's terms ``(K, ...)`` (teammate
             covariances already counted per pair, see ``CooperativeLocalizer._anchor_poses``).
         measurement_variance: ``(2,)`` range [m^2] and bearing [rad^2] noise.
+        second_order: the terms' bearings carry the curvature term of their anchors' covariances
+            (:func:`~coopnav_env.filter.likelihood.bearing_curvature_variance`).
 
     Returns:
         ``used (K,)``, the terms whose row was widened (omega < 1), and their covariances
         inflated by ``1 / (1 - omega)``, the term side the caller multiplies in.
     """
     mean, prior_covariance = weighted_pose_mean(particles[rows], weights)
-    range_var, bearing_var = extra_variances(len(anchors), robot_observes, ranges, covariances)
+    range_var, bearing_var = extra_variances(len(anchors), robot_observes, ranges, covariances, second_order=second_order)
     measurement_var = np.tile(measurement_variance, (len(anchors), 1))
     jacobians = range_bearing_jacobian(mean[term_rows], anchors, robot_observes)
     teammate_var = np.stack([range_var, bearing_var], axis=1)

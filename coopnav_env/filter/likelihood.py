@@ -42,6 +42,7 @@ class MeasurementModel:
     eta: float = 1.0
     min_error_range_m: float = 0.01
     min_error_bearing_rad: float = 0.005
+    teammate_second_order: bool = False  # widen bearings by the anchor's curvature term (bearing_curvature_variance)
 
     @classmethod
     def from_filter_config(cls, config: FilterConfig, outlier_range_max_m: float) -> MeasurementModel:
@@ -56,6 +57,7 @@ class MeasurementModel:
             kappa_bearing=config.paper_kappa_bearing,
             min_error_range_m=config.paper_min_error_range_m,
             min_error_bearing_rad=config.paper_min_error_bearing_rad,
+            teammate_second_order=config.teammate_second_order,
         )
 
     def log_likelihood(
@@ -130,20 +132,38 @@ def range_bearing_jacobian(poses: FloatArray, anchors: FloatArray, robot_observe
     return jacobian
 
 
+def bearing_curvature_variance(position_var: FloatArray, measured_range: FloatArray) -> FloatArray:
+    """Second-order bearing variance [rad^2] of an anchor whose position is uncertain by ``position_var`` [m^2] per axis.
+
+    The bearing to an anchor at range ``r`` [m] bends in the anchor's position: its Hessian
+    there is ``1/r^2`` off the diagonal of the range-bearing frame and zero on it, so an
+    isotropic position error of variance ``s`` adds ``1/2 tr(H S H S) = s^2 / r^4`` to the
+    first-order ``s / r^2`` (Gelb's second-order filter) and shifts the mean bearing by
+    nothing (the bearing is harmonic); for an anisotropic error ``s`` the mean of the two axes
+    overstates the exact ``s_u s_v + s_uv^2``. A 0.3 m belief 2 m away adds 1.3 times the
+    variance of a 0.02 rad sensor, 1 m away 20 times; a 5 cm belief 2 m away 0.1 %. The range
+    needs no such term: its first-order ``s`` already exceeds its spread about the linearized
+    value.
+    """
+    return position_var**2 / np.maximum(measured_range, 0.1) ** 4
+
+
 def extra_variances(
     n_terms: int,
     robot_observes: NDArray[np.bool_],
     measured_range: FloatArray,
     anchor_covariance: FloatArray | None = None,
     extra_range_var: FloatArray | None = None,
+    second_order: bool = False,
 ) -> tuple[FloatArray, FloatArray]:
     """Variance ``(K,)`` added to each term's range [m^2] and bearing [rad^2].
 
     ``anchor_covariance (K, 3, 3)`` widens the noise by the anchor's own
     uncertainty: range variance by its mean position variance, bearing variance
     by that over range^2, plus its heading variance when the anchor is the
-    observer. ``extra_range_var (K,)`` [m^2] adds to the range variance (a sensor
-    whose noise grows with range).
+    observer, plus with ``second_order`` the curvature term of
+    :func:`bearing_curvature_variance`. ``extra_range_var (K,)`` [m^2] adds to the
+    range variance (a sensor whose noise grows with range).
     """
     range_var = np.zeros(n_terms)
     bearing_var = np.zeros(n_terms)
@@ -151,6 +171,8 @@ def extra_variances(
         range_var = 0.5 * (anchor_covariance[:, 0, 0] + anchor_covariance[:, 1, 1])
         heading_var = np.where(robot_observes, 0.0, anchor_covariance[:, 2, 2])
         bearing_var = range_var / np.maximum(measured_range, 0.1) ** 2 + heading_var
+        if second_order:
+            bearing_var = bearing_var + bearing_curvature_variance(range_var, measured_range)
     if extra_range_var is not None:
         range_var = range_var + extra_range_var
     return range_var, bearing_var
@@ -177,7 +199,9 @@ def term_log_likelihood(
     if anchor_covariance is None and extra_range_var is None:
         return model.log_likelihood(range_error, bearing_error)
     n_terms = len(measured_range)
-    range_var, bearing_var = extra_variances(n_terms, robot_observes, measured_range, anchor_covariance, extra_range_var)
+    range_var, bearing_var = extra_variances(
+        n_terms, robot_observes, measured_range, anchor_covariance, extra_range_var, model.teammate_second_order
+    )
     return model.log_likelihood(range_error, bearing_error, range_var[:, None], bearing_var[:, None])
 
 
@@ -213,7 +237,9 @@ def accumulate_term_log_likelihood(
         )
         np.add.at(total, robot_index, log_likelihood)
         return total
-    range_var, bearing_var = extra_variances(len(robot_index), robot_observes, measured_range, anchor_covariance, extra_range_var)
+    range_var, bearing_var = extra_variances(
+        len(robot_index), robot_observes, measured_range, anchor_covariance, extra_range_var, model.teammate_second_order
+    )
     params = np.array(
         [
             model.range_sigma_m,

@@ -133,7 +133,7 @@ class CooperativeLocalizer:
         # echoes[j, n]: how often n absorbed j's belief, see the module docstring (tempering exponent).
         self.echoes: NDArray[np.int64] = np.zeros((n_robots, n_robots), dtype=np.int64)
         self.shared_information = SharedInformation(n_robots)
-        self.stationary = StationaryAnchors(n_robots, config.session_follows_moves)
+        self.stationary = StationaryAnchors(n_robots, config.session_follows_moves, config.teammate_second_order)
         self._beacon_anchor_cache: dict[int, tuple[FloatArray, FloatArray]] = {}
         self._everyone = np.ones(n_robots, dtype=bool)
         self._everyone.setflags(write=False)
@@ -375,7 +375,7 @@ class CooperativeLocalizer:
             before = self.filter.particles[rows] if self.has_sessions(rows) else None  # an index array: a copy
             used, inflated = widen_for_round(
                 self.filter.particles, self.filter.weights[rows], rows, term_rows.ravel(), anchors,
-                this_round.robot_observes, this_round.ranges, covariances, noise,
+                this_round.robot_observes, this_round.ranges, covariances, noise, model.teammate_second_order,
             )  # fmt: skip
             if before is not None:
                 self.follow_moves(rows, before)
