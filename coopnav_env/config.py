@@ -215,6 +215,7 @@ class FilterConfig:
     speed_noise_frac: float = 0.05  # xi_v std, fraction of |v| (eq. 7); paper preset 0.1
     steering_noise_std_rad: float = 0.03  # xi_phi std (eq. 8); paper preset 0.05
     speed_scale_std_frac: float = 0.02  # prior std of each particle's constant odometry scale error (0: none)
+    steering_offset_std_rad: float = 0.0  # prior std of each particle's constant steering offset [rad] (0: none)
     steering_limit_rad: float = RobotConfig.max_steering_rad  # particle steering clipped like the true one; 0: no clip
     likelihood: str = "gaussian"  # "gaussian" or "paper" (eq. 11-13)
     range_sigma_m: float = 0.1  # Gaussian likelihood std of range
@@ -272,6 +273,7 @@ class FilterConfig:
             "speed_noise_frac",
             "steering_noise_std_rad",
             "speed_scale_std_frac",
+            "steering_offset_std_rad",
             "steering_limit_rad",
             "teammate_reuse_distance_m",
             "roughening_scale",
@@ -333,8 +335,14 @@ class FilterConfig:
             "filter.speed_scale_std_frac > 0 scales each particle's speed through its speed noise and needs"
             f" speed_noise_frac > 0, got {self.speed_noise_frac!r}",
         )
+        _require(
+            self.steering_offset_std_rad == 0 or self.steering_noise_std_rad > 0,
+            "filter.steering_offset_std_rad > 0 offsets each particle's steering through its steering noise and needs"
+            f" steering_noise_std_rad > 0, got {self.steering_noise_std_rad!r}",
+        )
         for name, value, low, high in (
             ("speed_scale_std_frac", self.speed_scale_std_frac, 0.0, 0.5),
+            ("steering_offset_std_rad", self.steering_offset_std_rad, 0.0, 0.2),
             ("outlier_probability", self.outlier_probability, 0.0, 1.0),
             ("resample_threshold", self.resample_threshold, 0.0, 1.0 + 1e-12),
             ("estimate_min_weight", self.estimate_min_weight, 0.0, 1.0),
@@ -363,6 +371,7 @@ FILTER_PRESETS: dict[str, dict[str, Any]] = {
         "update_only_when_moving": True,
         "roughening_scale": 0.0,
         "speed_scale_std_frac": 0.0,
+        "steering_offset_std_rad": 0.0,
         "speed_noise_frac": 0.1,
         "steering_noise_std_rad": 0.05,
     },

@@ -71,13 +71,18 @@ def random_actions(n_envs: int, steps: int, seed: int = 3) -> np.ndarray:
     return np.random.default_rng(seed).uniform(-1.2, 1.2, (steps, n_envs, CONFIG["n_robots"], 2))
 
 
-def test_env_k_of_a_batch_equals_a_single_env_with_its_seed_bitwise() -> None:
+# Each particle's steering offset: one more per-particle state gathered, roughened and folded into the draws.
+STEERING_OFFSET_CONFIG = {**CONFIG, "filter": {**CONFIG["filter"], "steering_offset_std_rad": 0.002}}
+
+
+@pytest.mark.parametrize("config", [CONFIG, STEERING_OFFSET_CONFIG], ids=["default", "steering-offset"])
+def test_env_k_of_a_batch_equals_a_single_env_with_its_seed_bitwise(config: dict) -> None:
     n_envs, seed = 4, 21
     actions = random_actions(n_envs, STEPS)
-    batch = run_vector(n_envs, seed, actions, **CONFIG)
+    batch = run_vector(n_envs, seed, actions, **config)
     assert sum(f is not None for f in batch["final"]) == STEPS // CONFIG["max_cycles"]  # autoresets happened
     for k in range(n_envs):
-        single = run_single(env_seed(seed, k), actions[:, k], **CONFIG)
+        single = run_single(env_seed(seed, k), actions[:, k], **config)
         for key in ("obs", "reward", "truncated", "true_pose", "nees"):
             for t, (b, s) in enumerate(zip(batch[key], single[key], strict=True)):
                 np.testing.assert_array_equal(b[k], s, err_msg=f"{key}, env {k}, step {t}")

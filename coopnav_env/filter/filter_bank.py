@@ -28,6 +28,7 @@ from coopnav_env.filter.particle_filter import (
     NO_SPEED_SCALE,
     ParticleFilter,
     fold_speed_scale,
+    fold_steering_offset,
     jitter_speed_scale,
     kernel_motion,
     mean_kernel,
@@ -117,6 +118,10 @@ class FilterBank:
                 if pf.speed_scale is not None:
                     rows = self._rows(e)
                     fold_speed_scale(self._noise[rows], pf.speed_scale, controls[rows], control_std[rows])
+        for e, pf in enumerate(filters):  # the steering offsets enter through the drawn noise as well
+            if pf.steering_offset is not None:
+                rows = self._rows(e)
+                fold_steering_offset(self._noise[rows], pf.steering_offset, control_std[rows])
         controls = np.ascontiguousarray(controls, dtype=np.float64)
         control_std = np.ascontiguousarray(control_std, dtype=np.float64)
         limit = math.inf if second_limit is None else float(second_limit)
@@ -286,7 +291,8 @@ class FilterBank:
 
         Returns per env the ``(rows, indexes)`` of its resampling (rows of its own filter; None:
         none), for state that follows the particles (the localizer's anchor sessions). Particles'
-        speed scales are gathered and roughened here, after the poses, as the filter's own calls do.
+        speed scales and steering offsets are gathered and roughened here, after the poses, as the filter's own
+        calls do.
 
         ``total (E*B, M)``, ``mask (E*B,)``. Env e draws its resampling offsets, then its
         roughening noise, from its own generator: the draws of its own three calls. Call after
@@ -346,6 +352,8 @@ class FilterBank:
             followed[e] = (own_rows, own_indexes)
             if not scaled:
                 filters[e].gather_speed_scale(own_rows, own_indexes)
+            else:
+                filters[e].gather_steering_offset(own_rows, own_indexes)
         if roughening_scale <= 0:
             return followed
         clouds = self.particles[chosen]
@@ -368,6 +376,9 @@ class FilterBank:
         if scaled:
             prior_std = np.array([filters[e].speed_scale_std for e in env_of.tolist()])
             jitter_speed_scale(self.speed_scale, chosen, roughening_scale, prior_std, scale_draws)
+        for i, e in enumerate(envs.tolist()):  # each env's steering offsets last, as the filter's own roughen draws them
+            if filters[e].steering_offset is not None:
+                filters[e].roughen_steering_offset(chosen[bounds[i] : bounds[i + 1]] - e * self.n_filters, roughening_scale)
         clouds[..., 2] = wrap_angle(clouds[..., 2])
         self.particles[chosen] = clouds
         return followed

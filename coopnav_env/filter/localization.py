@@ -147,6 +147,7 @@ class CooperativeLocalizer:
         std = np.array([self.config.init_position_std_m, self.config.init_position_std_m, self.config.init_heading_std_rad])
         self.filter.initialize(start_poses, std)
         self.filter.draw_speed_scale(self.config.speed_scale_std_frac)
+        self.filter.draw_steering_offset(self.config.steering_offset_std_rad)
         self.estimates, self.covariances = self.filter.estimate(self.config.estimate_min_weight)
         self.terms_used[:] = 0
         self.monitor = LikelihoodMonitor(self.n_robots, self.config.injection_alpha_slow, self.config.injection_alpha_fast)

@@ -131,6 +131,26 @@ def fold_speed_scale(noise: FloatArray, speed_scale: FloatArray, controls: Float
     noise[..., 0] += (speed_scale - 1.0) * speed_scale_gain(controls, control_std)[:, None]
 
 
+def fold_steering_offset(noise: FloatArray, steering_offset: FloatArray, control_std: FloatArray) -> None:
+    """Add each particle's steering offset [rad] to its standard-normal steering draw ``noise (B, M, 2)``, in place.
+
+    The predict step computes ``delta + std * n``; ``n + b / std`` turns that into ``delta + b + std * n``
+    (the steering stop then clips the sum, as it clips the true steering with its offset).
+    """
+    std = control_std[:, 1]
+    noise[..., 1] += steering_offset / np.where(std > 0, std, 1.0)[:, None]
+
+
+def jitter_steering_offset(offset: FloatArray, rows: IntArray, scale: float, prior_std: float, draws: FloatArray) -> None:
+    """Roughening of the steering offsets ``offset[rows]`` [rad] by standard normals ``draws (R, M)``, in place.
+
+    As :func:`jitter_speed_scale`: the pose kernel's bandwidth times the offsets' spread, floored at a
+    tenth of their prior std.
+    """
+    spread = np.maximum(offset[rows].std(axis=1, keepdims=True), 0.1 * prior_std)
+    offset[rows] += scale * regularization_bandwidth(offset.shape[1]) * spread * draws
+
+
 def speed_scale_gain(controls: FloatArray, control_std: FloatArray) -> FloatArray:
     """``v / std`` per row ``(B,)`` of :func:`fold_speed_scale` (0 for a robot at rest)."""
     std = control_std[:, 0]
@@ -198,6 +218,9 @@ class ParticleFilter:
         # (B, M) each particle's hypothesis of the robot's constant odometry speed scale; None: exact odometry.
         self.speed_scale: FloatArray | None = None
         self.speed_scale_std = 0.0
+        # (B, M) each particle's hypothesis of the robot's constant steering offset [rad]; None: exact steering.
+        self.steering_offset: FloatArray | None = None
+        self.steering_offset_std = 0.0
         # (rows, indexes) of the last resample that did something, for state that follows the particles.
         self.last_resample: tuple[IntArray, IntArray] | None = None
         self._ess: FloatArray | None = None
@@ -235,6 +258,18 @@ class ParticleFilter:
         self.speed_scale_std = float(std)
         self.speed_scale = 1.0 + std * self.rng.standard_normal(self.log_weights.shape) if std > 0 else None
 
+    def draw_steering_offset(self, std: float) -> None:
+        """Give each particle a constant steering offset ``N(0, std^2)`` [rad] (0: none).
+
+        A steering trim ``b`` turns a car at ``v tan(b) / L`` while it drives straight: its heading
+        error grows with time and its lateral error with time squared, which white steering noise
+        (growing with the square root of time) covers only by being too wide over short stretches.
+        Like the speed scale, each particle's offset is inherited through resampling and selected
+        by the measurements.
+        """
+        self.steering_offset_std = float(std)
+        self.steering_offset = std * self.rng.standard_normal(self.log_weights.shape) if std > 0 else None
+
     def predict(
         self,
         model: MotionModel,
@@ -264,6 +299,8 @@ class ParticleFilter:
             self._predict_rows(model, np.asarray(rows, dtype=np.int64), controls, control_std, dt, limit)
             return
         noise = resample_kernels.standard_normal(self.rng, np.empty((*self.particles.shape[:2], 2)))
+        if self.steering_offset is not None:
+            fold_steering_offset(noise, self.steering_offset, control_std)
         if self.backend == "numba" and motion is not None:
             scale = NO_SPEED_SCALE if self.speed_scale is None else self.speed_scale
             gain = speed_scale_gain(controls, control_std)
@@ -281,7 +318,7 @@ class ParticleFilter:
         """:meth:`predict` of the filters ``rows``, then :meth:`estimate` of every filter into ``mean (B, 3)``
         and ``covariance (B, 3, 3)``: one kernel call (the same numbers as the two calls)."""
         motion = kernel_motion(model)
-        if self.backend == "numba" and motion is not None and not _parallel(self.particles):
+        if self.backend == "numba" and motion is not None and not _parallel(self.particles) and self.steering_offset is None:
             rows = np.asarray(rows, dtype=np.int64)
             kernels.predict_estimate(
                 self.particles, self.weights, rows, controls, control_std, self.rng, *motion, dt, math.inf,
@@ -296,12 +333,14 @@ class ParticleFilter:
     ) -> None:
         """:meth:`predict` of the filters ``rows`` only (same draws per listed row as a full predict of R filters)."""
         motion = kernel_motion(model)
-        if self.backend == "numba" and motion is not None and self.speed_scale is None:
+        if self.backend == "numba" and motion is not None and self.speed_scale is None and self.steering_offset is None:
             kernels.predict_rows_drawn(self.particles, rows, controls, control_std, self.rng, *motion, dt, limit)
             return
         noise = self.rng.standard_normal((rows.size, self.n_particles, 2))
         if self.speed_scale is not None:  # the scale enters through the drawn noise (fold_speed_scale)
             fold_speed_scale(noise, self.speed_scale[rows], controls, control_std)
+        if self.steering_offset is not None:
+            fold_steering_offset(noise, self.steering_offset[rows], control_std)
         u = controls[:, None, :] + noise * control_std[:, None, :]
         self.particles[rows] = model.step(self.particles[rows], u[..., 0], np.clip(u[..., 1], -limit, limit), dt)
 
@@ -414,7 +453,10 @@ class ParticleFilter:
 
     def fused_resampling(self) -> bool:
         """Whether :meth:`resample_and_roughen` runs as :func:`resample_kernels.resample_roughen` (which callers may fuse)."""
-        return self.backend == "numba" and self.resample_fn is systematic_resample and self.speed_scale is None
+        return (
+            self.backend == "numba" and self.resample_fn is systematic_resample and self.speed_scale is None
+            and self.steering_offset is None
+        )  # fmt: skip
 
     def roughening(self, scale: float, min_std: FloatArray) -> tuple[float, float, float, FloatArray]:
         """:func:`resample_kernels.resample_roughen`'s constants: ``log 1/M``, ``1/M``, ``scale * h`` (0: none),
@@ -440,11 +482,25 @@ class ParticleFilter:
         moved[..., 2] = wrap_angle(moved[..., 2])
         self.particles[selected] = moved
         self.roughen_speed_scale(selected, scale)
+        self.roughen_steering_offset(selected, scale)
 
     def gather_speed_scale(self, rows: IntArray, indexes: IntArray) -> None:
-        """Resampling of the filters ``rows (R,)`` by ``indexes (R, M)``: each particle keeps its speed scale."""
+        """Resampling of the filters ``rows (R,)`` by ``indexes (R, M)``: each particle keeps its speed scale and steering offset."""
         if self.speed_scale is not None:
             self.speed_scale[rows] = np.take_along_axis(self.speed_scale[rows], indexes, axis=1)
+        self.gather_steering_offset(rows, indexes)
+
+    def gather_steering_offset(self, rows: IntArray, indexes: IntArray) -> None:
+        """Resampling of the filters ``rows (R,)`` by ``indexes (R, M)``: each particle keeps its steering offset."""
+        if self.steering_offset is not None:
+            self.steering_offset[rows] = np.take_along_axis(self.steering_offset[rows], indexes, axis=1)
+
+    def roughen_steering_offset(self, rows: IntArray, scale: float) -> None:
+        """Roughening of the filters ``rows (R,)``' steering offsets, after their speed scales' (see :func:`jitter_steering_offset`)."""
+        if self.steering_offset is None or scale <= 0 or len(rows) == 0:
+            return
+        draws = resample_kernels.standard_normal(self.rng, np.empty((len(rows), self.n_particles)))
+        jitter_steering_offset(self.steering_offset, rows, scale, self.steering_offset_std, draws)
 
     def roughen_speed_scale(self, rows: IntArray, scale: float) -> None:
         """Roughening of the filters ``rows (R,)``' speed scales, after their poses' (the same draws order everywhere).
