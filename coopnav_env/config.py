@@ -290,7 +290,8 @@ class FilterConfig:
             "paper_min_error_bearing_rad",
         ):
             _positive(f"filter.{name}", getattr(self, name))
-        for name in ("teammate_uncertainty", "teammate_second_order", "update_only_when_moving", "injection", "session_follows_moves"):
+        flags = ("teammate_uncertainty", "teammate_second_order", "update_only_when_moving", "injection", "session_follows_moves")
+        for name in flags:
             _require(isinstance(getattr(self, name), bool), f"filter.{name} must be a bool, got {getattr(self, name)!r}")
         _require(self.likelihood in LIKELIHOODS, f"filter.likelihood must be one of {LIKELIHOODS}, got {self.likelihood!r}")
         _require(self.fusion in FUSION_RULES, f"filter.fusion must be one of {FUSION_RULES}, got {self.fusion!r}")

@@ -121,7 +121,8 @@ def test_extra_range_variance_widens_range_only() -> None:
 
 def test_bearing_curvature_variance_on_a_hand_computed_case() -> None:
     """``s^2 / r^4``: a 0.3 m belief (s = 0.09 m^2) 2 m away adds 0.0081 / 16 rad^2; ranges floored at 0.1 m."""
-    np.testing.assert_allclose(bearing_curvature_variance(np.array([0.09, 0.09]), np.array([2.0, 0.01])), [0.0081 / 16, 0.0081 / 1e-4])
+    variance = bearing_curvature_variance(np.array([0.09, 0.09]), np.array([2.0, 0.01]))
+    np.testing.assert_allclose(variance, [0.0081 / 16, 0.0081 / 1e-4])
 
 
 @pytest.mark.parametrize(("sigma", "distance"), [(0.3, 1.0), (0.5, 1.5), (0.3, 0.9)])

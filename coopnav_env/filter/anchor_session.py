@@ -154,9 +154,10 @@ class AnchorSessions:
         repeated = np.broadcast_to(particles, (k, n_particles, 3))
         simulated_range, simulated_bearing = simulated_range_bearing(repeated, anchors, robot_observes)
         innovation = np.stack([ranges[:, None] - simulated_range, wrap_angle(bearings[:, None] - simulated_bearing)], axis=-1)
-        variance = np.broadcast_to(np.asarray(noise_variance, dtype=np.float64), (k, 2))
+        variance: FloatArray = np.broadcast_to(np.asarray(noise_variance, dtype=np.float64), (k, 2))
         if self.second_order:  # the session's linear model of h in e leaves out its curvature: per-step noise
-            variance = variance + np.stack([np.zeros(k), bearing_curvature_variance(session.anchor_position_var, ranges)], axis=1)
+            curvature = bearing_curvature_variance(np.full(k, session.anchor_position_var), ranges)
+            variance = variance + np.stack([np.zeros(k), curvature], axis=1)
         precision = (1.0 / variance)[:, None, :]  # (k, 1, 2)
         jacobian = anchor_jacobian(
             repeated.reshape(-1, 3), anchors.reshape(-1, 3), np.repeat(robot_observes, n_particles)

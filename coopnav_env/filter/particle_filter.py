@@ -485,7 +485,7 @@ class ParticleFilter:
         self.roughen_steering_offset(selected, scale)
 
     def gather_speed_scale(self, rows: IntArray, indexes: IntArray) -> None:
-        """Resampling of the filters ``rows (R,)`` by ``indexes (R, M)``: each particle keeps its speed scale and steering offset."""
+        """Resampling of the filters ``rows (R,)`` by ``indexes (R, M)``: each particle keeps its speed scale and offset."""
         if self.speed_scale is not None:
             self.speed_scale[rows] = np.take_along_axis(self.speed_scale[rows], indexes, axis=1)
         self.gather_steering_offset(rows, indexes)
@@ -496,7 +496,7 @@ class ParticleFilter:
             self.steering_offset[rows] = np.take_along_axis(self.steering_offset[rows], indexes, axis=1)
 
     def roughen_steering_offset(self, rows: IntArray, scale: float) -> None:
-        """Roughening of the filters ``rows (R,)``' steering offsets, after their speed scales' (see :func:`jitter_steering_offset`)."""
+        """Roughening of the filters ``rows (R,)``' steering offsets, after the speed scales (:func:`jitter_steering_offset`)."""
         if self.steering_offset is None or scale <= 0 or len(rows) == 0:
             return
         draws = resample_kernels.standard_normal(self.rng, np.empty((len(rows), self.n_particles)))
