@@ -29,7 +29,7 @@ from coopnav_env.filter.particle_filter import (
     ParticleFilter,
     fold_speed_scale,
     fold_steering_offset,
-    jitter_speed_scale,
+    jitter_particle_constants,
     kernel_motion,
     mean_kernel,
     predict_kernel,
@@ -375,7 +375,7 @@ class FilterBank:
         clouds += roughening_jitter(clouds, roughening_scale, min_std, None, covariance, draws)
         if scaled:
             prior_std = np.array([filters[e].speed_scale_std for e in env_of.tolist()])
-            jitter_speed_scale(self.speed_scale, chosen, roughening_scale, prior_std, scale_draws)
+            jitter_particle_constants(self.speed_scale, chosen, roughening_scale, prior_std, scale_draws)
         for i, e in enumerate(envs.tolist()):  # each env's steering offsets last, as the filter's own roughen draws them
             if filters[e].steering_offset is not None:
                 filters[e].roughen_steering_offset(chosen[bounds[i] : bounds[i + 1]] - e * self.n_filters, roughening_scale)

@@ -108,17 +108,17 @@ def roughening_jitter(
     return scale * regularization_bandwidth(n_particles) * (draws @ np.swapaxes(factor, -1, -2))
 
 
-def jitter_speed_scale(
-    speed_scale: FloatArray, rows: IntArray, scale: float, prior_std: FloatArray, draws: FloatArray
+def jitter_particle_constants(
+    constants: FloatArray, rows: IntArray, scale: float, prior_std: FloatArray, draws: FloatArray
 ) -> None:
-    """Roughening of the speed scales ``speed_scale[rows]`` by standard normals ``draws (R, M)``, in place.
+    """Roughening of per-particle constants ``constants[rows]`` (speed scales, steering offsets) by ``draws (R, M)``, in place.
 
-    Each row's bandwidth times its scales' spread, floored at a tenth of its ``prior_std (R,)``
-    (:meth:`ParticleFilter.roughen_speed_scale`).
+    Each row's bandwidth times its constants' spread, floored at a tenth of its ``prior_std (R,)``
+    (:meth:`ParticleFilter.roughen_speed_scale`, :meth:`ParticleFilter.roughen_steering_offset`).
     """
-    spread = np.maximum(speed_scale[rows].std(axis=1, keepdims=True), 0.1 * prior_std[:, None])
-    bandwidth = scale * regularization_bandwidth(speed_scale.shape[1])
-    speed_scale[rows] += bandwidth * spread * draws
+    spread = np.maximum(constants[rows].std(axis=1, keepdims=True), 0.1 * prior_std[:, None])
+    bandwidth = scale * regularization_bandwidth(constants.shape[1])
+    constants[rows] += bandwidth * spread * draws
 
 
 def fold_speed_scale(noise: FloatArray, speed_scale: FloatArray, controls: FloatArray, control_std: FloatArray) -> None:
@@ -139,16 +139,6 @@ def fold_steering_offset(noise: FloatArray, steering_offset: FloatArray, control
     """
     std = control_std[:, 1]
     noise[..., 1] += steering_offset / np.where(std > 0, std, 1.0)[:, None]
-
-
-def jitter_steering_offset(offset: FloatArray, rows: IntArray, scale: float, prior_std: float, draws: FloatArray) -> None:
-    """Roughening of the steering offsets ``offset[rows]`` [rad] by standard normals ``draws (R, M)``, in place.
-
-    As :func:`jitter_speed_scale`: the pose kernel's bandwidth times the offsets' spread, floored at a
-    tenth of their prior std.
-    """
-    spread = np.maximum(offset[rows].std(axis=1, keepdims=True), 0.1 * prior_std)
-    offset[rows] += scale * regularization_bandwidth(offset.shape[1]) * spread * draws
 
 
 def speed_scale_gain(controls: FloatArray, control_std: FloatArray) -> FloatArray:
@@ -496,11 +486,11 @@ class ParticleFilter:
             self.steering_offset[rows] = np.take_along_axis(self.steering_offset[rows], indexes, axis=1)
 
     def roughen_steering_offset(self, rows: IntArray, scale: float) -> None:
-        """Roughening of the filters ``rows (R,)``' steering offsets, after the speed scales (:func:`jitter_steering_offset`)."""
+        """Roughening of the filters ``rows (R,)``' steering offsets, after the speed scales (see :meth:`roughen_speed_scale`)."""
         if self.steering_offset is None or scale <= 0 or len(rows) == 0:
             return
         draws = resample_kernels.standard_normal(self.rng, np.empty((len(rows), self.n_particles)))
-        jitter_steering_offset(self.steering_offset, rows, scale, self.steering_offset_std, draws)
+        jitter_particle_constants(self.steering_offset, rows, scale, np.full(len(rows), self.steering_offset_std), draws)
 
     def roughen_speed_scale(self, rows: IntArray, scale: float) -> None:
         """Roughening of the filters ``rows (R,)``' speed scales, after their poses' (the same draws order everywhere).
@@ -510,7 +500,7 @@ class ParticleFilter:
         if self.speed_scale is None or scale <= 0 or len(rows) == 0:
             return
         draws = resample_kernels.standard_normal(self.rng, np.empty((len(rows), self.n_particles)))
-        jitter_speed_scale(self.speed_scale, rows, scale, np.full(len(rows), self.speed_scale_std), draws)
+        jitter_particle_constants(self.speed_scale, rows, scale, np.full(len(rows), self.speed_scale_std), draws)
 
     def estimate(self, min_weight: float = 0.0, rows: IntArray | None = None) -> tuple[FloatArray, FloatArray]:
         """Pose estimate ``(B, 3)`` and covariance ``(B, 3, 3)`` (eq. 4); of filters ``rows (R,)`` only if given."""
