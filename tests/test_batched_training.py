@@ -107,3 +107,24 @@ def test_init_log_std_sets_the_continued_policy_exploration_and_keeps_its_mean(t
     np.testing.assert_array_equal(continued.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
     with pytest.raises(ValueError, match="init_from"):
         make_model("tiny_loop", "guided", 2, seed=0, n_robots=2, batched=True, log_std=-2.0)
+
+
+def test_init_action_mean_starts_a_fresh_policy_at_that_action_whatever_it_observes(tmp_path) -> None:
+    import torch
+
+    small = {"n_robots": 2, "batched": True, "n_steps": 8, "batch_size": 16, "n_epochs": 1}
+    model = make_model("tiny_loop", "guided", 2, seed=0, action_mean=(1.0, -0.25), log_std=-1.5, **small)
+    obs = model.get_env().reset()
+    noisy = obs + np.random.default_rng(0).normal(size=obs.shape).astype(obs.dtype)
+    for observed in (obs, noisy):
+        actions = model.predict(observed, deterministic=True)[0]
+        np.testing.assert_array_equal(actions, np.tile(np.float32([1.0, -0.25]), (len(observed), 1)))
+    torch.testing.assert_close(model.policy.log_std, torch.full((2,), -1.5))
+    model.learn(32)  # the head learns from there
+    assert np.abs(model.policy.action_net.weight.detach().numpy()).max() > 0
+    for bad in [(1.0,), (1.5, 0.0), (math.nan, 0.0)]:
+        with pytest.raises(ValueError, match="action_mean needs 2 finite values"):
+            make_model("tiny_loop", "guided", 2, seed=0, action_mean=bad, **small)
+    model.save(tmp_path / "model.zip")
+    with pytest.raises(ValueError, match="fresh policy"):
+        make_model("tiny_loop", "guided", 2, seed=0, init_from=tmp_path / "model.zip", action_mean=(1.0, 0.0), **small)

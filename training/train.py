@@ -25,6 +25,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
@@ -101,6 +102,7 @@ def make_model(
     batched: bool = False,
     log_std: float | None = None,
     workers: int = 1,
+    action_mean: tuple[float, ...] | None = None,
     **ppo_overrides: Any,
 ) -> PPO:
     """A seeded PPO model on a fresh :class:`MultiAgentVecEnv` (env seeds ``seed .. seed + n_envs - 1``).
@@ -111,11 +113,17 @@ def make_model(
     ``batched`` steps the copies as one task vector env (:class:`training.batched_vec_env.BatchedVecEnv`,
     env seeds ``env_seed(seed, k)``; local critic only), split across ``workers`` processes if > 1 (the same
     numbers, :mod:`coopnav_env.sim.sharded`). ``log_std`` sets the Gaussian policy's log
-    standard deviation of every action component after loading ``init_from`` (a fine-tune that explores
-    less acts closer to its deterministic mean, which the arena scores).
+    standard deviation of every action component, after loading ``init_from`` or on a fresh policy
+    started with ``action_mean`` (a fine-tune that explores less acts closer to its deterministic mean,
+    which the arena scores). ``action_mean`` starts a fresh policy at a fixed action: the action head's
+    weights are zeroed and its bias set, so the untrained policy's mean is exactly that action whatever
+    it observes (guided ``(1, 0)``: the route follower), and PPO learns departures from it
+    (a kickstart from a scripted behaviour, as residual policy learning starts from its base controller).
     """
     if critic not in CRITICS:
         raise ValueError(f"critic must be one of {CRITICS}, got {critic!r}")
+    if init_from is not None and action_mean is not None:
+        raise ValueError("action_mean starts a fresh policy; a model continued with init_from keeps its own")
     torch.set_num_threads(1)
     single_thread_numba()
     task_kwargs = task_arguments(scenario_name, action_mode, n_robots, team, reward, **(task_overrides or {}))
@@ -141,11 +149,33 @@ def make_model(
             with torch.no_grad():
                 model.policy.log_std.fill_(log_std)
         return model
-    if log_std is not None:
-        raise ValueError("log_std applies to a model continued with init_from")
+    if log_std is not None and action_mean is None:
+        raise ValueError("log_std applies to a model continued with init_from or started with action_mean")
     kwargs = {**PPO_DEFAULTS, **{k: v for k, v in ppo_overrides.items() if v is not None}}
     policy: Any = CentralCriticPolicy if central else "MlpPolicy"
-    return PPO(policy, venv, seed=seed, verbose=0, device="cpu", tensorboard_log=tensorboard_log, **kwargs)
+    model = PPO(policy, venv, seed=seed, verbose=0, device="cpu", tensorboard_log=tensorboard_log, **kwargs)
+    if action_mean is not None:
+        start_at_action(model, action_mean, log_std)
+    return model
+
+
+def start_at_action(model: PPO, action_mean: tuple[float, ...], log_std: float | None = None) -> None:
+    """Make a fresh Gaussian policy's mean ``action_mean`` for every observation (and its log std ``log_std``).
+
+    Raises:
+        ValueError: if ``action_mean`` does not have one finite value per action component in [-1, 1].
+    """
+    head = model.policy.action_net
+    assert isinstance(head, torch.nn.Linear)  # SB3's Gaussian head for a Box action space
+    size = head.out_features
+    values = np.asarray(action_mean, dtype=np.float64)
+    if values.shape != (size,) or not np.all(np.isfinite(values)) or np.any(np.abs(values) > 1):
+        raise ValueError(f"action_mean needs {size} finite values in [-1, 1] (one per action component), got {action_mean!r}")
+    with torch.no_grad():
+        head.weight.zero_()
+        head.bias.copy_(torch.as_tensor(values, dtype=head.bias.dtype))
+        if log_std is not None:
+            model.policy.log_std.fill_(log_std)
 
 
 def code_version() -> dict[str, str | None]:
@@ -182,6 +212,7 @@ def metadata(args: argparse.Namespace, model: PPO, seconds: float) -> dict[str, 
         "training_reward": dataclasses.asdict(RewardConfig(error_weight_per_m=args.error_weight)),
         "init_from": None if args.init_from is None else str(args.init_from),
         "init_log_std": args.init_log_std,
+        "init_action_mean": args.init_action_mean,
         # The rollout size and minibatch the run used (``--n-steps`` overrides the default).
         "ppo": {**{k: v for k, v in PPO_DEFAULTS.items() if k != "policy_kwargs"},
                 "n_steps": int(model.n_steps), "batch_size": int(model.batch_size), "gamma": float(model.gamma)},
@@ -237,7 +268,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--error-weight", type=float, default=default_weight, help="training reward only [1/m/step]")
     parser.add_argument("--init-from", type=Path, default=None, help="continue from this model.zip")
     parser.add_argument("--init-log-std", type=float, default=None,
-                        help="with --init-from: set the policy's log standard deviation (less exploration)")
+                        help="with --init-from or --init-action-mean: set the policy's log standard deviation")
+    parser.add_argument("--init-action-mean", type=float, nargs="+", default=None,
+                        help="start a fresh policy at this action for every observation (guided 1 0: the route follower)")
     parser.add_argument("--n-steps", type=int, default=PPO_DEFAULTS["n_steps"], help="PPO rollout steps per slot")
     parser.add_argument("--gamma", type=float, default=None,
                         help=f"PPO discount (default {PPO_DEFAULTS['gamma']}; with --init-from: the saved model's)")
@@ -248,6 +281,7 @@ def main(argv: list[str] | None = None) -> None:
         args.scenario, args.action_mode, args.n_envs, args.seed, args.n_robots, args.team, args.subprocess,
         str(args.out / "tb"), reward, args.init_from, critic=args.critic, normalize=args.normalize,
         task_overrides=model_task_kwargs(args), batched=args.batched, log_std=args.init_log_std, workers=args.workers,
+        action_mean=None if args.init_action_mean is None else tuple(args.init_action_mean),
         n_steps=args.n_steps, batch_size=min(PPO_DEFAULTS["batch_size"], args.n_steps * args.n_envs), gamma=args.gamma,
     )
     venv = model.get_env()
