@@ -1,4 +1,7 @@
-"""Every committed model (``models/*/model.zip``) loads, fits the task its ``model.json`` names, acts, and keeps its seeds held out."""
+"""Every committed model (``models/*/model.zip``) loads, fits the task its ``model.json`` names and acts.
+
+Its arena seeds are held out from training and selection.
+"""
 
 from __future__ import annotations
 
