@@ -351,7 +351,7 @@ class FilterBank:
             own_rows, own_indexes = chosen[part] - e * self.n_filters, indexes[part]
             followed[e] = (own_rows, own_indexes)
             if not scaled:
-                filters[e].gather_speed_scale(own_rows, own_indexes)
+                filters[e].gather_particle_constants(own_rows, own_indexes)
             else:
                 filters[e].gather_steering_offset(own_rows, own_indexes)
         if roughening_scale <= 0:

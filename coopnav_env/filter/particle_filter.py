@@ -413,7 +413,7 @@ class ParticleFilter:
             else:
                 indexes = self.resample_fn(weights, self.rng)
                 self.particles[chosen] = np.take_along_axis(self.particles[chosen], indexes[..., None], axis=1)
-            self.gather_speed_scale(chosen, indexes)
+            self.gather_particle_constants(chosen, indexes)
             self.log_weights[chosen] = -np.log(self.n_particles)
             self._ess = None
             self.last_resample = (chosen, indexes)
@@ -474,8 +474,11 @@ class ParticleFilter:
         self.roughen_speed_scale(selected, scale)
         self.roughen_steering_offset(selected, scale)
 
-    def gather_speed_scale(self, rows: IntArray, indexes: IntArray) -> None:
-        """Resampling of the filters ``rows (R,)`` by ``indexes (R, M)``: each particle keeps its speed scale and offset."""
+    def gather_particle_constants(self, rows: IntArray, indexes: IntArray) -> None:
+        """Resampling of the filters ``rows (R,)`` by ``indexes (R, M)``: each particle keeps its speed scale and offset.
+
+        Both per-particle constants (speed scale, steering offset) follow their particles.
+        """
         if self.speed_scale is not None:
             self.speed_scale[rows] = np.take_along_axis(self.speed_scale[rows], indexes, axis=1)
         self.gather_steering_offset(rows, indexes)
