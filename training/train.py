@@ -145,22 +145,22 @@ def make_model(
         changed = {"gamma": ppo_overrides["gamma"]} if ppo_overrides.get("gamma") is not None else {}
         model = PPO.load(init_from, env=venv, device="cpu", tensorboard_log=tensorboard_log, seed=seed, **changed)
         model.set_random_seed(seed)
-        if log_std is not None:
-            with torch.no_grad():
-                model.policy.log_std.fill_(log_std)
-        return model
-    if log_std is not None and action_mean is None:
-        raise ValueError("log_std applies to a model continued with init_from or started with action_mean")
-    kwargs = {**PPO_DEFAULTS, **{k: v for k, v in ppo_overrides.items() if v is not None}}
-    policy: Any = CentralCriticPolicy if central else "MlpPolicy"
-    model = PPO(policy, venv, seed=seed, verbose=0, device="cpu", tensorboard_log=tensorboard_log, **kwargs)
-    if action_mean is not None:
-        start_at_action(model, action_mean, log_std)
+    else:
+        if log_std is not None and action_mean is None:
+            raise ValueError("log_std applies to a model continued with init_from or started with action_mean")
+        kwargs = {**PPO_DEFAULTS, **{k: v for k, v in ppo_overrides.items() if v is not None}}
+        policy: Any = CentralCriticPolicy if central else "MlpPolicy"
+        model = PPO(policy, venv, seed=seed, verbose=0, device="cpu", tensorboard_log=tensorboard_log, **kwargs)
+        if action_mean is not None:
+            start_at_action(model, action_mean)
+    if log_std is not None:
+        with torch.no_grad():
+            model.policy.log_std.fill_(log_std)
     return model
 
 
-def start_at_action(model: PPO, action_mean: tuple[float, ...], log_std: float | None = None) -> None:
-    """Make a fresh Gaussian policy's mean ``action_mean`` for every observation (and its log std ``log_std``).
+def start_at_action(model: PPO, action_mean: tuple[float, ...]) -> None:
+    """Make a fresh Gaussian policy's mean ``action_mean`` for every observation.
 
     Raises:
         ValueError: if ``action_mean`` does not have one finite value per action component in [-1, 1].
@@ -174,8 +174,6 @@ def start_at_action(model: PPO, action_mean: tuple[float, ...], log_std: float |
     with torch.no_grad():
         head.weight.zero_()
         head.bias.copy_(torch.as_tensor(values, dtype=head.bias.dtype))
-        if log_std is not None:
-            model.policy.log_std.fill_(log_std)
 
 
 def code_version() -> dict[str, str | None]:
