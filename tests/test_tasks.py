@@ -189,3 +189,27 @@ def test_single_agent_learner_may_hold() -> None:
     obs, _ = env.reset(seed=0)
     obs, *_ = env.step(np.array([1.0, 0.0, 1.0]))
     assert obs[env.task.observation_layout.slices["hold"]][0] == 1.0
+
+
+def test_error_reference_shifts_every_step_by_weight_times_reference_and_bad_weights_are_named() -> None:
+    from coopnav_env import RewardConfig
+
+    def rewards(reward: RewardConfig) -> tuple[np.ndarray, list[float]]:
+        env = tiny_loop_v0.parallel_env(n_robots=2, action_mode="direct", max_cycles=40, reward=reward, **FAST)
+        env.reset(seed=3)
+        rng = np.random.default_rng(3)
+        steps, errors = [], []
+        while env.agents:
+            _, r, _, _, infos = env.step({a: rng.uniform(-1, 1, 2) for a in env.agents})
+            steps.append([r[a] for a in sorted(r)])
+            errors.extend(infos[a]["position_error"] for a in sorted(infos))
+        return np.array(steps), errors
+
+    base, errors = rewards(RewardConfig(error_weight_per_m=0.4))
+    shifted, same_errors = rewards(RewardConfig(error_weight_per_m=0.4, error_reference_m=0.25))
+    assert errors == same_errors and base.shape == (40, 2)  # the shaping changes the reward, not the episode
+    np.testing.assert_allclose(shifted - base, 0.4 * 0.25, rtol=0, atol=1e-12)
+    assert RewardConfig().error_reference_m == 0.0  # the competition reward has no reference
+    for bad in ({"error_reference_m": -0.1}, {"error_weight_per_m": float("nan")}, {"laps_required": 0}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            RewardConfig(**bad)

@@ -207,7 +207,7 @@ def metadata(args: argparse.Namespace, model: PPO, seconds: float) -> dict[str, 
         "validation_seeds": [],  # seeds a selection among checkpoints used (training.arena refuses them too)
         "timesteps": int(model.num_timesteps),
         "wall_time_s": round(seconds, 1),
-        "training_reward": dataclasses.asdict(RewardConfig(error_weight_per_m=args.error_weight)),
+        "training_reward": dataclasses.asdict(training_reward(args)),
         "init_from": None if args.init_from is None else str(args.init_from),
         "init_log_std": args.init_log_std,
         "init_action_mean": args.init_action_mean,
@@ -216,6 +216,11 @@ def metadata(args: argparse.Namespace, model: PPO, seconds: float) -> dict[str, 
                 "n_steps": int(model.n_steps), "batch_size": int(model.batch_size), "gamma": float(model.gamma)},
         "code_version": code_version(),
     }
+
+
+def training_reward(args: argparse.Namespace) -> RewardConfig:
+    """The reward PPO trains on: the competition's with ``--error-weight`` and ``--error-reference``."""
+    return RewardConfig(error_weight_per_m=args.error_weight, error_reference_m=args.error_reference)
 
 
 def train_reset_seeds(args: argparse.Namespace) -> list[int]:
@@ -264,6 +269,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--no-progress-bar", action="store_true")
     default_weight = RewardConfig.error_weight_per_m
     parser.add_argument("--error-weight", type=float, default=default_weight, help="training reward only [1/m/step]")
+    parser.add_argument("--error-reference", type=float, default=0.0,
+                        help="training reward only: the error term counts error above this [m] (see RewardConfig)")
     parser.add_argument("--init-from", type=Path, default=None, help="continue from this model.zip")
     parser.add_argument("--init-log-std", type=float, default=None,
                         help="with --init-from or --init-action-mean: set the policy's log standard deviation")
@@ -274,7 +281,7 @@ def main(argv: list[str] | None = None) -> None:
                         help=f"PPO discount (default {PPO_DEFAULTS['gamma']}; with --init-from: the saved model's)")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
-    reward = RewardConfig(error_weight_per_m=args.error_weight)
+    reward = training_reward(args)
     model = make_model(
         args.scenario, args.action_mode, args.n_envs, args.seed, args.n_robots, args.team, args.subprocess,
         str(args.out / "tb"), reward, args.init_from, critic=args.critic, normalize=args.normalize,

@@ -54,14 +54,31 @@ RELEASE_FRACTION = 1.0 / 3.0
 
 @dataclass(frozen=True)
 class RewardConfig:
-    """Weights of the competition reward (see :mod:`coopnav_env.tasks.task_env`)."""
+    """Weights of the competition reward (see :mod:`coopnav_env.tasks.task_env`).
+
+    ``error_reference_m`` [m] is for training rewards only (the competition's is 0): the error term becomes
+    ``-error_weight_per_m * (error - error_reference_m)``. Summed over an episode of T steps that is
+    ``-w * T * (mean error - reference)``, so a larger weight no longer pays for finishing sooner (with a reference of
+    0 every step costs error, and a faster team saves steps, not error); near the team's typical error the term ranks
+    episodes by their mean error.
+    """
 
     error_weight_per_m: float = 0.1  # per step and metre of position error
+    error_reference_m: float = 0.0  # error the error term is measured from [m]
     progress_weight_per_m: float = 1.0  # per metre of route progress
     loop_bonus: float = 20.0  # once per robot, when it closes its route
     unfinished_weight_per_m: float = 5.0  # at truncation, per metre of required route left undone
     collision_penalty: float = 1.0  # per new collision
     laps_required: int = 1
+
+    def __post_init__(self) -> None:
+        for name in ("error_weight_per_m", "error_reference_m", "progress_weight_per_m", "loop_bonus",
+                     "unfinished_weight_per_m", "collision_penalty"):
+            value = getattr(self, name)
+            if not math.isfinite(value) or value < 0.0:
+                raise ValueError(f"RewardConfig.{name} must be finite and >= 0, got {value!r}")
+        if self.laps_required < 1:
+            raise ValueError(f"RewardConfig.laps_required must be >= 1, got {self.laps_required!r}")
 
 
 def _decode_pose(row: Float32Array, pos: int, head: int, half_w: np.float32, half_h: np.float32) -> tuple[float, float, float]:
@@ -314,7 +331,7 @@ class BatchTask:
         self.t += 1
         new_collisions = collisions - self.collisions
         self.collisions = np.array(collisions, dtype=np.int64)
-        r = -w.error_weight_per_m * position_error - w.collision_penalty * new_collisions
+        r = -w.error_weight_per_m * (position_error - w.error_reference_m) - w.collision_penalty * new_collisions
         before = np.minimum(self.track_total, self.cap_m)
         delta = np.empty(self.track_s.size)
         track_batch(np.ascontiguousarray(true_xy, dtype=np.float64).reshape(-1, 2), self.track_s.reshape(-1),
