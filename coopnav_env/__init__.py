@@ -38,7 +38,7 @@ from coopnav_env.tasks import registry as _task_registry
 from coopnav_env.tasks.episode import Controller, Trace, load_obstacles, run_episode
 from coopnav_env.tasks.registry import TASKS
 from coopnav_env.tasks.scenarios import SCENARIOS, Scenario, get_scenario
-from coopnav_env.tasks.single_agent import ConstantController, SingleAgentTaskEnv, route_follower, still
+from coopnav_env.tasks.single_agent import ConstantController, InsideFollower, SingleAgentTaskEnv, route_follower, still
 from coopnav_env.tasks.task_env import ACTION_MODES, TASK_INFO_KEYS, CoopNavTaskEnv, RewardConfig
 from coopnav_env.tasks.teams import PROPAGATOR_ROLES, TEAMS, Team, make_team
 
@@ -59,6 +59,7 @@ __all__ = [
     "CoopNavTaskEnv",
     "EnvConfig",
     "FloatArray",
+    "InsideFollower",
     "NavigationGains",
     "ObservationLayout",
     "ObservationView",

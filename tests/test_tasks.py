@@ -213,3 +213,44 @@ def test_error_reference_shifts_every_step_by_weight_times_reference_and_bad_wei
     for bad in ({"error_reference_m": -0.1}, {"error_weight_per_m": float("nan")}, {"laps_required": 0}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             RewardConfig(**bad)
+
+
+def test_max_offset_scales_the_lateral_offset_and_impossible_offsets_are_named() -> None:
+    def settled_offset(max_offset_m: float) -> float:
+        # A lone robot asking for the full left offset: its true distance from the route once it has settled.
+        env = short_loop_v0.parallel_env(team="single", action_mode="guided", max_offset_m=max_offset_m, **FAST)
+        env.reset(seed=5)
+        path = env.team.paths[0]
+        distances = []
+        for step in range(150):
+            _, _, _, _, infos = env.step({"robot_0": np.array([1.0, 1.0])})
+            if step >= 100:
+                distances.append(float(path.distance_to(np.asarray(infos["robot_0"]["true_pose"][:2]))[0]))
+        return float(np.median(distances))
+
+    near, far = settled_offset(1.0), settled_offset(2.0)
+    assert 0.6 < near < 1.4 and 1.5 < far < 2.5 and far > near + 0.6, (near, far)
+    for bad in (0.0, 2.5, float("nan")):
+        with pytest.raises(ValueError, match="max_offset_m"):
+            short_loop_v0.parallel_env(max_offset_m=bad, **FAST)
+
+
+def test_inside_follower_drives_inside_the_loop_and_asks_for_its_offset() -> None:
+    from training.policies import make_controller
+
+    def mean_distance_to_centre(spec: str, clockwise: bool) -> float:
+        controller = make_controller(spec)
+        task = short_loop_v0.parallel_env(team="single", clockwise=clockwise, **getattr(controller, "task_kwargs", {}),
+                                          **FAST)
+        trace = run_episode(task, controller, 11, max_steps=300)
+        centre = task.team.paths[0].points.mean(axis=0)
+        return float(np.mean(np.hypot(*(np.array(trace.true_poses)[:, 0, :2] - centre).T)))
+
+    assert make_controller("inside_follower:2").task_kwargs == {"max_offset_m": 2.0}
+    for clockwise in (False, True):  # the inside is the left on anti-clockwise routes, the right on clockwise ones
+        on_route = mean_distance_to_centre("route_follower", clockwise)
+        assert mean_distance_to_centre("inside_follower:2", clockwise) < on_route - 1.0
+        assert mean_distance_to_centre("inside_follower:1", clockwise) < on_route - 0.4
+    with pytest.raises(ValueError, match="clockwise"):  # a built Team keeps its direction: not silently ignored
+        coopnav_env.CoopNavTaskEnv("short_loop", team=coopnav_env.make_team("single", coopnav_env.get_scenario("short_loop")),
+                                   clockwise=True)

@@ -238,6 +238,8 @@ def model_task_kwargs(args: argparse.Namespace) -> dict[str, Any]:
         overrides.update(min_hold_s=args.min_hold_s, hold_threshold=args.hold_threshold)
     if args.max_wait_s is not None:  # the rule the policy acts under: the arena must apply it too
         overrides["max_wait_s"] = args.max_wait_s
+    if args.max_offset_m is not None:  # what a_offset = 1 means: part of the action the policy learned
+        overrides["max_offset_m"] = args.max_offset_m
     if args.update_only_when_moving:  # part of the team: a holding robot's belief stays put
         overrides["filter"] = {"update_only_when_moving": True}
     return overrides
@@ -255,6 +257,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--hold-threshold", type=float, default=HOLD_THRESHOLD, help="guided_hold: a_hold above this holds")
     parser.add_argument("--max-wait-s", type=float, default=None,
                         help="guided modes: longest standstill of a robot [s], then it drives for --min-hold-s")
+    parser.add_argument("--max-offset-m", type=float, default=None,
+                        help="guided modes: lateral offset from the route at a_offset = 1 [m] (default: the task's 1 m)")
     parser.add_argument("--update-only-when-moving", action="store_true",
                         help="filters reweight only while their robot moves (a held beacon's belief stays put)")
     parser.add_argument("--timesteps", type=int, default=50_000, help="agent-steps (all slots) to train")

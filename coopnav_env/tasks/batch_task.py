@@ -46,7 +46,7 @@ MAX_ACTION = max(ACTION_SIZES.values())
 LAP_FRACTION = 0.95  # credited progress that closes a lap: leaves room for detours around obstacles
 ROUTE_CORRIDOR_M = 2.5  # progress counts within this distance of the route [m]
 CROSS_TRACK_SCALE_M = 3.0  # the cross-track feature saturates at this distance [m]
-MAX_OFFSET_M = 1.0  # lateral offset at a_offset = 1 [m]
+MAX_OFFSET_M = 1.0  # default lateral offset at a_offset = 1 [m] (the task's max_offset_m)
 # After a longest standstill W a robot drives at full speed for RELEASE_FRACTION * W: a policy that stops whenever
 # it may still drives a quarter of the time, one loop in the budget of four loop times (tasks.teams).
 RELEASE_FRACTION = 1.0 / 3.0
@@ -96,7 +96,7 @@ def _commands(raw: Float32Array, actions: FloatArray, modes: NDArray[np.int64], 
               closed: NDArray[np.bool_], params: FloatArray, cos_a: FloatArray, sin_a: FloatArray, forward: FloatArray,
               front: NDArray[np.bool_], layout: NDArray[np.int64], half_w: np.float32, half_h: np.float32,
               range_max: float, min_hold_steps: int, hold_threshold: float, max_wait_steps: int,
-              release_steps: int, direct: FloatArray) -> None:
+              release_steps: int, max_offset: float, direct: FloatArray) -> None:
     # Guided actions of the active robots -> direct [speed, steering] (see tasks.guided); direct mode passes through.
     # max_wait_steps > 0 caps a standstill (hold or stop): after that many steps the robot drives at full speed
     # for release_steps (release_left), whatever it asks, and may then stop again.
@@ -128,7 +128,7 @@ def _commands(raw: Float32Array, actions: FloatArray, modes: NDArray[np.int64], 
                 if wait[e, i] >= max_wait_steps:  # the longest standstill: this step is its last
                     wait[e, i] = 0
                     release_left[e, i] = release_steps
-            offset = a1 * MAX_OFFSET_M
+            offset = a1 * max_offset
             row = raw[e, i]
             x, y, theta = _decode_pose(row, pos, head, half_w, half_h)
             for j in range(n_rays):
@@ -211,7 +211,7 @@ class BatchTask:
 
     def __init__(self, paths: Sequence[Path], required: Sequence[bool], config: EnvConfig, layout: ObservationLayout,
                  n_envs: int, reward: RewardConfig, observation_version: int, min_hold_s: float, hold_threshold: float,
-                 max_wait_s: float | None = None) -> None:
+                 max_wait_s: float | None = None, max_offset_m: float = MAX_OFFSET_M) -> None:
         if not (math.isfinite(min_hold_s) and min_hold_s > 0):
             raise ValueError(f"min_hold_s must be > 0 [s], got {min_hold_s!r}")
         if max_wait_s is not None and not (math.isfinite(max_wait_s) and max_wait_s >= min_hold_s):
@@ -219,6 +219,9 @@ class BatchTask:
                              f"got {max_wait_s!r}")
         if not -1.0 <= hold_threshold < 1.0:
             raise ValueError(f"hold_threshold must be in [-1, 1), got {hold_threshold!r}")
+        if not (math.isfinite(max_offset_m) and 0.0 < max_offset_m < ROUTE_CORRIDOR_M):
+            raise ValueError(f"max_offset_m must be in (0, {ROUTE_CORRIDOR_M}) [m] (progress counts only inside the "
+                             f"route's corridor), got {max_offset_m!r}")
         n = len(paths)
         unique: list[Path] = []
         for path in paths:
@@ -246,6 +249,7 @@ class BatchTask:
         self.hold_threshold = hold_threshold
         self.max_wait_steps = 0 if max_wait_s is None else max(math.ceil(max_wait_s / config.dt_s - 1e-9), 1)
         self.release_steps = math.ceil(RELEASE_FRACTION * self.max_wait_steps - 1e-9)
+        self.max_offset_m = float(max_offset_m)
         self.cap_m = reward.laps_required * LAP_FRACTION * self.lengths
         self.n_envs = n_envs
         shape = (n_envs, n)
@@ -306,7 +310,7 @@ class BatchTask:
                   self.path_index,
                   *self._packed, self._params, self._rays.cos, self._rays.sin, self._rays.forward, self._rays.front,
                   self._layout, self._half[0], self._half[1], self._range_max, self.min_hold_steps, self.hold_threshold,
-                  self.max_wait_steps, self.release_steps, direct)
+                  self.max_wait_steps, self.release_steps, self.max_offset_m, direct)
         return direct
 
     def set_broadcast(self, direct: FloatArray) -> None:

@@ -33,6 +33,30 @@ class ConstantController:
         return {a: self._action.copy() for a in env.agents}
 
 
+class InsideFollower:
+    """Every robot at full speed along its route, ``offset_m`` [m] towards the inside of its loop (guided mode).
+
+    A reference for learned teams whose task allows offsets beyond 1 m (``max_offset_m``, which
+    :attr:`task_kwargs` asks the arena for): how much of their accuracy the shorter, beacon-side line gives by
+    itself. The inside is the left of the direction of travel on an anti-clockwise route, the right on a
+    clockwise one (each robot's own route).
+    """
+
+    action_mode = "guided"
+
+    def __init__(self, offset_m: float) -> None:
+        self.name = f"inside_follower:{offset_m:g}"
+        self.task_kwargs = {"max_offset_m": float(offset_m)}
+        self._sides: dict[str, float] = {}
+
+    def reset(self, env: Any, seed: int, observations: dict[str, np.ndarray]) -> None:
+        paths = env.team.paths
+        self._sides = {a: 1.0 if paths[i].signed_area() > 0 else -1.0 for i, a in enumerate(env.possible_agents)}
+
+    def act(self, env: Any, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        return {a: np.array([1.0, self._sides[a]]) for a in env.agents}
+
+
 def route_follower() -> ConstantController:
     """Guided ``[1, 0]``: full speed along the route, no offset."""
     return ConstantController("route_follower", (1.0, 0.0), "guided")

@@ -33,7 +33,7 @@ from coopnav_env.filter.localization import CooperativeLocalizer
 from coopnav_env.sim.env import INFO_KEYS, CoopNavEnv
 from coopnav_env.sim.observation import ObservationLayout
 from coopnav_env.sim.rendering import ReferencePaths
-from coopnav_env.tasks.batch_task import BatchTask, RewardConfig
+from coopnav_env.tasks.batch_task import MAX_OFFSET_M, BatchTask, RewardConfig
 from coopnav_env.tasks.guided import (
     GUIDED_MODES,
     HOLD_THRESHOLD,
@@ -79,6 +79,8 @@ class CoopNavTaskEnv(ParallelEnv):  # type: ignore[misc]
         hold_threshold: ``a_hold`` above this starts a hold.
         max_wait_s: guided modes: longest standstill of a robot [s] (hold or stop), then it drives at full
             speed for a third of it (``batch_task.RELEASE_FRACTION``); None (default): no limit.
+        max_offset_m: guided modes: the lateral offset from the route at ``a_offset = 1`` [m] (default 1),
+            below the route corridor's 2.5 m.
         **overrides: env config entries and sections (``filter={...}``, ``dt_s``, ...) over the team's.
     """
 
@@ -98,18 +100,22 @@ class CoopNavTaskEnv(ParallelEnv):  # type: ignore[misc]
         min_hold_s: float = MIN_HOLD_S,
         hold_threshold: float = HOLD_THRESHOLD,
         max_wait_s: float | None = None,
+        max_offset_m: float = MAX_OFFSET_M,
         **overrides: Any,
     ) -> None:
         if action_mode not in ACTION_MODES:
             raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}")
         world = get_scenario(scenario, clockwise=clockwise) if isinstance(scenario, str) else scenario
+        if isinstance(team, Team) and clockwise and not team.scenario.clockwise:
+            raise ValueError(f"clockwise=True with team {team.name!r}, whose paths were built anti-clockwise: pass the "
+                             "team's name, or build the Team on get_scenario(..., clockwise=True)")
         self.team = team if isinstance(team, Team) else make_team(team, world, n_robots)
         if n_robots is not None and n_robots != self.team.n_robots:
             raise ValueError(f"team {self.team.name!r} has {self.team.n_robots} robots, got n_robots={n_robots}")
         self.metadata = {**self.metadata, "name": name or f"{world.name}_v0"}
         self.action_mode = action_mode
         self.observation_version = observation_version
-        self._hold = (min_hold_s, hold_threshold, max_wait_s)
+        self._guided_options = (min_hold_s, hold_threshold, max_wait_s, max_offset_m)
         self.reward = reward or RewardConfig()
         self.render_mode = render_mode
         self._overrides = {**overrides, "render_mode": render_mode}
@@ -166,7 +172,7 @@ class CoopNavTaskEnv(ParallelEnv):  # type: ignore[misc]
         if old is not None:  # the arena is the same for every seed: keep the window or surface
             self.env._renderer, old._renderer = old._renderer, None
         self.core = BatchTask(self.team.paths, self.team.required, self.env.config, self.env.observation_layout, 1,
-                              self.reward, self.observation_version, *self._hold)
+                              self.reward, self.observation_version, *self._guided_options)
         """The task's arrays: this env is the batch of one of the vector task env's logic."""
 
     # -- episode -----------------------------------------------------------

@@ -74,7 +74,7 @@ class VectorCoopNavTaskEnv:
         self._config: EnvConfig = template.config
         self.engine = BatchEngine(self._config, n_envs)
         self.core = BatchTask(self.team.paths, self.team.required, self._config, template.env.observation_layout, n_envs,
-                              template.reward, template.observation_version, *template._hold)
+                              template.reward, template.observation_version, *template._guided_options)
         self._low: Float32Array = self.single_observation_space.low.astype(np.float32)
         self._high: Float32Array = self.single_observation_space.high.astype(np.float32)
         self._seed_streams = [np.random.default_rng() for _ in range(n_envs)]
