@@ -234,6 +234,12 @@ class FilterConfig:
     # "session": particles moved outside the motion model (roughening, widening) take their session sums along as a
     # rigid motion of their path and anchor hypothesis (filter.anchor_session); False (the presets) keeps the parent's
     session_follows_moves: bool = False
+    # "adaptive"/"session": a link between two beliefs also fades with the independent (beacon-only) updates of
+    # either robot, not only with the growth of their spreads (filter.provenance; docs/experiments.md round 14)
+    links_fade_with_updates: bool = False
+    # "session": a session on a teammate whose belief shares no information with the robot's multiplies (no
+    # intersection with the prior), the exact rule for independent beliefs (filter.anchor_session)
+    unlinked_sessions_multiply: bool = False
     teammate_samples: int = 32  # "belief": teammate particles drawn by weight as kernel centres
     teammate_reuse_distance_m: float = 0.0  # same pair fused again only after this much travel (0: every step)
     teammate_reuse_decay: float = 1.0  # "belief": fusing a mate that absorbed my belief k times: decay**k (1: none)
@@ -290,7 +296,8 @@ class FilterConfig:
             "paper_min_error_bearing_rad",
         ):
             _positive(f"filter.{name}", getattr(self, name))
-        flags = ("teammate_uncertainty", "teammate_second_order", "update_only_when_moving", "injection", "session_follows_moves")
+        flags = ("teammate_uncertainty", "teammate_second_order", "update_only_when_moving", "injection", "session_follows_moves",
+                 "links_fade_with_updates", "unlinked_sessions_multiply")
         for name in flags:
             _require(isinstance(getattr(self, name), bool), f"filter.{name} must be a bool, got {getattr(self, name)!r}")
         _require(self.likelihood in LIKELIHOODS, f"filter.likelihood must be one of {LIKELIHOODS}, got {self.likelihood!r}")
@@ -325,6 +332,15 @@ class FilterConfig:
         _require(
             not (self.injection and self.likelihood == "paper"),
             "filter.injection needs likelihood='gaussian': the paper's likelihood is not a density",
+        )
+        _require(
+            not self.links_fade_with_updates or self.teammate_combination in ("adaptive", "session"),
+            "filter.links_fade_with_updates ends links between beliefs, which only teammate_combination 'adaptive' or"
+            f" 'session' keeps, got {self.teammate_combination!r}",
+        )
+        _require(
+            not self.unlinked_sessions_multiply or self.teammate_combination == "session",
+            f"filter.unlinked_sessions_multiply needs teammate_combination='session', got {self.teammate_combination!r}",
         )
         _require(
             self.teammate_combination != "session" or self.likelihood == "gaussian",

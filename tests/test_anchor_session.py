@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from coopnav_env.config import ConfigError, FilterConfig
-from coopnav_env.filter.anchor_session import AnchorSessions, anchor_jacobian
+from coopnav_env.filter.anchor_session import SESSION_PRIOR_WEIGHT, AnchorSessions, StationaryAnchors, anchor_jacobian
 from coopnav_env.filter.kinematics import BicycleModel, wrap_angle
 from coopnav_env.filter.likelihood import simulated_range_bearing
 from coopnav_env.filter.localization import CooperativeLocalizer
@@ -313,3 +313,33 @@ def test_roughening_inside_a_followed_session_does_not_pull_the_robot_off_its_te
     assert np.mean(followed) < 0.1
     stale = [_drive_past_a_standing_teammate("session", 120, 1.0, seed, follow=False)[2] for seed in range(3)]
     assert np.mean(stale) > 0.15
+
+
+@pytest.mark.parametrize(("multiply_unlinked", "linked", "multiplied"),
+                         [(True, False, True), (True, True, False), (False, False, False)])
+def test_a_session_on_an_independent_teammate_multiplies_with_unlinked_sessions_multiply(
+        multiply_unlinked: bool, linked: bool, multiplied: bool) -> None:
+    """Independent beliefs: the session times the prior (exact); linked ones, or the option off: intersection."""
+    rng = np.random.default_rng(4)
+    particles = np.concatenate([rng.normal([0.0, 0.0, 0.0], [0.3, 0.3, 0.05], (1, 200, 3)),
+                                rng.normal([3.0, 0.0, 0.0], [0.2, 0.2, 0.05], (1, 200, 3))])
+    weights = np.full((2, 200), 1.0 / 200)
+    covariance = np.array([np.diag([0.09, 0.09, 0.0025]), np.diag([0.04, 0.04, 0.0025])])
+    noise = np.array([0.1**2, 0.04**2])
+    anchor = np.array([3.0, 0.0, 0.0])
+    observes = np.array([True])
+    ranges, bearings = simulated_range_bearing(np.zeros((1, 3)), anchor[None], observes)
+    terms = (np.array([0]), np.array([1]), observes, ranges.ravel(), bearings.ravel())
+    anchors = StationaryAnchors(2, multiply_unlinked=multiply_unlinked)
+    prior = particles.copy()
+    total = anchors.log_likelihood(particles, weights, terms, anchor[None], covariance, noise,
+                                   lambda a, b: np.full(len(a), linked))
+    alone = AnchorSessions().increment(0, 1, 0, particles[0], anchor, covariance[1], observes, ranges.ravel(),
+                                       bearings.ravel(), noise)
+    if multiplied:
+        np.testing.assert_array_equal(particles, prior)  # no widened prior
+        np.testing.assert_allclose(total[0], alone, rtol=1e-12)
+    else:
+        spread, before = np.std(particles[0, :, :2], axis=0), np.std(prior[0, :, :2], axis=0)
+        np.testing.assert_allclose(spread, before * np.sqrt(2.0), rtol=1e-9)  # the prior widened by 1 / sqrt(w)
+        np.testing.assert_allclose(total[0], (1.0 - SESSION_PRIOR_WEIGHT) * alone, rtol=1e-12)

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
+from coopnav_env.config import ConfigError, FilterConfig
 from coopnav_env.filter.provenance import SharedInformation
 
 
@@ -78,3 +80,44 @@ def test_intersection_needs_the_point_estimate_and_names_the_conflict() -> None:
     with pytest.raises(ConfigError, match="teammate_combination must be one of"):
         FilterConfig(teammate_combination="average")
     assert FilterConfig(teammate_fusion="belief", teammate_combination="product").teammate_fusion == "belief"
+
+
+def test_beacon_only_updates_fade_a_link_by_the_correlation_they_leave() -> None:
+    # Spreads never grow: the spread rule keeps the link for good. Each of robot 1's beacon-only updates
+    # (predicted spread 1.25x the updated one) leaves 1 / 1.25^2 = 0.64 of its variance the link's error, robot
+    # 0's share stays 1: s_0 s_1 = 0.64^n falls to 1 / 4 or below at the fourth update (0.64^3 = 0.262).
+    cov = covariances(0.5, 0.5)
+    query = (np.array([0]), np.array([1]))
+    fading, spread_only = SharedInformation(2, fade_with_updates=True), SharedInformation(2)
+    for info in (fading, spread_only):
+        info.record(np.array([0]), np.array([1]), cov)
+    for update in range(1, 6):
+        for info in (fading, spread_only):
+            info.add_independent_update(np.array([1]), np.array([0.625]), np.array([0.5]))
+        assert fading.shared(*query, cov).tolist() == [update < 4], update
+        assert spread_only.shared(*query, cov).tolist() == [True]
+    fading.record(np.array([0]), np.array([1]), cov)  # a new fusion renews the link from the current sums
+    assert fading.shared(*query, cov).tolist() == [True]
+    fading.add_independent_update(np.array([1]), np.array([0.5]), np.array([0.625]))  # a wider "update": no fading
+    assert fading.shared(*query, cov).tolist() == [True] and fading.independent[1] == np.float64(5 * 2 * np.log(1.25))
+
+
+def test_a_faded_link_needs_the_product_of_the_shares_at_a_quarter() -> None:
+    # Robot 0 drifted to four times its spread, robot 1 (a stationary anchor) not at all: correlation 1 / 2.
+    fading, spread_only = SharedInformation(2, fade_with_updates=True), SharedInformation(2)
+    for info in (fading, spread_only):
+        info.record(np.array([0]), np.array([1]), covariances(0.5, 0.5))
+    query = (np.array([0]), np.array([1]))
+    assert fading.shared(*query, covariances(0.99, 0.5)).tolist() == [True]  # 3.92x: correlation just above 1 / 2
+    assert spread_only.shared(*query, covariances(1.0, 0.5)).tolist() == [True]
+    assert fading.shared(*query, covariances(1.0, 0.5)).tolist() == [False]
+
+
+def test_the_fading_options_need_the_rules_that_keep_links() -> None:
+    FilterConfig(links_fade_with_updates=True, unlinked_sessions_multiply=True)  # the consistent rule keeps links
+    with pytest.raises(ConfigError, match="links_fade_with_updates"):
+        FilterConfig(teammate_combination="product", links_fade_with_updates=True)
+    with pytest.raises(ConfigError, match="unlinked_sessions_multiply"):
+        FilterConfig(teammate_combination="adaptive", unlinked_sessions_multiply=True)
+    with pytest.raises(ConfigError, match="must be a bool"):
+        FilterConfig(links_fade_with_updates=1)

@@ -287,15 +287,20 @@ class StationaryAnchors:
     particles; each change bumps the robot's belief version, which ends every session on it.
     """
 
-    def __init__(self, n_robots: int, follow_moves: bool = False, second_order: bool = False) -> None:
+    def __init__(self, n_robots: int, follow_moves: bool = False, second_order: bool = False,
+                 multiply_unlinked: bool = False) -> None:
         self.sessions = AnchorSessions(second_order)
         self.follow_moves = follow_moves  # sessions follow the spread of a prior when another session opens
+        # A session that opens on a teammate sharing no information with the robot multiplies (prior weight 1).
+        self.multiply_unlinked = multiply_unlinked
+        self._multiplied: set[tuple[int, int]] = set()  # open sessions that multiply
         self.belief_version: NDArray[np.int64] = np.zeros(n_robots, dtype=np.int64)
         self.belief_changed: NDArray[np.bool_] = np.ones(n_robots, dtype=bool)
         self._injected_before: NDArray[np.int64] = np.zeros(n_robots, dtype=np.int64)
 
     def reset(self) -> None:
         self.sessions.reset()
+        self._multiplied.clear()
         self.belief_version[:] = 0
         self.belief_changed[:] = True
         self._injected_before[:] = 0
@@ -342,14 +347,21 @@ class StationaryAnchors:
             pick = (robots == robot) & (mates == mate)
             version = int(self.belief_version[mate])
             if not self.sessions.is_open(robot, mate, version):
-                rows = np.array([robot])
-                mean, _ = weighted_pose_mean(particles[rows], weights[rows])
-                before = particles[robot].copy() if self.follow_moves else None
-                particles[rows] = spread_about_mean(particles[rows], mean, np.array([1.0 / np.sqrt(SESSION_PRIOR_WEIGHT)]))
-                if before is not None:  # the robot's other open sessions follow the spread
-                    self.sessions.move(robot, before, particles[robot])
+                independent = self.multiply_unlinked and not linked(np.array([robot]), np.array([mate]))[0]
+                if independent:  # the product is exact for independent beliefs: no intersection, no widening
+                    self._multiplied.add((robot, mate))
+                else:
+                    self._multiplied.discard((robot, mate))
+                    rows = np.array([robot])
+                    mean, _ = weighted_pose_mean(particles[rows], weights[rows])
+                    before = particles[robot].copy() if self.follow_moves else None
+                    particles[rows] = spread_about_mean(particles[rows], mean,
+                                                        np.array([1.0 / np.sqrt(SESSION_PRIOR_WEIGHT)]))
+                    if before is not None:  # the robot's other open sessions follow the spread
+                        self.sessions.move(robot, before, particles[robot])
+            share = 1.0 if (robot, mate) in self._multiplied else 1.0 - SESSION_PRIOR_WEIGHT
             # The mate's covariance once per pair: the session counts its error once, whatever the number of terms.
-            total[robot] += weight[robot] * (1.0 - SESSION_PRIOR_WEIGHT) * self.sessions.increment(
+            total[robot] += weight[robot] * share * self.sessions.increment(
                 robot, mate, version, particles[robot], anchors[pick][0], covariances[mate],
                 robot_observes[pick], ranges[pick], bearings[pick], noise_variance,
             )  # fmt: skip

@@ -132,8 +132,11 @@ class CooperativeLocalizer:
         self.fused_at: FloatArray = np.full((n_robots, n_robots), -np.inf)
         # echoes[j, n]: how often n absorbed j's belief, see the module docstring (tempering exponent).
         self.echoes: NDArray[np.int64] = np.zeros((n_robots, n_robots), dtype=np.int64)
-        self.shared_information = SharedInformation(n_robots)
-        self.stationary = StationaryAnchors(n_robots, config.session_follows_moves, config.teammate_second_order)
+        self.shared_information = SharedInformation(n_robots, config.links_fade_with_updates)
+        self.stationary = StationaryAnchors(n_robots, config.session_follows_moves, config.teammate_second_order,
+                                            config.unlinked_sessions_multiply)
+        # links_fade_with_updates: the robots whose last update was beacon-only, and their predicted position spreads.
+        self._independent_updates: tuple[NDArray[np.int64], FloatArray] = (np.zeros(0, dtype=np.int64), np.zeros(0))
         self._beacon_anchor_cache: dict[int, tuple[FloatArray, FloatArray]] = {}
         self._everyone = np.ones(n_robots, dtype=bool)
         self._everyone.setflags(write=False)
@@ -157,6 +160,7 @@ class CooperativeLocalizer:
         self.echoes[:] = 0
         self.shared_information.reset()
         self.stationary.reset()
+        self._independent_updates = (np.zeros(0, dtype=np.int64), np.zeros(0))
 
     def set_fusion_rule(self, robot: int, rule: str, propagator: int | None = None) -> None:
         """Set robot ``robot``'s fusion rule (``propagator`` is needed for ``"scout"``)."""
@@ -233,10 +237,14 @@ class CooperativeLocalizer:
             self.filter.predict(self.motion_model, controls, self.control_std(controls), dt, self.steering_limit)
         speeds = np.abs(controls[:, 0])
         self.odometer += speeds * dt
+        if config.links_fade_with_updates:
+            self._credit_independent_updates()
         updating = speeds > 1e-9 if config.update_only_when_moving else self._everyone
         selection, layout = self._select(detections.visible, updating)
         robot_idx, anchor_idx, robot_observes, teammate, terms_used = selection
         self.terms_used[:] = terms_used
+        if config.links_fade_with_updates and len(robot_idx) and self.shared_information.links.any():
+            self._note_independent_updates(robot_idx, robot_idx[teammate])
         if not len(robot_idx):
             self.updated = np.zeros(self.n_robots, dtype=bool)
             return None
@@ -411,6 +419,24 @@ class CooperativeLocalizer:
         if combination not in ("adaptive", "session"):
             return np.full(len(robot_idx), combination == "intersection")
         return self.shared_information.shared(robot_idx, mates, self.covariances)
+
+    def _note_independent_updates(self, robots: NDArray[np.int64], fusing: NDArray[np.int64]) -> None:
+        """Before this step's update: the robots updated by beacon terms alone, and their predicted position spreads."""
+        beacon_only = np.setdiff1d(robots, fusing)
+        if len(beacon_only):
+            particles = self.filter.particles[beacon_only, :, :2]
+            weights = np.exp(self.filter.log_weights[beacon_only])
+            mean = np.einsum("rm,rmi->ri", weights, particles)
+            spread = np.einsum("rm,rm->r", weights, np.sum((particles - mean[:, None, :]) ** 2, axis=-1))
+            self._independent_updates = (beacon_only, spread)
+
+    def _credit_independent_updates(self) -> None:
+        """After the last step's estimate: its beacon-only updates fade the links of their robots (:mod:`.provenance`)."""
+        robots, predicted = self._independent_updates
+        if len(robots):
+            updated = self.covariances[robots, 0, 0] + self.covariances[robots, 1, 1]
+            self.shared_information.add_independent_update(robots, predicted, updated)
+            self._independent_updates = (np.zeros(0, dtype=np.int64), np.zeros(0))
 
     def _forget_links(self) -> None:
         """The forgetting of expired links that :meth:`_intersected` does on every step, without terms to ask about."""

@@ -21,6 +21,24 @@ counts that shared error twice; covariance intersection
   spread rather than by a distance. A stationary anchor's spread does not grow, so
   a leapfrogging team keeps intersecting; robots that met, drifted apart for half a
   loop and meet again multiply.
+- With ``fade_with_updates`` (``FilterConfig.links_fade_with_updates``) a beacon-only
+  update fades a link too. Spread growth measures the share of a robot's variance that
+  is still the error of the link's moment only through prediction: there the shared
+  error keeps its variance while the total grows, so the share falls by ``P_before /
+  P_predicted``. An update from independent measurements (the beacon alone) shrinks the
+  shared error's variance by ``(1 - K)^2`` and the total by ``1 - K``: the share falls by
+  ``P_updated / P_predicted`` (``1 - K``, scalar Kalman gain ``K``), where the spread rule
+  reads the shrinking spread as a share that *grew* by ``P_predicted / P_updated``. And
+  the two errors correlate by ``sqrt(s_j s_k)`` (``s``: each side's share of the link's
+  error), so the link ends when ``s_j s_k <= 1 / 4``, the spread rule's correlation of
+  1 / 2, where the spread rule asks for both shares below 1 / 2: a stationary anchor's
+  share never falls, so its links never ended however much the other robot renewed. Each
+  robot's beacon-only updates add ``2 log(P_predicted / P_updated)`` to its
+  :attr:`SharedInformation.independent` (traces of the position covariances), which turns
+  that reading around. Near the beacon a robot's belief is renewed within a few steps
+  (its filter's memory is about ``1 / K`` steps), so its links fade there; out of the
+  beacon's range nothing changes. Teammate-fused updates keep the spread rule's reading
+  (conservative: the teammate may hold the partner's information).
 """
 
 from __future__ import annotations
@@ -37,17 +55,32 @@ SPREAD_GROWTH_TO_FORGET = 2.0
 class SharedInformation:
     """Links between ``n_robots`` beliefs: ``links[j, k]``, j's belief holds robot k's information."""
 
-    def __init__(self, n_robots: int) -> None:
+    def __init__(self, n_robots: int, fade_with_updates: bool = False) -> None:
         self.links: NDArray[np.bool_] = np.zeros((n_robots, n_robots), dtype=bool)
         # j's and k's position spreads (trace of the position covariance [m^2]) when links[j, k] was last renewed.
         self.spread_at_link: FloatArray = np.zeros((n_robots, n_robots))
         self.partner_spread_at_link: FloatArray = np.zeros((n_robots, n_robots))
+        self.fade_with_updates = fade_with_updates
+        # Each robot's sum of 2 log(P_predicted / P_updated) over its beacon-only updates, and j's / k's sums when
+        # links[j, k] was last renewed (see the module docstring).
+        self.independent: FloatArray = np.zeros(n_robots)
+        self.independent_at_link: FloatArray = np.zeros((n_robots, n_robots))
+        self.partner_independent_at_link: FloatArray = np.zeros((n_robots, n_robots))
 
     def reset(self) -> None:
         """No shared information (independent initial beliefs)."""
         self.links[:] = False
         self.spread_at_link[:] = 0.0
         self.partner_spread_at_link[:] = 0.0
+        self.independent[:] = 0.0
+        self.independent_at_link[:] = 0.0
+        self.partner_independent_at_link[:] = 0.0
+
+    def add_independent_update(self, robots: NDArray[np.int64], predicted_spread: FloatArray,
+                               updated_spread: FloatArray) -> None:
+        """Robots ``robots`` were updated from independent measurements: position spread [m^2] before and after."""
+        ratio = np.maximum(predicted_spread, 1e-300) / np.maximum(updated_spread, 1e-300)
+        self.independent[robots] += 2.0 * np.log(np.maximum(ratio, 1.0))  # an update never raises the share
 
     def shared(self, robots: NDArray[np.int64], mates: NDArray[np.int64], covariances: FloatArray) -> NDArray[np.bool_]:
         """Whether each pair ``(robots[k], mates[k])`` shares information, after forgetting expired links.
@@ -57,9 +90,17 @@ class SharedInformation:
             covariances: ``(N, 3, 3)`` the beliefs' current covariances.
         """
         spread = position_spread(covariances)
-        holder_grew = spread[:, None] >= SPREAD_GROWTH_TO_FORGET * self.spread_at_link
-        partner_grew = spread[None, :] >= SPREAD_GROWTH_TO_FORGET * self.partner_spread_at_link
-        self.links &= ~(holder_grew & partner_grew)
+        if self.fade_with_updates:
+            # Share of each side's variance still the link's error, s = spread then / (spread now * exp(updates)):
+            # the two errors correlate by at most sqrt(s_j s_k), forgotten at 1 / 2 as by the spread rule.
+            holder = spread[:, None] * np.exp(self.independent[:, None] - self.independent_at_link)
+            partner = spread[None, :] * np.exp(self.independent[None, :] - self.partner_independent_at_link)
+            faded = holder * partner >= SPREAD_GROWTH_TO_FORGET**2 * self.spread_at_link * self.partner_spread_at_link
+            self.links &= ~faded
+        else:
+            holder_grew = spread[:, None] >= SPREAD_GROWTH_TO_FORGET * self.spread_at_link
+            partner_grew = spread[None, :] >= SPREAD_GROWTH_TO_FORGET * self.partner_spread_at_link
+            self.links &= ~(holder_grew & partner_grew)
         links = self.links
         common = np.any(links[robots] & links[mates], axis=1)  # both hold a third robot's information
         return links[robots, mates] | links[mates, robots] | common
@@ -78,6 +119,8 @@ class SharedInformation:
                 self.links[robot, other] = True
                 self.spread_at_link[robot, other] = spread[robot]
                 self.partner_spread_at_link[robot, other] = spread[other]
+                self.independent_at_link[robot, other] = self.independent[robot]
+                self.partner_independent_at_link[robot, other] = self.independent[other]
 
 
 def position_spread(covariances: FloatArray) -> FloatArray:
