@@ -82,7 +82,9 @@ def test_train_arena_and_benchmarks_run_on_a_tiny_budget(tmp_path: Path, capsys:
     assert figures["batched"]["sharded"]["workers"] == 2 and figures["batched"]["sharded"]["default_config"]["2"] > 0
     bench = ["train-bench", "--scenario", "tiny_loop", "--n-robots", "1", "--timesteps", "128", "--n-envs", "1"]
     status, out = run(bench, capsys)
-    assert status == 0 and "steps_per_s" in out
+    ppo = json.loads(out)
+    assert status == 0 and ppo["agent_steps_per_s"] > 0 and ppo["warm_up_steps"] == 3 and ppo["warm_up_s"] >= 0
+    assert ppo["timesteps"] >= 128  # the warm-up steps are not PPO's: learn() still runs its own budget
     curve = tmp_path / "curve.png"
     status, _ = run(["plot-curve", str(curve), str(run_dir)], capsys)
     assert status == 0 and curve.stat().st_size > 0

@@ -5,7 +5,8 @@
     python -m training.benchmark --scenario short_loop --n-robots 3 --n-envs 32 --batched --workers 2 --timesteps 65536
 
 ``agent_steps_per_s`` counts every robot's step (PPO samples), including
-rollout collection, the guided controller and the PPO updates;
+rollout collection, the guided controller and the PPO updates, after a few untimed warm-up steps
+(``warm_up_s``: worker processes starting and numba kernels loading, or compiling on a fresh checkout);
 ``task_agent_steps_per_s`` is the task alone with a constant guided action (``--batched``: the
 task vector env of ``--n-envs`` copies, as training steps it).
 """
@@ -16,6 +17,7 @@ import json
 import os
 import platform
 import time
+from typing import Any
 
 import numpy as np
 import torch
@@ -24,6 +26,8 @@ from coopnav_env import SCENARIOS, CoopNavTaskEnv, make_parser
 from coopnav_env.sim.sharded import vector_env_of
 from coopnav_env.tasks.task_vector_env import VectorCoopNavTaskEnv
 from training.train import make_model, task_arguments
+
+WARM_UP_STEPS = 3  # untimed steps before PPO (kernels loaded in every worker)
 
 
 def task_throughput(scenario_name: str, n_robots: int, action_mode: str, steps: int, n_envs: int | None = None,
@@ -57,6 +61,19 @@ def task_throughput(scenario_name: str, n_robots: int, action_mode: str, steps: 
     return steps * len(task.possible_agents) / (time.perf_counter() - start)
 
 
+def warm_up(model: Any, steps: int = WARM_UP_STEPS) -> None:
+    """Step ``model``'s env a few times (zero actions) so every process has loaded or compiled its numba kernels.
+
+    A fresh checkout compiles them on first use, in each worker: seconds that belong to the install, not to the
+    throughput. ``learn`` resets the env again, so the timed run starts from a fresh episode.
+    """
+    venv = model.get_env()
+    venv.reset()
+    zeros = np.zeros((venv.num_envs, *venv.action_space.shape), dtype=venv.action_space.dtype)
+    for _ in range(steps):
+        venv.step(zeros)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = make_parser("train-bench", __doc__)
     parser.add_argument("--scenario", default="short_loop", choices=sorted(SCENARIOS), help="scenario")
@@ -73,6 +90,9 @@ def main(argv: list[str] | None = None) -> None:
     model = make_model(args.scenario, args.action_mode, args.n_envs, seed=0, n_robots=args.n_robots, subprocess=args.subprocess,
                        batched=args.batched, workers=args.workers, **ppo)
     start = time.perf_counter()
+    warm_up(model)
+    startup_s = time.perf_counter() - start
+    start = time.perf_counter()
     model.learn(args.timesteps)
     seconds = time.perf_counter() - start
     env = model.get_env()
@@ -88,6 +108,8 @@ def main(argv: list[str] | None = None) -> None:
         "workers": args.workers,
         "n_steps": model.n_steps,
         "timesteps": int(model.num_timesteps),
+        "warm_up_steps": WARM_UP_STEPS,
+        "warm_up_s": round(startup_s, 2),  # untimed: workers starting, kernels loading (compiling on a fresh checkout)
         "seconds": round(seconds, 2),
         "agent_steps_per_s": round(model.num_timesteps / seconds, 1),
         "task_agent_steps_per_s": round(task_throughput(args.scenario, args.n_robots, args.action_mode, 1000,
