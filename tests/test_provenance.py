@@ -99,7 +99,8 @@ def test_beacon_only_updates_fade_a_link_by_the_correlation_they_leave() -> None
     fading.record(np.array([0]), np.array([1]), cov)  # a new fusion renews the link from the current sums
     assert fading.shared(*query, cov).tolist() == [True]
     fading.add_independent_update(np.array([1]), np.array([0.5]), np.array([0.625]))  # a wider "update": no fading
-    assert fading.shared(*query, cov).tolist() == [True] and fading.independent[1] == np.float64(5 * 2 * np.log(1.25))
+    assert fading.shared(*query, cov).tolist() == [True]
+    assert fading.independent[1] == pytest.approx(5 * 2 * np.log(1.25), rel=1e-12)
 
 
 def test_a_faded_link_needs_the_product_of_the_shares_at_a_quarter() -> None:

@@ -37,7 +37,7 @@ counts that shared error twice; covariance intersection
   :attr:`SharedInformation.independent` (traces of the position covariances), which turns
   that reading around. Near the beacon a robot's belief is renewed within a few steps
   (its filter's memory is about ``1 / K`` steps), so its links fade there; out of the
-  beacon's range nothing changes. Teammate-fused updates keep the spread rule's reading
+  beacon's range only the end criterion differs. Teammate-fused updates keep the spread rule's reading
   (conservative: the teammate may hold the partner's information).
 """
 
