@@ -50,7 +50,7 @@ from coopnav_env.filter.likelihood import (
 )
 from coopnav_env.filter.measurements import BEACON, Detections
 from coopnav_env.filter.particle_filter import ParticleFilter
-from coopnav_env.filter.provenance import SharedInformation
+from coopnav_env.filter.provenance import SharedInformation, position_spread
 from coopnav_env.filter.recovery import LikelihoodMonitor, beacon_poses
 from coopnav_env.filter.terms import (
     NO_TERMS,
@@ -424,18 +424,14 @@ class CooperativeLocalizer:
         """Before this step's update: the robots updated by beacon terms alone, and their predicted position spreads."""
         beacon_only = np.setdiff1d(robots, fusing)
         if len(beacon_only):
-            particles = self.filter.particles[beacon_only, :, :2]
-            weights = np.exp(self.filter.log_weights[beacon_only])
-            mean = np.einsum("rm,rmi->ri", weights, particles)
-            spread = np.einsum("rm,rm->r", weights, np.sum((particles - mean[:, None, :]) ** 2, axis=-1))
-            self._independent_updates = (beacon_only, spread)
+            _, predicted = self.filter.estimate(self.config.estimate_min_weight, rows=beacon_only)
+            self._independent_updates = (beacon_only, position_spread(predicted))
 
     def _credit_independent_updates(self) -> None:
         """After the last step's estimate: its beacon-only updates fade the links of their robots (:mod:`.provenance`)."""
         robots, predicted = self._independent_updates
         if len(robots):
-            updated = self.covariances[robots, 0, 0] + self.covariances[robots, 1, 1]
-            self.shared_information.add_independent_update(robots, predicted, updated)
+            self.shared_information.add_independent_update(robots, predicted, position_spread(self.covariances[robots]))
             self._independent_updates = (np.zeros(0, dtype=np.int64), np.zeros(0))
 
     def _forget_links(self) -> None:
