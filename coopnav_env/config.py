@@ -248,6 +248,9 @@ class FilterConfig:
     teammate_second_order: bool = False
     update_only_when_moving: bool = False  # paper 4.1: reweight only while the robot moves
     resample_threshold: float = 0.5
+    # each update's log likelihood times the largest exponent <= 1 that keeps this share of the conditional ESS,
+    # so a likelihood sharp against the cloud cannot collapse it (filter.tempering; 0: off, the presets)
+    tempering_min_ess: float = 0.0
     resampler: str = "systematic"
     roughening_scale: float = 0.5  # jitter after resampling, times Musso's bandwidth (0: off)
     roughening_min_std_m: float = 0.01  # floor of the roughening kernel's position std
@@ -362,6 +365,7 @@ class FilterConfig:
             ("steering_offset_std_rad", self.steering_offset_std_rad, 0.0, 0.2),
             ("outlier_probability", self.outlier_probability, 0.0, 1.0),
             ("resample_threshold", self.resample_threshold, 0.0, 1.0 + 1e-12),
+            ("tempering_min_ess", self.tempering_min_ess, 0.0, 1.0 + 1e-12),
             ("estimate_min_weight", self.estimate_min_weight, 0.0, 1.0),
         ):
             _require(low <= value < high, f"filter.{name} must be in [{low}, {high:.0f}), got {value!r}")

@@ -7,8 +7,9 @@ import pytest
 
 import coopnav_env
 from coopnav_env.backend import NUMBA_AVAILABLE
-from coopnav_env.filter import batch_kernels, kernels
+from coopnav_env.filter import batch_kernels, kernels, tempering
 from coopnav_env.filter.filter_bank import FilterBank
+from coopnav_env.filter.localization import CooperativeLocalizer
 
 pytestmark = pytest.mark.skipif(not NUMBA_AVAILABLE, reason="the batched stage runs numba kernels")
 
@@ -51,38 +52,83 @@ def run(
     return out
 
 
-@pytest.mark.parametrize("injection", [True, False])
-def test_batched_stage_equals_the_per_env_reference_bitwise(monkeypatch: pytest.MonkeyPatch, injection: bool) -> None:
+# The sensors' own sigma against 256 particles: the likelihood is tempered in most updates.
+TEMPERED = {"range_sigma_m": 0.05, "bearing_sigma_rad": 0.02, "tempering_min_ess": 0.5}
+
+
+def count_tempered(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """Spy on filter.tempering: appends, per call, how many rows got an exponent below 1."""
+    counts: list[int] = []
+    exponents = tempering.tempering_exponents
+
+    def spy(*args: object) -> np.ndarray:
+        got = exponents(*args)  # type: ignore[arg-type]
+        counts.append(int((got < 1).sum()))
+        return got
+
+    monkeypatch.setattr(tempering, "tempering_exponents", spy)
+    return counts
+
+
+@pytest.mark.parametrize("injection, tempered", [(True, False), (False, False), (False, True)])
+def test_batched_stage_equals_the_per_env_reference_bitwise(
+    monkeypatch: pytest.MonkeyPatch, injection: bool, tempered: bool
+) -> None:
     # Without injection the batched estimate reuses the update's weights and ESS (FilterBank.weights_after_update)
     # where the reference computes them afresh: the same bits.
     n_envs = 24
     assert n_envs * 3 * 256 >= kernels.PARALLEL_MIN_PARTICLES
-    config = {**CONFIG, "filter": {**CONFIG["filter"], "injection": injection}}
+    config = {**CONFIG, "filter": {**CONFIG["filter"], "injection": injection, **(TEMPERED if tempered else {})}}
+    batched_counts = count_tempered(monkeypatch)  # run() undoes the spy with its own patch
     batched = run(n_envs, 60, True, monkeypatch, config)
+    reference_counts = count_tempered(monkeypatch)
     reference = run(n_envs, 60, False, monkeypatch, config)
+    if tempered:
+        assert sum(batched_counts) > 100 and sum(reference_counts) == sum(batched_counts)
+    else:
+        assert not batched_counts and not reference_counts
     for k, (a, b) in enumerate(zip(batched, reference, strict=True)):
         np.testing.assert_array_equal(a, b, err_msg=f"output {k % 6} of step {k // 6}")
 
 
-def test_batched_intersection_equals_the_per_env_reference_bitwise(monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize("tempered", [False, True])
+def test_batched_intersection_equals_the_per_env_reference_bitwise(monkeypatch: pytest.MonkeyPatch, tempered: bool) -> None:
     # FilterBank.intersect runs every env's round r in one call (16 x 4 x 256 particles: a full round threads);
     # the reference is each localizer's own _intersect.
+    # Tempered: the beacon's products are, the intersection rounds are not (their widening made room for the whole
+    # likelihood; tempering it would leave the cloud widened, and it grew without bound on the far loop).
     rounds: list[list[int]] = []
     widened: list[int] = []
-    intersect = FilterBank.intersect
+    tempered_inside: list[int] = []
+    intersect, own_intersect = FilterBank.intersect, CooperativeLocalizer._intersect
 
     def spy(self: FilterBank, filters: list, model: object, env_rounds: list) -> None:
         rounds.append([len(each) for each in env_rounds])
-        before = self.particles.copy()
+        before, calls = self.particles.copy(), len(counts)
         intersect(self, filters, model, env_rounds)  # type: ignore[arg-type]
         widened.append(int((self.particles != before).any(axis=(1, 2)).sum()))
+        tempered_inside.append(len(counts) - calls)
 
+    def own_spy(self: CooperativeLocalizer, *args: object) -> None:
+        calls = len(counts)
+        own_intersect(self, *args)  # type: ignore[arg-type]
+        tempered_inside.append(len(counts) - calls)
+
+    config = {**SQUARE, "filter": {**SQUARE["filter"], **TEMPERED}} if tempered else SQUARE
     monkeypatch.setattr(FilterBank, "intersect", spy)
-    batched = run(16, 60, True, monkeypatch, SQUARE, slowest=-1.0)
-    counts = np.array(rounds)
-    assert counts.max() == 3 and sum(len(set(step)) > 1 for step in counts) >= 5, "envs must differ in round counts"
+    counts = batched_counts = count_tempered(monkeypatch)
+    batched = run(16, 60, True, monkeypatch, config, slowest=-1.0)
+    counts_of_rounds = np.array(rounds)
+    assert counts_of_rounds.max() == 3 and sum(len(set(step)) > 1 for step in counts_of_rounds) >= 5, (
+        "envs must differ in round counts"
+    )
     assert sum(widened) >= 100, "the rounds must widen and reweight particles"
-    reference = run(16, 60, False, monkeypatch, SQUARE, slowest=-1.0)
+    batched_rounds = len(tempered_inside)
+    monkeypatch.setattr(CooperativeLocalizer, "_intersect", own_spy)
+    counts = reference_counts = count_tempered(monkeypatch)
+    reference = run(16, 60, False, monkeypatch, config, slowest=-1.0)
+    assert sum(reference_counts) == sum(batched_counts) and (sum(batched_counts) > 100) == tempered
+    assert len(tempered_inside) > batched_rounds > 0 and not any(tempered_inside)
     for k, (a, b) in enumerate(zip(batched, reference, strict=True)):
         np.testing.assert_array_equal(a, b, err_msg=f"output {k % 6} of step {k // 6}")
 

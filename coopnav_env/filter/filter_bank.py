@@ -38,6 +38,7 @@ from coopnav_env.filter.particle_filter import (
     weighted_pose_mean,
 )
 from coopnav_env.filter.resampling import effective_sample_size, systematic_resample
+from coopnav_env.filter.tempering import temper_rows
 from coopnav_env.filter.terms import TermBatch
 
 Rounds = list[tuple[TermBatch, FloatArray, FloatArray]]
@@ -207,6 +208,7 @@ class FilterBank:
         )  # fmt: skip
         if np.isnan(total[rows]).any():
             raise ValueError("log_likelihood contains NaN")
+        # Not tempered (ParticleFilter.update(temper=False)): the widening made room for the whole likelihood.
         batch_kernels.add_and_normalize_rows(self.log_weights, total, rows, self.rejected_updates)
 
     def product_log_likelihood(
@@ -319,7 +321,12 @@ class FilterBank:
             return followed
         if np.isnan(total).any():
             raise ValueError("log_likelihood contains NaN")
-        batch_kernels.add_and_normalize_rows(self.log_weights, total, np.flatnonzero(mask), self.rejected_updates)
+        updated = np.flatnonzero(mask)
+        tempering = _tempering(filters)
+        if tempering > 0:
+            total = total.copy()  # the caller's array stays as given
+            temper_rows(self.log_weights, total, updated, tempering)
+        batch_kernels.add_and_normalize_rows(self.log_weights, total, updated, self.rejected_updates)
         weights = np.exp(self.log_weights)
         ess = effective_sample_size(weights)
         chosen = np.flatnonzero(ess < threshold_fraction * n_particles)
@@ -382,3 +389,11 @@ class FilterBank:
         clouds[..., 2] = wrap_angle(clouds[..., 2])
         self.particles[chosen] = clouds
         return followed
+
+
+def _tempering(filters: Sequence[ParticleFilter]) -> float:
+    """The filters' shared ``tempering_min_ess`` (0: off), refused when they differ (one config per bank)."""
+    shares = {pf.tempering_min_ess for pf in filters}
+    if len(shares) > 1:
+        raise ValueError(f"the bank's filters temper their likelihoods differently: {sorted(shares)}")
+    return shares.pop() if shares else 0.0

@@ -118,6 +118,7 @@ class CooperativeLocalizer:
         self.motion_model = motion_model
         self.measurement_model = MeasurementModel.from_filter_config(config, outlier_range_max_m)
         self.filter = ParticleFilter(n_robots, config.n_particles, rng, config.resampler, backend)
+        self.filter.tempering_min_ess = config.tempering_min_ess
         self.fusion_rules: list[str] = [config.fusion] * n_robots
         self.propagators: list[int | None] = [None] * n_robots
         self.estimates: FloatArray = np.zeros((n_robots, 3))
@@ -394,7 +395,8 @@ class CooperativeLocalizer:
                 model, self.filter.particles, this_round.robots[used], anchors[used], this_round.robot_observes[used],
                 this_round.ranges[used], this_round.bearings[used], inflated, backend=self.filter.backend,
             )  # fmt: skip
-            self.filter.update(log_likelihood, np.isin(np.arange(self.n_robots), this_round.robots[used]))
+            # Not tempered: the widening made room for the whole likelihood; a tempered one would leave it widened.
+            self.filter.update(log_likelihood, np.isin(np.arange(self.n_robots), this_round.robots[used]), temper=False)
 
     def _in_session(self, mates: NDArray[np.int64], controls: FloatArray) -> NDArray[np.bool_]:
         """Teammate terms ``(K,)`` fused by an anchor session (``teammate_combination="session"``)."""

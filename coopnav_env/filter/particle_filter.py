@@ -27,6 +27,7 @@ from coopnav_env.filter.resampling import (
     normalize_log_weights,
     systematic_resample,
 )
+from coopnav_env.filter.tempering import temper_rows
 
 
 def weighted_pose_mean(
@@ -213,6 +214,8 @@ class ParticleFilter:
         self.steering_offset_std = 0.0
         # (rows, indexes) of the last resample that did something, for state that follows the particles.
         self.last_resample: tuple[IntArray, IntArray] | None = None
+        # Each update's log likelihood is tempered to keep this share of the conditional ESS (filter.tempering; 0: off).
+        self.tempering_min_ess = 0.0
         self._ess: FloatArray | None = None
 
     @property
@@ -334,8 +337,12 @@ class ParticleFilter:
         u = controls[:, None, :] + noise * control_std[:, None, :]
         self.particles[rows] = model.step(self.particles[rows], u[..., 0], np.clip(u[..., 1], -limit, limit), dt)
 
-    def update(self, log_likelihood: FloatArray, mask: NDArray[np.bool_] | None = None) -> None:
+    def update(self, log_likelihood: FloatArray, mask: NDArray[np.bool_] | None = None, temper: bool = True) -> None:
         """Multiply the weights of filters in ``mask`` by ``exp(log_likelihood)``.
+
+        With :attr:`tempering_min_ess` > 0 and ``temper`` each row's log likelihood is first scaled by
+        its :func:`~coopnav_env.filter.tempering.tempering_exponents` (the largest exponent <= 1 that
+        keeps that share of the conditional ESS).
 
         Args:
             log_likelihood: ``(B, M)``; ``-inf`` marks an impossible particle.
@@ -350,6 +357,9 @@ class ParticleFilter:
         if np.isnan(log_likelihood).any():
             raise ValueError("log_likelihood contains NaN")
         update_mask = np.ones(self.n_filters, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        if temper and self.tempering_min_ess > 0:
+            log_likelihood = log_likelihood.copy()  # the caller's array stays as given
+            temper_rows(self.log_weights, log_likelihood, np.flatnonzero(update_mask), self.tempering_min_ess)
         if self.backend == "numba":
             kernels.add_and_normalize(self.log_weights, log_likelihood, update_mask, self.rejected_updates)
         else:
