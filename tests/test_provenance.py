@@ -122,3 +122,49 @@ def test_the_fading_options_need_the_rules_that_keep_links() -> None:
         FilterConfig(teammate_combination="adaptive", unlinked_sessions_multiply=True)
     with pytest.raises(ConfigError, match="must be a bool"):
         FilterConfig(links_fade_with_updates=1)
+
+
+def test_tempered_fusions_link_a_pair_once_their_exponents_sum_to_one() -> None:
+    info = SharedInformation(3)
+    cov = covariances(0.5, 0.5, 0.5)
+    query = (np.array([0]), np.array([1]))
+    info.record(np.array([0]), np.array([1]), cov, np.array([0.4]))
+    info.record(np.array([0]), np.array([1]), cov, np.array([0.4]))
+    assert not info.shared(*query, cov).any()  # 0.8 of robot 1's belief multiplied in: not yet once
+    assert info.exposure[0, 1] == pytest.approx(0.8)
+    info.record(np.array([0]), np.array([1]), cov, np.array([0.4]))
+    assert info.shared(*query, cov).tolist() == [True] and info.exposure[0, 1] == 0.0
+    # Both directions of one meeting (two terms of the same pair in one step) add up; a whole term links at once.
+    info.record(np.array([2, 2]), np.array([0, 0]), cov, np.array([0.5, 0.5]))
+    assert info.links[2, 0] and info.links[2, 1]  # robot 0 held robot 1's information: passed on
+    info.reset()
+    info.record(np.array([1]), np.array([2]), cov, np.array([1.0]))
+    assert info.links[1, 2] and not info.exposure.any()
+
+
+def test_a_tempered_first_meeting_multiplies_for_several_steps_before_it_intersects() -> None:
+    from coopnav_env.filter.kinematics import BicycleModel
+    from coopnav_env.filter.localization import CooperativeLocalizer
+    from coopnav_env.filter.measurements import Detections
+
+    visible = np.zeros((3, 3), dtype=bool)
+    visible[1, 2] = visible[2, 1] = True
+    detections = Detections(visible, np.where(visible, 5.0, 0.0), np.zeros((3, 3)))  # face to face, 5 m apart
+    config = FilterConfig(n_particles=2000, init_position_std_m=0.5, roughening_scale=0.5, range_sigma_m=0.02,
+                          bearing_sigma_rad=0.005, tempering_min_ess=0.5)  # fmt: skip
+    loc = CooperativeLocalizer(config, np.array([100.0, 100.0]), 2, BicycleModel(0.5), np.random.default_rng(0), 10.0)
+    loc.reset(np.array([[0.0, 0.0, 0.0], [5.0, 0.0, np.pi]]))
+    # Robot 1 knows where it is (2 cm, as next to the beacon): its terms are sharp against robot 0's 0.5 m cloud.
+    loc.filter.particles[1] = np.random.default_rng(1).normal([5.0, 0.0, np.pi], [0.02, 0.02, 0.005], (2000, 3))
+    loc.estimates, loc.covariances = loc.filter.estimate(0.0)
+    loc.set_fusion_rule(1, "beacon_only")  # robot 1 does not fuse robot 0 (that alone would make the pair share)
+    exponents = []
+    while not loc.shared_information.links.any():
+        loc.step(np.zeros((2, 2)), 0.1, detections)
+        exponents.append(loc.filter.last_exponents.copy())
+        assert len(exponents) < 50
+    robot_0 = np.array(exponents)[:, 0]
+    assert len(robot_0) >= 3 and robot_0[0] < 0.1  # tempered while robot 0's cloud is wide, less as it narrows
+    # Two terms a step (each robot measured the other), each at the row's exponent: linked once their sum reached 1.
+    assert 2 * robot_0.sum() >= 1 - 1e-9 and 2 * robot_0[:-1].sum() < 1
+    assert loc.shared_information.links.tolist() == [[False, True], [False, False]]

@@ -275,6 +275,9 @@ class FilterBank:
     """After the batched :meth:`update_and_resample`: every row's ``exp(log_weights)`` ``(E*B, M)`` and ESS
     ``(E*B,)`` as they stand at its end, for :meth:`estimate` to reuse (None: not computed this step)."""
 
+    exponents: FloatArray | None = None
+    """After :meth:`update_and_resample`: every row's tempering exponent ``(E*B,)`` (1: the whole likelihood)."""
+
     roughened: tuple[NDArray[np.int64], FloatArray] | None = None
     """After :meth:`update_and_resample`: the roughened rows ``(R,)`` and their particles before the jitter
     ``(R, M, 3)`` (None: nothing roughened), for state that follows the particles' moves."""
@@ -306,9 +309,11 @@ class FilterBank:
         if not self.can_batch(filters) or any(pf.resample_fn is not systematic_resample for pf in filters):
             followed: list[tuple[NDArray[np.int64], NDArray[np.int64]] | None] = []
             moved_rows, moved_from = [], []
+            self.exponents = np.ones(len(total))
             for e, pf in enumerate(filters):
                 rows = self._rows(e)
                 pf.update(total[rows], mask[rows])
+                self.exponents[rows] = pf.last_exponents
                 resampled = pf.resample(threshold_fraction)
                 followed.append(pf.last_resample)
                 if keep_roughened:
@@ -323,9 +328,10 @@ class FilterBank:
             raise ValueError("log_likelihood contains NaN")
         updated = np.flatnonzero(mask)
         tempering = _tempering(filters)
+        self.exponents = np.ones(len(total))
         if tempering > 0:
             total = total.copy()  # the caller's array stays as given
-            temper_rows(self.log_weights, total, updated, tempering)
+            self.exponents[updated] = temper_rows(self.log_weights, total, updated, tempering)
         batch_kernels.add_and_normalize_rows(self.log_weights, total, updated, self.rejected_updates)
         weights = np.exp(self.log_weights)
         ess = effective_sample_size(weights)

@@ -88,6 +88,8 @@ class PendingUpdate:
     sessions: FloatArray | None = None
     intersected: TermBatch | None = None  # with ``defer_intersection``: the terms left to the caller
     in_session: TermBatch | None = None
+    # (K,) terms whose likelihood enters the (tempered) update: multiplied and session ones; None: every term
+    tempered: NDArray[np.bool_] | None = None
 
 
 class CooperativeLocalizer:
@@ -193,7 +195,7 @@ class CooperativeLocalizer:
         ``predicted``: the caller already ran this predict (a batched engine, one kernel call for
         many envs); ``estimate=False``: the caller sets ``estimates`` and ``covariances`` afterwards.
         The phases (:meth:`prepare_update`, :meth:`product_log_likelihood`, :meth:`record_update`,
-        the filter's update, resample (:meth:`follow_resampling`) and roughen, :meth:`inject`,
+        the filter's update, :meth:`record_links`, resample (:meth:`follow_resampling`) and roughen, :meth:`inject`,
         :meth:`finish_step`) are public so that a batched
         engine can run the middle ones for many envs in one kernel call each.
         """
@@ -203,6 +205,7 @@ class CooperativeLocalizer:
             total = self.product_log_likelihood(pending)
             self.record_update(pending, total)
             self.filter.update(total, pending.mask)
+            self.record_links(pending, self.filter.last_exponents)
             resampled = self.filter.resample(config.resample_threshold)
             if self.filter.last_resample is not None:
                 self.follow_resampling(*self.filter.last_resample)
@@ -290,7 +293,8 @@ class CooperativeLocalizer:
         mask = layout.mask.copy()
         self.updated = mask
         deferred = (intersected, in_session) if defer_intersection else (None, None)
-        return PendingUpdate(robot_idx, anchor_idx, mask, groups, poses, covariances, belief, sessions, *deferred)
+        return PendingUpdate(robot_idx, anchor_idx, mask, groups, poses, covariances, belief, sessions, *deferred,
+                             tempered=~shared)  # fmt: skip
 
     def _select(self, visible: NDArray[np.bool_], updating: NDArray[np.bool_]) -> tuple[TermSelection, TermLayout]:
         """This step's terms by the fusion rules and, if set, the re-use guard (:func:`.terms.select_team_terms`)."""
@@ -314,15 +318,28 @@ class CooperativeLocalizer:
 
     def record_update(self, pending: PendingUpdate, total: FloatArray) -> None:
         """Book-keeping of a step's fusions before its ``total (N, M)`` reweights the particles."""
-        robot_idx, anchor_idx = pending.robots, pending.anchors
-        teammate = anchor_idx != BEACON
-        self._count_fusions(robot_idx, anchor_idx)
-        if teammate.any():
-            self.shared_information.record(robot_idx[teammate], anchor_idx[teammate] - 1, self.covariances)
+        self._count_fusions(pending.robots, pending.anchors)
         if self.config.injection:
             # The recovery monitor watches the multiplied terms (beacon ones above all): an intersected
             # term is a discounted mix of prior and teammate, no evidence of being lost.
             self._observe_likelihood(total, pending.mask)
+
+    def record_links(self, pending: PendingUpdate, exponents: FloatArray) -> None:
+        """After the update: the step's teammate fusions link the beliefs (:class:`.SharedInformation`).
+
+        ``exponents (N,)``: each robot's tempering exponent in the update (1: the whole likelihood). A term
+        fused at exponent ``lambda`` adds ``lambda`` of the teammate's belief; the link (and with it the switch
+        to intersection) comes once the pair's sum reaches 1, so a tempered first meeting multiplies the
+        teammate's belief in, over several steps, once in all. Intersected terms link at once.
+        """
+        robot_idx, anchor_idx = pending.robots, pending.anchors
+        teammate = anchor_idx != BEACON
+        if not teammate.any():
+            return
+        exposures = np.ones(len(robot_idx))
+        if pending.tempered is not None:
+            exposures[pending.tempered] = exponents[robot_idx[pending.tempered]]
+        self.shared_information.record(robot_idx[teammate], anchor_idx[teammate] - 1, self.covariances, exposures[teammate])
 
     def follow_resampling(self, rows: NDArray[np.int64], indexes: NDArray[np.int64]) -> None:
         """After resampling robots ``rows (R,)`` by ``indexes (R, M)``: the anchor sessions' sums follow the particles."""

@@ -216,6 +216,7 @@ class ParticleFilter:
         self.last_resample: tuple[IntArray, IntArray] | None = None
         # Each update's log likelihood is tempered to keep this share of the conditional ESS (filter.tempering; 0: off).
         self.tempering_min_ess = 0.0
+        self.last_exponents: FloatArray = np.ones(n_filters)  # each row's exponent in the last tempered update (1: whole)
         self._ess: FloatArray | None = None
 
     @property
@@ -357,9 +358,12 @@ class ParticleFilter:
         if np.isnan(log_likelihood).any():
             raise ValueError("log_likelihood contains NaN")
         update_mask = np.ones(self.n_filters, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        if temper:
+            self.last_exponents = np.ones(self.n_filters)
         if temper and self.tempering_min_ess > 0:
             log_likelihood = log_likelihood.copy()  # the caller's array stays as given
-            temper_rows(self.log_weights, log_likelihood, np.flatnonzero(update_mask), self.tempering_min_ess)
+            rows = np.flatnonzero(update_mask)
+            self.last_exponents[rows] = temper_rows(self.log_weights, log_likelihood, rows, self.tempering_min_ess)
         if self.backend == "numba":
             kernels.add_and_normalize(self.log_weights, log_likelihood, update_mask, self.rejected_updates)
         else:

@@ -14,6 +14,9 @@ counts that shared error twice; covariance intersection
   a third robot that fused j later shares n's information too).
 - Two beliefs share information when either holds the other's or both hold a
   third robot's.
+- With tempered updates (``FilterConfig.tempering_min_ess``) a product at exponent
+  ``lambda`` multiplies ``lambda`` of the teammate's belief in: the pair links once those
+  exponents sum to 1 (:meth:`SharedInformation.record`), the teammate's error then counted once.
 - A link is forgotten once *both* robots' position spread at least doubled since
   it was last made or renewed: the shared error is then at most half of either
   robot's error (correlation <= 0.5) and the product is safe again. This is Fox et
@@ -51,6 +54,9 @@ from coopnav_env.filter.kinematics import FloatArray
 SPREAD_GROWTH_TO_FORGET = 2.0
 """Growth of both robots' position spread (trace of the position covariance) that ends a link."""
 
+FULL_EXPOSURE = 1.0 - 1e-9
+"""Sum of tempering exponents at which a robot has multiplied a teammate's belief in once (rounding aside)."""
+
 
 class SharedInformation:
     """Links between ``n_robots`` beliefs: ``links[j, k]``, j's belief holds robot k's information."""
@@ -66,6 +72,8 @@ class SharedInformation:
         self.independent: FloatArray = np.zeros(n_robots)
         self.independent_at_link: FloatArray = np.zeros((n_robots, n_robots))
         self.partner_independent_at_link: FloatArray = np.zeros((n_robots, n_robots))
+        # exposure[j, k]: how much of k's belief j multiplied in (sum of tempering exponents) since the last link.
+        self.exposure: FloatArray = np.zeros((n_robots, n_robots))
 
     def reset(self) -> None:
         """No shared information (independent initial beliefs)."""
@@ -75,6 +83,7 @@ class SharedInformation:
         self.independent[:] = 0.0
         self.independent_at_link[:] = 0.0
         self.partner_independent_at_link[:] = 0.0
+        self.exposure[:] = 0.0
 
     def add_independent_update(self, robots: NDArray[np.int64], predicted_spread: FloatArray,
                                updated_spread: FloatArray) -> None:
@@ -105,8 +114,21 @@ class SharedInformation:
         common = np.any(links[robots] & links[mates], axis=1)  # both hold a third robot's information
         return links[robots, mates] | links[mates, robots] | common
 
-    def record(self, robots: NDArray[np.int64], mates: NDArray[np.int64], covariances: FloatArray) -> None:
-        """Robot ``robots[k]`` fused ``mates[k]``: it now holds the mate's information and all the mate held."""
+    def record(
+        self, robots: NDArray[np.int64], mates: NDArray[np.int64], covariances: FloatArray,
+        exposures: FloatArray | None = None,
+    ) -> None:
+        """Robot ``robots[k]`` fused ``mates[k]``: it now holds the mate's information and all the mate held.
+
+        ``exposures (K,)``: the share of the mate's belief each term carried (a tempered update's exponent;
+        default 1). A pair links once its shares since its last link sum to 1 (:data:`FULL_EXPOSURE`): until
+        then the robot has not yet counted the mate's error once, and multiplying again is still exact.
+        """
+        if exposures is not None and len(robots):
+            np.add.at(self.exposure, (robots, mates), exposures)
+            full = self.exposure[robots, mates] >= FULL_EXPOSURE
+            robots, mates = robots[full], mates[full]
+            self.exposure[robots, mates] = 0.0
         if len(robots) == 0:
             return
         before = self.links.tolist()  # what each mate held before this step's fusions (lists: a handful of robots)

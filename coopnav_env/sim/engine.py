@@ -335,6 +335,10 @@ class BatchEngine:
                                                 config.filter.roughening_scale, first.roughening_min_std,
                                                 keep_roughened=config.filter.session_follows_moves)  # fmt: skip
             updated_weights = bank.weights_after_update
+            exponents = bank.exponents if bank.exponents is not None else np.ones(len(total))
+            for e, (loc, pending) in enumerate(zip(localizers, pendings, strict=True)):
+                if pending is not None:
+                    loc.record_links(pending, exponents[e * n : (e + 1) * n])
             for loc, resampling in zip(localizers, followed, strict=True):
                 if resampling is not None:
                     loc.follow_resampling(*resampling)
