@@ -292,9 +292,9 @@ class CooperativeLocalizer:
                 covariances.append(covariance)
         mask = layout.mask.copy()
         self.updated = mask
-        deferred = (intersected, in_session) if defer_intersection else (None, None)
-        return PendingUpdate(robot_idx, anchor_idx, mask, groups, poses, covariances, belief, sessions, *deferred,
-                             tempered=~shared)  # fmt: skip
+        return PendingUpdate(robot_idx, anchor_idx, mask, groups, poses, covariances, belief, sessions,
+                             intersected=intersected if defer_intersection else None,
+                             in_session=in_session if defer_intersection else None, tempered=~shared)  # fmt: skip
 
     def _select(self, visible: NDArray[np.bool_], updating: NDArray[np.bool_]) -> tuple[TermSelection, TermLayout]:
         """This step's terms by the fusion rules and, if set, the re-use guard (:func:`.terms.select_team_terms`)."""
