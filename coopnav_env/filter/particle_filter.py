@@ -358,11 +358,10 @@ class ParticleFilter:
         if np.isnan(log_likelihood).any():
             raise ValueError("log_likelihood contains NaN")
         update_mask = np.ones(self.n_filters, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
-        if temper:
-            self.last_exponents = np.ones(self.n_filters)
         if temper and self.tempering_min_ess > 0:
             log_likelihood = log_likelihood.copy()  # the caller's array stays as given
             rows = np.flatnonzero(update_mask)
+            self.last_exponents = np.ones(self.n_filters)
             self.last_exponents[rows] = temper_rows(self.log_weights, log_likelihood, rows, self.tempering_min_ess)
         if self.backend == "numba":
             kernels.add_and_normalize(self.log_weights, log_likelihood, update_mask, self.rejected_updates)

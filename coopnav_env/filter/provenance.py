@@ -122,7 +122,7 @@ class SharedInformation:
 
         ``exposures (K,)``: the share of the mate's belief each term carried (a tempered update's exponent;
         default 1). A pair links once its shares since its last link sum to 1 (:data:`FULL_EXPOSURE`): until
-        then the robot has not yet counted the mate's error once, and multiplying again is still exact.
+        then the robot has counted the mate's error less than once, and multiplying again keeps it at most once.
         """
         if exposures is not None and len(robots):
             np.add.at(self.exposure, (robots, mates), exposures)
