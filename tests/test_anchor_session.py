@@ -141,6 +141,54 @@ def _drive_past_a_standing_teammate(
     return float(np.trace(loc.covariances[0][:2, :2])), float(np.trace(loc.covariances[1][:2, :2])), error
 
 
+def _wide_mover_past_a_standing_teammate(combination: str, follow: bool, seed: int) -> tuple[float, float]:
+    """As :func:`_drive_past_a_standing_teammate`, from a 1.4 m mover cloud and a 1.0 m anchor, roughened.
+
+    Returns the exact product's bound on the mover's position variance (trace, ``P0 P1 / (P0 + P1)``
+    of the two independent beliefs) and the smallest variance the mover reached over 30 steps [m^2].
+    """
+    config = FilterConfig(
+        n_particles=2000, init_position_std_m=1.0, roughening_scale=0.5, update_only_when_moving=True,
+        teammate_combination=combination, speed_scale_std_frac=0.0, session_follows_moves=follow,
+        unlinked_sessions_multiply=combination == "session",
+    )  # fmt: skip
+    loc = CooperativeLocalizer(config, np.array([100.0, 100.0]), 2, BicycleModel(0.5), np.random.default_rng(seed), 10.0)
+    truth = np.array([[0.0, 0.0, 0.0], [3.0, 4.0, -np.pi / 2]])
+    loc.reset(truth)
+    loc.filter.particles[0, :, :2] = np.random.default_rng(seed + 100).normal(truth[0, :2], 1.4, (2000, 2))
+    loc.estimates, loc.covariances = loc.filter.estimate(0.0)
+    mover, anchor = (np.trace(loc.covariances[k][:2, :2]) for k in (0, 1))
+    controls = np.array([[0.5, 0.0], [0.0, 0.0]])
+    smallest = np.inf
+    for _ in range(30):
+        truth[0] = [truth[0, 0] + 0.05, 0.0, 0.0]
+        visible = np.zeros((3, 3), dtype=bool)
+        visible[1, 2] = visible[2, 1] = True
+        ranges, bearings = np.zeros((3, 3)), np.zeros((3, 3))
+        for observer, target in ((0, 1), (1, 0)):
+            d = truth[target, :2] - truth[observer, :2]
+            ranges[observer + 1, target + 1] = np.hypot(*d)
+            bearings[observer + 1, target + 1] = wrap_angle(np.arctan2(d[1], d[0]) - truth[observer, 2])
+        loc.step(controls, 0.1, Detections(visible, ranges, bearings))
+        smallest = min(smallest, float(np.trace(loc.covariances[0][:2, :2])))
+    return float(mover * anchor / (mover + anchor)), smallest
+
+
+@pytest.mark.parametrize("follow", [True, False])
+def test_a_multiplied_session_keeps_a_wide_mover_no_surer_than_the_exact_product(follow: bool) -> None:
+    """Round 14's traced collapse: a session multiplied into a wider cloud, with resampling and roughening.
+
+    Two independent beliefs fused exactly leave the mover at ``P0 P1 / (P0 + P1)`` at best, however many
+    exact measurements follow; the session counts the anchor's error once, so the mover never goes below
+    it (it settles at 1.2 times it), where the product, which counts it at every step, falls to 0.07 of it.
+    """
+    for seed in range(2):
+        bound, smallest = _wide_mover_past_a_standing_teammate("session", follow, seed)
+        assert smallest > 0.95 * bound
+    bound, smallest = _wide_mover_past_a_standing_teammate("product", False, 0)
+    assert smallest < 0.2 * bound
+
+
 def test_a_standing_teammates_error_is_counted_once_not_at_every_step() -> None:
     """Two independent beliefs of equal spread: exact fusion halves the variance, no more.
 
