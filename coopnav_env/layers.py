@@ -9,9 +9,9 @@ from __future__ import annotations
 LAYERS: dict[str, tuple[str, ...]] = {
     "ground": ("config", "backend", "stats", "command_line", "layers"),
     "filter": (
-        "fast_math", "kinematics", "kernels", "resample_kernels", "measurements", "terms", "resampling", "tempering", "particle_filter",
-        "likelihood", "recovery", "intersection", "anchor_session", "provenance", "belief_fusion", "localization",
-        "batch_kernels", "filter_bank",
+        "fast_math", "kinematics", "kernels", "resample_kernels", "measurements", "terms", "resampling", "tempering",
+        "particle_filter", "likelihood", "recovery", "intersection", "anchor_session", "provenance", "belief_fusion",
+        "localization", "batch_kernels", "filter_bank",
     ),
     "sim": (
         "ray_kernel",
