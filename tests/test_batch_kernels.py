@@ -33,7 +33,8 @@ SQUARE = {
 
 
 def run(
-    n_envs: int, steps: int, batched: bool, monkeypatch: pytest.MonkeyPatch, config: dict = CONFIG, slowest: float = -0.3
+    n_envs: int, steps: int, batched: bool, monkeypatch: pytest.MonkeyPatch, config: dict = CONFIG, slowest: float = -0.3,
+    standing: bool = False,
 ) -> list[np.ndarray]:
     if not batched:  # the engine then evaluates and updates env by env, through the localizer's own phases
         monkeypatch.setattr(FilterBank, "can_batch", lambda self, filters: False)
@@ -41,6 +42,8 @@ def run(
     env.reset(seed=11)
     # Slow, converging drives (by default): the robots stay in each other's range and see each other often.
     actions = np.random.default_rng(2).uniform(slowest, 0.6, (steps, n_envs, config["n_robots"], 2))
+    if standing:  # robot 1 stands: its teammates fuse it through anchor sessions
+        actions[:, :, 1, 0] = 0.0
     out = []
     teammate_terms = 0
     for t in range(steps):
@@ -70,19 +73,35 @@ def count_tempered(monkeypatch: pytest.MonkeyPatch) -> list[int]:
     return counts
 
 
-@pytest.mark.parametrize("injection, tempered", [(True, False), (False, False), (False, True)])
+@pytest.mark.parametrize(
+    "injection, tempered, combination",
+    [(True, False, "adaptive"), (False, False, "adaptive"), (False, True, "adaptive"), (False, True, "session")],
+)
 def test_batched_stage_equals_the_per_env_reference_bitwise(
-    monkeypatch: pytest.MonkeyPatch, injection: bool, tempered: bool
+    monkeypatch: pytest.MonkeyPatch, injection: bool, tempered: bool, combination: str
 ) -> None:
     # Without injection the batched estimate reuses the update's weights and ESS (FilterBank.weights_after_update)
-    # where the reference computes them afresh: the same bits.
+    # where the reference computes them afresh: the same bits. "session": a standing robot's anchor sessions,
+    # whose increments are exempt from tempering.
     n_envs = 24
     assert n_envs * 3 * 256 >= kernels.PARALLEL_MIN_PARTICLES
-    config = {**CONFIG, "filter": {**CONFIG["filter"], "injection": injection, **(TEMPERED if tempered else {})}}
+    standing = combination == "session"  # a standing robot that is not updated keeps its belief: sessions open on it
+    config = {**CONFIG, "filter": {**CONFIG["filter"], "injection": injection, "teammate_combination": combination,
+                                   "update_only_when_moving": standing, **(TEMPERED if tempered else {})}}  # fmt: skip
+    sessions: list[int] = []
+    if standing:
+        session_log_likelihood = CooperativeLocalizer.session_log_likelihood
+
+        def spy(self: CooperativeLocalizer, *args: object) -> np.ndarray:
+            sessions.append(1)
+            return session_log_likelihood(self, *args)  # type: ignore[arg-type]
+
+        monkeypatch.setattr(CooperativeLocalizer, "session_log_likelihood", spy)
     batched_counts = count_tempered(monkeypatch)  # run() undoes the spy with its own patch
-    batched = run(n_envs, 60, True, monkeypatch, config)
+    batched = run(n_envs, 60, True, monkeypatch, config, standing=standing)
+    assert (len(sessions) > 100) if standing else not sessions, len(sessions)
     reference_counts = count_tempered(monkeypatch)
-    reference = run(n_envs, 60, False, monkeypatch, config)
+    reference = run(n_envs, 60, False, monkeypatch, config, standing=standing)
     if tempered:
         assert sum(batched_counts) > 100 and sum(reference_counts) == sum(batched_counts)
     else:

@@ -150,8 +150,9 @@ def test_a_tempered_first_meeting_multiplies_for_several_steps_before_it_interse
     visible = np.zeros((3, 3), dtype=bool)
     visible[1, 2] = visible[2, 1] = True
     detections = Detections(visible, np.where(visible, 5.0, 0.0), np.zeros((3, 3)))  # face to face, 5 m apart
+    # "adaptive": products, then intersections (no anchor sessions, whose increments are never tempered).
     config = FilterConfig(n_particles=2000, init_position_std_m=0.5, roughening_scale=0.5, range_sigma_m=0.02,
-                          bearing_sigma_rad=0.005, tempering_min_ess=0.5)  # fmt: skip
+                          bearing_sigma_rad=0.005, tempering_min_ess=0.5, teammate_combination="adaptive")  # fmt: skip
     loc = CooperativeLocalizer(config, np.array([100.0, 100.0]), 2, BicycleModel(0.5), np.random.default_rng(0), 10.0)
     loc.reset(np.array([[0.0, 0.0, 0.0], [5.0, 0.0, np.pi]]))
     # Robot 1 knows where it is (2 cm, as next to the beacon): its terms are sharp against robot 0's 0.5 m cloud.

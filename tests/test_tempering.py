@@ -87,3 +87,14 @@ def test_config_names_an_impossible_share() -> None:
             coopnav_env.build_config(filter={"tempering_min_ess": bad})
     assert coopnav_env.build_config().filter.tempering_min_ess == 0.0  # off in the presets
     assert coopnav_env.build_config(filter={"preset": "paper"}).filter.tempering_min_ess == 0.0
+
+
+def test_an_untempered_part_keeps_its_full_weight() -> None:
+    # The anchor sessions' increments: the exponent is found for the rest and applied to it alone.
+    log_weights, sharp = gaussian_grid(0.3, 0.02, n=2001)
+    session = -0.5 * (np.linspace(-3.0, 3.0, 2001)[None, :] / 0.5) ** 2
+    total = sharp + session
+    exponent = tempering_exponents(log_weights, sharp, 0.5)[0]
+    got = temper_rows(log_weights, total, np.array([0]), 0.5, session)
+    assert got[0] == exponent < 0.1
+    np.testing.assert_allclose(total, exponent * sharp + session, rtol=1e-12, atol=1e-9)

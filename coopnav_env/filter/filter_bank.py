@@ -291,6 +291,7 @@ class FilterBank:
         roughening_scale: float,
         min_std: FloatArray,
         keep_roughened: bool = False,
+        untempered: FloatArray | None = None,
     ) -> list[tuple[NDArray[np.int64], NDArray[np.int64]] | None]:
         """Each filter's ``update(total, mask)``, ``resample`` and ``roughen``, batched over all rows.
 
@@ -301,7 +302,8 @@ class FilterBank:
 
         ``total (E*B, M)``, ``mask (E*B,)``. Env e draws its resampling offsets, then its
         roughening noise, from its own generator: the draws of its own three calls. Call after
-        :meth:`predict` in the same step. ``keep_roughened``: record :attr:`roughened`.
+        :meth:`predict` in the same step. ``keep_roughened``: record :attr:`roughened`. ``untempered (E*B, M)``:
+        the part of ``total`` exempt from tempering (the anchor sessions' increments; None: none).
         """
         n_particles = self.particles.shape[1]
         self.roughened = None
@@ -312,7 +314,7 @@ class FilterBank:
             self.exponents = np.ones(len(total))
             for e, pf in enumerate(filters):
                 rows = self._rows(e)
-                pf.update(total[rows], mask[rows])
+                pf.update(total[rows], mask[rows], untempered=None if untempered is None else untempered[rows])
                 self.exponents[rows] = pf.last_exponents
                 resampled = pf.resample(threshold_fraction)
                 followed.append(pf.last_resample)
@@ -331,7 +333,7 @@ class FilterBank:
         self.exponents = np.ones(len(total))
         if tempering > 0:
             total = total.copy()  # the caller's array stays as given
-            self.exponents[updated] = temper_rows(self.log_weights, total, updated, tempering)
+            self.exponents[updated] = temper_rows(self.log_weights, total, updated, tempering, untempered)
         batch_kernels.add_and_normalize_rows(self.log_weights, total, updated, self.rejected_updates)
         weights = np.exp(self.log_weights)
         ess = effective_sample_size(weights)

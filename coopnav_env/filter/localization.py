@@ -88,7 +88,7 @@ class PendingUpdate:
     sessions: FloatArray | None = None
     intersected: TermBatch | None = None  # with ``defer_intersection``: the terms left to the caller
     in_session: TermBatch | None = None
-    # (K,) terms whose likelihood enters the (tempered) update: multiplied and session ones; None: every term
+    # (K,) terms whose likelihood is tempered (filter.tempering): the multiplied ones; None: every term
     tempered: NDArray[np.bool_] | None = None
 
 
@@ -204,7 +204,7 @@ class CooperativeLocalizer:
         if pending is not None:
             total = self.product_log_likelihood(pending)
             self.record_update(pending, total)
-            self.filter.update(total, pending.mask)
+            self.filter.update(total, pending.mask, untempered=pending.sessions)
             self.record_links(pending, self.filter.last_exponents)
             resampled = self.filter.resample(config.resample_threshold)
             if self.filter.last_resample is not None:
@@ -294,7 +294,8 @@ class CooperativeLocalizer:
         self.updated = mask
         return PendingUpdate(robot_idx, anchor_idx, mask, groups, poses, covariances, belief, sessions,
                              intersected=intersected if defer_intersection else None,
-                             in_session=in_session if defer_intersection else None, tempered=~shared)  # fmt: skip
+                             in_session=in_session if defer_intersection else None,
+                             tempered=~(shared | session))  # fmt: skip
 
     def _select(self, visible: NDArray[np.bool_], updating: NDArray[np.bool_]) -> tuple[TermSelection, TermLayout]:
         """This step's terms by the fusion rules and, if set, the re-use guard (:func:`.terms.select_team_terms`)."""
@@ -330,7 +331,8 @@ class CooperativeLocalizer:
         ``exponents (N,)``: each robot's tempering exponent in the update (1: the whole likelihood). A term
         fused at exponent ``lambda`` adds ``lambda`` of the teammate's belief; the link (and with it the switch
         to intersection) comes once the pair's sum reaches 1, so a tempered first meeting multiplies the
-        teammate's belief in, over several steps, once in all. Intersected terms link at once.
+        teammate's belief in, over several steps, once in all. Intersected and session terms (never tempered)
+        link at once.
         """
         robot_idx, anchor_idx = pending.robots, pending.anchors
         teammate = anchor_idx != BEACON

@@ -338,12 +338,16 @@ class ParticleFilter:
         u = controls[:, None, :] + noise * control_std[:, None, :]
         self.particles[rows] = model.step(self.particles[rows], u[..., 0], np.clip(u[..., 1], -limit, limit), dt)
 
-    def update(self, log_likelihood: FloatArray, mask: NDArray[np.bool_] | None = None, temper: bool = True) -> None:
+    def update(
+        self, log_likelihood: FloatArray, mask: NDArray[np.bool_] | None = None, temper: bool = True,
+        untempered: FloatArray | None = None,
+    ) -> None:
         """Multiply the weights of filters in ``mask`` by ``exp(log_likelihood)``.
 
         With :attr:`tempering_min_ess` > 0 and ``temper`` each row's log likelihood is first scaled by
         its :func:`~coopnav_env.filter.tempering.tempering_exponents` (the largest exponent <= 1 that
-        keeps that share of the conditional ESS).
+        keeps that share of the conditional ESS); ``untempered`` ``(B, M)``: the part of ``log_likelihood``
+        exempt from it (see :func:`~coopnav_env.filter.tempering.temper_rows`).
 
         Args:
             log_likelihood: ``(B, M)``; ``-inf`` marks an impossible particle.
@@ -362,7 +366,9 @@ class ParticleFilter:
             log_likelihood = log_likelihood.copy()  # the caller's array stays as given
             rows = np.flatnonzero(update_mask)
             self.last_exponents = np.ones(self.n_filters)
-            self.last_exponents[rows] = temper_rows(self.log_weights, log_likelihood, rows, self.tempering_min_ess)
+            self.last_exponents[rows] = temper_rows(
+                self.log_weights, log_likelihood, rows, self.tempering_min_ess, untempered
+            )
         if self.backend == "numba":
             kernels.add_and_normalize(self.log_weights, log_likelihood, update_mask, self.rejected_updates)
         else:

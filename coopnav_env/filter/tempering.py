@@ -162,16 +162,22 @@ def tempering_exponents(log_weights: FloatArray, log_likelihood: FloatArray, min
 
 
 def temper_rows(
-    log_weights: FloatArray, log_likelihood: FloatArray, rows: NDArray[np.int64], min_fraction: float
+    log_weights: FloatArray, log_likelihood: FloatArray, rows: NDArray[np.int64], min_fraction: float,
+    untempered: FloatArray | None = None,
 ) -> FloatArray:
     """Scale ``log_likelihood[rows]`` in place by each row's :func:`tempering_exponents`; returns them ``(len(rows),)``.
 
-    Impossible particles (``-inf``) stay impossible: an exponent of 0 keeps only what the likelihood rules out.
+    ``untempered`` (same shape, or None): a part of ``log_likelihood`` that keeps its full weight (the anchor
+    sessions' increments): the exponent is found for, and applied to, the rest only. Impossible particles
+    (``-inf``) stay impossible: an exponent of 0 keeps only what the likelihood rules out.
     """
     if len(rows) == 0:
         return np.ones(0)
     chosen = log_likelihood[rows]
-    exponents = tempering_exponents(log_weights[rows], chosen, min_fraction)
+    kept = np.zeros_like(chosen) if untempered is None else np.where(np.isfinite(untempered[rows]), untempered[rows], 0.0)
+    tempered_part = chosen - kept
+    exponents = tempering_exponents(log_weights[rows], tempered_part, min_fraction)
     possible = np.isfinite(chosen)
-    log_likelihood[rows] = np.multiply(chosen, exponents[:, None], out=np.full_like(chosen, -np.inf), where=possible)
+    scaled = np.multiply(tempered_part, exponents[:, None], out=np.full_like(chosen, -np.inf), where=possible)
+    log_likelihood[rows] = scaled + kept
     return exponents

@@ -331,9 +331,16 @@ class BatchEngine:
                 if pending is not None:
                     loc.record_update(pending, total[e * n : (e + 1) * n])
                     mask[e * n : (e + 1) * n] = pending.mask
+            sessions = None  # the anchor sessions' increments, exempt from tempering
+            if config.filter.tempering_min_ess > 0 and any(p is not None and p.sessions is not None for p in pendings):
+                sessions = np.zeros(total.shape)
+                for e, pending in enumerate(pendings):
+                    if pending is not None and pending.sessions is not None:
+                        sessions[e * n : (e + 1) * n] = pending.sessions
             followed = bank.update_and_resample(filters, total, mask, config.filter.resample_threshold,
                                                 config.filter.roughening_scale, first.roughening_min_std,
-                                                keep_roughened=config.filter.session_follows_moves)  # fmt: skip
+                                                keep_roughened=config.filter.session_follows_moves,
+                                                untempered=sessions)  # fmt: skip
             updated_weights = bank.weights_after_update
             exponents = bank.exponents if bank.exponents is not None else np.ones(len(total))
             for e, (loc, pending) in enumerate(zip(localizers, pendings, strict=True)):
