@@ -17,6 +17,12 @@ narrow cloud gets the exact update. ``L * lambda`` is a Gaussian likelihood with
 divided by ``lambda``: information is dropped, never invented, so the filter can only become more
 conservative than the exact one in that step. This is one stage of the progressive correction of
 Musso, Oudjane and Le Gland (2001) with its remaining stages left to the following measurements.
+
+Two kinds of update are exempt, by their callers: an intersection round (``ParticleFilter.update(temper=
+False)``: its widening made room for the whole likelihood, and a tempered one would leave the cloud widened,
+round after round) and the anchor sessions' increments (``temper_rows(untempered=...)``: a session already
+counts the teammate's error once). A pair whose product was tempered links only once its exponents sum to 1
+(``filter.provenance``), so the teammate's belief is multiplied in once in all.
 """
 
 from __future__ import annotations
