@@ -218,8 +218,8 @@ class FilterConfig:
     steering_offset_std_rad: float = 0.0  # prior std of each particle's constant steering offset [rad] (0: none)
     steering_limit_rad: float = RobotConfig.max_steering_rad  # particle steering clipped like the true one; 0: no clip
     likelihood: str = "gaussian"  # "gaussian" or "paper" (eq. 11-13)
-    range_sigma_m: float = 0.1  # Gaussian likelihood std of range
-    bearing_sigma_rad: float = 0.04  # Gaussian likelihood std of bearing
+    range_sigma_m: float = 0.05  # Gaussian likelihood std of range [m] (the sensors' own)
+    bearing_sigma_rad: float = 0.02  # Gaussian likelihood std of bearing [rad] (the sensors' own)
     outlier_probability: float = 0.0  # Gaussian + uniform mixture weight of outliers
     paper_kappa_range: float = 1.0  # kappa_rho of eq. 11
     paper_kappa_bearing: float = 1.0  # kappa_phi of eq. 12
@@ -231,15 +231,16 @@ class FilterConfig:
     # the product while the two beliefs share no information, CI once they do; "session": "adaptive", but a
     # stationary teammate's error is marginalized once per session (filter.anchor_session; see filter.localization)
     teammate_combination: str = "session"
-    # "session": particles moved outside the motion model (roughening, widening) take their session sums along as a
-    # rigid motion of their path and anchor hypothesis (filter.anchor_session); False (the presets) keeps the parent's
-    session_follows_moves: bool = False
-    # "adaptive"/"session": a link between two beliefs also fades with the independent (beacon-only) updates of
-    # either robot, not only with the growth of their spreads (filter.provenance; docs/experiments.md round 14)
-    links_fade_with_updates: bool = False
-    # "session": a session on a teammate whose belief shares no information with the robot's multiplies (no
-    # intersection with the prior), the exact rule for independent beliefs (filter.anchor_session)
-    unlinked_sessions_multiply: bool = False
+    # "session" (no effect under the others): particles moved outside the motion model (roughening, widening) take
+    # their session sums along as a rigid motion of their path and anchor hypothesis (filter.anchor_session);
+    # False keeps the parent's
+    session_follows_moves: bool = True
+    # "adaptive"/"session" (no effect under the others): a link between two beliefs also fades with the independent
+    # (beacon-only) updates of either robot, not only with the growth of their spreads (filter.provenance; round 14)
+    links_fade_with_updates: bool = True
+    # "session" (no effect under the others): a session on a teammate whose belief shares no information with the
+    # robot's multiplies (no intersection with the prior), the exact rule for independent beliefs (filter.anchor_session)
+    unlinked_sessions_multiply: bool = True
     teammate_samples: int = 32  # "belief": teammate particles drawn by weight as kernel centres
     teammate_reuse_distance_m: float = 0.0  # same pair fused again only after this much travel (0: every step)
     teammate_reuse_decay: float = 1.0  # "belief": fusing a mate that absorbed my belief k times: decay**k (1: none)
@@ -249,8 +250,8 @@ class FilterConfig:
     update_only_when_moving: bool = False  # paper 4.1: reweight only while the robot moves
     resample_threshold: float = 0.5
     # each update's log likelihood times the largest exponent <= 1 that keeps this share of the conditional ESS,
-    # so a likelihood sharp against the cloud cannot collapse it (filter.tempering; 0: off, the presets)
-    tempering_min_ess: float = 0.0
+    # so a likelihood sharp against the cloud cannot collapse it (filter.tempering; `consistent` 0.5; 0: off, `paper`)
+    tempering_min_ess: float = 0.5
     resampler: str = "systematic"
     roughening_scale: float = 0.5  # jitter after resampling, times Musso's bandwidth (0: off)
     roughening_min_std_m: float = 0.01  # floor of the roughening kernel's position std
@@ -337,15 +338,6 @@ class FilterConfig:
             "filter.injection needs likelihood='gaussian': the paper's likelihood is not a density",
         )
         _require(
-            not self.links_fade_with_updates or self.teammate_combination in ("adaptive", "session"),
-            "filter.links_fade_with_updates ends links between beliefs, which only teammate_combination 'adaptive' or"
-            f" 'session' keeps, got {self.teammate_combination!r}",
-        )
-        _require(
-            not self.unlinked_sessions_multiply or self.teammate_combination == "session",
-            f"filter.unlinked_sessions_multiply needs teammate_combination='session', got {self.teammate_combination!r}",
-        )
-        _require(
             self.teammate_combination != "session" or self.likelihood == "gaussian",
             "filter.teammate_combination='session' marginalizes a Gaussian error and needs likelihood='gaussian',"
             f" got {self.likelihood!r} (with the paper's likelihood use teammate_combination='adaptive' or 'product')",
@@ -376,11 +368,14 @@ class FilterConfig:
 # likelihood (eq. 11-13), updates only while moving (4.1), no roughening, the filter noise of the
 # first rounds (2x the robots' speed noise, 2.5x their steering noise).
 # "consistent": the teammate's communicated estimate with its covariance, multiplied while the beliefs are
-# independent, split-covariance-intersected once they share information, a stationary teammate's error
-# marginalized once per session; each particle's own odometry scale error; Gaussian likelihood; roughening
-# after resampling (Musso et al. 2001); input noise 1x (speed: each particle's scale state covers the bias) and 1.5x
-# (steering) the robots' own, measurement noise 2x the sensors' (the teammate terms' linearizations need it), chosen
-# at the experiments' 2048 particles on development seeds (docs/experiments.md). See filter.localization.
+# independent, split-covariance-intersected once they share information (links fading with either robot's
+# beacon-only updates), a stationary teammate's error marginalized once per session (multiplied when unlinked,
+# following the particles' moves); each particle's own odometry scale error; Gaussian likelihood at the sensors'
+# own noise, each product update tempered to keep half the conditional ESS (Musso, Oudjane and Le Gland's
+# progressive correction, one stage a step); roughening after resampling (Musso et al. 2001); input noise 1x
+# (speed: each particle's scale state covers the bias) and 1.5x (steering) the robots' own. Chosen on development
+# seeds 0-5 and blocks 8600-8619 and 8700-8719 at the experiments' 2048 particles (docs/experiments.md, rounds
+# 14-16). See filter.localization.
 FILTER_PRESETS: dict[str, dict[str, Any]] = {
     "paper": {
         "likelihood": "paper",
@@ -395,6 +390,12 @@ FILTER_PRESETS: dict[str, dict[str, Any]] = {
         "steering_offset_std_rad": 0.0,
         "speed_noise_frac": 0.1,
         "steering_noise_std_rad": 0.05,
+        "range_sigma_m": 0.1,
+        "bearing_sigma_rad": 0.04,
+        "session_follows_moves": False,
+        "links_fade_with_updates": False,
+        "unlinked_sessions_multiply": False,
+        "tempering_min_ess": 0.0,
     },
     "consistent": {
         "likelihood": "gaussian",
@@ -408,8 +409,12 @@ FILTER_PRESETS: dict[str, dict[str, Any]] = {
         "speed_scale_std_frac": 0.02,
         "speed_noise_frac": 0.05,
         "steering_noise_std_rad": 0.03,
-        "range_sigma_m": 0.1,
-        "bearing_sigma_rad": 0.04,
+        "range_sigma_m": 0.05,
+        "bearing_sigma_rad": 0.02,
+        "session_follows_moves": True,
+        "links_fade_with_updates": True,
+        "unlinked_sessions_multiply": True,
+        "tempering_min_ess": 0.5,
     },
 }
 

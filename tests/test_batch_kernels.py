@@ -56,7 +56,8 @@ def run(
 
 
 # The sensors' own sigma against 256 particles: the likelihood is tempered in most updates.
-TEMPERED = {"range_sigma_m": 0.05, "bearing_sigma_rad": 0.02, "tempering_min_ess": 0.5}
+TEMPERED = {"range_sigma_m": 0.05, "bearing_sigma_rad": 0.02, "tempering_min_ess": 0.5}  # the consistent preset's
+UNTEMPERED = {"range_sigma_m": 0.1, "bearing_sigma_rad": 0.04, "tempering_min_ess": 0.0}  # the preset until round 16
 
 
 def count_tempered(monkeypatch: pytest.MonkeyPatch) -> list[int]:
@@ -87,7 +88,7 @@ def test_batched_stage_equals_the_per_env_reference_bitwise(
     assert n_envs * 3 * 256 >= kernels.PARALLEL_MIN_PARTICLES
     standing = combination == "session"  # a standing robot that is not updated keeps its belief: sessions open on it
     config = {**CONFIG, "filter": {**CONFIG["filter"], "injection": injection, "teammate_combination": combination,
-                                   "update_only_when_moving": standing, **(TEMPERED if tempered else {})}}  # fmt: skip
+                                   "update_only_when_moving": standing, **(TEMPERED if tempered else UNTEMPERED)}}  # fmt: skip
     sessions: list[int] = []
     if standing:
         session_log_likelihood = CooperativeLocalizer.session_log_likelihood
@@ -133,7 +134,7 @@ def test_batched_intersection_equals_the_per_env_reference_bitwise(monkeypatch: 
         own_intersect(self, *args)  # type: ignore[arg-type]
         tempered_inside.append(len(counts) - calls)
 
-    config = {**SQUARE, "filter": {**SQUARE["filter"], **TEMPERED}} if tempered else SQUARE
+    config = {**SQUARE, "filter": {**SQUARE["filter"], **(TEMPERED if tempered else UNTEMPERED)}}
     monkeypatch.setattr(FilterBank, "intersect", spy)
     counts = batched_counts = count_tempered(monkeypatch)
     batched = run(16, 60, True, monkeypatch, config, slowest=-1.0)

@@ -3,7 +3,7 @@ from __future__ import annotations
 import pytest
 
 import coopnav_env
-from coopnav_env.config import CircleObstacle, ConfigError, EnvConfig, PolygonObstacle, build_config
+from coopnav_env.config import FILTER_PRESETS, CircleObstacle, ConfigError, EnvConfig, FilterConfig, PolygonObstacle, build_config
 
 
 def test_defaults_are_the_documented_ones() -> None:
@@ -63,6 +63,22 @@ def test_overrides_merge_into_an_existing_config() -> None:
     assert merged.filter.n_particles == 64 and merged.filter.fusion == "all"
     with pytest.raises(ConfigError, match="unknown"):
         build_config(base, bogus=1)
+
+
+def test_the_filter_defaults_are_the_consistent_preset() -> None:
+    # An env built without a preset and one built with preset="consistent" must run the same filter.
+    defaults = FilterConfig()
+    assert all(getattr(defaults, key) == value for key, value in FILTER_PRESETS["consistent"].items())
+    assert build_config().filter == build_config(filter={"preset": "consistent"}).filter == defaults
+
+
+def test_the_presets_session_options_do_not_stand_in_the_way_of_another_combination() -> None:
+    # The consistent preset's link fading and multiplied sessions act only where links and sessions exist; asking
+    # for another combination under it must not need them switched off by hand, in any way of building a config.
+    for combination in ("product", "intersection", "adaptive"):
+        assert build_config(filter={"teammate_combination": combination}).filter.teammate_combination == combination
+        assert build_config(build_config(), filter={"teammate_combination": combination}).filter.links_fade_with_updates
+        assert FilterConfig(teammate_combination=combination).unlinked_sessions_multiply
 
 
 def test_obstacles_are_validated() -> None:

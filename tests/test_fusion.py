@@ -87,7 +87,8 @@ def robot0_sees_robot1(range_m: float = 5.0) -> Detections:
 @pytest.mark.parametrize("fusion", ["point", "belief"])
 def test_step_anchors_the_teammate_term_on_the_teammate_estimate(fusion: str) -> None:
     combination = "adaptive" if fusion == "point" else "product"  # intersection needs the point estimate's covariance
-    loc = two_robots("consistent", teammate_fusion=fusion, teammate_combination=combination)
+    # The whole likelihood in one step (tempering, which spreads a sharp term over steps, is test_tempering's).
+    loc = two_robots("consistent", teammate_fusion=fusion, teammate_combination=combination, tempering_min_ess=0.0)
     loc.step(np.array([[0.5, 0.0], [0.5, 0.0]]), 0.1, robot0_sees_robot1())
     # Straight ahead of an anchor believed at (0.05, 1): robot 1 is pulled to y = 1, x = 5.05.
     assert loc.estimates[1, 1] == pytest.approx(1.0, abs=0.1)

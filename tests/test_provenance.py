@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import coopnav_env
 from coopnav_env.config import ConfigError, FilterConfig
 from coopnav_env.filter.provenance import SharedInformation
 
@@ -114,12 +115,23 @@ def test_a_faded_link_needs_the_product_of_the_shares_at_a_quarter() -> None:
     assert fading.shared(*query, covariances(1.0, 0.5)).tolist() == [False]
 
 
-def test_the_fading_options_need_the_rules_that_keep_links() -> None:
-    FilterConfig(links_fade_with_updates=True, unlinked_sessions_multiply=True)  # the consistent rule keeps links
-    with pytest.raises(ConfigError, match="links_fade_with_updates"):
-        FilterConfig(teammate_combination="product", links_fade_with_updates=True)
-    with pytest.raises(ConfigError, match="unlinked_sessions_multiply"):
-        FilterConfig(teammate_combination="adaptive", unlinked_sessions_multiply=True)
+def test_the_fading_options_change_nothing_under_a_rule_without_links() -> None:
+    # The consistent preset turns them on; under the product (no links, no sessions) they must be inert.
+    def trace(**options: object) -> list[np.ndarray]:
+        env = coopnav_env.parallel_env(n_robots=3, max_cycles=60, sensors={"n_rays": 8, "full_circle": True},
+                                       filter={"n_particles": 128, "fusion": "all", "teammate_combination": "product",
+                                               **options})  # fmt: skip
+        observations, _ = env.reset(seed=3)
+        out = [np.concatenate(list(observations.values()))]
+        while env.agents:
+            observations, *_ = env.step({agent: np.array([0.6, 0.2], dtype=np.float32) for agent in env.agents})
+            out.append(np.concatenate(list(observations.values())))
+        return out
+
+    on, off = trace(), trace(links_fade_with_updates=False, unlinked_sessions_multiply=False)
+    assert FilterConfig().links_fade_with_updates and FilterConfig().unlinked_sessions_multiply
+    for a, b in zip(on, off, strict=True):
+        np.testing.assert_array_equal(a, b)
     with pytest.raises(ConfigError, match="must be a bool"):
         FilterConfig(links_fade_with_updates=1)
 

@@ -85,7 +85,7 @@ def test_config_names_an_impossible_share() -> None:
     for bad in (-0.1, 1.5, float("nan")):
         with pytest.raises(ValueError, match=r"filter\.tempering_min_ess"):
             coopnav_env.build_config(filter={"tempering_min_ess": bad})
-    assert coopnav_env.build_config().filter.tempering_min_ess == 0.0  # off in the presets
+    assert coopnav_env.build_config().filter.tempering_min_ess == 0.5  # the consistent preset (the default)
     assert coopnav_env.build_config(filter={"preset": "paper"}).filter.tempering_min_ess == 0.0
 
 

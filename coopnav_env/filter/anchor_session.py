@@ -19,9 +19,9 @@ and the determinant lemma their log likelihood is, up to one shared constant,
 So each particle carries running sums (a scalar, ``b``, ``G``) and its ``e0``; the weight
 increment of a step is the change of that log likelihood, and the sums follow the
 particles through resampling (:meth:`AnchorSessions.permute`). With
-``FilterConfig.session_follows_moves`` they also follow moves outside the motion model
+``FilterConfig.session_follows_moves`` (the `consistent` preset) they also follow moves outside the motion model
 (roughening, a prior widened for an intersection: :meth:`AnchorSessions.move`). Without it
-(the presets) a moved particle keeps sums accumulated along its parent's path, so every later
+(the preset of rounds 8-15) a moved particle keeps sums accumulated along its parent's path, so every later
 measurement charges the move again against the whole session's evidence (which the parent's
 weight already holds): an attraction back to the parent that grows with the session
 (docs/experiments.md, round 10). The measurements depend only on the robot's pose relative to
