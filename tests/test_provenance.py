@@ -117,6 +117,8 @@ def test_a_faded_link_needs_the_product_of_the_shares_at_a_quarter() -> None:
 
 def test_the_fading_options_change_nothing_under_a_rule_without_links() -> None:
     # The consistent preset turns them on; under the product (no links, no sessions) they must be inert.
+    fused = []
+
     def trace(**options: object) -> list[np.ndarray]:
         env = coopnav_env.parallel_env(n_robots=3, max_cycles=60, sensors={"n_rays": 8, "full_circle": True},
                                        filter={"n_particles": 128, "fusion": "all", "teammate_combination": "product",
@@ -124,11 +126,13 @@ def test_the_fading_options_change_nothing_under_a_rule_without_links() -> None:
         observations, _ = env.reset(seed=3)
         out = [np.concatenate(list(observations.values()))]
         while env.agents:
-            observations, *_ = env.step({agent: np.array([0.6, 0.2], dtype=np.float32) for agent in env.agents})
+            observations, _, _, _, infos = env.step({agent: np.array([0.6, 0.2], dtype=np.float32) for agent in env.agents})
             out.append(np.concatenate(list(observations.values())))
+            fused.append(sum(info["teammate_terms"] for info in infos.values()))
         return out
 
     on, off = trace(), trace(links_fade_with_updates=False, unlinked_sessions_multiply=False)
+    assert sum(fused) > 100, "the robots must fuse each other for the check to mean anything"
     assert FilterConfig().links_fade_with_updates and FilterConfig().unlinked_sessions_multiply
     for a, b in zip(on, off, strict=True):
         np.testing.assert_array_equal(a, b)
