@@ -112,6 +112,18 @@ def test_a_session_closes_when_the_teammates_belief_changes() -> None:
     assert not sessions.is_open(0, 1, 5)
 
 
+def _mutual_detections(truth: np.ndarray) -> Detections:
+    """Robots 0 and 1 at ``truth (2, 3)`` see each other, exactly (no noise): range [m] and bearing [rad]."""
+    visible = np.zeros((3, 3), dtype=bool)
+    visible[1, 2] = visible[2, 1] = True
+    ranges, bearings = np.zeros((3, 3)), np.zeros((3, 3))
+    for observer, target in ((0, 1), (1, 0)):
+        d = truth[target, :2] - truth[observer, :2]
+        ranges[observer + 1, target + 1] = np.hypot(*d)
+        bearings[observer + 1, target + 1] = wrap_angle(np.arctan2(d[1], d[0]) - truth[observer, 2])
+    return Detections(visible, ranges, bearings)
+
+
 def _drive_past_a_standing_teammate(
     combination: str, steps: int = 60, roughening: float = 0.0, seed: int = 1, follow: bool = False
 ) -> tuple[float, float, float]:
@@ -129,14 +141,7 @@ def _drive_past_a_standing_teammate(
     controls = np.array([[0.5, 0.0], [0.0, 0.0]])
     for _ in range(steps):
         truth[0] = [truth[0, 0] + 0.05, 0.0, 0.0]
-        visible = np.zeros((3, 3), dtype=bool)
-        visible[1, 2] = visible[2, 1] = True
-        ranges, bearings = np.zeros((3, 3)), np.zeros((3, 3))
-        for observer, target in ((0, 1), (1, 0)):
-            d = truth[target, :2] - truth[observer, :2]
-            ranges[observer + 1, target + 1] = np.hypot(*d)
-            bearings[observer + 1, target + 1] = wrap_angle(np.arctan2(d[1], d[0]) - truth[observer, 2])
-        loc.step(controls, 0.1, Detections(visible, ranges, bearings))
+        loc.step(controls, 0.1, _mutual_detections(truth))
     error = float(np.linalg.norm(loc.estimates[0, :2] - truth[0, :2]))
     return float(np.trace(loc.covariances[0][:2, :2])), float(np.trace(loc.covariances[1][:2, :2])), error
 
@@ -162,14 +167,7 @@ def _wide_mover_past_a_standing_teammate(combination: str, follow: bool, seed: i
     smallest = np.inf
     for _ in range(30):
         truth[0] = [truth[0, 0] + 0.05, 0.0, 0.0]
-        visible = np.zeros((3, 3), dtype=bool)
-        visible[1, 2] = visible[2, 1] = True
-        ranges, bearings = np.zeros((3, 3)), np.zeros((3, 3))
-        for observer, target in ((0, 1), (1, 0)):
-            d = truth[target, :2] - truth[observer, :2]
-            ranges[observer + 1, target + 1] = np.hypot(*d)
-            bearings[observer + 1, target + 1] = wrap_angle(np.arctan2(d[1], d[0]) - truth[observer, 2])
-        loc.step(controls, 0.1, Detections(visible, ranges, bearings))
+        loc.step(controls, 0.1, _mutual_detections(truth))
         smallest = min(smallest, float(np.trace(loc.covariances[0][:2, :2])))
     return float(mover * anchor / (mover + anchor)), smallest
 
