@@ -180,10 +180,10 @@ def temper_rows(
     if len(rows) == 0:
         return np.ones(0)
     chosen = log_likelihood[rows]
-    kept = np.zeros_like(chosen) if untempered is None else np.where(np.isfinite(untempered[rows]), untempered[rows], 0.0)
-    tempered_part = chosen - kept
+    kept = None if untempered is None else np.where(np.isfinite(untempered[rows]), untempered[rows], 0.0)
+    tempered_part = chosen if kept is None else chosen - kept
     exponents = tempering_exponents(log_weights[rows], tempered_part, min_fraction)
     possible = np.isfinite(chosen)
     scaled = np.multiply(tempered_part, exponents[:, None], out=np.full_like(chosen, -np.inf), where=possible)
-    log_likelihood[rows] = scaled + kept
+    log_likelihood[rows] = scaled if kept is None else scaled + kept
     return exponents
