@@ -261,6 +261,9 @@ class FilterConfig:
     injection_alpha_slow: float = 0.01  # rate of the slow likelihood average
     injection_alpha_fast: float = 0.2  # rate of the fast likelihood average
     injection_max_fraction: float = 0.25  # at most this share of particles replaced per step
+    # inject only once 1 - w_fast / w_slow reaches this (0: whenever the fast average is below the slow one, Thrun
+    # et al.'s rule, which also trickles beacon poses into a well-localized belief; round 17)
+    injection_min_fraction: float = 0.0
 
     @classmethod
     def from_preset(cls, preset: str, **overrides: Any) -> FilterConfig:
@@ -333,6 +336,10 @@ class FilterConfig:
             "filter.injection_alpha_slow and injection_alpha_fast must satisfy 0 < slow < fast <= 1",
         )
         _require(0 <= self.injection_max_fraction <= 1, "filter.injection_max_fraction must be in [0, 1]")
+        _require(
+            _is_number(self.injection_min_fraction) and 0 <= self.injection_min_fraction < 1,
+            f"filter.injection_min_fraction must be in [0, 1), got {self.injection_min_fraction!r}",
+        )
         _require(
             not (self.injection and self.likelihood == "paper"),
             "filter.injection needs likelihood='gaussian': the paper's likelihood is not a density",

@@ -14,7 +14,8 @@ from coopnav_env.filter.recovery import LikelihoodMonitor, beacon_poses
 BEACON_XY = np.array([5.0, 10.0])
 
 
-def detections_of(pose: np.ndarray, both: bool = True) -> Detections:
+def detections_of(pose: np.ndarray, both: bool = True, noise: np.random.Generator | None = None) -> Detections:
+    """The beacon's and the robot's detections of each other; ``noise``: with the sensors' noise (0.05 m, 0.02 rad)."""
     visible = np.zeros((2, 2), dtype=bool)
     ranges = np.zeros((2, 2))
     bearings = np.zeros((2, 2))
@@ -22,6 +23,9 @@ def detections_of(pose: np.ndarray, both: bool = True) -> Detections:
     ranges[0, 1] = ranges[1, 0] = np.hypot(*delta)
     bearings[0, 1] = np.arctan2(delta[1], delta[0])
     bearings[1, 0] = np.angle(np.exp(1j * (np.arctan2(-delta[1], -delta[0]) - pose[2])))
+    if noise is not None:
+        ranges[0, 1], ranges[1, 0] = ranges[0, 1] + noise.normal(0, 0.05, 2)
+        bearings[0, 1], bearings[1, 0] = bearings[0, 1] + noise.normal(0, 0.02), bearings[1, 0] + noise.normal(0, 0.02)
     visible[0, 1] = True
     visible[1, 0] = both
     return Detections(visible, ranges, bearings)
@@ -47,19 +51,23 @@ def test_monitor_asks_for_injection_only_when_likelihood_drops() -> None:
     assert monitor.injection_fraction()[0] > 0.5
 
 
-def lost_filter_error(injection: bool) -> float:
-    config = FilterConfig(n_particles=500, injection=injection, init_position_std_m=0.05)
+def lost_filter_error(injection: bool, min_fraction: float = 0.0, noise_seed: int | None = None) -> tuple[float, int]:
+    """Error [m] 1.5 s after the robot was carried 3.6 m off, and the particles injected before that.
+
+    ``noise_seed``: detections with the sensors' noise from this stream (None: exact ones).
+    """
+    config = FilterConfig(n_particles=500, injection=injection, init_position_std_m=0.05, injection_min_fraction=min_fraction)
     localizer = CooperativeLocalizer(config, BEACON_XY, 1, BicycleModel(0.5), np.random.default_rng(0), 10.0)
+    noise = None if noise_seed is None else np.random.default_rng(noise_seed)
     truth = np.array([8.0, 12.0, 0.5])
     localizer.reset(truth[None, :])
-    detections = detections_of(truth)
-    for _ in range(30):  # well localized: the averages settle
-        localizer.step(np.zeros((1, 2)), 0.1, detections)
+    for _ in range(60):  # well localized: the averages settle
+        localizer.step(np.zeros((1, 2)), 0.1, detections_of(truth, noise=noise))
+    settled = int(localizer.injected[0])
     truth = np.array([10.0, 9.0, -0.4])  # kidnapped: the belief stays at the old pose
-    detections = detections_of(truth)
     for _ in range(15):
-        localizer.step(np.zeros((1, 2)), 0.1, detections)
-    return float(np.linalg.norm(localizer.estimates[0, :2] - truth[:2]))
+        localizer.step(np.zeros((1, 2)), 0.1, detections_of(truth, noise=noise))
+    return float(np.linalg.norm(localizer.estimates[0, :2] - truth[:2])), settled
 
 
 def test_monitor_averages_are_np_logaddexp_bit_for_bit() -> None:
@@ -81,8 +89,23 @@ def test_monitor_averages_are_np_logaddexp_bit_for_bit() -> None:
 
 
 def test_injection_recovers_a_kidnapped_robot_that_plain_filtering_does_not() -> None:
-    assert lost_filter_error(injection=True) < 0.3
-    assert lost_filter_error(injection=False) > 1.0
+    assert lost_filter_error(injection=True)[0] < 0.3
+    assert lost_filter_error(injection=False)[0] > 1.0
+
+
+def test_a_threshold_stops_the_trickle_into_a_localized_belief_and_keeps_the_recovery() -> None:
+    # Thrun et al.'s rule injects whenever the fast average dips below the slow one: with noisy detections that
+    # happens to a well-localized robot too. From 1 - w_fast / w_slow >= 0.8 only a lost belief gets poses.
+    assert all(lost_filter_error(True, 0.0, noise_seed)[1] > 0 for noise_seed in (1, 2))
+    for noise_seed in (1, 2, 3):
+        error, settled = lost_filter_error(True, 0.8, noise_seed)
+        assert settled == 0
+        assert error < 0.3
+
+
+def test_injection_threshold_is_checked() -> None:
+    with pytest.raises(ConfigError, match=r"filter.injection_min_fraction must be in \[0, 1\), got 1.0"):
+        FilterConfig(injection_min_fraction=1.0)
 
 
 def test_injection_needs_a_density_likelihood() -> None:

@@ -543,7 +543,9 @@ class CooperativeLocalizer:
         self.monitor.observe(log_mean, mask & np.isfinite(log_mean))
 
     def _inject(self, detections: Detections, mask: NDArray[np.bool_]) -> None:
-        fractions = np.minimum(self.monitor.injection_fraction(), self.config.injection_max_fraction)
+        fractions = self.monitor.injection_fraction()
+        lost = fractions >= self.config.injection_min_fraction
+        fractions = np.where(lost, np.minimum(fractions, self.config.injection_max_fraction), 0.0)
         rng = self.filter.rng
         for robot in np.flatnonzero(mask & (fractions > 0)):
             count = int(rng.binomial(self.filter.n_particles, fractions[robot]))

@@ -317,6 +317,7 @@ class BatchEngine:
                 if p.in_session is not None and len(p.in_session.robots):
                     p.sessions = loc.session_log_likelihood(p.in_session, commands[e], config.dt_s)
         updated_weights = None  # this step's weights after its update (None: no update, or the per-env path)
+        injected_now = False  # whether a recovery injection replaced particles after the update
         if any(p is not None for p in pendings):
             if any(p is not None and p.belief is not None for p in pendings) or not bank.can_batch(filters):
                 total = np.zeros(bank.log_weights.shape)
@@ -354,11 +355,13 @@ class BatchEngine:
             if config.filter.injection:
                 for e, (loc, pending) in enumerate(zip(localizers, pendings, strict=True)):
                     if pending is not None:
+                        injected_before = int(loc.injected.sum())
                         loc.inject(self.detections.env(e), pending.mask)
+                        injected_now = injected_now or int(loc.injected.sum()) != injected_before
         for e, loc in enumerate(localizers):
             loc.finish_step(commands[e])
-        # Injection reweights after the update; otherwise the update's weights and ESS still hold.
-        known = None if config.filter.injection else updated_weights
+        # An injection reweights after the update; in a step without one the update's weights and ESS still hold.
+        known = None if injected_now else updated_weights
         mean, covariance, ess = bank.estimate(filters, config.filter.estimate_min_weight, known)
         for e, localizer in enumerate(localizers):
             rows = slice(e * n, (e + 1) * n)
