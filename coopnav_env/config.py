@@ -20,6 +20,7 @@ FUSION_RULES = ("beacon_first", "all", "beacon_only", "propagator", "scout", "no
 RESAMPLERS = ("systematic", "stratified", "multinomial")
 TEAMMATE_FUSIONS = ("point", "belief")
 TEAMMATE_COMBINATIONS = ("product", "intersection", "adaptive", "session")
+INJECTION_TRIGGERS = ("likelihood", "innovation")
 BACKENDS = ("auto", "numba", "numpy")
 
 
@@ -257,13 +258,19 @@ class FilterConfig:
     roughening_min_std_m: float = 0.01  # floor of the roughening kernel's position std
     roughening_min_std_rad: float = 0.005  # floor of the roughening kernel's heading std
     estimate_min_weight: float = 0.0  # w_min of eq. 4, on normalized weights
-    injection: bool = False  # augmented MCL: inject poses drawn from beacon detections when lost
+    injection: bool = True  # augmented MCL: inject poses drawn from beacon detections when lost
     injection_alpha_slow: float = 0.01  # rate of the slow likelihood average
     injection_alpha_fast: float = 0.2  # rate of the fast likelihood average
     injection_max_fraction: float = 0.25  # at most this share of particles replaced per step
     # inject only once 1 - w_fast / w_slow reaches this (0: whenever the fast average is below the slow one, Thrun
     # et al.'s rule, which also trickles beacon poses into a well-localized belief; round 17)
     injection_min_fraction: float = 0.0
+    # "likelihood": the share 1 - w_fast / w_slow above; "innovation": the whole injection_max_fraction once
+    # injection_innovation_steps beacon sightings in a row fail a chi-square test of their innovation at
+    # injection_innovation_alpha (filter.recovery.InnovationMonitor; round 18)
+    injection_trigger: str = "innovation"
+    injection_innovation_alpha: float = 0.001
+    injection_innovation_steps: int = 3
 
     @classmethod
     def from_preset(cls, preset: str, **overrides: Any) -> FilterConfig:
@@ -341,8 +348,20 @@ class FilterConfig:
             f"filter.injection_min_fraction must be in [0, 1), got {self.injection_min_fraction!r}",
         )
         _require(
-            not (self.injection and self.likelihood == "paper"),
-            "filter.injection needs likelihood='gaussian': the paper's likelihood is not a density",
+            self.injection_trigger in INJECTION_TRIGGERS,
+            f"filter.injection_trigger must be one of {INJECTION_TRIGGERS}, got {self.injection_trigger!r}",
+        )
+        _require(
+            _is_number(self.injection_innovation_alpha) and 0 < self.injection_innovation_alpha < 1,
+            f"filter.injection_innovation_alpha must be in (0, 1), got {self.injection_innovation_alpha!r}",
+        )
+        _require(
+            _is_int(self.injection_innovation_steps) and self.injection_innovation_steps >= 1,
+            f"filter.injection_innovation_steps must be an int >= 1, got {self.injection_innovation_steps!r}",
+        )
+        _require(
+            not (self.injection and self.injection_trigger == "likelihood" and self.likelihood == "paper"),
+            "filter.injection_trigger='likelihood' needs likelihood='gaussian': the paper's likelihood is not a density",
         )
         _require(
             self.teammate_combination != "session" or self.likelihood == "gaussian",
@@ -382,7 +401,8 @@ class FilterConfig:
 # progressive correction, one stage a step); roughening after resampling (Musso et al. 2001); input noise 1x
 # (speed: each particle's scale state covers the bias) and 1.5x (steering) the robots' own. Chosen on development
 # seeds 0-5 and blocks 8600-8619 and 8700-8719 at the experiments' 2048 particles (docs/experiments.md, rounds
-# 14-16). See filter.localization.
+# 14-16). Since round 18 a belief that three beacon sightings in a row contradict (chi-square test of their
+# innovation) gets a quarter of its particles from the beacon's detections. See filter.localization.
 FILTER_PRESETS: dict[str, dict[str, Any]] = {
     "paper": {
         "likelihood": "paper",
@@ -403,6 +423,7 @@ FILTER_PRESETS: dict[str, dict[str, Any]] = {
         "links_fade_with_updates": False,
         "unlinked_sessions_multiply": False,
         "tempering_min_ess": 0.0,
+        "injection": False,
     },
     "consistent": {
         "likelihood": "gaussian",
@@ -422,6 +443,8 @@ FILTER_PRESETS: dict[str, dict[str, Any]] = {
         "links_fade_with_updates": True,
         "unlinked_sessions_multiply": True,
         "tempering_min_ess": 0.5,
+        "injection": True,
+        "injection_trigger": "innovation",
     },
 }
 

@@ -19,7 +19,8 @@ pytestmark = pytest.mark.skipif(not NUMBA_AVAILABLE, reason="the batched stage r
 # scanner: the robots start side by side, outside each other's front and rear sectors.
 CONFIG = {
     "n_robots": 3, "max_cycles": 40, "sensors": {"n_rays": 8, "full_circle": True},
-    "filter": {"n_particles": 256, "fusion": "all", "teammate_combination": "adaptive", "injection": True},
+    "filter": {"n_particles": 256, "fusion": "all", "teammate_combination": "adaptive", "injection": True,
+               "injection_trigger": "likelihood"},
 }  # fmt: skip
 
 
@@ -28,7 +29,8 @@ CONFIG = {
 SQUARE = {
     "n_robots": 4, "max_cycles": 40, "start_poses": [[5.0, 5.0, 0.0], [6.5, 5.0, 1.5], [5.0, 6.5, -1.5], [6.5, 6.5, 3.0]],
     "sensors": {"n_rays": 8, "full_circle": True, "range_max_m": 3.0},
-    "filter": {"n_particles": 256, "fusion": "all", "teammate_combination": "intersection", "injection": True},
+    "filter": {"n_particles": 256, "fusion": "all", "teammate_combination": "intersection", "injection": True,
+               "injection_trigger": "likelihood"},
 }  # fmt: skip
 
 

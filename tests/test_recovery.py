@@ -6,10 +6,18 @@ import numpy as np
 import pytest
 
 from coopnav_env.config import ConfigError, FilterConfig, build_config
+from coopnav_env.filter import recovery
 from coopnav_env.filter.kinematics import BicycleModel
+from coopnav_env.filter.likelihood import simulated_range_bearing
 from coopnav_env.filter.localization import CooperativeLocalizer
 from coopnav_env.filter.measurements import Detections
-from coopnav_env.filter.recovery import LikelihoodMonitor, beacon_poses
+from coopnav_env.filter.recovery import (
+    InnovationMonitor,
+    LikelihoodMonitor,
+    beacon_innovation_nis,
+    beacon_poses,
+    innovation_moments,
+)
 
 BEACON_XY = np.array([5.0, 10.0])
 
@@ -51,12 +59,15 @@ def test_monitor_asks_for_injection_only_when_likelihood_drops() -> None:
     assert monitor.injection_fraction()[0] > 0.5
 
 
-def lost_filter_error(injection: bool, min_fraction: float = 0.0, noise_seed: int | None = None) -> tuple[float, int]:
+def lost_filter_error(
+    injection: bool, min_fraction: float = 0.0, noise_seed: int | None = None, trigger: str = "likelihood"
+) -> tuple[float, int]:
     """Error [m] 1.5 s after the robot was carried 3.6 m off, and the particles injected before that.
 
     ``noise_seed``: detections with the sensors' noise from this stream (None: exact ones).
     """
-    config = FilterConfig(n_particles=500, injection=injection, init_position_std_m=0.05, injection_min_fraction=min_fraction)
+    config = FilterConfig(n_particles=500, injection=injection, init_position_std_m=0.05, injection_min_fraction=min_fraction,
+                          injection_trigger=trigger)  # fmt: skip
     localizer = CooperativeLocalizer(config, BEACON_XY, 1, BicycleModel(0.5), np.random.default_rng(0), 10.0)
     noise = None if noise_seed is None else np.random.default_rng(noise_seed)
     truth = np.array([8.0, 12.0, 0.5])
@@ -103,11 +114,108 @@ def test_a_threshold_stops_the_trickle_into_a_localized_belief_and_keeps_the_rec
         assert error < 0.3
 
 
+def test_innovation_trigger_recovers_without_injecting_into_a_localized_belief() -> None:
+    for noise_seed in (1, 2, 3):
+        error, settled = lost_filter_error(True, noise_seed=noise_seed, trigger="innovation")
+        assert settled == 0
+        assert error < 0.3
+    assert lost_filter_error(False, noise_seed=1, trigger="innovation")[0] > 1.0
+
+
+def test_beacon_innovation_of_a_point_belief_is_the_measurement_noise_chi_square() -> None:
+    beacon = np.array([5.0, 10.0, 0.0])
+    point = np.tile([8.0, 10.0, 0.0], (4, 1))  # 3 m east of the beacon, facing east: range 3, bearing 0 from it
+    weights = np.full(4, 0.25)
+    beacon_sees = np.array([False])
+    # (0.1 / 0.05)^2 + (0.01 / 0.02)^2
+    nis = beacon_innovation_nis(point, weights, beacon, beacon_sees, np.array([3.1]), np.array([0.01]), 0.05, 0.02)
+    assert nis == pytest.approx(4.25)
+    # The robot sees the beacon behind it at pi; a measurement at -pi + 0.01 is 0.01 away on the circle.
+    robot_sees = np.array([True])
+    nis = beacon_innovation_nis(point, weights, beacon, robot_sees, np.array([3.0]), np.array([-np.pi + 0.01]), 0.05, 0.02)
+    assert nis == pytest.approx(0.25)
+    # A belief spread along the range axis (+-0.1 m) adds its variance to the range's: 0.1^2 / (0.05^2 + 0.1^2).
+    spread = point.copy()
+    spread[:2, 0] += 0.1
+    spread[2:, 0] -= 0.1
+    nis = beacon_innovation_nis(spread, weights, beacon, beacon_sees, np.array([3.1]), np.array([0.0]), 0.05, 0.02)
+    assert nis == pytest.approx(0.01 / (0.0025 + 0.01))
+
+
+def test_beacon_innovation_of_a_consistent_belief_follows_its_chi_square() -> None:
+    # Truth drawn from the belief, measurements from the truth with the likelihood's noise: the NIS is chi-square(2 k).
+    rng = np.random.default_rng(7)
+    beacon = np.array([5.0, 10.0, 0.0])
+    std = np.array([0.2, 0.2, 0.05])
+    both = np.array([True, False])  # the robot sees the beacon, the beacon sees the robot: 4 degrees of freedom
+    values = []
+    for _ in range(400):
+        mean = np.array([9.0, 12.0, 2.5])
+        particles = mean + std * rng.standard_normal((1000, 3))
+        truth = mean + std * rng.standard_normal(3)
+        ranges, bearings = simulated_range_bearing(truth[None, None], np.tile(beacon, (2, 1)), both)
+        ranges = ranges[:, 0] + 0.05 * rng.standard_normal(2)
+        bearings = bearings[:, 0] + 0.02 * rng.standard_normal(2)
+        values.append(beacon_innovation_nis(particles, np.full(1000, 1e-3), beacon, both, ranges, bearings, 0.05, 0.02))
+    assert np.mean(values) == pytest.approx(4.0, rel=0.15)
+    assert np.mean(np.array(values) > 13.28) < 0.03  # chi-square(4) at 0.99
+
+
+def test_innovation_monitor_needs_failures_in_a_row() -> None:
+    monitor = InnovationMonitor(2, alpha=0.001, steps=3)
+    assert monitor.alpha == 0.001
+    for nis in (20.0, 20.0, 1.0, 20.0, 20.0):  # chi-square(2) at 1 - 0.001: 13.82
+        monitor.observe(0, nis, 2)
+    assert not monitor.lost().any()
+    monitor.observe(0, 20.0, 2)
+    assert monitor.lost().tolist() == [True, False]
+    monitor.observe(1, 20.0, 4)  # chi-square(4) at 1 - 0.001: 18.47
+    assert monitor.failures[1] == 1
+    monitor.observe(1, 18.0, 4)
+    assert monitor.failures[1] == 0
+
+
+def test_injection_trigger_settings_are_checked() -> None:
+    with pytest.raises(ConfigError, match=r"filter.injection_trigger must be one of \('likelihood', 'innovation'\)"):
+        FilterConfig(injection_trigger="nis")
+    with pytest.raises(ConfigError, match=r"filter.injection_innovation_alpha must be in \(0, 1\), got 0"):
+        FilterConfig(injection_innovation_alpha=0)
+    with pytest.raises(ConfigError, match=r"filter\.injection_innovation_steps must be an int >= 1, got 0"):
+        FilterConfig(injection_innovation_steps=0)
+
+
 def test_injection_threshold_is_checked() -> None:
     with pytest.raises(ConfigError, match=r"filter.injection_min_fraction must be in \[0, 1\), got 1.0"):
         FilterConfig(injection_min_fraction=1.0)
 
 
-def test_injection_needs_a_density_likelihood() -> None:
-    with pytest.raises(ConfigError, match="injection needs"):
-        build_config(filter={"injection": True, "likelihood": "paper"})
+def test_the_likelihood_trigger_needs_a_density_likelihood() -> None:
+    with pytest.raises(ConfigError, match="injection_trigger='likelihood' needs likelihood='gaussian'"):
+        build_config(filter={"injection": True, "injection_trigger": "likelihood", "likelihood": "paper"})
+    # The innovation test is a chi-square test of the sensors' sigma: any likelihood may sit beside it.
+    assert build_config(filter={"injection": True, "likelihood": "paper", "teammate_combination": "product"}).filter.injection
+
+
+def test_the_consistent_preset_recovers_by_innovation_and_the_paper_preset_never_injects() -> None:
+    consistent, paper = FilterConfig.from_preset("consistent"), FilterConfig.from_preset("paper")
+    assert consistent.injection and consistent.injection_trigger == "innovation"
+    assert not paper.injection
+
+
+def test_the_compiled_innovation_equals_the_numpy_moments() -> None:
+    rng = np.random.default_rng(5)
+    beacon = np.array([5.0, 10.0, 0.7])
+    for terms in ([True], [False], [True, False], [False, True]):
+        robot_observes = np.array(terms)
+        k = len(terms)
+        # A cloud whose bearings straddle +-pi: west of the beacon, facing away from it.
+        particles = np.array([1.0, 10.0, 0.0]) + np.array([0.4, 0.4, 0.3]) * rng.standard_normal((700, 3))
+        weights = rng.random(700)
+        weights /= weights.sum()
+        ranges, bearings = 4.0 + 0.1 * rng.standard_normal(k), np.pi - 0.05 + 0.1 * rng.standard_normal(k)
+        mean, covariance = innovation_moments(particles, weights, beacon, robot_observes, ranges, bearings)
+        covariance[np.diag_indices(2 * k)] += np.tile([0.05**2, 0.02**2], k)
+        expected = float(mean @ np.linalg.solve(covariance, mean))
+        compiled = recovery._nis_kernel(particles, weights, beacon, robot_observes, ranges, bearings, 0.05**2, 0.02**2)
+        assert compiled == pytest.approx(expected, rel=1e-9)
+        assert beacon_innovation_nis(particles, weights, beacon, robot_observes, ranges, bearings, 0.05, 0.02) == compiled

@@ -15,8 +15,12 @@ from coopnav_env.sim.gym_vector import SlotVectorEnv
 from coopnav_env.sim.observation import build_observations
 from coopnav_env.sim.vector_env import env_seed
 
-# Short episodes so the run crosses several autoresets; injection exercises the filter's extra draws.
-CONFIG = {"n_robots": 3, "max_cycles": 45, "filter": {"n_particles": 96, "injection": True}, "sensors": {"n_rays": 16}}
+# Short episodes so the run crosses several autoresets; injection exercises the filter's extra draws (the likelihood
+# trigger: it injects in most steps, the innovation test seldom).
+CONFIG = {
+    "n_robots": 3, "max_cycles": 45, "filter": {"n_particles": 96, "injection": True, "injection_trigger": "likelihood"},
+    "sensors": {"n_rays": 16},
+}  # fmt: skip
 STEPS = 150
 
 

@@ -51,7 +51,7 @@ from coopnav_env.filter.likelihood import (
 from coopnav_env.filter.measurements import BEACON, Detections
 from coopnav_env.filter.particle_filter import ParticleFilter
 from coopnav_env.filter.provenance import SharedInformation, position_spread
-from coopnav_env.filter.recovery import LikelihoodMonitor, beacon_poses
+from coopnav_env.filter.recovery import InnovationMonitor, LikelihoodMonitor, beacon_innovation_nis, beacon_poses
 from coopnav_env.filter.terms import (
     NO_TERMS,
     Term,
@@ -127,6 +127,7 @@ class CooperativeLocalizer:
         self.covariances: FloatArray = np.zeros((n_robots, 3, 3))
         self.terms_used: NDArray[np.int64] = np.zeros((n_robots, 2), dtype=np.int64)
         self.monitor = LikelihoodMonitor(n_robots, config.injection_alpha_slow, config.injection_alpha_fast)
+        self.innovations = InnovationMonitor(n_robots, config.injection_innovation_alpha, config.injection_innovation_steps)
         self.injected: NDArray[np.int64] = np.zeros(n_robots, dtype=np.int64)
         # Robots whose weights the last step's terms actually changed (after ``update_only_when_moving``).
         self.updated: NDArray[np.bool_] = np.zeros(n_robots, dtype=bool)
@@ -157,6 +158,7 @@ class CooperativeLocalizer:
         self.estimates, self.covariances = self.filter.estimate(self.config.estimate_min_weight)
         self.terms_used[:] = 0
         self.monitor = LikelihoodMonitor(self.n_robots, self.config.injection_alpha_slow, self.config.injection_alpha_fast)
+        self.innovations.failures[:] = 0
         self.injected[:] = 0
         self.odometer[:] = 0.0
         self.fused_at[:] = -np.inf
@@ -320,7 +322,9 @@ class CooperativeLocalizer:
     def record_update(self, pending: PendingUpdate, total: FloatArray) -> None:
         """Book-keeping of a step's fusions before its ``total (N, M)`` reweights the particles."""
         self._count_fusions(pending.robots, pending.anchors)
-        if self.config.injection:
+        if self.config.injection and self.config.injection_trigger == "innovation":
+            self._test_beacon_innovations(pending)
+        elif self.config.injection:
             # The recovery monitor watches the multiplied terms (beacon ones above all): an intersected
             # term is a discounted mix of prior and teammate, no evidence of being lost.
             self._observe_likelihood(total, pending.mask)
@@ -542,10 +546,27 @@ class CooperativeLocalizer:
         log_mean = (peak[:, 0] + np.log(np.sum(np.exp(self.filter.log_weights + total - peak), axis=1))) / n_terms
         self.monitor.observe(log_mean, mask & np.isfinite(log_mean))
 
+    def _test_beacon_innovations(self, pending: PendingUpdate) -> None:
+        # Before the update: the predicted belief against this step's beacon terms (the last multiplied group).
+        beacon = pending.groups[-1] if pending.groups else None
+        if beacon is None or not np.all(beacon.anchors == BEACON):
+            return
+        weights = self.filter.weights
+        for robot in np.unique(beacon.robots).tolist():
+            mine = beacon.robots == robot
+            nis = beacon_innovation_nis(
+                self.filter.particles[robot], weights[robot], self.beacon_pose, beacon.robot_observes[mine],
+                beacon.ranges[mine], beacon.bearings[mine], self.config.range_sigma_m, self.config.bearing_sigma_rad,
+            )  # fmt: skip
+            self.innovations.observe(robot, nis, 2 * int(mine.sum()))
+
     def _inject(self, detections: Detections, mask: NDArray[np.bool_]) -> None:
-        fractions = self.monitor.injection_fraction()
-        lost = fractions >= self.config.injection_min_fraction
-        fractions = np.where(lost, np.minimum(fractions, self.config.injection_max_fraction), 0.0)
+        if self.config.injection_trigger == "innovation":
+            fractions = np.where(self.innovations.lost(), self.config.injection_max_fraction, 0.0)
+        else:
+            fractions = self.monitor.injection_fraction()
+            lost = fractions >= self.config.injection_min_fraction
+            fractions = np.where(lost, np.minimum(fractions, self.config.injection_max_fraction), 0.0)
         rng = self.filter.rng
         for robot in np.flatnonzero(mask & (fractions > 0)):
             count = int(rng.binomial(self.filter.n_particles, fractions[robot]))

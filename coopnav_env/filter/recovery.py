@@ -7,15 +7,26 @@ the belief, and a fraction ``1 - w_fast / w_slow`` of the particles is replaced 
 poses drawn from the current beacon detections (sensor resetting): there is no map
 to draw uniform poses from, but the beacon fixes the position (beacon sees robot)
 and the heading (robot sees beacon).
+
+The two averages move with the geometry as well as with a lost belief (a beacon term's
+density falls with the range; a teammate term's is lower than a beacon term's), so the
+share they ask for is seldom zero (docs/experiments.md, round 17). The other trigger,
+:class:`InnovationMonitor`, asks whether this step's beacon measurements are possible
+under the belief at all: their normalized innovation squared against the belief's
+predicted measurement distribution, a chi-square test that does not depend on the range.
 """
 
 from __future__ import annotations
 
+import math
+from typing import Any
+
 import numpy as np
 from numpy.typing import NDArray
 
-from coopnav_env.filter import kernels
+from coopnav_env.filter import fast_math, kernels
 from coopnav_env.filter.kinematics import FloatArray, wrap_angle
+from coopnav_env.filter.likelihood import simulated_range_bearing
 from coopnav_env.filter.measurements import BEACON, Detections
 
 
@@ -53,6 +64,156 @@ class LikelihoodMonitor:
         """``max(0, 1 - w_fast / w_slow)`` per robot (0 before any measurement)."""
         ratio = np.exp(np.nan_to_num(self.log_fast - self.log_slow, nan=0.0))
         return np.clip(1.0 - ratio, 0.0, 1.0)
+
+
+def beacon_innovation_nis(
+    particles: FloatArray,
+    weights: FloatArray,
+    beacon_pose: FloatArray,
+    robot_observes: NDArray[np.bool_],
+    ranges: FloatArray,
+    bearings: FloatArray,
+    range_sigma: float,
+    bearing_sigma: float,
+) -> float:
+    """Normalized innovation squared of one robot's ``k`` beacon terms under its belief (``2 k`` degrees of freedom).
+
+    The belief's predicted measurements are its particles' ``(M, 3)`` (weights ``(M,)``, normalized), so the
+    prediction keeps the range-bearing geometry's curvature: innovation ``nu = z - E[h(x)]``, covariance
+    ``Cov[h(x)] + R`` with ``R`` the likelihood's ``range_sigma`` [m] and ``bearing_sigma`` [rad]. Bearings
+    are differenced on the circle against the measured ones, so a cloud around +-pi is one cloud.
+
+    Args:
+        robot_observes: ``(k,)`` True where the robot measures the beacon, False where the beacon measures it.
+        ranges, bearings: ``(k,)`` the measurements [m], [rad] (the beacon's bearings in its frame).
+    """
+    k = len(robot_observes)
+    if kernels.AVAILABLE:  # compiled loops: the numpy moments below cost ~130 us a sighting at 1024 particles
+        as_float = np.ascontiguousarray(particles, dtype=np.float64), np.ascontiguousarray(weights, dtype=np.float64)
+        return float(_nis_kernel(*as_float, np.asarray(beacon_pose, dtype=np.float64), np.asarray(robot_observes, dtype=np.bool_),
+                                 np.asarray(ranges, dtype=np.float64), np.asarray(bearings, dtype=np.float64),
+                                 float(range_sigma) ** 2, float(bearing_sigma) ** 2))  # fmt: skip
+    mean, covariance = innovation_moments(particles, weights, beacon_pose, robot_observes, ranges, bearings)
+    covariance[np.diag_indices(2 * k)] += np.tile([range_sigma**2, bearing_sigma**2], k)
+    return float(mean @ np.linalg.solve(covariance, mean))
+
+
+def innovation_moments(
+    particles: FloatArray,
+    weights: FloatArray,
+    beacon_pose: FloatArray,
+    robot_observes: NDArray[np.bool_],
+    ranges: FloatArray,
+    bearings: FloatArray,
+) -> tuple[FloatArray, FloatArray]:
+    """Weighted mean ``(2 k,)`` and covariance ``(2 k, 2 k)`` of the particles' residuals ``h(x) - z``, range then bearing
+    per term (the numpy reference of the compiled kernel that :func:`beacon_innovation_nis` runs)."""
+    k = len(robot_observes)
+    predicted_ranges, predicted_bearings = simulated_range_bearing(
+        np.broadcast_to(particles, (k, *particles.shape)), np.broadcast_to(beacon_pose, (k, 3)), robot_observes
+    )
+    residuals = np.empty((particles.shape[0], 2 * k))
+    residuals[:, 0::2] = (predicted_ranges - ranges[:, None]).T
+    residuals[:, 1::2] = wrap_angle(predicted_bearings - bearings[:, None]).T
+    mean = weights @ residuals
+    centred = residuals - mean
+    return mean, (weights[:, None] * centred).T @ centred
+
+
+def _innovation_nis_loops(
+    particles: np.ndarray, weights: np.ndarray, beacon: np.ndarray, robot_observes: np.ndarray, ranges: np.ndarray,
+    bearings: np.ndarray, range_variance: float, bearing_variance: float,
+) -> float:
+    # beacon_innovation_nis in loops: the residuals (2 k, M) in a buffer of their own, so every sum runs over
+    # contiguous particles; two passes (the mean, then centred products) keep the covariance accurate.
+    n_particles, k = particles.shape[0], robot_observes.shape[0]
+    size = 2 * k
+    residuals = np.empty((size, n_particles))
+    for m in range(n_particles):  # every term measures the same pair: one range and direction per particle
+        dx = beacon[0] - particles[m, 0]
+        dy = beacon[1] - particles[m, 1]
+        residuals[0, m] = math.sqrt(dx * dx + dy * dy)
+        residuals[1, m] = fast_math.atan2(dy, dx)
+    for j in range(k - 1, -1, -1):  # term 0 last: its rows hold the ranges and directions until then
+        if robot_observes[j]:  # the robot's bearing to the beacon, in the robot's frame
+            for m in range(n_particles):
+                residuals[2 * j + 1, m] = fast_math.wrap(residuals[1, m] - particles[m, 2] - bearings[j])
+                residuals[2 * j, m] = residuals[0, m] - ranges[j]
+        else:  # the beacon's bearing to the robot, in the beacon's frame
+            offset = math.pi - beacon[2] - bearings[j]
+            for m in range(n_particles):
+                residuals[2 * j + 1, m] = fast_math.wrap(residuals[1, m] + offset)
+                residuals[2 * j, m] = residuals[0, m] - ranges[j]
+    mean = np.zeros(size)
+    for a in range(size):
+        for m in range(n_particles):
+            mean[a] += weights[m] * residuals[a, m]
+    covariance = np.zeros((size, size))
+    for a in range(size):
+        for b in range(a, size):
+            total = 0.0
+            for m in range(n_particles):
+                total += weights[m] * (residuals[a, m] - mean[a]) * (residuals[b, m] - mean[b])
+            covariance[a, b] = total
+            covariance[b, a] = total
+        covariance[a, a] += range_variance if a % 2 == 0 else bearing_variance
+    # mean' C^-1 mean by Cholesky, C = L L': the squared norm of L^-1 mean.
+    lower = np.zeros((size, size))
+    nis = 0.0
+    solved = np.zeros(size)
+    for a in range(size):
+        for b in range(a + 1):
+            total = covariance[a, b]
+            for c in range(b):
+                total -= lower[a, c] * lower[b, c]
+            lower[a, b] = math.sqrt(total) if a == b else total / lower[b, b]
+        total = mean[a]
+        for c in range(a):
+            total -= lower[a, c] * solved[c]
+        solved[a] = total / lower[a, a]
+        nis += solved[a] * solved[a]
+    return nis
+
+
+_nis_kernel: Any = _innovation_nis_loops
+if kernels.AVAILABLE:
+    import numba
+
+    _nis_kernel = numba.njit(cache=True)(_innovation_nis_loops)
+
+
+class InnovationMonitor:
+    """Per robot, how many beacon sightings in a row were impossible under the belief (:func:`beacon_innovation_nis`).
+
+    A sighting is impossible when its normalized innovation squared exceeds the chi-square quantile
+    ``1 - alpha`` of its degrees of freedom; a sighting that passes resets the count, a step without
+    one leaves it. A consistent filter fails one test in ``1 / alpha``; ``steps`` in a row, by chance,
+    about one in ``alpha ** -steps``.
+
+    Args:
+        n_robots: team size.
+        alpha: the test's false-alarm probability per sighting, in (0, 1).
+        steps: failed sightings in a row that declare a belief lost (>= 1).
+    """
+
+    def __init__(self, n_robots: int, alpha: float, steps: int) -> None:
+        if not 0 < alpha < 1 or steps < 1:
+            raise ValueError(f"need 0 < alpha < 1 and steps >= 1, got {alpha}, {steps}")
+        self.alpha, self.steps = alpha, steps
+        self.thresholds: dict[int, float] = {}  # chi-square quantile by degrees of freedom
+        self.failures = np.zeros(n_robots, dtype=np.int64)
+
+    def observe(self, robot: int, nis: float, dof: int) -> None:
+        """Fold in robot's sighting: its normalized innovation squared with ``dof`` degrees of freedom."""
+        if dof not in self.thresholds:
+            from scipy.stats import chi2  # here, not at the top: scipy.stats takes about 0.5 s to import
+
+            self.thresholds[dof] = float(chi2.ppf(1 - self.alpha, dof))
+        self.failures[robot] = self.failures[robot] + 1 if nis > self.thresholds[dof] else 0
+
+    def lost(self) -> NDArray[np.bool_]:
+        """``(N,)`` the robots whose last ``steps`` sightings all failed."""
+        return self.failures >= self.steps
 
 
 def beacon_poses(
