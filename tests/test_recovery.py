@@ -15,6 +15,7 @@ from coopnav_env.filter.recovery import (
     InnovationMonitor,
     LikelihoodMonitor,
     beacon_innovation_nis,
+    beacon_innovations,
     beacon_poses,
     innovation_moments,
 )
@@ -164,15 +165,34 @@ def test_beacon_innovation_of_a_consistent_belief_follows_its_chi_square() -> No
 def test_innovation_monitor_needs_failures_in_a_row() -> None:
     monitor = InnovationMonitor(2, alpha=0.001, steps=3)
     assert monitor.alpha == 0.001
+    none = np.zeros(2, dtype=np.int64)
     for nis in (20.0, 20.0, 1.0, 20.0, 20.0):  # chi-square(2) at 1 - 0.001: 13.82
-        monitor.observe(0, nis, 2)
+        monitor.observe(np.array([nis, 0.0]), np.array([2, 0]))
+        monitor.observe(np.zeros(2), none)  # a step without sightings leaves the counts
     assert not monitor.lost().any()
-    monitor.observe(0, 20.0, 2)
+    monitor.observe(np.array([20.0, 20.0]), np.array([2, 4]))  # chi-square(4) at 1 - 0.001: 18.47
     assert monitor.lost().tolist() == [True, False]
-    monitor.observe(1, 20.0, 4)  # chi-square(4) at 1 - 0.001: 18.47
-    assert monitor.failures[1] == 1
-    monitor.observe(1, 18.0, 4)
-    assert monitor.failures[1] == 0
+    assert monitor.failures.tolist() == [3, 1]
+    monitor.observe(np.array([0.0, 18.0]), np.array([0, 4]))
+    assert monitor.failures.tolist() == [3, 0]
+
+
+def test_team_innovations_are_each_robots_own() -> None:
+    rng = np.random.default_rng(9)
+    beacon = np.array([5.0, 10.0, -0.4])
+    particles = np.array([[8.0, 11.0, 2.0], [3.0, 7.0, 0.5], [6.0, 14.0, -1.0]])[:, None] + 0.2 * rng.standard_normal((3, 300, 3))
+    weights = rng.random((3, 300))
+    weights /= weights.sum(axis=1, keepdims=True)
+    robots = np.array([2, 0, 2])  # robot 1 has no sighting
+    robot_observes = np.array([True, False, False])
+    ranges, bearings = np.array([4.2, 3.1, 4.0]), np.array([0.3, 2.0, -2.9])
+    nis, dof = beacon_innovations(particles, weights, beacon, robots, robot_observes, ranges, bearings, 0.05, 0.02)
+    assert dof.tolist() == [2, 0, 4] and nis[1] == 0.0
+    for robot in (0, 2):
+        mine = robots == robot
+        alone = beacon_innovation_nis(particles[robot], weights[robot], beacon, robot_observes[mine], ranges[mine],
+                                      bearings[mine], 0.05, 0.02)  # fmt: skip
+        assert nis[robot] == alone
 
 
 def test_injection_trigger_settings_are_checked() -> None:

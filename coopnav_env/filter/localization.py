@@ -51,7 +51,7 @@ from coopnav_env.filter.likelihood import (
 from coopnav_env.filter.measurements import BEACON, Detections
 from coopnav_env.filter.particle_filter import ParticleFilter
 from coopnav_env.filter.provenance import SharedInformation, position_spread
-from coopnav_env.filter.recovery import InnovationMonitor, LikelihoodMonitor, beacon_innovation_nis, beacon_poses
+from coopnav_env.filter.recovery import InnovationMonitor, LikelihoodMonitor, beacon_innovations, beacon_poses
 from coopnav_env.filter.terms import (
     NO_TERMS,
     Term,
@@ -551,14 +551,11 @@ class CooperativeLocalizer:
         beacon = pending.groups[-1] if pending.groups else None
         if beacon is None or not np.all(beacon.anchors == BEACON):
             return
-        weights = self.filter.weights
-        for robot in np.unique(beacon.robots).tolist():
-            mine = beacon.robots == robot
-            nis = beacon_innovation_nis(
-                self.filter.particles[robot], weights[robot], self.beacon_pose, beacon.robot_observes[mine],
-                beacon.ranges[mine], beacon.bearings[mine], self.config.range_sigma_m, self.config.bearing_sigma_rad,
-            )  # fmt: skip
-            self.innovations.observe(robot, nis, 2 * int(mine.sum()))
+        nis, dof = beacon_innovations(
+            self.filter.particles, self.filter.weights, self.beacon_pose, beacon.robots, beacon.robot_observes,
+            beacon.ranges, beacon.bearings, self.config.range_sigma_m, self.config.bearing_sigma_rad,
+        )  # fmt: skip
+        self.innovations.observe(nis, dof)
 
     def _inject(self, detections: Detections, mask: NDArray[np.bool_]) -> None:
         if self.config.injection_trigger == "innovation":

@@ -124,36 +124,46 @@ def _innovation_nis_loops(
     particles: np.ndarray, weights: np.ndarray, beacon: np.ndarray, robot_observes: np.ndarray, ranges: np.ndarray,
     bearings: np.ndarray, range_variance: float, bearing_variance: float,
 ) -> float:
-    # beacon_innovation_nis in loops: the residuals (2 k, M) in a buffer of their own, so every sum runs over
-    # contiguous particles; two passes (the mean, then centred products) keep the covariance accurate.
+    # beacon_innovation_nis in loops over contiguous buffers (the particles' columns copied out first), so the
+    # compiler vectorizes them; two passes (the mean, then centred products) keep the covariance accurate.
     n_particles, k = particles.shape[0], robot_observes.shape[0]
     size = 2 * k
-    residuals = np.empty((size, n_particles))
+    distance, direction, heading = np.empty(n_particles), np.empty(n_particles), np.empty(n_particles)
+    for m in range(n_particles):
+        distance[m] = beacon[0] - particles[m, 0]  # dx, until the next loop
+        direction[m] = beacon[1] - particles[m, 1]  # dy
+        heading[m] = particles[m, 2]
     for m in range(n_particles):  # every term measures the same pair: one range and direction per particle
-        dx = beacon[0] - particles[m, 0]
-        dy = beacon[1] - particles[m, 1]
-        residuals[0, m] = math.sqrt(dx * dx + dy * dy)
-        residuals[1, m] = fast_math.atan2(dy, dx)
-    for j in range(k - 1, -1, -1):  # term 0 last: its rows hold the ranges and directions until then
+        dx, dy = distance[m], direction[m]
+        distance[m] = math.sqrt(dx * dx + dy * dy)
+        direction[m] = fast_math.atan2(dy, dx)
+    residuals = np.empty((size, n_particles))
+    for j in range(k):
+        ranges_j, bearings_j = residuals[2 * j], residuals[2 * j + 1]
+        for m in range(n_particles):
+            ranges_j[m] = distance[m] - ranges[j]
         if robot_observes[j]:  # the robot's bearing to the beacon, in the robot's frame
             for m in range(n_particles):
-                residuals[2 * j + 1, m] = fast_math.wrap(residuals[1, m] - particles[m, 2] - bearings[j])
-                residuals[2 * j, m] = residuals[0, m] - ranges[j]
+                bearings_j[m] = fast_math.wrap(direction[m] - heading[m] - bearings[j])
         else:  # the beacon's bearing to the robot, in the beacon's frame
             offset = math.pi - beacon[2] - bearings[j]
             for m in range(n_particles):
-                residuals[2 * j + 1, m] = fast_math.wrap(residuals[1, m] + offset)
-                residuals[2 * j, m] = residuals[0, m] - ranges[j]
+                bearings_j[m] = fast_math.wrap(direction[m] + offset)
     mean = np.zeros(size)
     for a in range(size):
+        total = 0.0
+        row = residuals[a]
         for m in range(n_particles):
-            mean[a] += weights[m] * residuals[a, m]
+            total += weights[m] * row[m]
+        mean[a] = total
     covariance = np.zeros((size, size))
     for a in range(size):
+        row_a = residuals[a]
         for b in range(a, size):
+            row_b = residuals[b]
             total = 0.0
             for m in range(n_particles):
-                total += weights[m] * (residuals[a, m] - mean[a]) * (residuals[b, m] - mean[b])
+                total += weights[m] * (row_a[m] - mean[a]) * (row_b[m] - mean[b])
             covariance[a, b] = total
             covariance[b, a] = total
         covariance[a, a] += range_variance if a % 2 == 0 else bearing_variance
@@ -175,11 +185,66 @@ def _innovation_nis_loops(
     return nis
 
 
+def _innovation_nis_rows(
+    particles: np.ndarray, weights: np.ndarray, beacon: np.ndarray, robots: np.ndarray, robot_observes: np.ndarray,
+    ranges: np.ndarray, bearings: np.ndarray, range_variance: float, bearing_variance: float, nis: np.ndarray,
+    dof: np.ndarray,
+) -> None:
+    # Every robot's NIS of its own beacon terms (robots[t] owns term t) into nis (N,), its degrees of freedom into dof
+    # (0: no sighting): one call a step instead of one a robot.
+    for robot in range(particles.shape[0]):
+        mine = robots == robot
+        count = int(mine.sum())
+        dof[robot] = 2 * count
+        nis[robot] = 0.0
+        if count > 0:
+            nis[robot] = _nis_kernel(particles[robot], weights[robot], beacon, robot_observes[mine], ranges[mine],
+                                     bearings[mine], range_variance, bearing_variance)  # fmt: skip
+
+
 _nis_kernel: Any = _innovation_nis_loops
+_nis_rows_kernel: Any = _innovation_nis_rows
 if kernels.AVAILABLE:
     import numba
 
-    _nis_kernel = numba.njit(cache=True)(_innovation_nis_loops)
+    # error_model="numpy": a division is free of side effects, so the particle loops vectorize (see kernels).
+    _nis_kernel = numba.njit(cache=True, error_model="numpy")(_innovation_nis_loops)
+    _nis_rows_kernel = numba.njit(cache=True, error_model="numpy")(_innovation_nis_rows)
+
+
+def beacon_innovations(
+    particles: FloatArray,
+    weights: FloatArray,
+    beacon_pose: FloatArray,
+    robots: NDArray[np.int64],
+    robot_observes: NDArray[np.bool_],
+    ranges: FloatArray,
+    bearings: FloatArray,
+    range_sigma: float,
+    bearing_sigma: float,
+) -> tuple[FloatArray, NDArray[np.int64]]:
+    """:func:`beacon_innovation_nis` of every robot of a team at once: ``nis (N,)`` and degrees of freedom ``(N,)``.
+
+    Args:
+        particles: ``(N, M, 3)``; weights: ``(N, M)`` normalized.
+        robots: ``(T,)`` the robot each beacon term belongs to; the other arrays ``(T,)`` as in
+            :func:`beacon_innovation_nis`. A robot without a term gets 0 degrees of freedom (and NIS 0).
+    """
+    n_robots = particles.shape[0]
+    nis, dof = np.zeros(n_robots), np.zeros(n_robots, dtype=np.int64)
+    if not kernels.AVAILABLE:
+        for robot in np.unique(robots).tolist():
+            mine = robots == robot
+            dof[robot] = 2 * int(mine.sum())
+            nis[robot] = beacon_innovation_nis(particles[robot], weights[robot], beacon_pose, robot_observes[mine],
+                                               ranges[mine], bearings[mine], range_sigma, bearing_sigma)  # fmt: skip
+        return nis, dof
+    _nis_rows_kernel(np.ascontiguousarray(particles, dtype=np.float64), np.ascontiguousarray(weights, dtype=np.float64),
+                     np.asarray(beacon_pose, dtype=np.float64), np.asarray(robots, dtype=np.int64),
+                     np.asarray(robot_observes, dtype=np.bool_), np.asarray(ranges, dtype=np.float64),
+                     np.asarray(bearings, dtype=np.float64), float(range_sigma) ** 2, float(bearing_sigma) ** 2,
+                     nis, dof)  # fmt: skip
+    return nis, dof
 
 
 class InnovationMonitor:
@@ -203,13 +268,16 @@ class InnovationMonitor:
         self.thresholds: dict[int, float] = {}  # chi-square quantile by degrees of freedom
         self.failures = np.zeros(n_robots, dtype=np.int64)
 
-    def observe(self, robot: int, nis: float, dof: int) -> None:
-        """Fold in robot's sighting: its normalized innovation squared with ``dof`` degrees of freedom."""
-        if dof not in self.thresholds:
-            from scipy.stats import chi2  # here, not at the top: scipy.stats takes about 0.5 s to import
+    def observe(self, nis: FloatArray, dof: NDArray[np.int64]) -> None:
+        """Fold in each robot's sighting: its normalized innovation squared ``nis (N,)`` with ``dof (N,)`` degrees of
+        freedom (0: no sighting this step, the count stays)."""
+        for robot in np.flatnonzero(dof).tolist():  # a few robots: a loop costs less than array bookkeeping
+            degrees = int(dof[robot])
+            if degrees not in self.thresholds:
+                from scipy.stats import chi2  # here, not at the top: scipy.stats takes about 0.5 s to import
 
-            self.thresholds[dof] = float(chi2.ppf(1 - self.alpha, dof))
-        self.failures[robot] = self.failures[robot] + 1 if nis > self.thresholds[dof] else 0
+                self.thresholds[degrees] = float(chi2.ppf(1 - self.alpha, degrees))
+            self.failures[robot] = self.failures[robot] + 1 if nis[robot] > self.thresholds[degrees] else 0
 
     def lost(self) -> NDArray[np.bool_]:
         """``(N,)`` the robots whose last ``steps`` sightings all failed."""
