@@ -1,10 +1,11 @@
-"""Augmented MCL recovery: a filter whose belief is lost snaps back from beacon detections."""
+"""Recovery: a filter whose belief is lost snaps back from beacon detections (innovation test or augmented MCL)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+import coopnav_env
 from coopnav_env.config import ConfigError, FilterConfig, build_config
 from coopnav_env.filter import recovery
 from coopnav_env.filter.kinematics import BicycleModel
@@ -239,3 +240,21 @@ def test_the_compiled_innovation_equals_the_numpy_moments() -> None:
         compiled = recovery._nis_kernel(particles, weights, beacon, robot_observes, ranges, bearings, 0.05**2, 0.02**2)
         assert compiled == pytest.approx(expected, rel=1e-9)
         assert beacon_innovation_nis(particles, weights, beacon, robot_observes, ranges, bearings, 0.05, 0.02) == compiled
+
+
+def test_the_default_env_recovers_a_belief_carried_off_at_the_beacon_and_without_recovery_stays_lost() -> None:
+    # Three robots standing beside the beacon, well localized; robot 0's particles are then carried 3 m off.
+    errors = {}
+    for injection in (True, False):
+        env = coopnav_env.parallel_env(filter={"injection": injection})
+        env.reset(seed=3)
+        still = {agent: np.zeros(2, dtype=np.float32) for agent in env.agents}
+        for _ in range(10):
+            _, _, _, _, infos = env.step(still)
+        assert infos["robot_0"]["position_error"] < 0.1 and infos["robot_0"]["seen_by_beacon"]
+        env.engine.localizers[0].filter.particles[0, :, 0] += 3.0
+        for _ in range(30):
+            _, _, _, _, infos = env.step(still)
+        errors[injection] = float(infos["robot_0"]["position_error"])
+        assert (infos["robot_0"]["injected"] > 0) == injection
+    assert errors[True] < 0.1 < 2.0 < errors[False]
