@@ -258,7 +258,7 @@ class FilterConfig:
     roughening_min_std_m: float = 0.01  # floor of the roughening kernel's position std
     roughening_min_std_rad: float = 0.005  # floor of the roughening kernel's heading std
     estimate_min_weight: float = 0.0  # w_min of eq. 4, on normalized weights
-    injection: bool = True  # augmented MCL: inject poses drawn from beacon detections when lost
+    injection: bool = True  # recovery: inject poses drawn from beacon detections when lost (injection_trigger: when)
     injection_alpha_slow: float = 0.01  # rate of the slow likelihood average
     injection_alpha_fast: float = 0.2  # rate of the fast likelihood average
     injection_max_fraction: float = 0.25  # at most this share of particles replaced per step

@@ -1,19 +1,20 @@
-"""Recovery from a lost belief: augmented MCL with beacon-driven pose injection.
+"""Recovery from a lost belief: poses drawn from the beacon's detections replace particles.
 
-The filter tracks two running averages of the measurement likelihood per robot,
-a slow and a fast one (Thrun, Burgard & Fox, *Probabilistic Robotics*, table 8.3).
-When the fast one falls below the slow one, the recent measurements disagree with
-the belief, and a fraction ``1 - w_fast / w_slow`` of the particles is replaced by
-poses drawn from the current beacon detections (sensor resetting): there is no map
-to draw uniform poses from, but the beacon fixes the position (beacon sees robot)
-and the heading (robot sees beacon).
+With no map there is nothing to draw uniform poses from, but the beacon fixes the position
+(beacon sees robot) and the heading (robot sees beacon): sensor resetting.
 
-The two averages move with the geometry as well as with a lost belief (a beacon term's
-density falls with the range; a teammate term's is lower than a beacon term's), so the
-share they ask for is seldom zero (docs/experiments.md, round 17). The other trigger,
-:class:`InnovationMonitor`, asks whether this step's beacon measurements are possible
-under the belief at all: their normalized innovation squared against the belief's
-predicted measurement distribution, a chi-square test that does not depend on the range.
+When is a belief lost? The default trigger, :class:`InnovationMonitor` (the ``consistent``
+preset's since round 18), asks whether this step's beacon measurements are possible under the
+belief at all: their normalized innovation squared against the belief's predicted measurement
+distribution (:func:`beacon_innovation_nis`), a chi-square test that does not depend on the
+range; a few failures in a row declare the belief lost.
+
+The other, :class:`LikelihoodMonitor`, is augmented MCL (Thrun, Burgard & Fox, *Probabilistic
+Robotics*, table 8.3): a slow and a fast running average of the measurement likelihood per robot;
+when the fast one falls below the slow one, a fraction ``1 - w_fast / w_slow`` of the particles
+is replaced. The two averages move with the geometry as well as with a lost belief (a beacon
+term's density falls with the range; a teammate term's is lower than a beacon term's), so the
+share they ask for is seldom zero (docs/experiments.md, round 17).
 """
 
 from __future__ import annotations
