@@ -100,12 +100,8 @@ def beacon_innovation_nis(
 
 
 def innovation_moments(
-    particles: FloatArray,
-    weights: FloatArray,
-    beacon_pose: FloatArray,
-    robot_observes: NDArray[np.bool_],
-    ranges: FloatArray,
-    bearings: FloatArray,
+    particles: FloatArray, weights: FloatArray, beacon_pose: FloatArray, robot_observes: NDArray[np.bool_],
+    ranges: FloatArray, bearings: FloatArray,
 ) -> tuple[FloatArray, FloatArray]:
     """Weighted mean ``(2 k,)`` and covariance ``(2 k, 2 k)`` of the particles' residuals ``h(x) - z``, range then bearing
     per term (the numpy reference of the compiled kernel that :func:`beacon_innovation_nis` runs)."""
