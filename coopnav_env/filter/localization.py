@@ -369,10 +369,12 @@ class CooperativeLocalizer:
             if row in owners:
                 sessions.move(row, start, self.filter.particles[row])
 
-    def inject(self, detections: Detections, mask: NDArray[np.bool_]) -> None:
-        """After resampling: augmented MCL's injection of beacon poses into the robots in ``mask`` (if enabled)."""
-        if self.config.injection:
-            self._inject(detections, mask)
+    def inject(self, detections: Detections, mask: NDArray[np.bool_]) -> int:
+        """After resampling: the recovery's injection of beacon poses into the lost robots in ``mask`` (if enabled).
+
+        Returns the particles replaced in this call (0: the weights are the update's).
+        """
+        return self._inject(detections, mask) if self.config.injection else 0
 
     def finish_step(self, controls: FloatArray) -> None:
         """Last phase of every step, with or without terms: version the beliefs (ends sessions on changed ones)."""
@@ -557,7 +559,7 @@ class CooperativeLocalizer:
         )  # fmt: skip
         self.innovations.observe(nis, dof)
 
-    def _inject(self, detections: Detections, mask: NDArray[np.bool_]) -> None:
+    def _inject(self, detections: Detections, mask: NDArray[np.bool_]) -> int:
         if self.config.injection_trigger == "innovation":
             fractions = np.where(self.innovations.lost(), self.config.injection_max_fraction, 0.0)
         else:
@@ -565,6 +567,7 @@ class CooperativeLocalizer:
             lost = fractions >= self.config.injection_min_fraction
             fractions = np.where(lost, np.minimum(fractions, self.config.injection_max_fraction), 0.0)
         rng = self.filter.rng
+        replaced = 0
         for robot in np.flatnonzero(mask & (fractions > 0)):
             count = int(rng.binomial(self.filter.n_particles, fractions[robot]))
             if count == 0:
@@ -577,3 +580,5 @@ class CooperativeLocalizer:
             if poses is not None:
                 self.filter.replace(int(robot), indexes, poses)
                 self.injected[robot] += count
+                replaced += count
+        return replaced

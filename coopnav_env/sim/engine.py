@@ -355,9 +355,7 @@ class BatchEngine:
             if config.filter.injection:
                 for e, (loc, pending) in enumerate(zip(localizers, pendings, strict=True)):
                     if pending is not None:
-                        injected_before = int(loc.injected.sum())
-                        loc.inject(self.detections.env(e), pending.mask)
-                        injected_now = injected_now or int(loc.injected.sum()) != injected_before
+                        injected_now = loc.inject(self.detections.env(e), pending.mask) > 0 or injected_now
         for e, loc in enumerate(localizers):
             loc.finish_step(commands[e])
         # An injection reweights after the update; in a step without one the update's weights and ESS still hold.
