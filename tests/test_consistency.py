@@ -60,11 +60,11 @@ def test_leapfrogging_is_not_overconfident_under_the_consistent_preset() -> None
     assert fusion_nees("short_loop", {"preset": "paper"}, "master_slaves", n_robots=3) > 10.0
 
 
-def leapfrog(combination: str, **overrides: object) -> tuple[float, float]:
-    """Big loop, second strategy with 3 robots, SEEDS: median over runs of the median NEES while fusing, and the
+def leapfrog(combination: str, seeds: tuple[int, ...] = SEEDS, **overrides: object) -> tuple[float, float]:
+    """Big loop, second strategy with 3 robots, ``seeds``: median over runs of the median NEES while fusing, and the
     team's mean error [m]."""
     nees_fused, errors = [], []
-    for seed in SEEDS:
+    for seed in seeds:
         policy = make_policy("master_slaves", get_scenario("big_loop", clockwise=bool(seed % 2)), seed=seed, n_robots=3)
         section = {**EXPERIMENT_FILTER, "preset": "consistent", "teammate_combination": combination, **overrides}
         trace = run_episode(policy, seed, filter=section)
@@ -77,8 +77,10 @@ def leapfrog(combination: str, **overrides: object) -> tuple[float, float]:
 @pytest.mark.slow
 def test_anchor_sessions_leapfrog_accurately_without_overconfidence() -> None:
     # A stationary teammate's error counted once: neither the product's overconfidence nor intersection's drift.
+    # The band on four seeds: single leapfrog runs fall below 1 now and then (3-4 of 20 on blocks 9100 and 9200),
+    # so a median of two sat at 0.88 or 1.27 depending on the roughening's last bits.
+    assert 1.0 <= leapfrog("session", (*SEEDS, 7, 8))[0] <= 10.0
     session_nees, session_error = leapfrog("session")
-    assert 1.0 <= session_nees <= 10.0
     product_nees, _ = leapfrog("product")
     assert product_nees > 10 * session_nees
     _, intersection_error = leapfrog("adaptive")

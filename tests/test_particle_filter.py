@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from coopnav_env.filter import kernels, resample_kernels
-from coopnav_env.filter.kinematics import BicycleModel, UnicycleModel
+from coopnav_env.filter.kinematics import BicycleModel, UnicycleModel, wrap_angle
 from coopnav_env.filter.particle_filter import ParticleFilter, regularization_bandwidth, weighted_pose_mean
 from coopnav_env.filter.resampling import (
     effective_sample_size,
@@ -168,9 +168,10 @@ def test_normalize_log_weights_handles_huge_values() -> None:
     assert np.isfinite(lw[0, :2]).all()
 
 
-def test_roughening_restores_diversity_of_a_collapsed_cloud() -> None:
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_roughening_restores_diversity_of_a_collapsed_cloud(backend: str) -> None:
     rng = np.random.default_rng(3)
-    pf = ParticleFilter(2, 400, rng, backend="numpy")
+    pf = ParticleFilter(2, 400, rng, backend=backend)
     pf.particles[:] = np.array([1.0, 2.0, 0.5])  # every particle on one pose
     pf.roughen(np.array([True, False]), scale=1.0, min_std=np.array([0.05, 0.05, 0.01]))
     spread = pf.particles[0].std(axis=0)
@@ -180,15 +181,36 @@ def test_roughening_restores_diversity_of_a_collapsed_cloud() -> None:
     assert np.all(pf.particles[1] == np.array([1.0, 2.0, 0.5])), "rows not selected stay untouched"
 
 
-def test_roughening_follows_the_cloud_shape() -> None:
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_roughening_follows_the_cloud_shape(backend: str) -> None:
     rng = np.random.default_rng(4)
-    pf = ParticleFilter(1, 4000, rng, backend="numpy")
+    pf = ParticleFilter(1, 4000, rng, backend=backend)
     pf.initialize(np.zeros((1, 3)), np.array([2.0, 0.1, 0.01]))
     before = pf.particles.copy()
     pf.roughen(np.array([True]), scale=1.0, min_std=np.zeros(3))
     jitter = pf.particles - before
     ratio = jitter[0].std(axis=0) / before[0].std(axis=0)
     np.testing.assert_allclose(ratio, regularization_bandwidth(4000), rtol=0.1)
+
+
+def test_the_roughening_kernel_equals_the_numpy_jitter_to_rounding() -> None:
+    # The numba backend's roughen (resample_kernels.roughen_rows: its own covariance, a written-out Cholesky factor)
+    # against the numpy one's (weighted_pose_mean, LAPACK, BLAS): the same draws, the same cloud, headings across +-pi.
+    clouds = np.random.default_rng(5).normal(size=(4, 300, 3)) * np.array([0.3, 0.1, 0.6])
+    clouds[..., 2] = wrap_angle(clouds[..., 2] + np.pi)  # a cloud straddling the wrap
+    rows, min_std = np.array([True, False, True, True]), np.array([0.01, 0.02, 0.005])
+    numpy_pf, numba_pf = ParticleFilter(4, 300, np.random.default_rng(6), backend="numpy"), ParticleFilter(
+        4, 300, np.random.default_rng(6), backend="numba"
+    )
+    numpy_pf.particles[:], numba_pf.particles[:] = clouds, clouds
+    numpy_pf.roughen(rows, 0.7, min_std)
+    numba_pf.roughen(rows, 0.7, min_std)
+    assert np.abs(numba_pf.particles - clouds).max() > 1e-3, "the rows moved"
+    difference = numba_pf.particles - numpy_pf.particles
+    difference[..., 2] = wrap_angle(difference[..., 2])
+    np.testing.assert_allclose(difference, 0.0, atol=1e-12)
+    assert np.array_equal(numba_pf.particles[1], clouds[1]), "a row not selected stays untouched"
+    assert numba_pf.rng.random() == numpy_pf.rng.random(), "the same draws"
 
 
 def test_regularization_bandwidth_matches_the_formula() -> None:

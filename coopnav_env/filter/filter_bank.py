@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 
 from coopnav_env.filter import batch_kernels, kernels, resample_kernels
 from coopnav_env.filter.intersection import widen_for_round
-from coopnav_env.filter.kinematics import FloatArray, MotionModel, wrap_angle
+from coopnav_env.filter.kinematics import FloatArray, MotionModel
 from coopnav_env.filter.likelihood import MeasurementModel, extra_variances
 from coopnav_env.filter.localization import PendingUpdate
 from coopnav_env.filter.measurements import BEACON
@@ -33,9 +33,7 @@ from coopnav_env.filter.particle_filter import (
     kernel_motion,
     mean_kernel,
     predict_kernel,
-    roughening_jitter,
     speed_scale_gain,
-    weighted_pose_mean,
 )
 from coopnav_env.filter.resampling import effective_sample_size, systematic_resample
 from coopnav_env.filter.tempering import temper_rows
@@ -371,10 +369,8 @@ class FilterBank:
                 filters[e].gather_steering_offset(own_rows, own_indexes)
         if roughening_scale <= 0:
             return followed
-        clouds = self.particles[chosen]
         if keep_roughened:
-            self.roughened = (chosen, clouds.copy())
-        _, covariance = weighted_pose_mean(clouds, np.full(clouds.shape[:2], 1.0 / n_particles), 0.0)
+            self.roughened = (chosen, self.particles[chosen])  # an index array: a copy
         # After its offsets, env e draws its roughening noise, then its speed scales' (its own calls' order);
         # the rest is row by row, so one call for all rows.
         draws = np.empty((len(chosen), n_particles, 3))
@@ -387,15 +383,14 @@ class FilterBank:
                 part = slice(bounds[i], bounds[i + 1])
                 resample_kernels.standard_normal(filters[e].rng, draws[part])
                 filters[e].roughen_speed_scale(chosen[part] - e * self.n_filters, roughening_scale)
-        clouds += roughening_jitter(clouds, roughening_scale, min_std, None, covariance, draws)
+        _, uniform, factor, min_var = filters[0].roughening(roughening_scale, min_std)
+        resample_kernels.roughen_rows(self.particles, chosen, draws.reshape(len(chosen), -1), factor, min_var, uniform)
         if scaled:
             prior_std = np.array([filters[e].speed_scale_std for e in env_of.tolist()])
             jitter_particle_constants(self.speed_scale, chosen, roughening_scale, prior_std, scale_draws)
         for i, e in enumerate(envs.tolist()):  # each env's steering offsets last, as the filter's own roughen draws them
             if filters[e].steering_offset is not None:
                 filters[e].roughen_steering_offset(chosen[bounds[i] : bounds[i + 1]] - e * self.n_filters, roughening_scale)
-        clouds[..., 2] = wrap_angle(clouds[..., 2])
-        self.particles[chosen] = clouds
         return followed
 
 

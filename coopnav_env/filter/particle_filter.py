@@ -486,10 +486,15 @@ class ParticleFilter:
         selected = np.flatnonzero(rows)
         if scale <= 0 or len(selected) == 0:
             return
-        jitter = roughening_jitter(self.particles[selected], scale, min_std, self.rng, covariance)
-        moved = self.particles[selected] + jitter
-        moved[..., 2] = wrap_angle(moved[..., 2])
-        self.particles[selected] = moved
+        if self.backend == "numba":  # the clouds' covariance is the kernel's own (the same under equal weights)
+            draws = resample_kernels.standard_normal(self.rng, np.empty((len(selected), 3 * self.n_particles)))
+            _, uniform, factor, min_var = self.roughening(scale, min_std)
+            resample_kernels.roughen_rows(self.particles, selected, draws, factor, min_var, uniform)
+        else:
+            jitter = roughening_jitter(self.particles[selected], scale, min_std, self.rng, covariance)
+            moved = self.particles[selected] + jitter
+            moved[..., 2] = wrap_angle(moved[..., 2])
+            self.particles[selected] = moved
         self.roughen_speed_scale(selected, scale)
         self.roughen_steering_offset(selected, scale)
 

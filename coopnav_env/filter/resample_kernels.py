@@ -49,20 +49,42 @@ def _resample_roughen(
     if factor <= 0.0:
         return
     flat, mean, cov = np.full((1, n_particles), uniform), np.empty((1, 3)), np.empty((1, 3, 3))
+    draws = np.empty((1, 3 * n_particles))
     for r in range(chosen.size):
-        b = chosen[r]
-        _pose_mean_row(particles, b, flat, 0, 0.0, mean, cov, 0)
-        c = cov[0]
-        l00 = math.sqrt(c[0, 0] + min_var[0])
-        l10, l20 = c[1, 0] * (1.0 / l00), c[2, 0] * (1.0 / l00)
-        l11 = math.sqrt(c[1, 1] + min_var[1] - l10 * l10)
-        l21 = (c[2, 1] - l20 * l10) * (1.0 / l11)
-        l22 = math.sqrt(c[2, 2] + min_var[2] - (l20 * l20 + l21 * l21))
-        for m in range(n_particles):
-            z0, z1, z2 = rng.standard_normal(), rng.standard_normal(), rng.standard_normal()
-            particles[b, m, 0] += factor * (z0 * l00)
-            particles[b, m, 1] += factor * (z0 * l10 + z1 * l11)
-            particles[b, m, 2] = _wrap(particles[b, m, 2] + factor * (z0 * l20 + z1 * l21 + z2 * l22))
+        for i in range(3 * n_particles):  # pose by pose, (x, y, heading): the order of the numpy code's (M, 3) draws
+            draws[0, i] = rng.standard_normal()
+        _roughen_row(particles, chosen[r], draws, 0, factor, min_var, flat, mean, cov)
+
+
+def _roughen_rows(
+    particles: np.ndarray, rows: np.ndarray, draws: np.ndarray, factor: float, min_var: np.ndarray, uniform: float
+) -> None:
+    # ParticleFilter.roughen of the resampled filters rows (R,) by the standard normals draws (R, 3 M) (pose by pose),
+    # in place: each cloud's covariance under equal weights uniform (1/M), its kernel, the jitter, the heading wrap.
+    flat, mean, cov = np.full((1, particles.shape[1]), uniform), np.empty((1, 3)), np.empty((1, 3, 3))
+    for r in range(rows.shape[0]):
+        _roughen_row(particles, rows[r], draws, r, factor, min_var, flat, mean, cov)
+
+
+def _roughen_row(
+    particles: np.ndarray, b: int, draws: np.ndarray, r: int, factor: float, min_var: np.ndarray, flat: np.ndarray,
+    mean: np.ndarray, cov: np.ndarray,
+) -> None:
+    # Filter b's cloud plus factor * L z, L the Cholesky factor of its covariance (under the weights flat (1, M))
+    # plus diag(min_var), z the row r of draws. The Cholesky factor is written out for 3 x 3 and L z summed in
+    # order: LAPACK and BLAS may round differently (last bit), so the jitter is the numpy one's to rounding.
+    _pose_mean_row(particles, b, flat, 0, 0.0, mean, cov, 0)
+    c = cov[0]
+    l00 = math.sqrt(c[0, 0] + min_var[0])
+    l10, l20 = c[1, 0] * (1.0 / l00), c[2, 0] * (1.0 / l00)
+    l11 = math.sqrt(c[1, 1] + min_var[1] - l10 * l10)
+    l21 = (c[2, 1] - l20 * l10) * (1.0 / l11)
+    l22 = math.sqrt(c[2, 2] + min_var[2] - (l20 * l20 + l21 * l21))
+    for m in range(particles.shape[1]):
+        z0, z1, z2 = draws[r, 3 * m], draws[r, 3 * m + 1], draws[r, 3 * m + 2]
+        particles[b, m, 0] += factor * (z0 * l00)
+        particles[b, m, 1] += factor * (z0 * l10 + z1 * l11)
+        particles[b, m, 2] = _wrap(particles[b, m, 2] + factor * (z0 * l20 + z1 * l21 + z2 * l22))
 
 
 def _systematic_resample_rows(weights: np.ndarray, offsets: np.ndarray, indexes: np.ndarray) -> None:
@@ -348,10 +370,13 @@ if AVAILABLE:
     fill_normal_blocks_kernel = numba.njit(cache=True)(_fill_normal_blocks)
     systematic_resample_rows = numba.njit(cache=True)(_systematic_resample_rows)
     gather_rows = numba.njit(cache=True)(_gather_rows)
+    _roughen_row = numba.njit(cache=True, error_model="numpy")(_roughen_row)
     resample_roughen = numba.njit(cache=True, error_model="numpy")(_resample_roughen)  # as its inlined kernels
+    roughen_rows = numba.njit(cache=True, error_model="numpy")(_roughen_rows)
     fill_standard_normal = numba.njit(cache=True)(_fill_standard_normal)
 else:  # pragma: no cover
     systematic_resample_rows = _systematic_resample_rows  # type: ignore[assignment]
     gather_rows = _gather_rows  # type: ignore[assignment]
     resample_roughen = _resample_roughen  # type: ignore[assignment]
+    roughen_rows = _roughen_rows  # type: ignore[assignment]
     fill_standard_normal = _fill_standard_normal  # type: ignore[assignment]
