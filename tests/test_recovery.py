@@ -242,6 +242,21 @@ def test_the_compiled_innovation_equals_the_numpy_moments() -> None:
         assert beacon_innovation_nis(particles, weights, beacon, robot_observes, ranges, bearings, 0.05, 0.02) == compiled
 
 
+@pytest.mark.parametrize("size", [2, 4])
+def test_the_fused_moments_of_one_and_two_sightings_are_the_general_loops_bit_for_bit(size: int) -> None:
+    # _moments_of_two / _moments_of_four run every sum in one loop; each sum keeps its order, so the NIS (and the
+    # recovery's decisions) stay those of the general loops.
+    rng = np.random.default_rng(size)
+    residuals = rng.standard_normal((size, 1000)) * np.array([0.3, 0.05] * (size // 2))[:, None]
+    weights = rng.random(1000)
+    weights /= weights.sum()
+    fused, general = (np.zeros(size), np.zeros((size, size))), (np.zeros(size), np.zeros((size, size)))
+    (recovery._moments_of_two if size == 2 else recovery._moments_of_four)(residuals, weights, *fused)
+    recovery._moments(residuals, weights, *general)
+    assert np.array_equal(fused[0], general[0]) and np.array_equal(fused[1], general[1])
+    assert np.abs(general[1]).max() > 1e-3
+
+
 def test_the_default_env_recovers_a_belief_carried_off_at_the_beacon_and_without_recovery_stays_lost() -> None:
     # Three robots standing beside the beacon, well localized; robot 0's particles are then carried 3 m off.
     errors = {}

@@ -117,6 +117,78 @@ def innovation_moments(
     return mean, (weights[:, None] * centred).T @ centred
 
 
+def _moments(residuals: np.ndarray, weights: np.ndarray, mean: np.ndarray, covariance: np.ndarray) -> None:
+    # The weighted mean (size,) and covariance (size, size) of residuals (size, M), each sum over the particles in
+    # order: two passes (the mean, then centred products) keep the covariance accurate.
+    size, n_particles = residuals.shape
+    for a in range(size):
+        total = 0.0
+        row = residuals[a]
+        for m in range(n_particles):
+            total += weights[m] * row[m]
+        mean[a] = total
+    for a in range(size):
+        row_a = residuals[a]
+        for b in range(a, size):
+            row_b = residuals[b]
+            total = 0.0
+            for m in range(n_particles):
+                total += weights[m] * (row_a[m] - mean[a]) * (row_b[m] - mean[b])
+            covariance[a, b] = total
+            covariance[b, a] = total
+
+
+def _moments_of_two(residuals: np.ndarray, weights: np.ndarray, mean: np.ndarray, covariance: np.ndarray) -> None:
+    # _moments of one sighting's (range, bearing): every sum in one loop, so their chains of additions overlap
+    # instead of waiting on each other; each sum keeps its order, so the numbers are _moments' to the bit.
+    r0, r1 = residuals[0], residuals[1]
+    m0 = m1 = 0.0
+    for m in range(r0.shape[0]):
+        w = weights[m]
+        m0 += w * r0[m]
+        m1 += w * r1[m]
+    c00 = c01 = c11 = 0.0
+    for m in range(r0.shape[0]):
+        w = weights[m]
+        d0, d1 = r0[m] - m0, r1[m] - m1
+        c00 += w * d0 * d0
+        c01 += w * d0 * d1
+        c11 += w * d1 * d1
+    mean[0], mean[1] = m0, m1
+    covariance[0, 0], covariance[0, 1], covariance[1, 0], covariance[1, 1] = c00, c01, c01, c11
+
+
+def _moments_of_four(residuals: np.ndarray, weights: np.ndarray, mean: np.ndarray, covariance: np.ndarray) -> None:
+    # _moments of two sightings (the robot's of the beacon and the beacon's of the robot), as _moments_of_two.
+    r0, r1, r2, r3 = residuals[0], residuals[1], residuals[2], residuals[3]
+    m0 = m1 = m2 = m3 = 0.0
+    for m in range(r0.shape[0]):
+        w = weights[m]
+        m0 += w * r0[m]
+        m1 += w * r1[m]
+        m2 += w * r2[m]
+        m3 += w * r3[m]
+    c00 = c01 = c02 = c03 = c11 = c12 = c13 = c22 = c23 = c33 = 0.0
+    for m in range(r0.shape[0]):
+        w = weights[m]
+        d0, d1, d2, d3 = r0[m] - m0, r1[m] - m1, r2[m] - m2, r3[m] - m3
+        c00 += w * d0 * d0
+        c01 += w * d0 * d1
+        c02 += w * d0 * d2
+        c03 += w * d0 * d3
+        c11 += w * d1 * d1
+        c12 += w * d1 * d2
+        c13 += w * d1 * d3
+        c22 += w * d2 * d2
+        c23 += w * d2 * d3
+        c33 += w * d3 * d3
+    mean[0], mean[1], mean[2], mean[3] = m0, m1, m2, m3
+    sums = ((c00, c01, c02, c03), (c01, c11, c12, c13), (c02, c12, c22, c23), (c03, c13, c23, c33))
+    for a in range(4):
+        for b in range(4):
+            covariance[a, b] = sums[a][b]
+
+
 def _innovation_nis_loops(
     particles: np.ndarray, weights: np.ndarray, beacon: np.ndarray, robot_observes: np.ndarray, ranges: np.ndarray,
     bearings: np.ndarray, range_variance: float, bearing_variance: float,
@@ -146,23 +218,14 @@ def _innovation_nis_loops(
             offset = math.pi - beacon[2] - bearings[j]
             for m in range(n_particles):
                 bearings_j[m] = fast_math.wrap(direction[m] + offset)
-    mean = np.zeros(size)
+    mean, covariance = np.zeros(size), np.zeros((size, size))
+    if size == 2:
+        _moments_of_two(residuals, weights, mean, covariance)
+    elif size == 4:
+        _moments_of_four(residuals, weights, mean, covariance)
+    else:
+        _moments(residuals, weights, mean, covariance)
     for a in range(size):
-        total = 0.0
-        row = residuals[a]
-        for m in range(n_particles):
-            total += weights[m] * row[m]
-        mean[a] = total
-    covariance = np.zeros((size, size))
-    for a in range(size):
-        row_a = residuals[a]
-        for b in range(a, size):
-            row_b = residuals[b]
-            total = 0.0
-            for m in range(n_particles):
-                total += weights[m] * (row_a[m] - mean[a]) * (row_b[m] - mean[b])
-            covariance[a, b] = total
-            covariance[b, a] = total
         covariance[a, a] += range_variance if a % 2 == 0 else bearing_variance
     # mean' C^-1 mean by Cholesky, C = L L': the squared norm of L^-1 mean.
     lower = np.zeros((size, size))
@@ -205,6 +268,9 @@ if kernels.AVAILABLE:
     import numba
 
     # error_model="numpy": a division is free of side effects, so the particle loops vectorize (see kernels).
+    _moments = numba.njit(cache=True, inline="always", error_model="numpy")(_moments)
+    _moments_of_two = numba.njit(cache=True, inline="always", error_model="numpy")(_moments_of_two)
+    _moments_of_four = numba.njit(cache=True, inline="always", error_model="numpy")(_moments_of_four)
     _nis_kernel = numba.njit(cache=True, error_model="numpy")(_innovation_nis_loops)
     _nis_rows_kernel = numba.njit(cache=True, error_model="numpy")(_innovation_nis_rows)
 
