@@ -10,6 +10,7 @@ from coopnav_env.backend import NUMBA_AVAILABLE
 from coopnav_env.filter import batch_kernels, kernels, tempering
 from coopnav_env.filter.filter_bank import FilterBank
 from coopnav_env.filter.localization import CooperativeLocalizer
+from coopnav_env.filter.particle_filter import ParticleFilter
 
 pytestmark = pytest.mark.skipif(not NUMBA_AVAILABLE, reason="the batched stage runs numba kernels")
 
@@ -284,3 +285,15 @@ def test_threaded_kernels_leave_no_spinning_worker_behind() -> None:
     chosen = subprocess.run([sys.executable, "-c", code], env={**env, "OMP_WAIT_POLICY": "ACTIVE"}, capture_output=True,
                             text=True, check=True).stdout.split()[0]  # fmt: skip
     assert chosen == "ACTIVE"  # the user's choice wins
+
+
+def test_the_batched_update_refuses_a_nan_likelihood_among_impossible_particles() -> None:
+    filters = [ParticleFilter(2, 64, np.random.default_rng(e), backend="numba") for e in range(2)]
+    bank = FilterBank(2, 2, 64)
+    bank.sync(filters)
+    total = np.zeros((4, 64))
+    total[1, :5] = -np.inf  # impossible particles are allowed
+    bank.update_and_resample(filters, total, np.ones(4, dtype=bool), 0.5, 0.0, np.zeros(3))
+    total[3, 7] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        bank.update_and_resample(filters, total, np.ones(4, dtype=bool), 0.5, 0.0, np.zeros(3))

@@ -324,7 +324,7 @@ class FilterBank:
             if keep_roughened and roughening_scale > 0:
                 self.roughened = (np.concatenate(moved_rows), np.concatenate(moved_from))
             return followed
-        if np.isnan(total).any():
+        if np.isnan(np.min(total)):  # a minimum is NaN when any entry is: no (E*B, M) mask to allocate
             raise ValueError("log_likelihood contains NaN")
         updated = np.flatnonzero(mask)
         tempering = _tempering(filters)
@@ -348,7 +348,7 @@ class FilterBank:
             [filters[e].rng.random((bounds[i + 1] - bounds[i], 1))[:, 0] for i, e in enumerate(envs.tolist())]
         )
         indexes = np.empty((len(chosen), n_particles), dtype=np.int64)
-        resample_kernels.systematic_resample_rows(np.exp(self.log_weights[chosen]), offsets, indexes)
+        resample_kernels.systematic_resample_rows(weights[chosen], offsets, indexes)  # the update's weights
         resample_kernels.gather_rows(self.particles, chosen, indexes)
         self.log_weights[chosen] = -np.log(n_particles)
         # The resampled rows' weights and ESS afresh (elementwise exp and a per-row mean: each row's values are
