@@ -257,6 +257,10 @@ class FilterConfig:
     roughening_scale: float = 0.5  # jitter after resampling, times Musso's bandwidth (0: off)
     roughening_min_std_m: float = 0.01  # floor of the roughening kernel's position std
     roughening_min_std_rad: float = 0.005  # floor of the roughening kernel's heading std
+    # Liu and West's shrinkage: before the jitter each particle moves towards its cloud's mean by
+    # a = sqrt(1 - (roughening_scale h)^2), so roughening keeps the cloud's covariance instead of inflating it by
+    # 1 + (roughening_scale h)^2 at every resampling (option of round 19, measured, not in the presets)
+    roughening_shrinkage: bool = False
     estimate_min_weight: float = 0.0  # w_min of eq. 4, on normalized weights
     injection: bool = True  # recovery: inject poses drawn from beacon detections when lost (injection_trigger: when)
     injection_alpha_slow: float = 0.01  # rate of the slow likelihood average
@@ -311,7 +315,7 @@ class FilterConfig:
         ):
             _positive(f"filter.{name}", getattr(self, name))
         flags = ("teammate_uncertainty", "teammate_second_order", "update_only_when_moving", "injection", "session_follows_moves",
-                 "links_fade_with_updates", "unlinked_sessions_multiply")
+                 "links_fade_with_updates", "unlinked_sessions_multiply", "roughening_shrinkage")
         for name in flags:
             _require(isinstance(getattr(self, name), bool), f"filter.{name} must be a bool, got {getattr(self, name)!r}")
         _require(self.likelihood in LIKELIHOODS, f"filter.likelihood must be one of {LIKELIHOODS}, got {self.likelihood!r}")

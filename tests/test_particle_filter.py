@@ -311,3 +311,43 @@ def test_predict_kernel_folds_speed_scales_as_fold_speed_scale(threaded: bool) -
     kernel(reference, controls, control_std, folded, NO_SPEED_SCALE, np.zeros(rows), 0, 0.3, 0.1, 0.5)
     np.testing.assert_array_equal(fused, reference)
     assert not np.array_equal(folded, noise)  # the scales did change the draws
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_roughening_with_shrinkage_keeps_the_clouds_covariance(backend: str) -> None:
+    # Liu and West: shrinking towards the mean by a = sqrt(1 - (scale h)^2) before the jitter keeps the cloud's
+    # mean and covariance; without it, k roughenings inflate the covariance by (1 + (scale h)^2)^k.
+    spreads = {}
+    for shrinkage in (False, True):
+        pf = ParticleFilter(1, 4000, np.random.default_rng(7), backend=backend)
+        pf.roughening_shrinkage = shrinkage
+        pf.initialize(np.array([[1.0, -2.0, 3.0]]), np.array([0.3, 0.1, 0.05]))  # heading near +pi: the wrap
+        centre = np.array([1.0, -2.0, 3.0])
+        start = pf.particles[0] - centre
+        start[:, 2] = wrap_angle(start[:, 2])
+        for _ in range(20):
+            pf.roughen(np.array([True]), 1.0, np.zeros(3))
+        offset = pf.particles[0] - centre
+        offset[:, 2] = wrap_angle(offset[:, 2])
+        spreads[shrinkage] = offset.std(axis=0) / start.std(axis=0)
+        np.testing.assert_allclose(offset.mean(axis=0), 0.0, atol=0.02)
+    h = regularization_bandwidth(4000)
+    np.testing.assert_allclose(spreads[False], np.sqrt((1 + h**2) ** 20), rtol=0.05)
+    np.testing.assert_allclose(spreads[True], 1.0, rtol=0.05)
+
+
+def test_shrinkage_in_the_kernel_equals_the_numpy_jitter_and_the_default_is_without_it() -> None:
+    clouds = np.random.default_rng(8).normal(size=(2, 500, 3)) * np.array([0.2, 0.4, 0.5])
+    clouds[..., 2] = wrap_angle(clouds[..., 2] - np.pi)
+    results = []
+    for backend in ("numpy", "numba"):
+        pf = ParticleFilter(2, 500, np.random.default_rng(9), backend=backend)
+        assert not pf.roughening_shrinkage and pf.roughening_shrink(0.5) == 1.0
+        pf.roughening_shrinkage = True
+        assert pf.roughening_shrink(0.5) == pytest.approx(np.sqrt(1 - (0.5 * regularization_bandwidth(500)) ** 2))
+        pf.particles[:] = clouds
+        pf.roughen(np.array([True, True]), 0.5, np.array([0.01, 0.01, 0.005]))
+        results.append(pf.particles.copy())
+    difference = results[0] - results[1]
+    difference[..., 2] = wrap_angle(difference[..., 2])
+    np.testing.assert_allclose(difference, 0.0, atol=1e-12)

@@ -384,10 +384,14 @@ class FilterBank:
                 resample_kernels.standard_normal(filters[e].rng, draws[part])
                 filters[e].roughen_speed_scale(chosen[part] - e * self.n_filters, roughening_scale)
         _, uniform, factor, min_var = filters[0].roughening(roughening_scale, min_std)
-        resample_kernels.roughen_rows(self.particles, chosen, draws.reshape(len(chosen), -1), factor, min_var, uniform)
+        shrinks = {pf.roughening_shrink(roughening_scale) for pf in filters}
+        if len(shrinks) > 1:
+            raise ValueError(f"the bank's filters shrink their roughening differently: {sorted(shrinks)}")
+        shrink = shrinks.pop()
+        resample_kernels.roughen_rows(self.particles, chosen, draws.reshape(len(chosen), -1), factor, min_var, uniform, shrink)
         if scaled:
             prior_std = np.array([filters[e].speed_scale_std for e in env_of.tolist()])
-            jitter_particle_constants(self.speed_scale, chosen, roughening_scale, prior_std, scale_draws)
+            jitter_particle_constants(self.speed_scale, chosen, roughening_scale, prior_std, scale_draws, shrink)
         for i, e in enumerate(envs.tolist()):  # each env's steering offsets last, as the filter's own roughen draws them
             if filters[e].steering_offset is not None:
                 filters[e].roughen_steering_offset(chosen[bounds[i] : bounds[i + 1]] - e * self.n_filters, roughening_scale)

@@ -121,6 +121,7 @@ class CooperativeLocalizer:
         self.measurement_model = MeasurementModel.from_filter_config(config, outlier_range_max_m)
         self.filter = ParticleFilter(n_robots, config.n_particles, rng, config.resampler, backend)
         self.filter.tempering_min_ess = config.tempering_min_ess
+        self.filter.roughening_shrinkage = config.roughening_shrinkage
         self.fusion_rules: list[str] = [config.fusion] * n_robots
         self.propagators: list[int | None] = [None] * n_robots
         self.estimates: FloatArray = np.zeros((n_robots, 3))

@@ -79,12 +79,15 @@ def roughening_jitter(
     rng: np.random.Generator | None,
     covariance: FloatArray | None = None,
     draws: FloatArray | None = None,
+    shrink: float = 1.0,
 ) -> FloatArray:
     """Gaussian jitter ``(B, M, 3)`` shaped like each cloud's spread, for roughening after resampling.
 
     Each row gets ``scale * h * L z`` with ``L`` the Cholesky factor of the cloud's
     covariance (heading residuals wrapped) plus ``diag(min_std**2)``, so a cloud
     that collapsed to one point still regains diversity of at least ``min_std``.
+    With ``shrink`` < 1 (Liu and West's ``a``, see :meth:`ParticleFilter.roughening_shrink`) the
+    displacement also moves each particle to ``mean + shrink * (particle - mean)`` (heading offsets wrapped).
 
     Args:
         particles: ``(B, M, 3)`` resampled, equally weighted poses.
@@ -97,8 +100,10 @@ def roughening_jitter(
             row's generator; ``rng`` is then unused); None: drawn from ``rng``.
     """
     n_rows, n_particles = particles.shape[:2]
-    if covariance is None:
-        _, covariance = weighted_pose_mean(particles, np.full((n_rows, n_particles), 1.0 / n_particles), 0.0)
+    mean = None
+    if covariance is None or shrink < 1.0:
+        mean, own = weighted_pose_mean(particles, np.full((n_rows, n_particles), 1.0 / n_particles), 0.0)
+        covariance = own if covariance is None else covariance
     covariance = covariance + np.diag(np.asarray(min_std, dtype=np.float64) ** 2)[None]
     factor = np.linalg.cholesky(covariance)
     if draws is None:
@@ -106,20 +111,31 @@ def roughening_jitter(
             raise ValueError("roughening_jitter needs rng or draws")
         draws = resample_kernels.standard_normal(rng, np.empty((n_rows, n_particles, 3)))
     # (L z) for every particle as one batched matmul: the same sum as einsum("bij,bmj->bmi"), ~8x faster.
-    return scale * regularization_bandwidth(n_particles) * (draws @ np.swapaxes(factor, -1, -2))
+    jitter = scale * regularization_bandwidth(n_particles) * (draws @ np.swapaxes(factor, -1, -2))
+    if mean is not None and shrink < 1.0:
+        offset = particles - mean[:, None, :]
+        offset[..., 2] = wrap_angle(offset[..., 2])
+        jitter += (shrink - 1.0) * offset
+    return jitter
 
 
 def jitter_particle_constants(
-    constants: FloatArray, rows: IntArray, scale: float, prior_std: FloatArray, draws: FloatArray
+    constants: FloatArray, rows: IntArray, scale: float, prior_std: FloatArray, draws: FloatArray, shrink: float = 1.0
 ) -> None:
     """Roughening of per-particle constants ``constants[rows]`` (speed scales, steering offsets) by ``draws (R, M)``, in place.
 
     Each row's bandwidth times its constants' spread, floored at a tenth of its ``prior_std (R,)``
-    (:meth:`ParticleFilter.roughen_speed_scale`, :meth:`ParticleFilter.roughen_steering_offset`).
+    (:meth:`ParticleFilter.roughen_speed_scale`, :meth:`ParticleFilter.roughen_steering_offset`); with
+    ``shrink`` < 1 the constants first move towards their row's mean by that factor, as the poses do.
     """
-    spread = np.maximum(constants[rows].std(axis=1, keepdims=True), 0.1 * prior_std[:, None])
+    chosen = constants[rows]
+    spread = np.maximum(chosen.std(axis=1, keepdims=True), 0.1 * prior_std[:, None])
     bandwidth = scale * regularization_bandwidth(constants.shape[1])
-    constants[rows] += bandwidth * spread * draws
+    if shrink < 1.0:
+        centre = chosen.mean(axis=1, keepdims=True)
+        constants[rows] = centre + shrink * (chosen - centre) + bandwidth * spread * draws
+    else:
+        constants[rows] += bandwidth * spread * draws
 
 
 def fold_speed_scale(noise: FloatArray, speed_scale: FloatArray, controls: FloatArray, control_std: FloatArray) -> None:
@@ -216,6 +232,8 @@ class ParticleFilter:
         self.last_resample: tuple[IntArray, IntArray] | None = None
         # Each update's log likelihood is tempered to keep this share of the conditional ESS (filter.tempering; 0: off).
         self.tempering_min_ess = 0.0
+        # Roughening keeps each cloud's covariance by Liu and West's shrinkage (roughening_shrink; False: inflates it).
+        self.roughening_shrinkage = False
         self.last_exponents: FloatArray = np.ones(n_filters)  # each row's exponent in the last tempered update (1: whole)
         self._ess: FloatArray | None = None
 
@@ -464,6 +482,7 @@ class ParticleFilter:
         """Whether :meth:`resample_and_roughen` runs as :func:`resample_kernels.resample_roughen` (which callers may fuse)."""
         return (
             self.backend == "numba" and self.resample_fn is systematic_resample and self.speed_scale is None
+            and not self.roughening_shrinkage
             and self.steering_offset is None
         )  # fmt: skip
 
@@ -474,6 +493,21 @@ class ParticleFilter:
         uniform = float(np.exp(np.full(1, log_uniform))[0])  # 1/M as the weights' np.exp gives it
         factor = scale * regularization_bandwidth(self.n_particles) if scale > 0 else 0.0
         return float(log_uniform), uniform, factor, np.asarray(min_std, dtype=np.float64) ** 2
+
+    def roughening_shrink(self, scale: float) -> float:
+        """Liu and West's shrinkage factor ``a = sqrt(1 - (scale h)^2)`` of a roughening at ``scale`` (1: none).
+
+        Moving each particle to ``mean + a (particle - mean)`` before a jitter of covariance ``(scale h)^2 C`` keeps
+        the cloud's mean and covariance ``C`` (Liu and West, 2001); without it every resampling inflates ``C`` by
+        ``1 + (scale h)^2``, which near a beacon that triggers resampling at every step keeps the belief wider than
+        its errors. 1 unless :attr:`roughening_shrinkage`.
+        """
+        if not self.roughening_shrinkage or scale <= 0:
+            return 1.0
+        bandwidth = scale * regularization_bandwidth(self.n_particles)
+        if bandwidth >= 1.0:
+            raise ValueError(f"roughening shrinkage needs scale * h < 1, got {bandwidth:.3f}")
+        return float(np.sqrt(1.0 - bandwidth**2))
 
     def roughen(
         self, rows: NDArray[np.bool_], scale: float, min_std: FloatArray, covariance: FloatArray | None = None
@@ -489,9 +523,12 @@ class ParticleFilter:
         if self.backend == "numba":  # the clouds' covariance is the kernel's own (the same under equal weights)
             draws = resample_kernels.standard_normal(self.rng, np.empty((len(selected), 3 * self.n_particles)))
             _, uniform, factor, min_var = self.roughening(scale, min_std)
-            resample_kernels.roughen_rows(self.particles, selected, draws, factor, min_var, uniform)
+            shrink = self.roughening_shrink(scale)
+            resample_kernels.roughen_rows(self.particles, selected, draws, factor, min_var, uniform, shrink)
         else:
-            jitter = roughening_jitter(self.particles[selected], scale, min_std, self.rng, covariance)
+            jitter = roughening_jitter(
+                self.particles[selected], scale, min_std, self.rng, covariance, shrink=self.roughening_shrink(scale)
+            )
             moved = self.particles[selected] + jitter
             moved[..., 2] = wrap_angle(moved[..., 2])
             self.particles[selected] = moved
@@ -517,7 +554,8 @@ class ParticleFilter:
         if self.steering_offset is None or scale <= 0 or len(rows) == 0:
             return
         draws = resample_kernels.standard_normal(self.rng, np.empty((len(rows), self.n_particles)))
-        jitter_particle_constants(self.steering_offset, rows, scale, np.full(len(rows), self.steering_offset_std), draws)
+        jitter_particle_constants(self.steering_offset, rows, scale, np.full(len(rows), self.steering_offset_std), draws,
+                                  self.roughening_shrink(scale))  # fmt: skip
 
     def roughen_speed_scale(self, rows: IntArray, scale: float) -> None:
         """Roughening of the filters ``rows (R,)``' speed scales, after their poses' (the same draws order everywhere).
@@ -527,7 +565,8 @@ class ParticleFilter:
         if self.speed_scale is None or scale <= 0 or len(rows) == 0:
             return
         draws = resample_kernels.standard_normal(self.rng, np.empty((len(rows), self.n_particles)))
-        jitter_particle_constants(self.speed_scale, rows, scale, np.full(len(rows), self.speed_scale_std), draws)
+        jitter_particle_constants(self.speed_scale, rows, scale, np.full(len(rows), self.speed_scale_std), draws,
+                                  self.roughening_shrink(scale))  # fmt: skip
 
     def estimate(self, min_weight: float = 0.0, rows: IntArray | None = None) -> tuple[FloatArray, FloatArray]:
         """Pose estimate ``(B, 3)`` and covariance ``(B, 3, 3)`` (eq. 4); of filters ``rows (R,)`` only if given."""

@@ -53,27 +53,36 @@ def _resample_roughen(
     for r in range(chosen.size):
         for i in range(3 * n_particles):  # pose by pose, (x, y, heading): the order of the numpy code's (M, 3) draws
             draws[0, i] = rng.standard_normal()
-        _roughen_row(particles, chosen[r], draws, 0, factor, min_var, flat, mean, cov)
+        _roughen_row(particles, chosen[r], draws, 0, factor, min_var, 1.0, flat, mean, cov)
 
 
 def _roughen_rows(
-    particles: np.ndarray, rows: np.ndarray, draws: np.ndarray, factor: float, min_var: np.ndarray, uniform: float
+    particles: np.ndarray, rows: np.ndarray, draws: np.ndarray, factor: float, min_var: np.ndarray, uniform: float,
+    shrink: float,
 ) -> None:
     # ParticleFilter.roughen of the resampled filters rows (R,) by the standard normals draws (R, 3 M) (pose by pose),
-    # in place: each cloud's covariance under equal weights uniform (1/M), its kernel, the jitter, the heading wrap.
+    # in place: each cloud's covariance under equal weights uniform (1/M), its kernel, the shrinkage towards the
+    # mean (shrink < 1; 1: none), the jitter, the heading wrap.
     flat, mean, cov = np.full((1, particles.shape[1]), uniform), np.empty((1, 3)), np.empty((1, 3, 3))
     for r in range(rows.shape[0]):
-        _roughen_row(particles, rows[r], draws, r, factor, min_var, flat, mean, cov)
+        _roughen_row(particles, rows[r], draws, r, factor, min_var, shrink, flat, mean, cov)
 
 
 def _roughen_row(
-    particles: np.ndarray, b: int, draws: np.ndarray, r: int, factor: float, min_var: np.ndarray, flat: np.ndarray,
-    mean: np.ndarray, cov: np.ndarray,
+    particles: np.ndarray, b: int, draws: np.ndarray, r: int, factor: float, min_var: np.ndarray, shrink: float,
+    flat: np.ndarray, mean: np.ndarray, cov: np.ndarray,
 ) -> None:
     # Filter b's cloud plus factor * L z, L the Cholesky factor of its covariance (under the weights flat (1, M))
-    # plus diag(min_var), z the row r of draws. The Cholesky factor is written out for 3 x 3 and L z summed in
-    # order: LAPACK and BLAS may round differently (last bit), so the jitter is the numpy one's to rounding.
+    # plus diag(min_var), z the row r of draws; with shrink < 1 each particle first moves to mean + shrink * (its
+    # offset from the mean), heading offsets wrapped. The Cholesky factor is written out for 3 x 3 and L z summed
+    # in order: LAPACK and BLAS may round differently (last bit), so the jitter is the numpy one's to rounding.
     _pose_mean_row(particles, b, flat, 0, 0.0, mean, cov, 0)
+    if shrink < 1.0:
+        mx, my, mtheta = mean[0, 0], mean[0, 1], mean[0, 2]
+        for m in range(particles.shape[1]):
+            particles[b, m, 0] = mx + shrink * (particles[b, m, 0] - mx)
+            particles[b, m, 1] = my + shrink * (particles[b, m, 1] - my)
+            particles[b, m, 2] = mtheta + shrink * _wrap(particles[b, m, 2] - mtheta)
     c = cov[0]
     l00 = math.sqrt(c[0, 0] + min_var[0])
     l10, l20 = c[1, 0] * (1.0 / l00), c[2, 0] * (1.0 / l00)
