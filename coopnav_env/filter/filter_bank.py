@@ -327,7 +327,7 @@ class FilterBank:
         if np.isnan(np.min(total)):  # a minimum is NaN when any entry is: no (E*B, M) mask to allocate
             raise ValueError("log_likelihood contains NaN")
         updated = np.flatnonzero(mask)
-        tempering = _tempering(filters)
+        tempering = _shared([pf.tempering_min_ess for pf in filters], "temper their likelihoods", 0.0)
         self.exponents = np.ones(len(total))
         if tempering > 0:
             total = total.copy()  # the caller's array stays as given
@@ -384,10 +384,7 @@ class FilterBank:
                 resample_kernels.standard_normal(filters[e].rng, draws[part])
                 filters[e].roughen_speed_scale(chosen[part] - e * self.n_filters, roughening_scale)
         _, uniform, factor, min_var = filters[0].roughening(roughening_scale, min_std)
-        shrinks = {pf.roughening_shrink(roughening_scale) for pf in filters}
-        if len(shrinks) > 1:
-            raise ValueError(f"the bank's filters shrink their roughening differently: {sorted(shrinks)}")
-        shrink = shrinks.pop()
+        shrink = _shared([pf.roughening_shrink(roughening_scale) for pf in filters], "shrink their roughening", 1.0)
         resample_kernels.roughen_rows(self.particles, chosen, draws.reshape(len(chosen), -1), factor, min_var, uniform, shrink)
         if scaled:
             prior_std = np.array([filters[e].speed_scale_std for e in env_of.tolist()])
@@ -398,9 +395,9 @@ class FilterBank:
         return followed
 
 
-def _tempering(filters: Sequence[ParticleFilter]) -> float:
-    """The filters' shared ``tempering_min_ess`` (0: off), refused when they differ (one config per bank)."""
-    shares = {pf.tempering_min_ess for pf in filters}
-    if len(shares) > 1:
-        raise ValueError(f"the bank's filters temper their likelihoods differently: {sorted(shares)}")
-    return shares.pop() if shares else 0.0
+def _shared(values: Sequence[float], what: str, default: float) -> float:
+    """The filters' one value of a setting (``default`` for no filter), refused when they differ (one config per bank)."""
+    distinct = set(values)
+    if len(distinct) > 1:
+        raise ValueError(f"the bank's filters {what} differently: {sorted(distinct)}")
+    return distinct.pop() if distinct else default

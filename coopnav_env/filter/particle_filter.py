@@ -133,9 +133,8 @@ def jitter_particle_constants(
     bandwidth = scale * regularization_bandwidth(constants.shape[1])
     if shrink < 1.0:
         centre = chosen.mean(axis=1, keepdims=True)
-        constants[rows] = centre + shrink * (chosen - centre) + bandwidth * spread * draws
-    else:
-        constants[rows] += bandwidth * spread * draws
+        chosen = centre + shrink * (chosen - centre)
+    constants[rows] = chosen + bandwidth * spread * draws
 
 
 def fold_speed_scale(noise: FloatArray, speed_scale: FloatArray, controls: FloatArray, control_std: FloatArray) -> None:
@@ -471,7 +470,9 @@ class ParticleFilter:
         if not self.fused_resampling():
             resampled = self.resample(threshold_fraction, ess=ess)
             if resampled.any() and scale > 0:
-                self.roughen(resampled, scale, min_std, self.estimate(rows=np.flatnonzero(resampled))[1])
+                # The numba backend's kernel computes the clouds' covariance itself: the estimate only serves numpy's.
+                covariance = None if self.backend == "numba" else self.estimate(rows=np.flatnonzero(resampled))[1]
+                self.roughen(resampled, scale, min_std, covariance)
         elif (resampled := ess < threshold).any():  # else no kernel call (passing the generator costs ~10 us)
             constants = self.roughening(scale, min_std)
             resample_kernels.resample_roughen(self.particles, self.log_weights, ess, threshold, self.rng, *constants, resampled)
