@@ -64,16 +64,15 @@ UNTEMPERED = {"range_sigma_m": 0.1, "bearing_sigma_rad": 0.04, "tempering_min_es
 
 
 def count_tempered(monkeypatch: pytest.MonkeyPatch) -> list[int]:
-    """Spy on filter.tempering: appends, per call, how many rows got an exponent below 1."""
+    """Spy on filter.tempering's kernel: appends, per call, how many rows got an exponent below 1."""
     counts: list[int] = []
-    exponents = tempering.tempering_exponents
+    kernel = tempering._temper_kernel
 
-    def spy(*args: object) -> np.ndarray:
-        got = exponents(*args)  # type: ignore[arg-type]
-        counts.append(int((got < 1).sum()))
-        return got
+    def spy(*args: np.ndarray) -> None:
+        kernel(*args)
+        counts.append(int((args[-1] < 1).sum()))  # the exponents it wrote
 
-    monkeypatch.setattr(tempering, "tempering_exponents", spy)
+    monkeypatch.setattr(tempering, "_temper_kernel", spy)
     return counts
 
 

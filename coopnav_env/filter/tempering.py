@@ -43,85 +43,147 @@ EXPONENT_TOLERANCE = 1e-9
 """The exponent is bracketed to within this [-]; the lower end of the bracket is returned, so the bound holds."""
 
 
-def _share(prior: np.ndarray, shifted: np.ndarray, exponent: float, total: float, buffer: np.ndarray) -> float:
-    # (sum p g)^2 / (total * sum p g^2), g = exp(exponent * shifted), total = sum p: the CESS share for prior p.
-    # The exponentials in a branch-free loop of their own (an impossible particle has p = 0, shifted = 0), which
-    # vectorizes (fast_math.exp); the sums then in order.
-    for m in range(prior.shape[0]):
+def _log_share(prior: np.ndarray, shifted: np.ndarray, exponent: float, total: float, buffer: np.ndarray) -> tuple[float, float]:
+    # log CESS share h = log((sum p g)^2 / (total * sum p g^2)), g = exp(exponent * shifted), total = sum p, and its
+    # slope dh/d(exponent) = 2 sum(p g s) / sum(p g) - 2 sum(p g^2 s) / sum(p g^2), for a Newton step. The
+    # exponentials in a branch-free loop of their own (an impossible particle has p = 0, shifted = 0), which
+    # vectorizes (fast_math.exp). Each sum runs in four interleaved lanes (particles m = l mod 4), added up at the end:
+    # four independent chains of additions instead of one, in a fixed order whatever the vector width.
+    # (-inf, nan) when every weighted g underflows.
+    n_particles = prior.shape[0]
+    for m in range(n_particles):
         buffer[m] = fast_math.exp(exponent * shifted[m])
-    first = second = 0.0
-    for m in range(prior.shape[0]):
-        weighted = prior[m] * buffer[m]
-        first += weighted
-        second += weighted * buffer[m]
-    if second <= 0.0:
-        return 0.0
-    return first * first / (total * second)
+    f0 = f1 = f2 = f3 = q0 = q1 = q2 = q3 = fs0 = fs1 = fs2 = fs3 = qs0 = qs1 = qs2 = qs3 = 0.0
+    whole = n_particles - n_particles % 4
+    for m in range(0, whole, 4):
+        g0, g1, g2, g3 = buffer[m], buffer[m + 1], buffer[m + 2], buffer[m + 3]
+        s0, s1, s2, s3 = shifted[m], shifted[m + 1], shifted[m + 2], shifted[m + 3]
+        w0, w1, w2, w3 = prior[m] * g0, prior[m + 1] * g1, prior[m + 2] * g2, prior[m + 3] * g3
+        v0, v1, v2, v3 = w0 * g0, w1 * g1, w2 * g2, w3 * g3
+        f0, f1, f2, f3 = f0 + w0, f1 + w1, f2 + w2, f3 + w3
+        q0, q1, q2, q3 = q0 + v0, q1 + v1, q2 + v2, q3 + v3
+        fs0, fs1, fs2, fs3 = fs0 + w0 * s0, fs1 + w1 * s1, fs2 + w2 * s2, fs3 + w3 * s3
+        qs0, qs1, qs2, qs3 = qs0 + v0 * s0, qs1 + v1 * s1, qs2 + v2 * s2, qs3 + v3 * s3
+    for m in range(whole, n_particles):
+        w0 = prior[m] * buffer[m]
+        v0 = w0 * buffer[m]
+        f0, q0, fs0, qs0 = f0 + w0, q0 + v0, fs0 + w0 * shifted[m], qs0 + v0 * shifted[m]
+    first, second = (f0 + f1) + (f2 + f3), (q0 + q1) + (q2 + q3)
+    first_slope, second_slope = (fs0 + fs1) + (fs2 + fs3), (qs0 + qs1) + (qs2 + qs3)
+    if first <= 0.0 or second <= 0.0:
+        return -math.inf, math.nan
+    return math.log(first * first / (total * second)), 2.0 * (first_slope / first - second_slope / second)
 
 
 def _prepare_row(log_weights: np.ndarray, log_likelihood: np.ndarray, prior: np.ndarray, shifted: np.ndarray) -> float:
     # The possible particles' prior weights (max 1; 0 for an impossible one) and log likelihood minus its maximum;
-    # returns the prior's sum.
+    # returns the prior's sum (in four lanes, as _log_share's). Branch-free loops (a NaN is refused by the
+    # callers), so they vectorize.
     n_particles = log_weights.shape[0]
     best_likelihood = weight_peak = -math.inf
     for m in range(n_particles):
-        if math.isfinite(log_likelihood[m]):
-            best_likelihood = max(best_likelihood, log_likelihood[m])
-        weight_peak = max(weight_peak, log_weights[m])
-    total = 0.0
+        best_likelihood = log_likelihood[m] if log_likelihood[m] > best_likelihood else best_likelihood
+        weight_peak = log_weights[m] if log_weights[m] > weight_peak else weight_peak
     for m in range(n_particles):
-        possible = math.isfinite(log_likelihood[m]) and math.isfinite(log_weights[m])
-        prior[m] = math.exp(log_weights[m] - weight_peak) if possible else 0.0
+        possible = (log_likelihood[m] > -math.inf) & (log_weights[m] > -math.inf)
+        prior[m] = fast_math.exp(log_weights[m] - weight_peak) if possible else 0.0
         shifted[m] = log_likelihood[m] - best_likelihood if possible else 0.0
-        total += prior[m]
-    return total
+    t0 = t1 = t2 = t3 = 0.0
+    whole = n_particles - n_particles % 4
+    for m in range(0, whole, 4):
+        t0, t1, t2, t3 = t0 + prior[m], t1 + prior[m + 1], t2 + prior[m + 2], t3 + prior[m + 3]
+    for m in range(whole, n_particles):
+        t0 += prior[m]
+    return (t0 + t1) + (t2 + t3)
+
+
+def _row_exponent(
+    log_weights: np.ndarray, log_likelihood: np.ndarray, log_fraction: float, prior: np.ndarray, shifted: np.ndarray,
+    buffer: np.ndarray,
+) -> float:
+    # One row's exponent: 1 if the full likelihood keeps the share exp(log_fraction), else the root of h = log share -
+    # log_fraction in (0, 1) (h falls monotonically with the exponent). Safeguarded Newton on h: each step from the
+    # latest point, inside the bracket [low, high] (h(low) >= 0 > h(high)) or else regula falsi between its ends; a
+    # step shorter than the tolerance is pushed to the other side of the root by one tolerance, so the bracket closes
+    # there. The lower end is returned: the bound holds. About 6 evaluations a row where regula falsi took 9.
+    total = _prepare_row(log_weights, log_likelihood, prior, shifted)
+    value, slope = _log_share(prior, shifted, 1.0, total, buffer)
+    value -= log_fraction
+    if value >= 0.0:
+        return 1.0
+    low, high, low_value, high_value = 0.0, 1.0, -log_fraction, value
+    point, point_value = 1.0, value
+    for _ in range(MAX_ITERATIONS):
+        if high - low <= EXPONENT_TOLERANCE:
+            break
+        step = -point_value / slope if slope < 0.0 else math.nan
+        if abs(step) < 0.5 * EXPONENT_TOLERANCE:
+            step = EXPONENT_TOLERANCE if point_value >= 0.0 else -EXPONENT_TOLERANCE
+        candidate = point + step
+        if not low < candidate < high:
+            candidate = (low * high_value - high * low_value) / (high_value - low_value)
+            if not low < candidate < high:
+                candidate = 0.5 * (low + high)
+        value, slope = _log_share(prior, shifted, candidate, total, buffer)
+        value -= log_fraction
+        point, point_value = candidate, value
+        if value >= 0.0:
+            low, low_value = candidate, value
+        else:
+            high, high_value = candidate, value
+    return low
 
 
 def _exponents_rows(
     log_weights: np.ndarray, log_likelihood: np.ndarray, rows: np.ndarray, min_fraction: float, out: np.ndarray
 ) -> None:
-    # Per listed row: 1 if the full likelihood keeps min_fraction, else the root of share - min_fraction in (0, 1)
-    # by regula falsi with the Illinois modification (the share falls monotonically with the exponent).
+    # _row_exponent of each listed row into out (len(rows),).
     n_particles = log_weights.shape[1]
-    prior = np.empty(n_particles)
-    shifted = np.empty(n_particles)
-    buffer = np.empty(n_particles)
+    prior, shifted, buffer = np.empty(n_particles), np.empty(n_particles), np.empty(n_particles)
+    log_fraction = math.log(min_fraction)
+    for r in range(rows.shape[0]):
+        out[r] = _row_exponent(log_weights[rows[r]], log_likelihood[rows[r]], log_fraction, prior, shifted, buffer)
+
+
+def _temper_rows_in_place(
+    log_weights: np.ndarray, log_likelihood: np.ndarray, rows: np.ndarray, min_fraction: float,
+    untempered: np.ndarray, out: np.ndarray,
+) -> None:
+    # temper_rows without a copy: per listed row b, the part of log_likelihood[b] that is tempered (minus untempered's
+    # finite entries; untempered of zero rows: none) gets _row_exponent's exponent, then the kept part is added back.
+    n_particles = log_weights.shape[1]
+    prior, shifted, buffer = np.empty(n_particles), np.empty(n_particles), np.empty(n_particles)
+    part = np.empty(n_particles)
+    log_fraction = math.log(min_fraction)
+    split = untempered.shape[0] > 0
     for r in range(rows.shape[0]):
         b = rows[r]
-        total = _prepare_row(log_weights[b], log_likelihood[b], prior, shifted)
-        high_value = _share(prior, shifted, 1.0, total, buffer) - min_fraction
-        if high_value >= 0.0:
-            out[r] = 1.0
-            continue
-        low, high, low_value = 0.0, 1.0, 1.0 - min_fraction
-        side = 0
-        for _ in range(MAX_ITERATIONS):
-            if high - low <= EXPONENT_TOLERANCE:
-                break
-            middle = (low * high_value - high * low_value) / (high_value - low_value)
-            if not low < middle < high:
-                middle = 0.5 * (low + high)
-            value = _share(prior, shifted, middle, total, buffer) - min_fraction
-            if value >= 0.0:
-                low, low_value = middle, value
-                if side == 1:
-                    high_value *= 0.5
-                side = 1
-            else:
-                high, high_value = middle, value
-                if side == -1:
-                    low_value *= 0.5
-                side = -1
-        out[r] = low
+        row = log_likelihood[b]
+        if split:
+            for m in range(n_particles):
+                kept = untempered[b, m] if math.isfinite(untempered[b, m]) else 0.0
+                part[m] = row[m] - kept
+        else:
+            part[:] = row
+        exponent = _row_exponent(log_weights[b], part, log_fraction, prior, shifted, buffer)
+        out[r] = exponent
+        for m in range(n_particles):
+            scaled = part[m] * exponent if math.isfinite(row[m]) else -math.inf
+            if split:
+                scaled += untempered[b, m] if math.isfinite(untempered[b, m]) else 0.0
+            row[m] = scaled
 
 
 _exponents_kernel: Any = _exponents_rows
+_temper_kernel: Any = _temper_rows_in_place
 if kernels.AVAILABLE:
     import numba
 
-    _share = numba.njit(cache=True, inline="always", error_model="numpy")(_share)
+    _log_share = numba.njit(cache=True, inline="always", error_model="numpy")(_log_share)
     _prepare_row = numba.njit(cache=True, inline="always", error_model="numpy")(_prepare_row)
+    _row_exponent = numba.njit(cache=True, inline="always", error_model="numpy")(_row_exponent)
     _exponents_kernel = numba.njit(cache=True, error_model="numpy")(_exponents_rows)
+    _temper_kernel = numba.njit(cache=True, error_model="numpy")(_temper_rows_in_place)
 
 
 def conditional_ess_fraction(log_weights: FloatArray, log_likelihood: FloatArray, exponents: FloatArray) -> FloatArray:
@@ -177,13 +239,14 @@ def temper_rows(
     sessions' increments): the exponent is found for, and applied to, the rest only. Impossible particles
     (``-inf``) stay impossible: an exponent of 0 keeps only what the likelihood rules out.
     """
+    if not 0.0 < min_fraction <= 1.0:
+        raise ValueError(f"min_fraction must be in (0, 1], got {min_fraction!r}")
+    exponents = np.ones(len(rows))
     if len(rows) == 0:
-        return np.ones(0)
-    chosen = log_likelihood[rows]
-    kept = None if untempered is None else np.where(np.isfinite(untempered[rows]), untempered[rows], 0.0)
-    tempered_part = chosen if kept is None else chosen - kept
-    exponents = tempering_exponents(log_weights[rows], tempered_part, min_fraction)
-    possible = np.isfinite(chosen)
-    scaled = np.multiply(tempered_part, exponents[:, None], out=np.full_like(chosen, -np.inf), where=possible)
-    log_likelihood[rows] = scaled if kept is None else scaled + kept
+        return exponents
+    if log_likelihood.dtype != np.float64 or not log_likelihood.flags.c_contiguous:
+        raise ValueError(f"log_likelihood must be a C-contiguous float64 array (scaled in place), got {log_likelihood.dtype}")
+    split = np.empty((0, log_likelihood.shape[1])) if untempered is None else untempered
+    _temper_kernel(np.ascontiguousarray(log_weights, dtype=np.float64), log_likelihood, np.asarray(rows, dtype=np.int64),
+                   float(min_fraction), np.ascontiguousarray(split, dtype=np.float64), exponents)  # fmt: skip
     return exponents
