@@ -39,7 +39,7 @@ import numpy as np
 
 from baselines import make_policy
 from baselines.runner import Trace, run_episode
-from coopnav_env import FILTER_PRESETS, Path, ProgressTracker, get_scenario, make_parser
+from coopnav_env import FILTER_PRESETS, Path, ProgressTracker, Scenario, get_scenario, make_parser
 from coopnav_env.config import ConfigError, FilterConfig
 from coopnav_env.stats import Summary, bootstrap_summary, paired_difference
 
@@ -69,6 +69,11 @@ class Setting:
     options: dict[str, Any] = field(default_factory=dict)
     env_overrides: dict[str, Any] = field(default_factory=dict)  # env config sections merged over the scenario's
     suffix: str = ""
+    scenario_options: dict[str, Any] = field(default_factory=dict)  # the scenario builder's (far_loop: stretch)
+
+    def world(self, seed: int) -> Scenario:
+        """The setting's scenario for ``seed`` (odd seeds clockwise)."""
+        return get_scenario(self.scenario, clockwise=bool(seed % 2), **self.scenario_options)
 
     @property
     def label(self) -> str:
@@ -99,6 +104,9 @@ EXTENSIONS = (
     Setting("reference", "big_loop", "dead_reckoning"),
     Setting("extension", "big_loop", "opposite_directions", env_overrides=_SPREAD, suffix="+spread"),
     Setting("extension", "far_loop", "opposite_directions", env_overrides=_SPREAD, suffix="+spread"),
+    # Issue 8's far path "long enough that both robots drift substantially before they first meet" (round 20).
+    Setting("extension", "far_loop", "single_robot", suffix="+long", scenario_options={"stretch": 1.5}),
+    Setting("extension", "far_loop", "opposite_directions", suffix="+long", scenario_options={"stretch": 1.5}),
 )
 
 
@@ -171,8 +179,7 @@ def run_metrics(
 
 def _job(args: Job) -> dict[str, Any]:
     setting, seed, out, keep_trace, preset, filter_overrides = args
-    scenario = get_scenario(setting.scenario, clockwise=bool(seed % 2))
-    policy = make_policy(setting.policy, scenario, seed=seed, **setting.options)
+    policy = make_policy(setting.policy, setting.world(seed), seed=seed, **setting.options)
     overrides = dict(setting.env_overrides)
     overrides["filter"] = {"preset": preset, **EXPERIMENT_FILTER, **overrides.get("filter", {}), **filter_overrides}
     t0 = time.perf_counter()

@@ -17,7 +17,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from baselines import make_policy
-from coopnav_env import CircleObstacle, get_scenario, load_obstacles
+from coopnav_env import CircleObstacle, load_obstacles
 
 COLORS = ("tab:blue", "tab:red", "tab:green")
 
@@ -25,7 +25,7 @@ COLORS = ("tab:blue", "tab:red", "tab:green")
 def trajectory_figure(trace: Any, setting: Any, path_out: FsPath) -> None:
     """One setting's kept run: paths, particle clouds, obstacles, beacon."""
     seed = int(trace["seed"]) if "seed" in trace else 0
-    scenario = get_scenario(setting.scenario, clockwise=bool(seed % 2))
+    scenario = setting.world(seed)
     policy = make_policy(setting.policy, scenario, **setting.options)
     fig, ax = plt.subplots(figsize=(9.5, 5))
     for k, o in enumerate(load_obstacles(trace)):

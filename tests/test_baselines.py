@@ -10,7 +10,7 @@ import pytest
 
 import coopnav_env
 from baselines import POLICIES, make_policy
-from baselines.experiments import Setting, check_findings, run_metrics
+from baselines.experiments import EXTENSIONS, Setting, check_findings, run_metrics
 from baselines.policy import ScriptedPolicy
 from baselines.runner import run_episode
 from coopnav_env import ConfigError
@@ -160,6 +160,28 @@ def test_bundled_scenarios_are_feasible_and_directed() -> None:
                 for path in ccw.paths.values():
                     assert path.distance_to(np.asarray(obstacle.center_m))[0] >= ccw.corridor_m + obstacle.radius_m
             coopnav_env.parallel_env(**kwargs).reset(seed=seed)  # start poses are free
+
+
+def test_the_stretched_far_path_is_longer_as_far_from_the_beacon_and_feasible() -> None:
+    # Issue 8's far path "long enough that both robots drift substantially before they first meet" (round 20).
+    plain, long = get_scenario("far_loop"), get_scenario("far_loop", stretch=1.5)
+    assert long.path().length == pytest.approx(1.5 * plain.path().length, rel=0.02)
+    beacon = np.asarray(long.beacon_xy)
+    for scenario in (plain, long):
+        assert np.hypot(*(scenario.path().points[:, :2] - beacon).T).min() == pytest.approx(9.5, abs=0.01)
+    assert long.width_m >= long.path().points[:, 0].max() + 5 and plain.width_m == 60
+    assert long.paths["scout_west"].length == plain.paths["scout_west"].length
+    assert get_scenario("far_loop", stretch=1.0).path().length == plain.path().length
+    for bad in (0.9, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="stretch must be a finite number >= 1"):
+            get_scenario("far_loop", stretch=bad)
+    with pytest.raises(TypeError):
+        get_scenario("big_loop", stretch=1.5)
+    clockwise = get_scenario("far_loop", clockwise=True, stretch=1.5)
+    assert clockwise.path().signed_area() < 0 < long.path().signed_area()
+    coopnav_env.parallel_env(**long.env_kwargs(3, [long.start_pose()])).reset(seed=3)  # start pose free
+    extension = {s.key: s for s in EXTENSIONS}["far_loop__opposite_directions+long"]
+    assert extension.world(3).path().length == clockwise.path().length  # odd seeds clockwise
 
 
 def test_findings_are_judged_by_paired_differences() -> None:

@@ -14,7 +14,8 @@ Bundled (``get_scenario(name, clockwise=...)``):
 - ``daisy``: three petals (~105 m in all) that come back near the beacon three times.
 - ``far_loop``: ~50 m loops that never enter beacon range (east ``loop``,
   west ``scout_west``), and a ``propagator`` ellipse around the beacon whose
-  ends come within laser range of the loops' tips (Figs. 16-17).
+  ends come within laser range of the loops' tips (Figs. 16-17);
+  ``get_scenario("far_loop", stretch=1.5)`` scales the east loop to ~80 m.
 
 A user-defined scenario in a few lines::
 
@@ -172,18 +173,32 @@ def daisy(clockwise: bool = False) -> Scenario:
     return Scenario("daisy", 60, 40, (20, 20), {"loop": loop}, obstacles=obstacles, n_random_obstacles=6, clockwise=clockwise)
 
 
-def far_loop(clockwise: bool = False) -> Scenario:
-    east = catmull_rom_closed([(39.5, 20), (42, 16), (49, 11), (55, 14), (55, 26), (49, 29), (42, 24)])
+def far_loop(clockwise: bool = False, stretch: float = 1.0) -> Scenario:
+    """Figs. 16-17's far path; ``stretch`` >= 1 scales the east loop about its start (the tip nearest the beacon).
+
+    With ``stretch`` 1.5 the east loop is ~80 m instead of ~53 m, still never closer than 9.5 m to the beacon, and
+    the first strategy's robots first meet after ~40 m each instead of ~27 m (the arena widens to 75 m to hold it;
+    the west scouts' loop and the propagator's ellipse are unchanged). docs/experiments.md, round 20, measures it.
+
+    Raises:
+        ValueError: for a stretch below 1 or not finite.
+    """
+    if not (math.isfinite(stretch) and stretch >= 1.0):
+        raise ValueError(f"far_loop's stretch must be a finite number >= 1, got {stretch!r}")
+    start = (39.5, 20.0)
+    shape = [(39.5, 20), (42, 16), (49, 11), (55, 14), (55, 26), (49, 29), (42, 24)]
+    east = catmull_rom_closed([(start[0] + stretch * (x - start[0]), start[1] + stretch * (y - start[1])) for x, y in shape])
+    width = 60.0 if stretch == 1.0 else math.ceil(float(east.points[:, 0].max())) + 10.0
     west = catmull_rom_closed([(20.5, 20), (18, 24), (11, 29), (5, 26), (5, 14), (11, 11), (18, 16)])
     propagator = ellipse((30, 20), 6.0, 3.0, start_angle_rad=-math.pi / 2)
     obstacles = (obstacle_near_path(east, 0.4, 0.3, 0.7), obstacle_near_path(west, 0.6, -0.3, 0.7))
     return Scenario(
-        "far_loop", 60, 40, (30, 20), {"loop": east, "scout_west": west, "propagator": propagator},
+        "far_loop", width, 40, (30, 20), {"loop": east, "scout_west": west, "propagator": propagator},
         obstacles=obstacles, n_random_obstacles=6, clockwise=clockwise,
     )
 
 
-SCENARIOS: dict[str, Callable[[bool], Scenario]] = {
+SCENARIOS: dict[str, Callable[..., Scenario]] = {
     "big_loop": big_loop,
     "short_loop": short_loop,
     "daisy": daisy,
@@ -191,11 +206,16 @@ SCENARIOS: dict[str, Callable[[bool], Scenario]] = {
 }
 
 
-def get_scenario(name: str, clockwise: bool = False) -> Scenario:
-    """A bundled scenario by name (see the module docstring)."""
+def get_scenario(name: str, clockwise: bool = False, **options: Any) -> Scenario:
+    """A bundled scenario by name (see the module docstring); ``options`` go to its builder (``far_loop``: ``stretch``).
+
+    Raises:
+        KeyError: for an unknown name.
+        TypeError: for an option the scenario does not take.
+    """
     if name not in SCENARIOS:
         raise KeyError(f"unknown scenario {name!r}; bundled: {sorted(SCENARIOS)}")
-    return SCENARIOS[name](clockwise)
+    return SCENARIOS[name](clockwise, **options)
 
 
 def tiny_loop(clockwise: bool = False) -> Scenario:
