@@ -107,6 +107,8 @@ def _row_exponent(
     # step shorter than the tolerance is pushed to the other side of the root by one tolerance, so the bracket closes
     # there. The lower end is returned: the bound holds. About 6 evaluations a row where regula falsi took 9.
     total = _prepare_row(log_weights, log_likelihood, prior, shifted)
+    if total <= 0.0:  # no possible particle: every exponent leaves the same row, the root finder would bisect to 0
+        return 0.0
     value, slope = _log_share(prior, shifted, 1.0, total, buffer)
     value -= log_fraction
     if value >= 0.0:
