@@ -10,6 +10,7 @@ import pytest
 pytest.importorskip("torch")
 pytest.importorskip("stable_baselines3")
 
+import coopnav_env
 from coopnav_env import env_seed
 from coopnav_env.tasks.task_vector_env import VectorCoopNavTaskEnv
 from training.batched_vec_env import BatchedVecEnv
@@ -51,13 +52,83 @@ def test_batched_adapter_matches_task_runners_seeded_like_its_envs() -> None:
     assert episodes == 2 * n_envs
 
 
-def test_make_model_batched_learns_and_refuses_the_central_critic() -> None:
+def test_the_batched_central_state_is_the_task_runners_with_its_terminal_observations() -> None:
+    n_envs, seed = 2, 3
+    venv = BatchedVecEnv(VectorCoopNavTaskEnv(n_envs, with_state=True, **TASK), central_state=True)
+    assert set(venv.observation_space.spaces) == {"obs", "state"}
+    venv.seed(seed)
+    runners = [TaskRunner(TASK, central_state=True) for _ in range(n_envs)]
+    got, parts = venv.reset(), [r.reset(env_seed(seed, k)) for k, r in enumerate(runners)]
+    for key in ("obs", "state"):
+        np.testing.assert_array_equal(got[key], np.concatenate([p[key] for p in parts]))
+    rng = np.random.default_rng(1)
+    terminal = 0
+    for _ in range(14):  # across the truncation at step 12
+        actions = rng.uniform(-1, 1, (venv.num_envs, 2))
+        obs, _, _, infos = venv.step(actions)
+        steps = [r.step(actions[2 * k : 2 * k + 2]) for k, r in enumerate(runners)]
+        for key in ("obs", "state"):
+            np.testing.assert_array_equal(obs[key], np.concatenate([p[0][key] for p in steps]))
+        for got_info, want in zip(infos, [info for p in steps for info in p[3]], strict=True):
+            if "terminal_observation" in want:
+                terminal += 1
+                for key in ("obs", "state"):  # the ended episode's last state, not the next one's first
+                    np.testing.assert_array_equal(got_info["terminal_observation"][key], want["terminal_observation"][key])
+    assert terminal == n_envs * 2
+    assert obs["state"][0, -1] < -0.5  # the restarted episodes' time fraction starts again near -1
+
+
+def test_the_central_state_crosses_worker_processes_unchanged() -> None:
+    venvs = [BatchedVecEnv(coopnav_env.ShardedVectorEnv(VectorCoopNavTaskEnv, 3, workers, with_state=True, **TASK)
+                           if workers > 1 else VectorCoopNavTaskEnv(3, with_state=True, **TASK), central_state=True)
+             for workers in (1, 2)]  # fmt: skip
+    try:
+        for venv in venvs:
+            venv.seed(5)
+        first = [venv.reset() for venv in venvs]
+        np.testing.assert_array_equal(first[0]["state"], first[1]["state"])
+        rng = np.random.default_rng(2)
+        for _ in range(13):
+            actions = rng.uniform(-1, 1, (venvs[0].num_envs, 2))
+            (one, _, dones, one_infos), (two, _, _, two_infos) = (venv.step(actions) for venv in venvs)
+            np.testing.assert_array_equal(one["state"], two["state"])
+            for slot in np.flatnonzero(dones):
+                np.testing.assert_array_equal(one_infos[slot]["terminal_observation"]["state"],
+                                              two_infos[slot]["terminal_observation"]["state"])  # fmt: skip
+    finally:
+        venvs[1].close()
+
+
+def test_the_central_state_needs_a_task_vector_env_that_reports_it() -> None:
+    with pytest.raises(ValueError, match="central_state needs a task vector env"):
+        BatchedVecEnv(coopnav_env.vector_env(2, n_robots=2), central_state=True)
+    venv = BatchedVecEnv(VectorCoopNavTaskEnv(2, **TASK), central_state=True)
+    with pytest.raises(ValueError, match="with_state=True"):
+        venv.reset()
+
+
+def test_make_model_batched_learns_with_either_critic() -> None:
+    from training.central_critic import CentralCriticPolicy
+
     model = make_model("tiny_loop", "guided", 2, seed=0, n_robots=2, batched=True, n_steps=8, batch_size=16, n_epochs=1)
     model.learn(32)
     assert model.num_timesteps >= 32
     assert model.get_env().get_attr("team")[0].n_robots == 2
-    with pytest.raises(ValueError, match="batched training"):
-        make_model("tiny_loop", "guided", 2, seed=0, n_robots=2, batched=True, critic="central")
+    central = make_model("tiny_loop", "guided", 2, seed=0, n_robots=2, batched=True, critic="central", n_steps=8,
+                         batch_size=16, n_epochs=1)  # fmt: skip
+    assert isinstance(central.policy, CentralCriticPolicy)
+    central.learn(32)
+    assert central.num_timesteps >= 32
+    assert all(torch_finite(p) for p in central.policy.parameters())
+    with pytest.raises(ValueError, match="not --subprocess"):
+        make_model("tiny_loop", "guided", 2, seed=0, n_robots=2, batched=True, subprocess=True)
+
+
+def torch_finite(parameter: object) -> bool:
+    import torch
+
+    assert isinstance(parameter, torch.Tensor)
+    return bool(torch.isfinite(parameter).all())
 
 
 def test_training_on_two_worker_processes_learns_the_one_process_weights() -> None:

@@ -12,6 +12,11 @@ except SB3's list of info dicts, built from ``.tolist()`` rows):
 With ``team_reward`` every slot of an env gets the team's mean reward. ``seed(s)`` makes
 the next :meth:`reset` seed env k from ``(s, k)`` (:func:`coopnav_env.env_seed`).
 
+With ``central_state`` (a task vector env built with ``with_state=True``) the observation is
+:class:`training.vec_env.MultiAgentVecEnv`'s ``Dict``: ``"obs"`` the robot's own observation and
+``"state"`` its env's privileged state (the same for every slot of an env), for
+:class:`training.central_critic.CentralCriticPolicy`, whose actor reads ``"obs"`` only.
+
 Over a task vector env (``coopnav_env.tasks.<name>_v0.vector_env``, what ``coopnav train
 --batched`` uses) it is :class:`training.vec_env.MultiAgentVecEnv`'s drop-in: the task's
 info keys, and the team's metrics under ``"team_episode"`` in the first slot of an env
@@ -42,17 +47,29 @@ class BatchedVecEnv(VecEnv):  # type: ignore[misc]
         env: a batched env, e.g. ``coopnav_env.vector_env(16, n_robots=3)`` (``workers=W``: sharded across processes).
         team_reward: every slot of an env gets the team's mean reward (cooperative).
         info_keys: info arrays copied into each slot's dict every step.
+        central_state: ``Dict`` observations with the privileged ``"state"`` (see the module docstring).
+
+    Raises:
+        ValueError: ``central_state`` over an env without ``infos["privileged_state"]`` (a plain env, or a task
+            vector env without ``with_state=True``).
     """
 
     def __init__(self, env: VectorCoopNavEnv | VectorCoopNavTaskEnv | ShardedVectorEnv, team_reward: bool = True,
-                 info_keys: Sequence[str] | None = None) -> None:
+                 info_keys: Sequence[str] | None = None, central_state: bool = False) -> None:
         self.env = env
         self.n_agents = env.n_agents
         self.team_reward = team_reward
         self.is_task = getattr(env, "team", None) is not None  # a task vector env, in one process or sharded
         self.info_keys = tuple(info_keys if info_keys is not None else TASK_INFO_KEYS if self.is_task else INFO_KEYS)
         self._stats = [EpisodeStats(env.n_agents) for _ in range(env.n_envs)] if self.is_task else []
-        super().__init__(env.n_envs * env.n_agents, env.single_observation_space, env.single_action_space)
+        self.central_state = central_state
+        space: gymnasium.spaces.Space[Any] = env.single_observation_space
+        if central_state:
+            state_space = getattr(env, "single_state_space", None)
+            if state_space is None:
+                raise ValueError("central_state needs a task vector env (its privileged state); this env has none")
+            space = gymnasium.spaces.Dict({"obs": space, "state": state_space})
+        super().__init__(env.n_envs * env.n_agents, space, env.single_action_space)
         self._seed: int | None = None
         self._actions: np.ndarray | None = None
 
@@ -65,13 +82,22 @@ class BatchedVecEnv(VecEnv):  # type: ignore[misc]
 
         return [env_seed(seed, k) for k in range(self.env.n_envs) for _ in range(self.n_agents)]
 
-    def reset(self) -> np.ndarray:
+    def reset(self) -> np.ndarray | dict[str, np.ndarray]:
         seed, self._seed = self._seed, None
-        observations, _ = self.env.reset(seed=seed)
+        observations, infos = self.env.reset(seed=seed)
         for stats in self._stats:
             stats.reset()
         self._reset_seeds()
-        return observations.reshape(self.num_envs, -1)
+        return self._observations(observations, infos)
+
+    def _observations(self, observations: np.ndarray, infos: dict[str, Any]) -> np.ndarray | dict[str, np.ndarray]:
+        """The slots' observations ``(E * N, D)``; with ``central_state`` the ``Dict`` with each env's state per slot."""
+        flat = observations.reshape(self.num_envs, -1)
+        if not self.central_state:
+            return flat
+        if "privileged_state" not in infos:
+            raise ValueError("central_state needs infos['privileged_state']: build the task vector env with with_state=True")
+        return {"obs": flat, "state": np.repeat(infos["privileged_state"], self.n_agents, axis=0)}
 
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = np.asarray(actions, dtype=np.float64).reshape(self.env.n_envs, self.n_agents, -1)
@@ -88,14 +114,18 @@ class BatchedVecEnv(VecEnv):  # type: ignore[misc]
         slot_infos: list[dict[str, Any]] = [dict(zip(columns, row)) for row in zip(*columns.values())] \
             if columns else [{} for _ in range(n)]
         if dones.any():
-            final = infos["final_observation"].reshape(n, -1) if "final_observation" in infos else observations.reshape(n, -1)
+            ended = "final_observation" in infos
+            final = self._observations(infos["final_observation"] if ended else observations,
+                                       infos["final_info"] if ended else infos)  # fmt: skip
             truncated = truncations.reshape(n) & ~terminations.reshape(n)
             for slot in np.flatnonzero(dones):
                 slot_infos[slot]["TimeLimit.truncated"] = bool(truncated[slot])
-                slot_infos[slot]["terminal_observation"] = final[slot]
+                slot_infos[slot]["terminal_observation"] = (
+                    {key: value[slot] for key, value in final.items()} if isinstance(final, dict) else final[slot]
+                )
         for e, episode in team_episodes.items():
             slot_infos[e * self.n_agents][TEAM_EPISODE_KEY] = episode
-        return observations.reshape(n, -1), np.asarray(rewards, dtype=np.float32).reshape(n), dones, slot_infos
+        return self._observations(observations, infos), np.asarray(rewards, dtype=np.float32).reshape(n), dones, slot_infos
 
     def _team_episodes(self, rewards: np.ndarray, infos: dict[str, Any]) -> dict[int, dict[str, float]]:
         """Add the step to every env's team metrics; the metrics of the envs whose episode ended."""

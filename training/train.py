@@ -111,8 +111,8 @@ def make_model(
     :class:`RewardConfig`); ``init_from`` continues from saved weights (and its ``VecNormalize``
     statistics beside it, if any); ``critic`` is ``local`` or ``central`` (see the module docstring).
     ``batched`` steps the copies as one task vector env (:class:`training.batched_vec_env.BatchedVecEnv`,
-    env seeds ``env_seed(seed, k)``; local critic only), split across ``workers`` processes if > 1 (the same
-    numbers, :mod:`coopnav_env.sim.sharded`). ``log_std`` sets the Gaussian policy's log
+    env seeds ``env_seed(seed, k)``; the central critic reads its ``privileged_state``), split across ``workers``
+    processes if > 1 (the same numbers, :mod:`coopnav_env.sim.sharded`). ``log_std`` sets the Gaussian policy's log
     standard deviation of every action component, after loading ``init_from`` or on a fresh policy
     started with ``action_mean`` (a fine-tune that explores less acts closer to its deterministic mean,
     which the arena scores). ``action_mean`` starts a fresh policy at a fixed action: the action head's
@@ -128,12 +128,13 @@ def make_model(
     single_thread_numba()
     task_kwargs = task_arguments(scenario_name, action_mode, n_robots, team, reward, **(task_overrides or {}))
     central = critic == "central"
-    if batched and (central or subprocess):
-        raise ValueError("batched training runs in-process with the local critic (no --critic central, no --subprocess)")
+    if batched and subprocess:
+        raise ValueError("batched training runs its envs in worker processes of its own (--workers), not --subprocess")
     if workers != 1 and not batched:
         raise ValueError(f"workers={workers} needs batched=True (--batched): the per-copy adapter has --subprocess")
     if batched:
-        base: Any = BatchedVecEnv(vector_env_of(VectorCoopNavTaskEnv, n_envs, workers, **task_kwargs))
+        shards = vector_env_of(VectorCoopNavTaskEnv, n_envs, workers, with_state=central, **task_kwargs)
+        base: Any = BatchedVecEnv(shards, central_state=central)
     else:
         base = MultiAgentVecEnv(task_kwargs, n_copies=n_envs, subprocess=subprocess, central_state=central)
     venv: Any = VecMonitor(base)

@@ -36,7 +36,8 @@ ShardFactory = Callable[..., Any]
 """``factory(n_envs, first_env_index=k, **kwargs)`` -> a batched env (the vector API)."""
 
 _SHARED_ATTRIBUTES = ("n_agents", "possible_agents", "single_observation_space", "single_action_space",
-                      "observation_layout", "metadata", "team", "action_mode", "max_cycles", "clips_actions")
+                      "single_state_space", "observation_layout", "metadata", "team", "action_mode", "max_cycles",
+                      "clips_actions")
 
 
 class WorkerError(RuntimeError):
@@ -176,6 +177,7 @@ class ShardedVectorEnv:
         self.possible_agents: list[str] = list(shared["possible_agents"])
         self.single_observation_space: gymnasium.spaces.Box = shared["single_observation_space"]
         self.single_action_space: gymnasium.spaces.Box = shared["single_action_space"]
+        self.single_state_space: gymnasium.spaces.Box | None = shared["single_state_space"]  # a task's (critics only)
         self.observation_layout = shared["observation_layout"]
         self.metadata: dict[str, Any] = {**shared["metadata"], "workers": workers}
         self.team = shared["team"]

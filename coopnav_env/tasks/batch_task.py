@@ -375,3 +375,26 @@ class BatchTask:
     def route_laps(self) -> FloatArray:
         """Credited laps ``(E, N)`` of each robot's route (true pose)."""
         return self.track_total / (LAP_FRACTION * self.lengths)
+
+    def states(self, true_poses: FloatArray, estimates: FloatArray, errors: FloatArray, width_m: float, height_m: float,
+               low: Float32Array, high: Float32Array) -> Float32Array:
+        """Privileged global states ``(E, 11 N + 1)`` for centralized critics, never for actors.
+
+        Per robot: true x, y scaled to [-1, 1] over the arena ``width_m`` x ``height_m`` [m], cos, sin of the
+        true heading; the estimate's x, y, cos, sin as well; position error / arena diagonal; credited route
+        progress / its cap; loop closed (0/1). Then the episode's time fraction in [-1, 1]. Clipped to
+        ``[low, high]`` (the task's ``state_space``), float32.
+
+        Args:
+            true_poses, estimates: ``(E, N, 3)`` [m, m, rad]; errors: ``(E, N)`` position errors [m].
+        """
+        scale = np.array([2.0 / width_m, 2.0 / height_m])
+        columns = np.concatenate([
+            true_poses[..., :2] * scale - 1.0, np.cos(true_poses[..., 2:]), np.sin(true_poses[..., 2:]),
+            estimates[..., :2] * scale - 1.0, np.cos(estimates[..., 2:]), np.sin(estimates[..., 2:]),
+            (errors / math.hypot(width_m, height_m))[..., None], (self.track_total / self.cap_m)[..., None],
+            (~np.isnan(self.loop_time_s))[..., None].astype(np.float64),
+        ], axis=-1)  # fmt: skip
+        time = 2.0 * self.t / self.max_cycles - 1.0
+        state = np.concatenate([columns.reshape(len(columns), -1), time[:, None]], axis=1)
+        return np.clip(state, low, high).astype(np.float32)

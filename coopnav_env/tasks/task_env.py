@@ -271,9 +271,6 @@ class CoopNavTaskEnv(ParallelEnv):  # type: ignore[misc]
         self._last_infos = infos
         return self._features(), rewards, terminations, truncations, self._task_infos(infos)
 
-    def _cap_m(self, index: int) -> float:
-        return float(self.core.cap_m[index])
-
     def _task_infos(self, infos: dict[str, Any]) -> dict[str, Any]:
         laps = self.core.route_laps()[0].tolist()
         for i, agent in enumerate(self.possible_agents):
@@ -294,23 +291,17 @@ class CoopNavTaskEnv(ParallelEnv):  # type: ignore[misc]
 
         Per robot: true x, y scaled to [-1, 1], cos, sin of true heading; estimated x, y (as in the
         observation), cos, sin; position error / arena diagonal; credited route progress / cap; loop
-        closed (0/1). Then the time fraction in [-1, 1].
+        closed (0/1). Then the time fraction in [-1, 1] (:meth:`.BatchTask.states`, which the task vector
+        env computes for all its envs).
         """
         if not hasattr(self, "_last_infos"):
             raise RuntimeError("state() before reset()")
-        w, h = self.env.config.world.width_m, self.env.config.world.height_m
-        diagonal = math.hypot(w, h)
-        rows = []
-        totals = self.core.track_total[0]
-        for i, agent in enumerate(self.possible_agents):
-            info = self._last_infos[agent]
-            true, est = info["true_pose"], info["estimate"]
-            rows.append([2 * true[0] / w - 1, 2 * true[1] / h - 1, math.cos(true[2]), math.sin(true[2]),
-                         2 * est[0] / w - 1, 2 * est[1] / h - 1, math.cos(est[2]), math.sin(est[2]),
-                         info["position_error"] / diagonal, totals[i] / self._cap_m(i),
-                         float(not math.isnan(self.loop_time_s[i]))])
-        state = np.append(np.asarray(rows).ravel(), 2.0 * self.t / self.max_cycles - 1.0)
-        return np.clip(state, self.state_space.low, self.state_space.high).astype(np.float32)
+        infos, agents, world = self._last_infos, self.possible_agents, self.env.config.world
+        true = np.array([[infos[a]["true_pose"] for a in agents]])
+        estimates = np.array([[infos[a]["estimate"] for a in agents]])
+        errors = np.array([[infos[a]["position_error"] for a in agents]])
+        space = self.state_space
+        return self.core.states(true, estimates, errors, world.width_m, world.height_m, space.low, space.high)[0]
 
     def render(self) -> np.ndarray | None:
         return self.env.render()

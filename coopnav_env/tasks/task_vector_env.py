@@ -14,6 +14,9 @@ vector API, ``autoreset_mode`` *same-step*), with the task's observations, rewar
   before a loop closes).
 - An env that ends is reset in the same step; ``infos["final_observation"]``,
   ``infos["final_info"]`` and ``infos["_final"] (E,)`` as for the plain vector env.
+- ``with_state=True``: ``infos["privileged_state"] (E, S)``, each env's
+  :meth:`~coopnav_env.CoopNavTaskEnv.state` (ground truth, for centralized critics only), after
+  every reset and step (``final_info`` holds the ended episodes' last ones).
 """
 
 from __future__ import annotations
@@ -44,16 +47,19 @@ class VectorCoopNavTaskEnv:
             ``reward``, env sections; ``render_mode`` is not supported).
         first_env_index: env k is seeded as env ``first_env_index + k`` of a larger batch (a worker's shard
             of :class:`~coopnav_env.sim.sharded.ShardedVectorEnv`).
+        with_state: add ``infos["privileged_state"]`` (see the module docstring).
 
     Attributes ``n_envs``, ``n_agents``, ``possible_agents``, ``team``, ``action_mode``, ``max_cycles``,
-    ``single_observation_space``, ``single_action_space``, ``observation_layout``.
+    ``single_observation_space``, ``single_action_space``, ``single_state_space``, ``observation_layout``.
     """
 
     metadata: dict[str, Any] = {"name": "coopnav_task_vector_v0", "autoreset_mode": AUTORESET_MODE}  # noqa: RUF012
 
-    def __init__(self, n_envs: int, scenario: str = "short_loop", first_env_index: int = 0, **task_kwargs: Any) -> None:
+    def __init__(self, n_envs: int, scenario: str = "short_loop", first_env_index: int = 0, with_state: bool = False,
+                 **task_kwargs: Any) -> None:
         check_batch_range(n_envs, first_env_index)
         self.first_env_index = first_env_index
+        self.with_state = with_state
         if task_kwargs.get("render_mode") is not None:
             raise ValueError("the task vector env does not render; use parallel_env(render_mode=...) for videos")
         # The single task builds the team, spaces and per-episode configs: one place for all of them.
@@ -70,6 +76,7 @@ class VectorCoopNavTaskEnv:
         self.observation_layout = template.observation_layout
         self.single_observation_space = template.observation_space(self.possible_agents[0])
         self.single_action_space = template.action_space(self.possible_agents[0])
+        self.single_state_space = template.state_space
         self.max_cycles = template.max_cycles
         self._config: EnvConfig = template.config
         self.engine = BatchEngine(self._config, n_envs)
@@ -110,7 +117,15 @@ class VectorCoopNavTaskEnv:
         infos: dict[str, Any] = self.engine.info_arrays()
         infos["route_laps"] = self.core.route_laps()
         infos["loop_time_s"] = self.core.loop_time_s.copy()
+        if self.with_state:
+            infos["privileged_state"] = self.states()
         return infos
+
+    def states(self) -> Float32Array:
+        """Every env's privileged state ``(E, S)`` now (:meth:`~coopnav_env.CoopNavTaskEnv.state`): critics only."""
+        engine, world, space = self.engine, self._config.world, self.single_state_space
+        return self.core.states(engine.poses, engine.estimates, engine.position_error, world.width_m, world.height_m,
+                                space.low, space.high)  # fmt: skip
 
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Float32Array, dict[str, Any]]:
         """Start a new episode in every env (``options`` are not supported)."""
@@ -147,6 +162,8 @@ class VectorCoopNavTaskEnv:
                                                 engine.num_cycles >= self.max_cycles)
         infos["route_laps"] = core.route_laps()
         infos["loop_time_s"] = core.loop_time_s.copy()
+        if self.with_state:
+            infos["privileged_state"] = self.states()
         ended = done | truncated
         observations = self._observe()
         shape = (self.n_envs, self.n_agents)
