@@ -362,7 +362,7 @@ class BatchTask:
         rows = np.arange(raw.shape[0]) if envs is None else np.asarray(envs, dtype=np.int64)
         n = raw.shape[1]
         route = np.empty((len(rows), n, N_ROUTE_FEATURES))
-        time = 2.0 * self.t / self.max_cycles - 1.0
+        time = self.time_fraction()
         _route(np.ascontiguousarray(raw), self.follower, self.path_index, *self._packed, self._params, self._layout,
                self._half[0], self._half[1], time, rows, route)
         parts = [raw[rows], np.broadcast_to(self._agent_id, (len(rows), n, n)), route.astype(np.float32)]
@@ -371,6 +371,10 @@ class BatchTask:
             teammates = broadcast[:, self._other].reshape(len(rows), n, -1)  # broadcast_rows of every env
             parts += [broadcast[..., 2:4].astype(np.float32), teammates.astype(np.float32)]
         return np.clip(np.concatenate(parts, axis=-1), low, high).astype(np.float32)
+
+    def time_fraction(self) -> FloatArray:
+        """Each env's elapsed share of its time budget, scaled to [-1, 1] ``(E,)`` (route features and states)."""
+        return 2.0 * self.t / self.max_cycles - 1.0
 
     def route_laps(self) -> FloatArray:
         """Credited laps ``(E, N)`` of each robot's route (true pose)."""
@@ -395,6 +399,6 @@ class BatchTask:
             (errors / math.hypot(width_m, height_m))[..., None], (self.track_total / self.cap_m)[..., None],
             (~np.isnan(self.loop_time_s))[..., None].astype(np.float64),
         ], axis=-1)  # fmt: skip
-        time = 2.0 * self.t / self.max_cycles - 1.0
+        time = self.time_fraction()
         state = np.concatenate([columns.reshape(len(columns), -1), time[:, None]], axis=1)
         return np.clip(state, low, high).astype(np.float32)

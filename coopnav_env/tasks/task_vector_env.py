@@ -114,7 +114,10 @@ class VectorCoopNavTaskEnv:
         return observations
 
     def _infos(self) -> dict[str, Any]:
-        infos: dict[str, Any] = self.engine.info_arrays()
+        return self._with_task_infos(self.engine.info_arrays())
+
+    def _with_task_infos(self, infos: dict[str, Any]) -> dict[str, Any]:
+        """The engine's ``infos`` with the task's keys added (``route_laps``, ``loop_time_s``, the state if asked)."""
         infos["route_laps"] = self.core.route_laps()
         infos["loop_time_s"] = self.core.loop_time_s.copy()
         if self.with_state:
@@ -160,10 +163,7 @@ class VectorCoopNavTaskEnv:
         infos: dict[str, Any] = engine.info_arrays()
         rewards, done, truncated = core.rewards(infos["position_error"], engine.poses[..., :2], infos["collisions"],
                                                 engine.num_cycles >= self.max_cycles)
-        infos["route_laps"] = core.route_laps()
-        infos["loop_time_s"] = core.loop_time_s.copy()
-        if self.with_state:
-            infos["privileged_state"] = self.states()
+        infos = self._with_task_infos(infos)
         ended = done | truncated
         observations = self._observe()
         shape = (self.n_envs, self.n_agents)
