@@ -291,6 +291,23 @@ def test_normal_blocks_of_many_generators_are_each_generators_stream() -> None:
 
 
 @pytest.mark.skipif(not kernels.AVAILABLE, reason="numba kernels")
+def test_uniform_blocks_of_many_generators_are_each_generators_random_draws() -> None:
+    # The resampling offsets of many envs in one call: generator g's entries are rng.random(k), and its state after.
+    bounds = np.array([0, 3, 3, 4, 9])
+    ours = [np.random.default_rng(seed) for seed in range(3)] + [np.random.Generator(np.random.MT19937(3))]
+    theirs = [np.random.default_rng(seed) for seed in range(3)] + [np.random.Generator(np.random.MT19937(3))]
+    out = np.full(9, np.nan)
+    resample_kernels.fill_uniform_blocks(resample_kernels.handles_for(ours), bounds, out)
+    expected = np.concatenate([rng.random((bounds[g + 1] - bounds[g], 1))[:, 0] for g, rng in enumerate(theirs)])
+    np.testing.assert_array_equal(out, expected)
+    assert [rng.standard_normal() for rng in ours] == [rng.standard_normal() for rng in theirs]
+    with pytest.raises(ValueError, match="C-contiguous 1-d float64"):
+        resample_kernels.fill_uniform_blocks(resample_kernels.handles_for(ours), bounds, np.zeros((9, 1)))
+    with pytest.raises(ValueError, match="one entry per generator"):
+        resample_kernels.fill_uniform_blocks(resample_kernels.handles_for(ours), bounds[:-1], out)
+
+
+@pytest.mark.skipif(not kernels.AVAILABLE, reason="numba kernels")
 @pytest.mark.parametrize("threaded", [False, True])
 def test_predict_kernel_folds_speed_scales_as_fold_speed_scale(threaded: bool) -> None:
     # The kernel adds (s - 1) v / std to each speed draw itself; the reference folds the draws first.

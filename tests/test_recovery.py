@@ -20,6 +20,7 @@ from coopnav_env.filter.recovery import (
     beacon_poses,
     innovation_moments,
 )
+from coopnav_env.sim.engine import BatchEngine
 
 BEACON_XY = np.array([5.0, 10.0])
 
@@ -187,12 +188,12 @@ def test_team_innovations_are_each_robots_own() -> None:
     robots = np.array([2, 0, 2])  # robot 1 has no sighting
     robot_observes = np.array([True, False, False])
     ranges, bearings = np.array([4.2, 3.1, 4.0]), np.array([0.3, 2.0, -2.9])
-    nis, dof = beacon_innovations(particles, weights, beacon, robots, robot_observes, ranges, bearings, 0.05, 0.02)
+    nis, dof = beacon_innovations(particles, np.log(weights), beacon, robots, robot_observes, ranges, bearings, 0.05, 0.02)
     assert dof.tolist() == [2, 0, 4] and nis[1] == 0.0
     for robot in (0, 2):
         mine = robots == robot
-        alone = beacon_innovation_nis(particles[robot], weights[robot], beacon, robot_observes[mine], ranges[mine],
-                                      bearings[mine], 0.05, 0.02)  # fmt: skip
+        alone = beacon_innovation_nis(particles[robot], np.exp(np.log(weights[robot])), beacon, robot_observes[mine],
+                                      ranges[mine], bearings[mine], 0.05, 0.02)  # fmt: skip
         assert nis[robot] == alone
 
 
@@ -273,3 +274,34 @@ def test_the_default_env_recovers_a_belief_carried_off_at_the_beacon_and_without
         errors[injection] = float(infos["robot_0"]["position_error"])
         assert (infos["robot_0"]["injected"] > 0) == injection
     assert errors[True] < 0.1 < 2.0 < errors[False]
+
+
+def test_the_batched_innovation_test_is_each_localizers_own_bit_for_bit(monkeypatch: pytest.MonkeyPatch) -> None:
+    # The engine tests every env's beacon sightings in one call (BatchEngine._test_innovations) into counts its
+    # localizers' monitors view; the reference is each localizer's own test. Two envs lose a robot's belief, a
+    # different robot each, so the counts must land in their own rows for the recoveries to match.
+    def run() -> tuple[list[np.ndarray], np.ndarray]:
+        env = coopnav_env.vector_env(3)
+        env.reset(seed=3)
+        still = np.zeros((3, 3, 2))
+        out = []
+        for t in range(40):
+            if t == 10:
+                env.engine.localizers[1].filter.particles[0, :, 0] += 3.0
+                env.engine.localizers[2].filter.particles[2, :, 1] -= 3.0
+            obs, _, _, _, infos = env.step(still)
+            out += [obs, infos["estimate"], infos["injected"]]
+        return out, infos["injected"]
+
+    batched, injected = run()
+    assert injected[1, 0] > 0 and injected[2, 2] > 0 and injected[0].sum() == 0, injected
+
+    def each_own(self: BatchEngine, pendings: list, in_bank: bool) -> None:
+        for e, pending in enumerate(pendings):
+            if pending is not None:
+                self.localizers[e]._test_beacon_innovations(pending)
+
+    monkeypatch.setattr(BatchEngine, "_test_innovations", each_own)
+    reference, _ = run()
+    for k, (a, b) in enumerate(zip(batched, reference, strict=True)):
+        np.testing.assert_array_equal(a, b, err_msg=f"output {k % 3} of step {k // 3}")

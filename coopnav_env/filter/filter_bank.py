@@ -344,9 +344,9 @@ class FilterBank:
         env_of = chosen // self.n_filters
         envs, firsts = np.unique(env_of, return_index=True)
         bounds = np.append(firsts, len(chosen))
-        offsets = np.concatenate(
-            [filters[e].rng.random((bounds[i + 1] - bounds[i], 1))[:, 0] for i, e in enumerate(envs.tolist())]
-        )
+        offsets = np.empty(len(chosen))  # env e's draws of rng.random((k, 1)) for its k rows, in one call
+        handles = self._handles(filters)[envs]
+        resample_kernels.fill_uniform_blocks(handles, bounds, offsets)
         indexes = np.empty((len(chosen), n_particles), dtype=np.int64)
         resample_kernels.systematic_resample_rows(weights[chosen], offsets, indexes)  # the update's weights
         resample_kernels.gather_rows(self.particles, chosen, indexes)
@@ -376,7 +376,6 @@ class FilterBank:
         draws = np.empty((len(chosen), n_particles, 3))
         scale_draws = np.empty((len(chosen), n_particles if scaled else 0))
         if scaled or all(pf.speed_scale is None for pf in filters):  # one call: no filter draws in between
-            handles = self._handles(filters)[envs]
             resample_kernels.fill_normal_blocks(handles, bounds, draws.reshape(len(chosen), -1), scale_draws)
         else:
             for i, e in enumerate(envs.tolist()):

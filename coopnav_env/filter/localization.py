@@ -90,6 +90,7 @@ class PendingUpdate:
     in_session: TermBatch | None = None
     # (K,) terms whose likelihood is tempered (filter.tempering): the multiplied ones; None: every term
     tempered: NDArray[np.bool_] | None = None
+    any_teammate: bool = True  # False: beacon terms only (no teammate bookkeeping to do)
 
 
 class CooperativeLocalizer:
@@ -261,8 +262,9 @@ class CooperativeLocalizer:
             self._forget_links()
             beacon_poses, beacon_covariances = self._beacon_anchors(len(robot_idx))
             self.updated = mask = layout.mask.copy()
-            empty = (NO_TERMS, NO_TERMS) if defer_intersection else (None, None)
-            return PendingUpdate(robot_idx, anchor_idx, mask, [batch], [beacon_poses], [beacon_covariances], None, None, *empty)
+            empty = NO_TERMS if defer_intersection else None
+            return PendingUpdate(robot_idx, anchor_idx, mask, [batch], [beacon_poses], [beacon_covariances], None, None,
+                                 intersected=empty, in_session=empty, any_teammate=False)  # fmt: skip
         # Intersected terms update the weights themselves, a teammate at a time, and session terms are
         # evaluated here (or by a batched caller, ``defer_intersection``); the rest multiply.
         fusing, mates = robot_idx[teammate], anchor_idx[teammate] - 1
@@ -320,11 +322,16 @@ class CooperativeLocalizer:
             total = total + pending.sessions
         return total
 
-    def record_update(self, pending: PendingUpdate, total: FloatArray) -> None:
-        """Book-keeping of a step's fusions before its ``total (N, M)`` reweights the particles."""
-        self._count_fusions(pending.robots, pending.anchors)
-        if self.config.injection and self.config.injection_trigger == "innovation":
-            self._test_beacon_innovations(pending)
+    def record_update(self, pending: PendingUpdate, total: FloatArray, test_innovations: bool = True) -> None:
+        """Book-keeping of a step's fusions before its ``total (N, M)`` reweights the particles.
+
+        ``test_innovations=False``: the caller runs the recovery's innovation test of :meth:`innovation_terms`
+        (a batched engine, one call for many envs, into counts this localizer's monitor :meth:`~.InnovationMonitor.adopt`-ed).
+        """
+        self._count_fusions(pending.robots, pending.anchors, pending.any_teammate)
+        if self.tests_innovations:
+            if test_innovations:
+                self._test_beacon_innovations(pending)
         elif self.config.injection:
             # The recovery monitor watches the multiplied terms (beacon ones above all): an intersected
             # term is a discounted mix of prior and teammate, no evidence of being lost.
@@ -339,6 +346,8 @@ class CooperativeLocalizer:
         teammate's belief in, over several steps, once in all. Intersected and session terms (never tempered)
         link at once.
         """
+        if not pending.any_teammate:
+            return
         robot_idx, anchor_idx = pending.robots, pending.anchors
         teammate = anchor_idx != BEACON
         if not teammate.any():
@@ -468,9 +477,9 @@ class CooperativeLocalizer:
             empty = np.zeros(0, dtype=np.int64)
             self.shared_information.shared(empty, empty, self.covariances)
 
-    def _count_fusions(self, robot_idx: NDArray[np.int64], anchor_idx: NDArray[np.int64]) -> None:
-        teammate = anchor_idx != BEACON
-        if not teammate.any():  # only beacon terms: the robots they reweight start afresh, nothing else changes
+    def _count_fusions(self, robot_idx: NDArray[np.int64], anchor_idx: NDArray[np.int64], any_teammate: bool = True) -> None:
+        teammate = anchor_idx != BEACON if any_teammate else None
+        if teammate is None or not teammate.any():  # only beacon terms: the robots they reweight start afresh, nothing else
             if not self.echoes.any():  # already afresh (no teammate fused yet)
                 return
             independent = robot_idx
@@ -549,20 +558,35 @@ class CooperativeLocalizer:
         log_mean = (peak[:, 0] + np.log(np.sum(np.exp(self.filter.log_weights + total - peak), axis=1))) / n_terms
         self.monitor.observe(log_mean, mask & np.isfinite(log_mean))
 
-    def _test_beacon_innovations(self, pending: PendingUpdate) -> None:
+    @property
+    def tests_innovations(self) -> bool:
+        """Whether the recovery tests each step's beacon sightings (:meth:`record_update`) for a lost belief."""
+        return self.config.injection and self.config.injection_trigger == "innovation"
+
+    def innovation_terms(self, pending: PendingUpdate) -> TermBatch | None:
+        """This step's beacon terms that the recovery's innovation test takes (None: none, or no test)."""
         # Before the update: the predicted belief against this step's beacon terms (the last multiplied group).
-        beacon = pending.groups[-1] if pending.groups else None
+        beacon = pending.groups[-1] if pending.groups and self.tests_innovations else None
         if beacon is None or not np.all(beacon.anchors == BEACON):
+            return None
+        return beacon
+
+    def _test_beacon_innovations(self, pending: PendingUpdate) -> None:
+        beacon = self.innovation_terms(pending)
+        if beacon is None:
             return
         nis, dof = beacon_innovations(
-            self.filter.particles, self.filter.weights, self.beacon_pose, beacon.robots, beacon.robot_observes,
+            self.filter.particles, self.filter.log_weights, self.beacon_pose, beacon.robots, beacon.robot_observes,
             beacon.ranges, beacon.bearings, self.config.range_sigma_m, self.config.bearing_sigma_rad,
         )  # fmt: skip
         self.innovations.observe(nis, dof)
 
     def _inject(self, detections: Detections, mask: NDArray[np.bool_]) -> int:
         if self.config.injection_trigger == "innovation":
-            fractions = np.where(self.innovations.lost(), self.config.injection_max_fraction, 0.0)
+            lost = self.innovations.lost()
+            if not lost.any():  # the common step: no array work
+                return 0
+            fractions = np.where(lost, self.config.injection_max_fraction, 0.0)
         else:
             fractions = self.monitor.injection_fraction()
             lost = fractions >= self.config.injection_min_fraction

@@ -246,20 +246,16 @@ def _innovation_nis_loops(
 
 
 def _innovation_nis_rows(
-    particles: np.ndarray, weights: np.ndarray, beacon: np.ndarray, robots: np.ndarray, robot_observes: np.ndarray,
-    ranges: np.ndarray, bearings: np.ndarray, range_variance: float, bearing_variance: float, nis: np.ndarray,
-    dof: np.ndarray,
+    particles: np.ndarray, weights: np.ndarray, rows: np.ndarray, bounds: np.ndarray, beacons: np.ndarray,
+    robot_observes: np.ndarray, ranges: np.ndarray, bearings: np.ndarray, range_variance: float,
+    bearing_variance: float, nis: np.ndarray,
 ) -> None:
-    # Every robot's NIS of its own beacon terms (robots[t] owns term t) into nis (N,), its degrees of freedom into dof
-    # (0: no sighting): one call a step instead of one a robot.
-    for robot in range(particles.shape[0]):
-        mine = robots == robot
-        count = int(mine.sum())
-        dof[robot] = 2 * count
-        nis[robot] = 0.0
-        if count > 0:
-            nis[robot] = _nis_kernel(particles[robot], weights[robot], beacon, robot_observes[mine], ranges[mine],
-                                     bearings[mine], range_variance, bearing_variance)  # fmt: skip
+    # The NIS of each tested row rows[i] (weights[i]: its weights) by its terms bounds[i]:bounds[i + 1] into nis[i]:
+    # one call for every robot of a team, or of a bank of teams. The terms are slices, not masks: no copies.
+    for i in range(rows.shape[0]):
+        first, end = bounds[i], bounds[i + 1]
+        nis[i] = _nis_kernel(particles[rows[i]], weights[i], beacons[first], robot_observes[first:end],
+                             ranges[first:end], bearings[first:end], range_variance, bearing_variance)  # fmt: skip
 
 
 _nis_kernel: Any = _innovation_nis_loops
@@ -277,7 +273,7 @@ if kernels.AVAILABLE:
 
 def beacon_innovations(
     particles: FloatArray,
-    weights: FloatArray,
+    log_weights: FloatArray,
     beacon_pose: FloatArray,
     robots: NDArray[np.int64],
     robot_observes: NDArray[np.bool_],
@@ -286,27 +282,43 @@ def beacon_innovations(
     range_sigma: float,
     bearing_sigma: float,
 ) -> tuple[FloatArray, NDArray[np.int64]]:
-    """:func:`beacon_innovation_nis` of every robot of a team at once: ``nis (N,)`` and degrees of freedom ``(N,)``.
+    """:func:`beacon_innovation_nis` of every row with beacon terms at once: ``nis (B,)`` and degrees of freedom ``(B,)``.
+
+    One call serves a team's filters or a bank of teams' (rows ``e * N + robot``).
 
     Args:
-        particles: ``(N, M, 3)``; weights: ``(N, M)`` normalized.
-        robots: ``(T,)`` the robot each beacon term belongs to; the other arrays ``(T,)`` as in
-            :func:`beacon_innovation_nis`. A robot without a term gets 0 degrees of freedom (and NIS 0).
+        particles: ``(B, M, 3)``; log_weights: ``(B, M)`` normalized in log space (only the tested rows' are
+            exponentiated).
+        beacon_pose: ``(3,)``, or ``(T,)`` rows of ``(T, 3)``: each term's beacon (a bank's envs may differ).
+        robots: ``(T,)`` the row each beacon term belongs to; the other arrays ``(T,)`` as in
+            :func:`beacon_innovation_nis`. A row without a term gets 0 degrees of freedom (and NIS 0).
     """
-    n_robots = particles.shape[0]
-    nis, dof = np.zeros(n_robots), np.zeros(n_robots, dtype=np.int64)
-    if not kernels.AVAILABLE:
-        for robot in np.unique(robots).tolist():
-            mine = robots == robot
-            dof[robot] = 2 * int(mine.sum())
-            nis[robot] = beacon_innovation_nis(particles[robot], weights[robot], beacon_pose, robot_observes[mine],
-                                               ranges[mine], bearings[mine], range_sigma, bearing_sigma)  # fmt: skip
+    n_rows = particles.shape[0]
+    nis, dof = np.zeros(n_rows), np.zeros(n_rows, dtype=np.int64)
+    robots = np.asarray(robots, dtype=np.int64)
+    if not len(robots):
         return nis, dof
-    _nis_rows_kernel(np.ascontiguousarray(particles, dtype=np.float64), np.ascontiguousarray(weights, dtype=np.float64),
-                     np.asarray(beacon_pose, dtype=np.float64), np.asarray(robots, dtype=np.int64),
-                     np.asarray(robot_observes, dtype=np.bool_), np.asarray(ranges, dtype=np.float64),
-                     np.asarray(bearings, dtype=np.float64), float(range_sigma) ** 2, float(bearing_sigma) ** 2,
-                     nis, dof)  # fmt: skip
+    beacons = np.ascontiguousarray(np.broadcast_to(np.asarray(beacon_pose, dtype=np.float64), (len(robots), 3)))
+    # Each row's terms adjacent, in their order: the sums of beacon_innovation_nis over the row's masked terms.
+    order = np.argsort(robots, kind="stable")
+    if not bool((order == np.arange(len(order))).all()):
+        robots, robot_observes, beacons = robots[order], np.asarray(robot_observes)[order], beacons[order]
+        ranges, bearings = np.asarray(ranges)[order], np.asarray(bearings)[order]
+    rows, starts, counts = np.unique(robots, return_index=True, return_counts=True)
+    dof[rows] = 2 * counts
+    weights = np.exp(log_weights[rows])
+    row_nis = np.zeros(len(rows))
+    if not kernels.AVAILABLE:
+        for i, (row, first, count) in enumerate(zip(rows.tolist(), starts.tolist(), counts.tolist(), strict=True)):
+            terms = slice(first, first + count)
+            row_nis[i] = beacon_innovation_nis(particles[row], weights[i], beacons[first], robot_observes[terms],
+                                              ranges[terms], bearings[terms], range_sigma, bearing_sigma)  # fmt: skip
+    else:
+        _nis_rows_kernel(np.ascontiguousarray(particles, dtype=np.float64), weights, rows, np.append(starts, len(robots)),
+                         beacons, np.asarray(robot_observes, dtype=np.bool_), np.asarray(ranges, dtype=np.float64),
+                         np.asarray(bearings, dtype=np.float64), float(range_sigma) ** 2, float(bearing_sigma) ** 2,
+                         row_nis)  # fmt: skip
+    nis[rows] = row_nis
     return nis, dof
 
 
@@ -328,19 +340,34 @@ class InnovationMonitor:
         if not 0 < alpha < 1 or steps < 1:
             raise ValueError(f"need 0 < alpha < 1 and steps >= 1, got {alpha}, {steps}")
         self.alpha, self.steps = alpha, steps
-        self.thresholds: dict[int, float] = {}  # chi-square quantile by degrees of freedom
+        self.thresholds = np.zeros(0)  # chi-square quantile by degrees of freedom (NaN: not computed yet)
         self.failures = np.zeros(n_robots, dtype=np.int64)
 
     def observe(self, nis: FloatArray, dof: NDArray[np.int64]) -> None:
         """Fold in each robot's sighting: its normalized innovation squared ``nis (N,)`` with ``dof (N,)`` degrees of
         freedom (0: no sighting this step, the count stays)."""
-        for robot in np.flatnonzero(dof).tolist():  # a few robots: a loop costs less than array bookkeeping
-            degrees = int(dof[robot])
-            if degrees not in self.thresholds:
-                from scipy.stats import chi2  # here, not at the top: scipy.stats takes about 0.5 s to import
+        tested = np.flatnonzero(dof)
+        if not len(tested):
+            return
+        degrees = dof[tested]
+        if int(degrees.max()) >= len(self.thresholds) or np.isnan(self.thresholds[degrees]).any():
+            self._add_thresholds(degrees)
+        failed = nis[tested] > self.thresholds[degrees]
+        self.failures[tested] = np.where(failed, self.failures[tested] + 1, 0)
 
-                self.thresholds[degrees] = float(chi2.ppf(1 - self.alpha, degrees))
-            self.failures[robot] = self.failures[robot] + 1 if nis[robot] > self.thresholds[degrees] else 0
+    def _add_thresholds(self, degrees: NDArray[np.int64]) -> None:
+        from scipy.stats import chi2  # here, not at the top: scipy.stats takes about 0.5 s to import
+
+        table = np.full(max(len(self.thresholds), int(degrees.max()) + 1), np.nan)
+        table[: len(self.thresholds)] = self.thresholds
+        for degree in np.unique(degrees).tolist():
+            table[degree] = float(chi2.ppf(1 - self.alpha, degree))
+        self.thresholds = table
+
+    def adopt(self, failures: NDArray[np.int64]) -> None:
+        """Keep the counts in ``failures (N,)`` from now on (a view on a bank's counts, which one call updates)."""
+        failures[:] = self.failures
+        self.failures = failures
 
     def lost(self) -> NDArray[np.bool_]:
         """``(N,)`` the robots whose last ``steps`` sightings all failed."""

@@ -323,6 +323,29 @@ def fill_normal_blocks(
     fill_normal_blocks_kernel(handles, np.asarray(bounds, dtype=np.int64), first, second)
 
 
+def _fill_uniform_blocks(handles: np.ndarray, bounds: np.ndarray, out: np.ndarray) -> None:
+    # For generator g: entries bounds[g] .. bounds[g + 1] of out, each through the bit generator's next_double (what
+    # rng.random(out=...) calls per entry).
+    for g in range(handles.shape[0]):
+        for k in range(bounds[g], bounds[g + 1]):
+            out[k] = _call_double(handles[g, 2], handles[g, 0])
+
+
+def fill_uniform_blocks(handles: np.ndarray, bounds: np.ndarray, out: np.ndarray) -> None:
+    """Uniform draws in [0, 1) from several generators in one call (``handles``: :func:`generator_handles`).
+
+    Generator g fills ``out[bounds[g] : bounds[g + 1]]`` (``out (R,)`` float64): the values and generator
+    states of ``rng.random(bounds[g + 1] - bounds[g])``.
+    """
+    if out.ndim != 1 or out.dtype != np.float64 or not out.flags.c_contiguous:
+        raise ValueError(f"out must be a C-contiguous 1-d float64 array, got {out.dtype} {out.shape}")
+    if len(bounds) != len(handles) + 1:
+        raise ValueError(f"bounds needs one entry per generator and one more ({len(handles) + 1}), got {len(bounds)}")
+    if not AVAILABLE:  # pragma: no cover - numba is a core dependency
+        raise RuntimeError("fill_uniform_blocks needs numba")
+    fill_uniform_blocks_kernel(handles, np.asarray(bounds, dtype=np.int64), out)
+
+
 if AVAILABLE:
 
     def _bit_call(return_type: types.Type, llvm_return: ir.Type) -> Any:
@@ -377,6 +400,7 @@ if AVAILABLE:
     _pcg64_standard_normal = numba.njit(cache=True, inline="always")(_pcg64_standard_normal)
     _fill_pcg64_rows = numba.njit(cache=True)(_fill_pcg64_rows)
     fill_normal_blocks_kernel = numba.njit(cache=True)(_fill_normal_blocks)
+    fill_uniform_blocks_kernel = numba.njit(cache=True)(_fill_uniform_blocks)
     systematic_resample_rows = numba.njit(cache=True)(_systematic_resample_rows)
     gather_rows = numba.njit(cache=True)(_gather_rows)
     _roughen_row = numba.njit(cache=True, error_model="numpy")(_roughen_row)

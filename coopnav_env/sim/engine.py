@@ -30,8 +30,9 @@ from numpy.typing import NDArray
 from coopnav_env.config import EnvConfig
 from coopnav_env.filter.filter_bank import FilterBank, Rounds
 from coopnav_env.filter.kinematics import BicycleModel, FloatArray, wrap_angle
-from coopnav_env.filter.localization import CooperativeLocalizer
+from coopnav_env.filter.localization import CooperativeLocalizer, PendingUpdate
 from coopnav_env.filter.measurements import BEACON, Detections
+from coopnav_env.filter.recovery import InnovationMonitor, beacon_innovations
 from coopnav_env.sim.observation import Float32Array, ObservationLayout, build_observations
 from coopnav_env.sim.sensors import BatchDetections, BatchLaserScanner, LaserScanner, _draw_normals, detect, detect_batch
 from coopnav_env.sim.world import BatchWorld, World, default_start_poses, same_but_obstacles
@@ -163,6 +164,9 @@ class BatchEngine:
         self.injected: IntArray = np.zeros((n_envs, n), dtype=np.int64)
         self.bank = FilterBank(n_envs, n, config.filter.n_particles)
         """Every env's particles in one array: predict and estimate are one kernel call each."""
+        self.innovations = InnovationMonitor(n_envs * n, config.filter.injection_innovation_alpha,
+                                             config.filter.injection_innovation_steps)  # fmt: skip
+        """Every env's recovery counts (its localizer's monitor keeps a view): one innovation test for all envs."""
         self._batch: BatchWorld | None = None
         self._laser: BatchLaserScanner | None = None
         self._restarted: list[int] = []  # envs with a new world since the batch was built
@@ -201,6 +205,7 @@ class BatchEngine:
         for index, (rule, propagator) in enumerate(config.fusion_roles or ()):
             localizer.set_fusion_rule(index, rule, propagator)
         localizer.reset(start_poses)
+        localizer.innovations.adopt(self.innovations.failures[e * config.n_robots : (e + 1) * config.n_robots])
         if len(self.worlds) < self.n_envs:  # the first start fills the slots in order
             if e != len(self.worlds):
                 raise ValueError(f"start envs in order: env {len(self.worlds)} before env {e}")
@@ -330,8 +335,10 @@ class BatchEngine:
             mask = np.zeros(len(total), dtype=bool)
             for e, (loc, pending) in enumerate(zip(localizers, pendings, strict=True)):
                 if pending is not None:
-                    loc.record_update(pending, total[e * n : (e + 1) * n])
+                    loc.record_update(pending, total[e * n : (e + 1) * n], test_innovations=False)
                     mask[e * n : (e + 1) * n] = pending.mask
+            if first.tests_innovations:
+                self._test_innovations(pendings, defer)
             sessions = None  # the anchor sessions' increments, exempt from tempering
             if config.filter.tempering_min_ess > 0 and any(p is not None and p.sessions is not None for p in pendings):
                 sessions = np.zeros(total.shape)
@@ -353,9 +360,12 @@ class BatchEngine:
             if bank.roughened is not None:
                 self._follow_roughening(*bank.roughened)
             if config.filter.injection:
-                for e, (loc, pending) in enumerate(zip(localizers, pendings, strict=True)):
-                    if pending is not None:
-                        injected_now = loc.inject(self.detections.env(e), pending.mask) > 0 or injected_now
+                candidates: Sequence[int] = range(len(localizers))
+                if first.tests_innovations:  # only a robot whose sightings failed enough times in a row is injected
+                    candidates = np.flatnonzero(self.innovations.lost().reshape(-1, n).any(axis=1)).tolist()
+                for e in candidates:
+                    if (lost_pending := pendings[e]) is not None:
+                        injected_now = localizers[e].inject(self.detections.env(e), lost_pending.mask) > 0 or injected_now
         for e, loc in enumerate(localizers):
             loc.finish_step(commands[e])
         # An injection reweights after the update; in a step without one the update's weights and ESS still hold.
@@ -370,6 +380,30 @@ class BatchEngine:
         self.estimates = mean.reshape(self.estimates.shape)
         self.covariances = covariance.reshape(self.covariances.shape)
         self.ess = ess.reshape(self.ess.shape)
+
+    def _test_innovations(self, pendings: Sequence[PendingUpdate | None], in_bank: bool) -> None:
+        """Every env's recovery test of its beacon sightings (:meth:`CooperativeLocalizer.innovation_terms`) in one call.
+
+        ``in_bank``: the filters' arrays are the bank's views already (else they are synced first).
+        """
+        n, localizers = self.config.n_robots, self.localizers
+        tested = [(e, terms) for e, pending in enumerate(pendings)
+                  if pending is not None and (terms := localizers[e].innovation_terms(pending)) is not None]  # fmt: skip
+        if not tested:
+            return
+        if not in_bank:
+            self.bank.sync([loc.filter for loc in localizers])
+        model = localizers[0].config
+        nis, dof = beacon_innovations(
+            self.bank.particles, self.bank.log_weights,
+            np.concatenate([np.broadcast_to(localizers[e].beacon_pose, (len(terms.robots), 3)) for e, terms in tested]),
+            np.concatenate([terms.robots + e * n for e, terms in tested]),
+            np.concatenate([terms.robot_observes for _, terms in tested]),
+            np.concatenate([terms.ranges for _, terms in tested]),
+            np.concatenate([terms.bearings for _, terms in tested]),
+            model.range_sigma_m, model.bearing_sigma_rad,
+        )  # fmt: skip
+        self.innovations.observe(nis, dof)
 
     def _follow_roughening(self, rows: NDArray[np.int64], before: FloatArray) -> None:
         """The anchor sessions of the bank's roughened ``rows (R,)`` follow their particles' jitter from ``before``."""
