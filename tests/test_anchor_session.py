@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 
 from coopnav_env.config import ConfigError, FilterConfig
-from coopnav_env.filter.anchor_session import SESSION_PRIOR_WEIGHT, AnchorSessions, StationaryAnchors, anchor_jacobian
+from coopnav_env.filter.anchor_session import (
+    SESSION_PRIOR_WEIGHT,
+    AnchorSessions,
+    StationaryAnchors,
+    anchor_jacobian,
+    version_beliefs,
+)
 from coopnav_env.filter.kinematics import BicycleModel, wrap_angle
 from coopnav_env.filter.likelihood import simulated_range_bearing
 from coopnav_env.filter.localization import CooperativeLocalizer
@@ -389,3 +395,28 @@ def test_a_session_on_an_independent_teammate_multiplies_with_unlinked_sessions_
         spread, before = np.std(particles[0, :, :2], axis=0), np.std(prior[0, :, :2], axis=0)
         np.testing.assert_allclose(spread, before * np.sqrt(2.0), rtol=1e-9)  # the prior widened by 1 / sqrt(w)
         np.testing.assert_allclose(total[0], (1.0 - SESSION_PRIOR_WEIGHT) * alone, rtol=1e-12)
+
+
+def test_a_batch_versions_its_beliefs_as_each_team_alone() -> None:
+    # version_beliefs on (E, N) arrays (the engine's one call) against each team's own StationaryAnchors.track.
+    rng = np.random.default_rng(4)
+    n_envs, n_robots = 5, 3
+    teams = [StationaryAnchors(n_robots) for _ in range(n_envs)]
+    batch = (np.zeros((n_envs, n_robots), dtype=np.int64), np.ones((n_envs, n_robots), dtype=bool),
+             np.zeros((n_envs, n_robots), dtype=np.int64))  # fmt: skip
+    alone = [StationaryAnchors(n_robots) for _ in range(n_envs)]
+    for e, team in enumerate(teams):
+        team.adopt(*(array[e] for array in batch))
+    injected = np.zeros((n_envs, n_robots), dtype=np.int64)
+    for _ in range(30):
+        controls = rng.uniform(-1, 1, (n_envs, n_robots, 2)) * (rng.random((n_envs, n_robots, 1)) < 0.5)
+        updated = rng.random((n_envs, n_robots)) < 0.4
+        injected = injected + (rng.random((n_envs, n_robots)) < 0.1)
+        version_beliefs(*batch, controls[..., 0], updated, injected)
+        for e in range(n_envs):
+            alone[e].track(controls[e], updated[e], injected[e])
+            teams[e].close_changed()
+            assert np.array_equal(teams[e].belief_version, alone[e].belief_version)
+            assert np.array_equal(teams[e].belief_changed, alone[e].belief_changed)
+    assert np.shares_memory(teams[2].belief_version, batch[0])
+    assert batch[0].min() > 0 and batch[0].max() < 30  # every belief changed sometimes, none always

@@ -369,10 +369,36 @@ class StationaryAnchors:
 
     def track(self, controls: FloatArray, updated: NDArray[np.bool_], injected: NDArray[np.int64]) -> None:
         """End of a step: version the beliefs that changed (moved, reweighted, injected) and end sessions on them."""
-        self.belief_changed = (np.abs(controls[:, 0]) > 1e-9) | updated | (injected != self._injected_before)
-        self._injected_before = injected.copy()
-        self.belief_version += self.belief_changed
-        self.sessions.close_changed(self.belief_version)
+        version_beliefs(self.belief_version, self.belief_changed, self._injected_before, controls[:, 0], updated, injected)
+        self.close_changed()
+
+    def close_changed(self) -> None:
+        """End the sessions on beliefs whose version moved on (after :func:`version_beliefs`)."""
+        if self.sessions.sessions:
+            self.sessions.close_changed(self.belief_version)
+
+    def adopt(self, versions: NDArray[np.int64], changed: NDArray[np.bool_], injected_before: NDArray[np.int64]) -> None:
+        """Keep the versions in these ``(N,)`` arrays from now on (views on a batch's, which one call updates)."""
+        for mine, theirs in ((self.belief_version, versions), (self.belief_changed, changed),
+                             (self._injected_before, injected_before)):  # fmt: skip
+            theirs[:] = mine
+        self.belief_version, self.belief_changed, self._injected_before = versions, changed, injected_before
+
+
+def version_beliefs(
+    versions: NDArray[np.int64], changed: NDArray[np.bool_], injected_before: NDArray[np.int64], speeds: FloatArray,
+    updated: NDArray[np.bool_], injected: NDArray[np.int64],
+) -> None:
+    """In place, for ``(..., N)`` arrays (a team, or a batch of teams): which beliefs changed this step, and their versions.
+
+    A belief changed when its robot moved (odometry ``speeds``), was reweighted (``updated``) or got injected
+    particles (``injected``, the running count, against ``injected_before``); each change bumps its version.
+    """
+    np.greater(np.abs(speeds), 1e-9, out=changed)
+    changed |= updated
+    changed |= injected != injected_before
+    injected_before[...] = injected
+    versions += changed
 
 
 TermArrays = tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_], FloatArray, FloatArray]

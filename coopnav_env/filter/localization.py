@@ -386,9 +386,16 @@ class CooperativeLocalizer:
         """
         return self._inject(detections, mask) if self.config.injection else 0
 
-    def finish_step(self, controls: FloatArray) -> None:
-        """Last phase of every step, with or without terms: version the beliefs (ends sessions on changed ones)."""
-        self.stationary.track(np.asarray(controls, dtype=np.float64), self.updated, self.injected)
+    def finish_step(self, controls: FloatArray, versioned: bool = False) -> None:
+        """Last phase of every step, with or without terms: version the beliefs (ends sessions on changed ones).
+
+        ``versioned``: the caller has versioned them (:func:`.anchor_session.version_beliefs` on a batch's arrays,
+        which this localizer's sessions :meth:`~.StationaryAnchors.adopt`-ed); only the sessions on changed ones end.
+        """
+        if versioned:
+            self.stationary.close_changed()
+        else:
+            self.stationary.track(np.asarray(controls, dtype=np.float64), self.updated, self.injected)
 
     def intersection_rounds(
         self, terms: TermBatch, controls: FloatArray, dt: float

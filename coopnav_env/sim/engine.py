@@ -28,6 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from coopnav_env.config import EnvConfig
+from coopnav_env.filter.anchor_session import version_beliefs
 from coopnav_env.filter.filter_bank import FilterBank, Rounds
 from coopnav_env.filter.kinematics import BicycleModel, FloatArray, wrap_angle
 from coopnav_env.filter.localization import CooperativeLocalizer, PendingUpdate
@@ -167,6 +168,9 @@ class BatchEngine:
         self.innovations = InnovationMonitor(n_envs * n, config.filter.injection_innovation_alpha,
                                              config.filter.injection_innovation_steps)  # fmt: skip
         """Every env's recovery counts (its localizer's monitor keeps a view): one innovation test for all envs."""
+        # Every env's belief versions, as views its localizer's anchor sessions keep: one call versions them all.
+        self._belief_versions = (np.zeros((n_envs, n), dtype=np.int64), np.ones((n_envs, n), dtype=bool),
+                                 np.zeros((n_envs, n), dtype=np.int64))  # fmt: skip
         self._batch: BatchWorld | None = None
         self._laser: BatchLaserScanner | None = None
         self._restarted: list[int] = []  # envs with a new world since the batch was built
@@ -206,6 +210,7 @@ class BatchEngine:
             localizer.set_fusion_rule(index, rule, propagator)
         localizer.reset(start_poses)
         localizer.innovations.adopt(self.innovations.failures[e * config.n_robots : (e + 1) * config.n_robots])
+        localizer.stationary.adopt(*(array[e] for array in self._belief_versions))
         if len(self.worlds) < self.n_envs:  # the first start fills the slots in order
             if e != len(self.worlds):
                 raise ValueError(f"start envs in order: env {len(self.worlds)} before env {e}")
@@ -366,8 +371,11 @@ class BatchEngine:
                 for e in candidates:
                     if (lost_pending := pendings[e]) is not None:
                         injected_now = localizers[e].inject(self.detections.env(e), lost_pending.mask) > 0 or injected_now
+        self.updated = np.array([loc.updated for loc in localizers])
+        self.injected = np.array([loc.injected for loc in localizers])
+        version_beliefs(*self._belief_versions, commands[..., 0], self.updated, self.injected)
         for e, loc in enumerate(localizers):
-            loc.finish_step(commands[e])
+            loc.finish_step(commands[e], versioned=True)
         # An injection reweights after the update; in a step without one the update's weights and ESS still hold.
         known = None if injected_now else updated_weights
         mean, covariance, ess = bank.estimate(filters, config.filter.estimate_min_weight, known)
@@ -375,8 +383,6 @@ class BatchEngine:
             rows = slice(e * n, (e + 1) * n)
             localizer.estimates, localizer.covariances = mean[rows], covariance[rows]
             self.terms_used[e] = localizer.terms_used
-            self.updated[e] = localizer.updated
-            self.injected[e] = localizer.injected
         self.estimates = mean.reshape(self.estimates.shape)
         self.covariances = covariance.reshape(self.covariances.shape)
         self.ess = ess.reshape(self.ess.shape)
