@@ -251,7 +251,7 @@ class CooperativeLocalizer:
         selection, layout = self._select(detections.visible, updating)
         robot_idx, anchor_idx, robot_observes, teammate, terms_used = selection
         self.terms_used[:] = terms_used
-        if config.links_fade_with_updates and len(robot_idx) and self.shared_information.links.any():
+        if config.links_fade_with_updates and len(robot_idx) and np.count_nonzero(self.shared_information.links):
             self._note_independent_updates(robot_idx, robot_idx[teammate])
         if not len(robot_idx):
             self.updated = np.zeros(self.n_robots, dtype=bool)
@@ -277,19 +277,19 @@ class CooperativeLocalizer:
         multiplied = rest & ~shared
         intersected, in_session, sessions = subset_terms(batch, shared), subset_terms(batch, session), None
         if not defer_intersection:
-            if shared.any():
+            if np.count_nonzero(shared):
                 self._intersect(intersected, controls, dt)
-            sessions = self.session_log_likelihood(in_session, controls, dt) if session.any() else None
+            sessions = self.session_log_likelihood(in_session, controls, dt) if np.count_nonzero(session) else None
         groups: list[TermBatch] = []
         poses: list[FloatArray] = []
         covariances: list[FloatArray] = []
         belief = None
-        if multiplied.any() and config.teammate_fusion == "belief":
+        if np.count_nonzero(multiplied) and config.teammate_fusion == "belief":
             belief_terms = batch.select(multiplied)
             belief = self._belief_log_likelihood(belief_terms.robots, belief_terms.anchors - 1, belief_terms.robot_observes,
                                                  belief_terms.ranges, belief_terms.bearings)  # fmt: skip
         for chosen in ((multiplied if belief is None else None), layout.beacon):  # teammate products first, as summed
-            if chosen is not None and chosen.any():
+            if chosen is not None and np.count_nonzero(chosen):
                 group = subset_terms(batch, chosen)
                 pose, covariance = self._anchor_poses(group.robots, group.anchors, controls, dt)
                 groups.append(group)
@@ -350,7 +350,7 @@ class CooperativeLocalizer:
             return
         robot_idx, anchor_idx = pending.robots, pending.anchors
         teammate = anchor_idx != BEACON
-        if not teammate.any():
+        if not np.count_nonzero(teammate):
             return
         exposures = np.ones(len(robot_idx))
         if pending.tempered is not None:
@@ -480,14 +480,15 @@ class CooperativeLocalizer:
 
     def _forget_links(self) -> None:
         """The forgetting of expired links that :meth:`_intersected` does on every step, without terms to ask about."""
-        if self.config.teammate_combination in ("adaptive", "session") and self.shared_information.links.any():
+        # count_nonzero: a fraction of ndarray.any()'s cost on a handful of entries (every step of every env).
+        if self.config.teammate_combination in ("adaptive", "session") and np.count_nonzero(self.shared_information.links):
             empty = np.zeros(0, dtype=np.int64)
             self.shared_information.shared(empty, empty, self.covariances)
 
     def _count_fusions(self, robot_idx: NDArray[np.int64], anchor_idx: NDArray[np.int64], any_teammate: bool = True) -> None:
         teammate = anchor_idx != BEACON if any_teammate else None
-        if teammate is None or not teammate.any():  # only beacon terms: the robots they reweight start afresh, nothing else
-            if not self.echoes.any():  # already afresh (no teammate fused yet)
+        if teammate is None or not np.count_nonzero(teammate):  # beacon terms only: their robots start afresh
+            if not np.count_nonzero(self.echoes):  # already afresh (no teammate fused yet)
                 return
             independent = robot_idx
             self.echoes[independent, :] = 0
@@ -519,12 +520,12 @@ class CooperativeLocalizer:
         terms, so the two together carry its uncertainty once rather than halve it.
         """
         teammate = anchor_idx != BEACON
-        if not teammate.any():
+        if not np.count_nonzero(teammate):
             return self._beacon_anchors(len(anchor_idx))
         mates = anchor_idx[teammate] - 1
         poses = np.repeat(self.beacon_pose[None, :], len(anchor_idx), axis=0)
         covariances = np.zeros((len(anchor_idx), 3, 3))
-        if teammate.any():
+        if np.count_nonzero(teammate):
             # What a teammate broadcasts: its last estimate advanced by its own odometry.
             communicated = self.motion_model.step(self.estimates, controls[:, 0], controls[:, 1], dt)
             poses[teammate] = communicated[mates]
@@ -573,10 +574,10 @@ class CooperativeLocalizer:
     def innovation_terms(self, pending: PendingUpdate) -> TermBatch | None:
         """This step's beacon terms that the recovery's innovation test takes (None: none, or no test)."""
         # Before the update: the predicted belief against this step's beacon terms (the last multiplied group).
-        beacon = pending.groups[-1] if pending.groups and self.tests_innovations else None
-        if beacon is None or not np.all(beacon.anchors == BEACON):
+        if not pending.groups or not self.tests_innovations:
             return None
-        return beacon
+        beacon = pending.groups[-1]
+        return beacon if not pending.any_teammate or bool(np.all(beacon.anchors == BEACON)) else None
 
     def _test_beacon_innovations(self, pending: PendingUpdate) -> None:
         beacon = self.innovation_terms(pending)

@@ -300,11 +300,12 @@ def beacon_innovations(
         return nis, dof
     beacons = np.ascontiguousarray(np.broadcast_to(np.asarray(beacon_pose, dtype=np.float64), (len(robots), 3)))
     # Each row's terms adjacent, in their order: the sums of beacon_innovation_nis over the row's masked terms.
-    order = np.argsort(robots, kind="stable")
-    if not bool((order == np.arange(len(order))).all()):
+    if not bool((robots[1:] >= robots[:-1]).all()):  # a team's and a bank's terms come sorted: no sort to pay
+        order = np.argsort(robots, kind="stable")
         robots, robot_observes, beacons = robots[order], np.asarray(robot_observes)[order], beacons[order]
         ranges, bearings = np.asarray(ranges)[order], np.asarray(bearings)[order]
-    rows, starts, counts = np.unique(robots, return_index=True, return_counts=True)
+    starts = np.flatnonzero(np.concatenate(([True], robots[1:] != robots[:-1])))
+    rows, counts = robots[starts], np.diff(np.append(starts, len(robots)))
     dof[rows] = 2 * counts
     weights = np.exp(log_weights[rows])
     row_nis = np.zeros(len(rows))

@@ -162,9 +162,10 @@ def select_team_terms(
 
 def subset_terms(batch: TermBatch, chosen: NDArray[np.bool_]) -> TermBatch:
     """``batch.select(chosen)``; the batch itself when every term is chosen, a shared empty one when none is."""
-    if not chosen.any():
+    count = np.count_nonzero(chosen)  # a fraction of any() and all()'s cost on a few terms
+    if not count:
         return NO_TERMS
-    return batch if chosen.all() else batch.select(chosen)
+    return batch if count == len(chosen) else batch.select(chosen)
 
 
 NO_TERMS = TermBatch(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool), np.zeros(0),

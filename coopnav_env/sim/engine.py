@@ -401,8 +401,7 @@ class BatchEngine:
             self.bank.sync([loc.filter for loc in localizers])
         model = localizers[0].config
         nis, dof = beacon_innovations(
-            self.bank.particles, self.bank.log_weights,
-            np.concatenate([np.broadcast_to(localizers[e].beacon_pose, (len(terms.robots), 3)) for e, terms in tested]),
+            self.bank.particles, self.bank.log_weights, localizers[0].beacon_pose,  # every env's (same_but_obstacles)
             np.concatenate([terms.robots + e * n for e, terms in tested]),
             np.concatenate([terms.robot_observes for _, terms in tested]),
             np.concatenate([terms.ranges for _, terms in tested]),
