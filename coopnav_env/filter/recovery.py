@@ -246,7 +246,7 @@ def _innovation_nis_loops(
 
 
 def _innovation_nis_rows(
-    particles: np.ndarray, weights: np.ndarray, rows: np.ndarray, bounds: np.ndarray, beacons: np.ndarray,
+    particles: np.ndarray, weights: np.ndarray, rows: np.ndarray, bounds: np.ndarray, beacon: np.ndarray,
     robot_observes: np.ndarray, ranges: np.ndarray, bearings: np.ndarray, range_variance: float,
     bearing_variance: float, nis: np.ndarray,
 ) -> None:
@@ -254,12 +254,24 @@ def _innovation_nis_rows(
     # one call for every robot of a team, or of a bank of teams. The terms are slices, not masks: no copies.
     for i in range(rows.shape[0]):
         first, end = bounds[i], bounds[i + 1]
-        nis[i] = _nis_kernel(particles[rows[i]], weights[i], beacons[first], robot_observes[first:end],
+        nis[i] = _nis_kernel(particles[rows[i]], weights[i], beacon, robot_observes[first:end],
                              ranges[first:end], bearings[first:end], range_variance, bearing_variance)  # fmt: skip
+
+
+def _fold_failures(nis: np.ndarray, dof: np.ndarray, thresholds: np.ndarray, failures: np.ndarray) -> bool:
+    # InnovationMonitor.observe's counts, in place; False (and nothing changed) when a needed quantile is missing.
+    for row in range(dof.shape[0]):
+        if dof[row] > 0 and (dof[row] >= thresholds.shape[0] or thresholds[dof[row]] != thresholds[dof[row]]):
+            return False
+    for row in range(dof.shape[0]):
+        if dof[row] > 0:
+            failures[row] = failures[row] + 1 if nis[row] > thresholds[dof[row]] else 0
+    return True
 
 
 _nis_kernel: Any = _innovation_nis_loops
 _nis_rows_kernel: Any = _innovation_nis_rows
+_fold_failures_kernel: Any = _fold_failures  # a few robots or a bank of teams: one compiled loop either way
 if kernels.AVAILABLE:
     import numba
 
@@ -269,6 +281,7 @@ if kernels.AVAILABLE:
     _moments_of_four = numba.njit(cache=True, inline="always", error_model="numpy")(_moments_of_four)
     _nis_kernel = numba.njit(cache=True, error_model="numpy")(_innovation_nis_loops)
     _nis_rows_kernel = numba.njit(cache=True, error_model="numpy")(_innovation_nis_rows)
+    _fold_failures_kernel = numba.njit(cache=True)(_fold_failures)
 
 
 def beacon_innovations(
@@ -289,7 +302,7 @@ def beacon_innovations(
     Args:
         particles: ``(B, M, 3)``; log_weights: ``(B, M)`` normalized in log space (only the tested rows' are
             exponentiated).
-        beacon_pose: ``(3,)``, or ``(T,)`` rows of ``(T, 3)``: each term's beacon (a bank's envs may differ).
+        beacon_pose: ``(3,)`` (a bank's envs share their beacon).
         robots: ``(T,)`` the row each beacon term belongs to; the other arrays ``(T,)`` as in
             :func:`beacon_innovation_nis`. A row without a term gets 0 degrees of freedom (and NIS 0).
     """
@@ -298,11 +311,11 @@ def beacon_innovations(
     robots = np.asarray(robots, dtype=np.int64)
     if not len(robots):
         return nis, dof
-    beacons = np.ascontiguousarray(np.broadcast_to(np.asarray(beacon_pose, dtype=np.float64), (len(robots), 3)))
+    beacon = np.asarray(beacon_pose, dtype=np.float64)
     # Each row's terms adjacent, in their order: the sums of beacon_innovation_nis over the row's masked terms.
     if not bool((robots[1:] >= robots[:-1]).all()):  # a team's and a bank's terms come sorted: no sort to pay
         order = np.argsort(robots, kind="stable")
-        robots, robot_observes, beacons = robots[order], np.asarray(robot_observes)[order], beacons[order]
+        robots, robot_observes = robots[order], np.asarray(robot_observes)[order]
         ranges, bearings = np.asarray(ranges)[order], np.asarray(bearings)[order]
     starts = np.flatnonzero(np.concatenate(([True], robots[1:] != robots[:-1])))
     rows, counts = robots[starts], np.diff(np.append(starts, len(robots)))
@@ -312,11 +325,11 @@ def beacon_innovations(
     if not kernels.AVAILABLE:
         for i, (row, first, count) in enumerate(zip(rows.tolist(), starts.tolist(), counts.tolist(), strict=True)):
             terms = slice(first, first + count)
-            row_nis[i] = beacon_innovation_nis(particles[row], weights[i], beacons[first], robot_observes[terms],
+            row_nis[i] = beacon_innovation_nis(particles[row], weights[i], beacon, robot_observes[terms],
                                               ranges[terms], bearings[terms], range_sigma, bearing_sigma)  # fmt: skip
     else:
         _nis_rows_kernel(np.ascontiguousarray(particles, dtype=np.float64), weights, rows, np.append(starts, len(robots)),
-                         beacons, np.asarray(robot_observes, dtype=np.bool_), np.asarray(ranges, dtype=np.float64),
+                         beacon, np.asarray(robot_observes, dtype=np.bool_), np.asarray(ranges, dtype=np.float64),
                          np.asarray(bearings, dtype=np.float64), float(range_sigma) ** 2, float(bearing_sigma) ** 2,
                          row_nis)  # fmt: skip
     nis[rows] = row_nis
@@ -347,14 +360,9 @@ class InnovationMonitor:
     def observe(self, nis: FloatArray, dof: NDArray[np.int64]) -> None:
         """Fold in each robot's sighting: its normalized innovation squared ``nis (N,)`` with ``dof (N,)`` degrees of
         freedom (0: no sighting this step, the count stays)."""
-        tested = np.flatnonzero(dof)
-        if not len(tested):
-            return
-        degrees = dof[tested]
-        if int(degrees.max()) >= len(self.thresholds) or np.isnan(self.thresholds[degrees]).any():
-            self._add_thresholds(degrees)
-        failed = nis[tested] > self.thresholds[degrees]
-        self.failures[tested] = np.where(failed, self.failures[tested] + 1, 0)
+        if not _fold_failures_kernel(nis, dof, self.thresholds, self.failures):  # a quantile not computed yet
+            self._add_thresholds(dof[dof > 0])
+            _fold_failures_kernel(nis, dof, self.thresholds, self.failures)
 
     def _add_thresholds(self, degrees: NDArray[np.int64]) -> None:
         from scipy.stats import chi2  # here, not at the top: scipy.stats takes about 0.5 s to import
