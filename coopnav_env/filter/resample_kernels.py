@@ -302,6 +302,14 @@ def _fill_normal_blocks(handles: np.ndarray, bounds: np.ndarray, first: np.ndarr
                     block[r, i] = _standard_normal(handles[g])
 
 
+def _check_blocks(handles: np.ndarray, bounds: np.ndarray, caller: str) -> None:
+    """Raise unless ``bounds`` has one entry per generator and one more, and the kernels are compiled."""
+    if len(bounds) != len(handles) + 1:
+        raise ValueError(f"bounds needs one entry per generator and one more ({len(handles) + 1}), got {len(bounds)}")
+    if not AVAILABLE:  # pragma: no cover - numba is a core dependency
+        raise RuntimeError(f"{caller} needs numba")
+
+
 def fill_normal_blocks(
     handles: np.ndarray, bounds: np.ndarray, first: np.ndarray, second: np.ndarray | None = None
 ) -> None:
@@ -316,10 +324,7 @@ def fill_normal_blocks(
     for name, block in (("first", first), ("second", second)):
         if block.ndim != 2 or block.dtype != np.float64 or not block.flags.c_contiguous:
             raise ValueError(f"{name} must be a C-contiguous 2-d float64 array, got {block.dtype} {block.shape}")
-    if len(bounds) != len(handles) + 1:
-        raise ValueError(f"bounds needs one entry per generator and one more ({len(handles) + 1}), got {len(bounds)}")
-    if not AVAILABLE:  # pragma: no cover - numba is a core dependency
-        raise RuntimeError("fill_normal_blocks needs numba")
+    _check_blocks(handles, bounds, "fill_normal_blocks")
     fill_normal_blocks_kernel(handles, np.asarray(bounds, dtype=np.int64), first, second)
 
 
@@ -339,10 +344,7 @@ def fill_uniform_blocks(handles: np.ndarray, bounds: np.ndarray, out: np.ndarray
     """
     if out.ndim != 1 or out.dtype != np.float64 or not out.flags.c_contiguous:
         raise ValueError(f"out must be a C-contiguous 1-d float64 array, got {out.dtype} {out.shape}")
-    if len(bounds) != len(handles) + 1:
-        raise ValueError(f"bounds needs one entry per generator and one more ({len(handles) + 1}), got {len(bounds)}")
-    if not AVAILABLE:  # pragma: no cover - numba is a core dependency
-        raise RuntimeError("fill_uniform_blocks needs numba")
+    _check_blocks(handles, bounds, "fill_uniform_blocks")
     fill_uniform_blocks_kernel(handles, np.asarray(bounds, dtype=np.int64), out)
 
 

@@ -365,12 +365,12 @@ class BatchEngine:
             if bank.roughened is not None:
                 self._follow_roughening(*bank.roughened)
             if config.filter.injection:
-                candidates: Sequence[int] = range(len(localizers))
+                may_inject: Sequence[int] = range(len(localizers))
                 if first.tests_innovations:  # only a robot whose sightings failed enough times in a row is injected
-                    candidates = np.flatnonzero(self.innovations.lost().reshape(-1, n).any(axis=1)).tolist()
-                for e in candidates:
-                    if (lost_pending := pendings[e]) is not None:
-                        injected_now = localizers[e].inject(self.detections.env(e), lost_pending.mask) > 0 or injected_now
+                    may_inject = np.flatnonzero(self.innovations.lost().reshape(-1, n).any(axis=1)).tolist()
+                for e in may_inject:
+                    if (pending := pendings[e]) is not None:
+                        injected_now = localizers[e].inject(self.detections.env(e), pending.mask) > 0 or injected_now
         self.updated = np.array([loc.updated for loc in localizers])
         self.injected = np.array([loc.injected for loc in localizers])
         version_beliefs(*self._belief_versions, commands[..., 0], self.updated, self.injected)
@@ -399,14 +399,14 @@ class BatchEngine:
             return
         if not in_bank:
             self.bank.sync([loc.filter for loc in localizers])
-        model = localizers[0].config
+        filter_config = localizers[0].config
         nis, dof = beacon_innovations(
             self.bank.particles, self.bank.log_weights, localizers[0].beacon_pose,  # every env's (same_but_obstacles)
             np.concatenate([terms.robots + e * n for e, terms in tested]),
             np.concatenate([terms.robot_observes for _, terms in tested]),
             np.concatenate([terms.ranges for _, terms in tested]),
             np.concatenate([terms.bearings for _, terms in tested]),
-            model.range_sigma_m, model.bearing_sigma_rad,
+            filter_config.range_sigma_m, filter_config.bearing_sigma_rad,
         )  # fmt: skip
         self.innovations.observe(nis, dof)
 
