@@ -8,11 +8,17 @@ split across ``--workers`` processes (``vector_env(E, workers=W)``, wall time), 
 when ``mpe2`` is installed (the ``bench`` extra), MPE2 simple_spread with random
 actions in the same run. Actions are pre-drawn so their sampling is not timed;
 times are this process's CPU time, and the load average is reported beside them.
+
+``--pairs K`` (default 5) times issue 10's three target figures K more times, each between two
+MPE2 runs, and reports their ratios to MPE2 paired in time, with a 95 % interval and whether
+each target is met (:func:`paired_ratios`): the ratios to MPE2's first and last figures alone
+move with the host's drift during the run.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import platform
 import subprocess
@@ -183,8 +189,56 @@ def mpe2_steps_per_second(steps: int, seed: int = 0) -> float | None:
     return steps / (time.process_time() - start)
 
 
+TARGETS = {"single_env_default_config": 0.5, "batched_default_config": 1.5, "batched_256_particles": 4.0}
+"""Issue 10's targets: each figure of :func:`paired_ratios` as a multiple of MPE2's single-env steps/s."""
+
+
+def paired_ratios(pairs: int, steps: int, vector_steps: int, n_envs: int, workers: int) -> dict[str, Any]:
+    """Each target figure against MPE2 measured just before and just after it, ``pairs`` times in turn.
+
+    A shared machine's speed drifts by tens of percent within a run, so a ratio to an MPE2 figure taken minutes
+    away measures the drift as much as the envs. Here every figure is divided by the mean of the MPE2 runs on
+    either side of it, and the pairs' ratios are summarized on the log scale: their geometric mean with a 95 %
+    Student t interval (:func:`coopnav_env.stats.summarize`), the median beside it. A target counts as met only
+    when the interval's lower end clears it, and as missed only when its upper end is below it.
+
+    The figures: the single env at the default config (CPU time, as MPE2's), and ``vector_env(n_envs,
+    workers=workers)`` at the default config and at 256 particles (wall time: the envs step in the workers).
+    """
+    from coopnav_env.stats import summarize
+
+    if pairs < 2:
+        raise ValueError(f"pairs must be >= 2 for an interval, got {pairs}")
+    figures = {
+        "single_env_default_config": lambda: env_steps_per_second(steps),
+        "batched_default_config": lambda: vector_env_timing(n_envs, vector_steps, workers=workers)[1],
+        "batched_256_particles": lambda: vector_env_timing(n_envs, vector_steps, workers=workers,
+                                                           filter={"n_particles": 256})[1],
+    }
+    before = mpe2_steps_per_second(steps)
+    if before is None:
+        return {}
+    ratios: dict[str, list[float]] = {name: [] for name in figures}
+    for _ in range(pairs):
+        for name, measure in figures.items():
+            ours = measure()
+            after = mpe2_steps_per_second(steps)
+            assert after is not None
+            ratios[name].append(ours / (0.5 * (before + after)))
+            before = after
+    result: dict[str, Any] = {"n_envs": n_envs, "workers": workers, "pairs": pairs}
+    for name, values in ratios.items():
+        logs = summarize(np.log(values))
+        low, high, target = math.exp(logs.ci_low), math.exp(logs.ci_high), TARGETS[name]
+        met = "yes" if low >= target else ("no" if high < target else "undecided (the target is inside the interval)")
+        result[name] = {"ratios": [round(r, 3) for r in values], "geometric_mean": round(math.exp(logs.mean), 3),
+                        "ci_low": round(low, 3), "ci_high": round(high, 3), "median": round(float(np.median(values)), 3),
+                        "target": target, "met": met}
+    return result
+
+
 def run(steps: int, sweep_steps: int, vector_steps: int = 2000, n_envs: tuple[int, ...] = (1, 16, 64, 256),
-        workers: int = 1) -> dict[str, Any]:
+        workers: int = 1, pairs: int = 0) -> dict[str, Any]:
     """All figures of the benchmark as a dict."""
     load_before = os.getloadavg()
     mpe2_first = mpe2_steps_per_second(steps)
@@ -222,6 +276,9 @@ def run(steps: int, sweep_steps: int, vector_steps: int = 2000, n_envs: tuple[in
             if section is not None:
                 section["ratio_to_mpe2"] = {name: {e: round(v / mpe2, 3) for e, v in section[name].items()}
                                             for name in ("default_config", "particles_256")}
+    if pairs:
+        paired_envs = 64 if 64 in n_envs else max(n_envs)
+        result["paired_ratio_to_mpe2"] = paired_ratios(pairs, steps, vector_steps, paired_envs, workers)
     result["load_average_1_5_15_min"] = {"before": [round(x, 2) for x in load_before],
                                          "after": [round(x, 2) for x in os.getloadavg()]}
     return result
@@ -268,9 +325,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--envs", type=int, nargs="+", default=[1, 16, 64, 256], help="batch sizes E")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
                         help="also time the batched points split across this many processes (1: not)")
+    parser.add_argument("--pairs", type=int, default=5,
+                        help="time each target figure this many times between MPE2 runs (paired ratios; 0: not)")
     parser.add_argument("--plot", default=None, help="write the env-steps/s against E plot here (matplotlib)")
     args = parser.parse_args(argv)
-    result = run(args.steps, args.sweep_steps, args.vector_steps, tuple(args.envs), args.workers)
+    if args.pairs == 1 or args.pairs < 0:
+        parser.error(f"--pairs must be 0 or >= 2 (an interval needs two pairs), got {args.pairs}")
+    result = run(args.steps, args.sweep_steps, args.vector_steps, tuple(args.envs), args.workers, args.pairs)
     print(json.dumps(result, indent=2))
     if args.plot:
         plot_throughput(result, args.plot)

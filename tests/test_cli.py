@@ -75,9 +75,11 @@ def test_train_arena_and_benchmarks_run_on_a_tiny_budget(tmp_path: Path, capsys:
     status, _ = run(["arena", "--scenario", "tiny_loop", "--policies", "still", str(run_dir / "model.zip"),
                      "--episodes", "1", "--out", str(tmp_path / "arena")], capsys)
     assert status == 0 and (tmp_path / "arena" / "leaderboard.csv").exists()
+    assert run(["bench", "--pairs", "1"], capsys)[0] == 2  # an interval needs two pairs: refused before any timing
     status, out = run(["bench", "--steps", "20", "--sweep-steps", "10", "--envs", "1", "2", "--vector-steps", "8",
-                       "--workers", "2"], capsys)
+                       "--workers", "2", "--pairs", "0"], capsys)
     figures = json.loads(out)
+    assert "paired_ratio_to_mpe2" not in figures
     assert status == 0 and figures["default_config"]["steps_per_s"] > 0
     assert figures["batched"]["sharded"]["workers"] == 2 and figures["batched"]["sharded"]["default_config"]["2"] > 0
     bench = ["train-bench", "--scenario", "tiny_loop", "--n-robots", "1", "--timesteps", "128", "--n-envs", "1"]
