@@ -31,6 +31,7 @@ import numpy as np
 
 import coopnav_env
 from coopnav_env.command_line import make_parser
+from coopnav_env.stats import summarize
 
 
 def env_steps_per_second(steps: int, seed: int = 0, **config: Any) -> float:
@@ -205,8 +206,6 @@ def paired_ratios(pairs: int, steps: int, vector_steps: int, n_envs: int, worker
     The figures: the single env at the default config (CPU time, as MPE2's), and ``vector_env(n_envs,
     workers=workers)`` at the default config and at 256 particles (wall time: the envs step in the workers).
     """
-    from coopnav_env.stats import summarize
-
     if pairs < 2:
         raise ValueError(f"pairs must be >= 2 for an interval, got {pairs}")
     figures = {

@@ -199,7 +199,8 @@ class AnchorSessions:
 
     def close_changed(self, versions: NDArray[np.int64]) -> None:
         """Close the sessions whose teammate's belief changed (its version moved on)."""
-        self.sessions = {pair: s for pair, s in self.sessions.items() if s.version == versions[pair[1]]}
+        if self.sessions:  # most steps of most envs have none: no new dict
+            self.sessions = {pair: s for pair, s in self.sessions.items() if s.version == versions[pair[1]]}
 
 
 def _step_sums(
@@ -374,8 +375,7 @@ class StationaryAnchors:
 
     def close_changed(self) -> None:
         """End the sessions on beliefs whose version moved on (after :func:`version_beliefs`)."""
-        if self.sessions.sessions:
-            self.sessions.close_changed(self.belief_version)
+        self.sessions.close_changed(self.belief_version)
 
     def adopt(self, versions: NDArray[np.int64], changed: NDArray[np.bool_], injected_before: NDArray[np.int64]) -> None:
         """Keep the versions in these ``(N,)`` arrays from now on (views on a batch's, which one call updates)."""
