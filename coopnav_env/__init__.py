@@ -37,6 +37,7 @@ from coopnav_env.sim.vector_env import VectorCoopNavEnv, env_seed
 from coopnav_env.tasks import registry as _task_registry
 from coopnav_env.tasks.episode import Controller, Trace, load_obstacles, run_episode
 from coopnav_env.tasks.registry import TASKS
+from coopnav_env.tasks.relay import Relay, relay_actions
 from coopnav_env.tasks.scenarios import SCENARIOS, Scenario, get_scenario
 from coopnav_env.tasks.single_agent import ConstantController, InsideFollower, SingleAgentTaskEnv, route_follower, still
 from coopnav_env.tasks.task_env import ACTION_MODES, TASK_INFO_KEYS, CoopNavTaskEnv, RewardConfig
@@ -69,6 +70,7 @@ __all__ = [
     "Polyline",
     "ProgressTracker",
     "ReferencePaths",
+    "Relay",
     "RewardConfig",
     "Scenario",
     "ShardedVectorEnv",
@@ -93,6 +95,7 @@ __all__ = [
     "plan_to_pose",
     "raw_env",
     "record_episode",
+    "relay_actions",
     "resample",
     "route_follower",
     "run_episode",

@@ -33,8 +33,8 @@ LAYERS: dict[str, tuple[str, ...]] = {
     ),
     "nav": ("paths", "nav_kernels", "splines", "progress", "navigation"),
     "tasks": (
-        "scenarios", "teams", "guided", "batch_task", "episode", "task_env", "task_vector_env", "single_agent", "registry",
-        "big_loop_v0", "short_loop_v0", "daisy_v0", "far_loop_v0", "tiny_loop_v0",
+        "scenarios", "teams", "guided", "relay", "batch_task", "episode", "task_env", "task_vector_env", "single_agent",
+        "registry", "big_loop_v0", "short_loop_v0", "daisy_v0", "far_loop_v0", "tiny_loop_v0",
     ),
     "api": ("__init__", "benchmark", "sim_benchmark"),
 }

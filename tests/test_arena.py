@@ -99,7 +99,7 @@ def test_any_sb3_algorithm_from_model_json(tmp_path: Path) -> None:
     venv = MultiAgentVecEnv(train.task_arguments("tiny_loop", "guided"), n_copies=1)
     A2C("MlpPolicy", venv, n_steps=8, seed=0, device="cpu").learn(16).save(tmp_path / "model.zip")
     meta = {"scenario": "tiny_loop", "team": "single", "n_robots": 1, "action_mode": "guided", "algorithm": "A2C",
-            "observation_version": 1, "train_reset_seeds": [0, 0]}
+            "observation_version": 2, "train_reset_seeds": [0, 0]}
     (tmp_path / "model.json").write_text(json.dumps(meta))
     controller = SB3Controller(tmp_path / "model.zip")
     assert type(controller.model).__name__ == "A2C" and controller.name == f"a2c:{tmp_path.name}"

@@ -163,21 +163,39 @@ def test_a_continued_hold_request_chains_holds_and_bad_hold_input_is_named() -> 
         env.step({a: np.array([1.0, 0.0]) for a in env.agents})
     with pytest.raises(ValueError, match="min_hold_s must be > 0"):
         _hold_env(min_hold_s=0.0).reset(seed=0)
-    with pytest.raises(ValueError, match="observation_version must be 0 or 1"):
-        _hold_env(observation_version=2)
+    with pytest.raises(ValueError, match=r"observation_version must be one of \(0, 1, 2\)"):
+        _hold_env(observation_version=3)
 
 
 def test_observation_versions_and_the_broadcast_parts() -> None:
-    new, old = small(tiny_loop_v0), small(tiny_loop_v0, observation_version=0)
+    new, one, old = small(tiny_loop_v0), small(tiny_loop_v0, observation_version=1), small(tiny_loop_v0, observation_version=0)
     base = new.env.observation_layout.size
     assert old.observation_space("robot_0").shape == (base + 2 + 5,)  # agent id, route: the committed model's layout
-    assert new.observation_space("robot_0").shape == (base + 2 + 5 + 2 + 5,)  # + own hold, one teammate's broadcast
+    assert one.observation_space("robot_0").shape == (base + 2 + 5 + 2 + 5,)  # + own hold, one teammate's broadcast
+    assert new.observation_space("robot_0").shape == (base + 2 + 5 + 2 + 5 + 1 + 1,)  # + own and teammate's laps
     obs, _ = new.reset(seed=0)
     extras = new.observation_layout.decode(obs["robot_0"]).extras
-    assert set(extras) == {"agent_id", "route", "hold", "teammate_broadcast"}
+    assert set(extras) == {"agent_id", "route", "hold", "teammate_broadcast", "lap", "teammate_lap"}
     assert not extras["hold"].any() and not extras["teammate_broadcast"][:4].any()  # nobody commanded anything yet
-    obs_old, _ = old.reset(seed=0)
-    np.testing.assert_array_equal(obs_old["robot_0"], obs["robot_0"][: old.observation_layout.size])
+    assert extras["lap"][0] == 0.0 and extras["teammate_lap"][0] == 0.0
+    for older in (one, old):  # each older layout is a prefix of the newer one, value for value
+        obs_older, _ = older.reset(seed=0)
+        np.testing.assert_array_equal(obs_older["robot_0"], obs["robot_0"][: older.observation_layout.size])
+
+
+def test_estimated_laps_follow_each_robots_estimate_and_reach_its_teammates() -> None:
+    env = tiny_loop_v0.parallel_env(n_robots=2, max_cycles=300, **FAST)
+    obs, _ = env.reset(seed=2)
+    lap, mate = env.observation_layout.slices["lap"], env.observation_layout.slices["teammate_lap"]
+    seen = []
+    for _ in range(120):  # robot_0 drives, robot_1 stays
+        obs, _, _, _, infos = env.step({"robot_0": np.array([1.0, 0.0]), "robot_1": np.array([-1.0, 0.0])})
+        seen.append((obs["robot_0"][lap][0], obs["robot_1"][mate][0], obs["robot_1"][lap][0], infos["robot_0"]["route_laps"]))
+    own, told, still, credited = np.array(seen).T
+    np.testing.assert_array_equal(own, told)  # what robot_1 hears is what robot_0 reports
+    assert np.all(np.diff(own) > -0.02) and own[-1] > 0.3 and np.all(still < 0.02)  # a correction may step back a little
+    # From the estimate, not the truth: close to the credited laps (true pose, / 0.95) but not equal to them.
+    assert np.max(np.abs(own - 0.95 * credited)) < 0.1 and not np.allclose(own, 0.95 * credited, atol=1e-6)
 
 
 def test_single_agent_learner_may_hold() -> None:

@@ -17,7 +17,17 @@ from typing import Any
 
 import numpy as np
 
-from coopnav_env import ConstantController, Controller, InsideFollower, Team, get_scenario, make_team, route_follower, still
+from coopnav_env import (
+    ConstantController,
+    Controller,
+    InsideFollower,
+    Relay,
+    Team,
+    get_scenario,
+    make_team,
+    route_follower,
+    still,
+)
 
 __all__ = ["ConstantController", "Controller", "RandomController", "SB3Controller", "ScriptedController", "find_metadata",
            "find_vecnormalize", "make_controller"]
@@ -249,8 +259,8 @@ def _team_on(scenario_name: str, team: str, n_robots: int | None) -> Team:
 
 
 def make_controller(spec: str) -> Controller:
-    """``random``, ``still``, ``route_follower``, ``inside_follower:<offset m>``, ``scripted:<strategy>`` or a path
-    to ``model.zip``.
+    """``random``, ``still``, ``route_follower``, ``inside_follower:<offset m>``, ``relay:<offset m>[:<handoff>]``,
+    ``scripted:<strategy>`` or a path to ``model.zip``.
 
     A model path ending in ``~stochastic`` (``runs/x/model.zip~stochastic``) samples its Gaussian
     (:class:`SB3Controller` with ``deterministic=False``). A suffix ``@<team>:<n>`` (e.g.
@@ -272,6 +282,8 @@ def make_controller(spec: str) -> Controller:
         return route_follower()
     if spec.startswith("inside_follower:"):
         return InsideFollower(float(spec.split(":", 1)[1]))
+    if spec.startswith("relay:"):
+        return Relay(*(float(v) for v in spec.split(":")[1:3]))
     if spec.startswith("scripted:"):
         name = spec.split(":", 1)[1]
         if name not in scripted_names():

@@ -38,6 +38,7 @@ from coopnav_env.tasks.guided import HOLD_THRESHOLD, MIN_HOLD_S, OBSERVATION_VER
 from coopnav_env.tasks.task_vector_env import VectorCoopNavTaskEnv
 from training.batched_vec_env import BatchedVecEnv
 from training.central_critic import CentralCriticPolicy
+from training.imitate import IMITATION_TEACHERS, clone, relay_teacher
 from training.metrics import AgentStepProgressBar, TeamMetricsCallback
 from training.vec_env import MultiAgentVecEnv
 
@@ -212,6 +213,7 @@ def metadata(args: argparse.Namespace, model: PPO, seconds: float) -> dict[str, 
         "init_from": None if args.init_from is None else str(args.init_from),
         "init_log_std": args.init_log_std,
         "init_action_mean": args.init_action_mean,
+        "imitation": getattr(args, "imitation_report", None),  # the kickstart's clone (training.imitate), if any
         # The rollout size and minibatch the run used (``--n-steps`` overrides the default).
         "ppo": {**{k: v for k, v in PPO_DEFAULTS.items() if k != "policy_kwargs"},
                 "n_steps": int(model.n_steps), "batch_size": int(model.batch_size), "gamma": float(model.gamma)},
@@ -281,21 +283,43 @@ def main(argv: list[str] | None = None) -> None:
                         help="with --init-from or --init-action-mean: set the policy's log standard deviation")
     parser.add_argument("--init-action-mean", type=float, nargs="+", default=None,
                         help="start a fresh policy at this action for every observation (guided 1 0: the route follower)")
+    parser.add_argument("--imitate", choices=IMITATION_TEACHERS, default=None,
+                        help="clone this reference controller into the fresh policy before PPO (training.imitate)")
+    parser.add_argument("--imitate-handoff", type=float, default=1.0, help="--imitate relay: the relay's handoff laps")
+    parser.add_argument("--imitate-steps", type=int, default=2000, help="--imitate: vector steps per DAgger round")
+    parser.add_argument("--imitate-rounds", type=int, default=2, help="--imitate: DAgger rounds (1: teacher only)")
+    parser.add_argument("--imitate-epochs", type=int, default=10, help="--imitate: passes over the labels per round")
+    parser.add_argument("--imitate-noise", type=float, default=0.2, help="--imitate: noise std on the driven actions")
     parser.add_argument("--n-steps", type=int, default=PPO_DEFAULTS["n_steps"], help="PPO rollout steps per slot")
     parser.add_argument("--gamma", type=float, default=None,
                         help=f"PPO discount (default {PPO_DEFAULTS['gamma']}; with --init-from: the saved model's)")
     args = parser.parse_args(argv)
+    if args.imitate is not None and (args.init_from is not None or args.init_action_mean is not None):
+        raise SystemExit("--imitate starts a fresh policy: not with --init-from or --init-action-mean")
     args.out.mkdir(parents=True, exist_ok=True)
     reward = training_reward(args)
     model = make_model(
         args.scenario, args.action_mode, args.n_envs, args.seed, args.n_robots, args.team, args.subprocess,
         str(args.out / "tb"), reward, args.init_from, critic=args.critic, normalize=args.normalize,
-        task_overrides=model_task_kwargs(args), batched=args.batched, log_std=args.init_log_std, workers=args.workers,
+        task_overrides=model_task_kwargs(args), batched=args.batched,
+        log_std=None if args.imitate else args.init_log_std, workers=args.workers,
         action_mean=None if args.init_action_mean is None else tuple(args.init_action_mean),
         n_steps=args.n_steps, batch_size=min(PPO_DEFAULTS["batch_size"], args.n_steps * args.n_envs), gamma=args.gamma,
     )
     venv = model.get_env()
     assert venv is not None
+    if args.imitate is not None:
+        start = time.perf_counter()
+        report = clone(model, relay_teacher(venv, args.imitate_handoff), f"relay:{args.imitate_handoff:g}",
+                       args.imitate_steps, args.imitate_rounds, args.imitate_epochs, args.imitate_noise, seed=args.seed)
+        args.imitation_report = {**report.as_dict(), "seconds": round(time.perf_counter() - start, 1)}
+        print(json.dumps({"imitation": args.imitation_report}))
+        if args.init_log_std is not None:
+            with torch.no_grad():
+                model.policy.log_std.fill_(args.init_log_std)
+        model.save(args.out / "cloned.zip")  # the clone before PPO: a row of its own in the arena
+        if isinstance(venv, VecNormalize):
+            venv.save(str(args.out / "cloned_vecnormalize.pkl"))
     every = max(args.checkpoint_every // venv.num_envs, 1)
     checkpoint = CheckpointCallback(every, str(args.out / "checkpoints"), name_prefix="ppo", save_vecnormalize=args.normalize)
     callbacks: list[Any] = [checkpoint, TeamMetricsCallback()]
@@ -304,7 +328,8 @@ def main(argv: list[str] | None = None) -> None:
     # Written before learning too, so checkpoints of an interrupted run can still be evaluated.
     (args.out / "model.json").write_text(json.dumps(metadata(args, model, 0.0), indent=2))
     start = time.perf_counter()
-    model.learn(args.timesteps, callback=CallbackList(callbacks), tb_log_name="ppo")
+    if args.timesteps > 0:
+        model.learn(args.timesteps, callback=CallbackList(callbacks), tb_log_name="ppo")
     seconds = time.perf_counter() - start
     model.save(args.out / "model.zip")
     if isinstance(venv, VecNormalize):

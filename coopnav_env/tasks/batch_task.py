@@ -201,7 +201,7 @@ class BatchTask:
         layout: the env's observation layout (the raw observation the task extends).
         n_envs: E.
         reward: competition reward weights.
-        observation_version: 0 or 1 (:func:`coopnav_env.tasks.guided.task_parts`).
+        observation_version: 0, 1 or 2 (:func:`coopnav_env.tasks.guided.task_parts`).
         min_hold_s: shortest beacon hold in ``guided_hold`` [s].
         hold_threshold: ``a_hold`` above this starts a hold.
         max_wait_s: longest standstill of a robot in a guided mode [s] (a hold, its extensions and speeds below
@@ -355,7 +355,8 @@ class BatchTask:
     def features(self, raw: Float32Array, low: Float32Array, high: Float32Array,
                  envs: NDArray[np.int64] | None = None) -> Float32Array:
         """The task's observations ``(len(envs), N, D')`` of ``envs`` (default all) from raw ones ``(E, N, D)``:
-        raw + agent id + route + (version 1) hold and teammates' broadcasts.
+        raw + agent id + route + (version 1) hold and teammates' broadcasts + (version 2) estimated laps, own and
+        teammates' (:meth:`estimated_laps`).
 
         Updates each follower's progress from the estimate (once per observation: a second call moves it again).
         """
@@ -370,11 +371,19 @@ class BatchTask:
             broadcast = self.broadcast[rows]
             teammates = broadcast[:, self._other].reshape(len(rows), n, -1)  # broadcast_rows of every env
             parts += [broadcast[..., 2:4].astype(np.float32), teammates.astype(np.float32)]
+        if self.observation_version >= 2:
+            laps = self.estimated_laps()[rows]
+            parts += [laps[..., None].astype(np.float32), laps[:, self._other].reshape(len(rows), n, -1).astype(np.float32)]
         return np.clip(np.concatenate(parts, axis=-1), low, high).astype(np.float32)
 
     def time_fraction(self) -> FloatArray:
         """Each env's elapsed share of its time budget, scaled to [-1, 1] ``(E,)`` (route features and states)."""
         return 2.0 * self.t / self.max_cycles - 1.0
+
+    def estimated_laps(self) -> FloatArray:
+        """Each robot's estimated laps ``(E, N)`` in [0, 1]: how far its *estimate* has advanced along its route
+        (the follower's progress, never ground truth) over the route's length times the laps required."""
+        return np.clip(self.follower[..., S_TOTAL] / (self.reward.laps_required * self.lengths), 0.0, 1.0)
 
     def route_laps(self) -> FloatArray:
         """Credited laps ``(E, N)`` of each robot's route (true pose)."""

@@ -28,9 +28,12 @@ displaced by ``+offset``, and the follower's progress stays on the path.
 What a robot broadcasts to its teammates each step (:func:`broadcast_rows`): its
 commanded speed and steering, whether it holds and for how much longer, and its
 estimated position along its route. All of it is known to the robot itself (commands,
-its own estimate), none of it is ground truth. :func:`task_parts` lists the observation parts a
-task appends to the env's (agent id, route features and, from observation version 1, the robot's
-own hold and its teammates' broadcasts); :func:`action_space_for` gives each mode's action space.
+its own estimate), none of it is ground truth. From observation version 2 each robot also reports its
+*estimated laps*: the distance its estimate has advanced along its route, over the route's length times the
+laps required, clipped to [0, 1]. :func:`task_parts` lists the observation parts a task appends to the env's
+(agent id, route features and, from observation version 1, the robot's own hold and its teammates'
+broadcasts, from version 2 its own and its teammates' estimated laps); :func:`action_space_for` gives each
+mode's action space.
 """
 
 from __future__ import annotations
@@ -47,8 +50,10 @@ MIN_HOLD_S = 3.0  # a hold lasts at least this long [s]: long enough for a mover
 HOLD_THRESHOLD = 0.5  # a_hold above this starts a hold (an untrained Gaussian policy asks in ~31 % of free steps)
 BROADCAST_SIZE = 5  # per robot: speed, steering, holding, hold left, route position
 N_ROUTE_FEATURES = 5
-# 0: agent id and route features; 1: also the robot's own hold and its teammates' broadcasts (guided.py).
-OBSERVATION_VERSION = 1
+# 0: agent id and route features; 1: also the robot's own hold and its teammates' broadcasts; 2: also the
+# estimated laps of the robot and of each teammate (who has driven its loop: what taking turns needs).
+OBSERVATION_VERSION = 2
+OBSERVATION_VERSIONS = (0, 1, 2)
 
 
 def task_parts(version: int, n_robots: int) -> list[tuple[str, int, float, float]]:
@@ -57,11 +62,13 @@ def task_parts(version: int, n_robots: int) -> list[tuple[str, int, float, float
     Raises:
         ValueError: for an unknown version.
     """
-    if version not in (0, 1):
-        raise ValueError(f"observation_version must be 0 or 1, got {version!r}")
+    if version not in OBSERVATION_VERSIONS:
+        raise ValueError(f"observation_version must be one of {OBSERVATION_VERSIONS}, got {version!r}")
     parts = [("agent_id", n_robots, 0.0, 1.0), ("route", N_ROUTE_FEATURES, -1.0, 1.0)]
     if version >= 1:
         parts += [("hold", 2, 0.0, 1.0), ("teammate_broadcast", BROADCAST_SIZE * (n_robots - 1), -1.0, 1.0)]
+    if version >= 2:
+        parts += [("lap", 1, 0.0, 1.0), ("teammate_lap", n_robots - 1, 0.0, 1.0)]
     return parts
 
 

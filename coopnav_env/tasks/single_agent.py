@@ -16,6 +16,7 @@ import gymnasium
 import numpy as np
 
 from coopnav_env.tasks.episode import Controller
+from coopnav_env.tasks.relay import inside_signs
 from coopnav_env.tasks.task_env import CoopNavTaskEnv, action_space_for
 
 
@@ -50,8 +51,7 @@ class InsideFollower:
         self._sides: dict[str, float] = {}
 
     def reset(self, env: Any, seed: int, observations: dict[str, np.ndarray]) -> None:
-        paths = env.team.paths
-        self._sides = {a: 1.0 if paths[i].signed_area() > 0 else -1.0 for i, a in enumerate(env.possible_agents)}
+        self._sides = dict(zip(env.possible_agents, inside_signs(env.team.paths).tolist(), strict=True))
 
     def act(self, env: Any, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         return {a: np.array([1.0, self._sides[a]]) for a in env.agents}

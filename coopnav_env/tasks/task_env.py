@@ -73,8 +73,9 @@ class CoopNavTaskEnv(ParallelEnv):  # type: ignore[misc]
         reward: competition reward weights.
         clockwise: drive the scenario's paths clockwise.
         name: ``metadata["name"]`` (the task module's name).
-        observation_version: 1 (default) adds the robot's hold and its teammates' broadcasts;
-            0 is the layout of models trained before (agent id and route features only).
+        observation_version: 2 (default) adds the estimated laps of the robot and its teammates to version 1,
+            which adds the robot's hold and its teammates' broadcasts to version 0 (agent id and route features
+            only); the older layouts are those of models trained before.
         min_hold_s: shortest beacon hold in ``guided_hold`` [s].
         hold_threshold: ``a_hold`` above this starts a hold.
         max_wait_s: guided modes: longest standstill of a robot [s] (hold or stop), then it drives at full
