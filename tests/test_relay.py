@@ -7,7 +7,6 @@ import types
 import numpy as np
 import pytest
 
-import coopnav_env
 from coopnav_env import Relay, relay_actions, run_episode
 from coopnav_env.tasks import tiny_loop_v0
 
