@@ -13,6 +13,10 @@ Writes ``DIR/model.zip`` (final weights), ``DIR/model.json`` (task, team, mode, 
 observation version, training seeds, reward, code version: what the arena needs to rebuild the
 task and keep its seeds held out), ``DIR/vecnormalize.pkl`` (with ``--normalize``),
 ``DIR/checkpoints/`` and tensorboard logs under ``DIR/tb/`` (SB3's and the team metrics, ``team/``).
+
+``--imitate relay`` first clones the relay reference controller into the fresh policy
+(:mod:`training.imitate`; ``--imitate-*`` set its DAgger rounds) and saves the clone as the checkpoint of
+step 0 (``DIR/checkpoints/ppo_0_steps.zip``); PPO then fine-tunes it (``--timesteps 0``: the clone only).
 """
 
 from __future__ import annotations
@@ -143,8 +147,8 @@ def make_model(
         stats = None if init_from is None else Path(init_from).with_name(VECNORMALIZE_FILE)
         venv = VecNormalize.load(str(stats), venv) if stats is not None and stats.exists() else VecNormalize(venv)
     if init_from is not None:
-        # A continued run keeps the saved PPO settings except a discount given here (a longer horizon).
-        changed = {"gamma": ppo_overrides["gamma"]} if ppo_overrides.get("gamma") is not None else {}
+        # A continued run keeps the saved PPO settings except a discount or learning rate given here.
+        changed = {key: ppo_overrides[key] for key in ("gamma", "learning_rate") if ppo_overrides.get(key) is not None}
         model = PPO.load(init_from, env=venv, device="cpu", tensorboard_log=tensorboard_log, seed=seed, **changed)
         model.set_random_seed(seed)
     else:
@@ -216,7 +220,8 @@ def metadata(args: argparse.Namespace, model: PPO, seconds: float) -> dict[str, 
         "imitation": getattr(args, "imitation_report", None),  # the kickstart's clone (training.imitate), if any
         # The rollout size and minibatch the run used (``--n-steps`` overrides the default).
         "ppo": {**{k: v for k, v in PPO_DEFAULTS.items() if k != "policy_kwargs"},
-                "n_steps": int(model.n_steps), "batch_size": int(model.batch_size), "gamma": float(model.gamma)},
+                "n_steps": int(model.n_steps), "batch_size": int(model.batch_size), "gamma": float(model.gamma),
+                "learning_rate": float(model.learning_rate) if not callable(model.learning_rate) else None},
         "code_version": code_version(),
     }
 
@@ -291,6 +296,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--imitate-epochs", type=int, default=10, help="--imitate: passes over the labels per round")
     parser.add_argument("--imitate-noise", type=float, default=0.2, help="--imitate: noise std on the driven actions")
     parser.add_argument("--n-steps", type=int, default=PPO_DEFAULTS["n_steps"], help="PPO rollout steps per slot")
+    parser.add_argument("--learning-rate", type=float, default=None,
+                        help=f"PPO's Adam step (default {PPO_DEFAULTS['learning_rate']}; with --init-from: the saved model's)")
     parser.add_argument("--gamma", type=float, default=None,
                         help=f"PPO discount (default {PPO_DEFAULTS['gamma']}; with --init-from: the saved model's)")
     args = parser.parse_args(argv)
@@ -305,6 +312,7 @@ def main(argv: list[str] | None = None) -> None:
         log_std=None if args.imitate else args.init_log_std, workers=args.workers,
         action_mean=None if args.init_action_mean is None else tuple(args.init_action_mean),
         n_steps=args.n_steps, batch_size=min(PPO_DEFAULTS["batch_size"], args.n_steps * args.n_envs), gamma=args.gamma,
+        learning_rate=args.learning_rate,
     )
     venv = model.get_env()
     assert venv is not None
@@ -317,9 +325,11 @@ def main(argv: list[str] | None = None) -> None:
         if args.init_log_std is not None:
             with torch.no_grad():
                 model.policy.log_std.fill_(args.init_log_std)
-        model.save(args.out / "cloned.zip")  # the clone before PPO: a row of its own in the arena
+        # The clone before PPO, as the checkpoint of step 0: the arena scores it as any checkpoint.
+        (args.out / "checkpoints").mkdir(exist_ok=True)
+        model.save(args.out / "checkpoints" / "ppo_0_steps.zip")
         if isinstance(venv, VecNormalize):
-            venv.save(str(args.out / "cloned_vecnormalize.pkl"))
+            venv.save(str(args.out / "checkpoints" / "ppo_vecnormalize_0_steps.pkl"))
     every = max(args.checkpoint_every // venv.num_envs, 1)
     checkpoint = CheckpointCallback(every, str(args.out / "checkpoints"), name_prefix="ppo", save_vecnormalize=args.normalize)
     callbacks: list[Any] = [checkpoint, TeamMetricsCallback()]
