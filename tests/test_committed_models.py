@@ -44,3 +44,18 @@ def test_a_committed_model_plays_its_task_on_held_out_seeds(path: Path) -> None:
         for agent in task.agents:
             assert task.action_space(agent).contains(np.asarray(actions[agent], dtype=np.float32)), (agent, actions[agent])
         observations, *_ = task.step(actions)
+
+
+@pytest.mark.slow
+def test_the_relay_team_closes_its_loops_more_accurately_than_master_slaves() -> None:
+    # docs/training.md round 12: paired over the 20 held-out seeds; here two of them, each on its own.
+    from training.arena import episode_metrics
+
+    relay_team = make_controller(str(MODELS[0].parents[1] / "short_loop_relay3" / "model.zip"))
+    strategy = make_controller("scripted:master_slaves_3")
+    relay_task, strategy_task = task_for(relay_team, "short_loop"), task_for(strategy, "short_loop")
+    assert relay_task is not None and strategy_task is not None
+    for seed in ARENA_SEEDS[:2]:
+        learned, scripted = episode_metrics(relay_task, relay_team, seed), episode_metrics(strategy_task, strategy, seed)
+        assert learned["route_completion"] == 1.0 and learned["mean_error_m"] < scripted["mean_error_m"]
+        assert learned["return"] > scripted["return"] + 30
