@@ -124,7 +124,6 @@ def clone(model: PPO, teacher: Teacher, name: str, steps_per_round: int, rounds:
     venv = model.get_env()
     assert venv is not None
     normalizer = venv if isinstance(venv, VecNormalize) else None
-    space: Any = venv.action_space
     rng = np.random.default_rng(seed)
     policy: Any = model.policy
     optimizer = torch.optim.Adam(policy.parameters(), lr=learning_rate)
@@ -135,24 +134,11 @@ def clone(model: PPO, teacher: Teacher, name: str, steps_per_round: int, rounds:
     mse: list[float] = []
     observations: Any = venv.reset()
     for round_index in range(rounds):
-        raws, labels, rewards, dones = [], [], [], []
-        for _ in range(steps_per_round):
-            raw = normalizer.get_original_obs() if normalizer is not None else observations
-            target = teacher(_own(raw))
-            if round_index == 0:
-                driven = target
-            else:
-                with torch.no_grad():
-                    driven = policy.get_distribution(policy.obs_to_tensor(observations)[0]).distribution.mean.numpy()
-            action = np.clip(driven + noise_std * rng.standard_normal(target.shape), space.low, space.high)
-            observations, reward, done, _ = venv.step(action.astype(np.float32))
-            raws.append(_copy(raw))
-            labels.append(target)
-            rewards.append(normalizer.get_original_reward() if normalizer is not None else reward)
-            dones.append(done)
+        raws, labels, rewards, dones, observations = _rollout(venv, normalizer, policy, teacher, observations,
+                                                              steps_per_round, round_index == 0, noise_std, rng)
         raw_all += raws
         labels_all += labels
-        rollouts.append((np.array(rewards, dtype=np.float64), np.array(dones, dtype=bool)))
+        rollouts.append((rewards, dones))
         value_rows = [discounted_returns(_scaled(normalizer, r), d, model.gamma, horizon) for r, d in rollouts]
         mse.append(_fit(policy, optimizer, _normalized(normalizer, _stack(raw_all)), np.concatenate(labels_all),
                         np.concatenate([v[0] for v in value_rows]).reshape(-1),
@@ -162,8 +148,34 @@ def clone(model: PPO, teacher: Teacher, name: str, steps_per_round: int, rounds:
         inputs = _rows(_normalized(normalizer, _stack(raw_all)), np.arange(len(labels_flat)))
         mean = policy.get_distribution(inputs).distribution.mean.numpy()
     agreement = float(np.mean(np.sign(mean[:, 0]) == np.sign(labels_flat[:, 0])))
-    seen = sum(int(discounted_returns(r, d, model.gamma, horizon)[1].sum()) for r, d in rollouts)
+    seen = sum(int(v[1].sum()) for v in value_rows)
     return CloneReport(name, rounds, steps_per_round, noise_std, epochs, len(labels_flat), mse, agreement, seen)
+
+
+def _rollout(venv: Any, normalizer: VecNormalize | None, policy: Any, teacher: Teacher, observations: Any, steps: int,
+             teacher_drives: bool, noise_std: float, rng: np.random.Generator) -> tuple[list[Any], list[np.ndarray],
+                                                                                         np.ndarray, np.ndarray, Any]:
+    """``steps`` vector steps driven by the teacher or the student (mean action) plus noise, labelled by the teacher.
+
+    Returns the raw observations and labels per step, the raw rewards and dones ``(T, S)`` and the last observations.
+    """
+    space: Any = venv.action_space
+    raws, labels, rewards, dones = [], [], [], []
+    for _ in range(steps):
+        raw = normalizer.get_original_obs() if normalizer is not None else observations
+        target = teacher(_own(raw))
+        if teacher_drives:
+            driven = target
+        else:
+            with torch.no_grad():
+                driven = policy.get_distribution(policy.obs_to_tensor(observations)[0]).distribution.mean.numpy()
+        action = np.clip(driven + noise_std * rng.standard_normal(target.shape), space.low, space.high)
+        observations, reward, done, _ = venv.step(action.astype(np.float32))
+        raws.append(_copy(raw))
+        labels.append(target)
+        rewards.append(normalizer.get_original_reward() if normalizer is not None else reward)
+        dones.append(done)
+    return raws, labels, np.array(rewards, dtype=np.float64), np.array(dones, dtype=bool), observations
 
 
 def _copy(raw: Any) -> Any:
