@@ -292,7 +292,8 @@ def main(argv: list[str] | None = None) -> None:
                         help="clone this reference controller into the fresh policy before PPO (training.imitate)")
     parser.add_argument("--imitate-handoff", type=float, default=1.0, help="--imitate relay: the relay's handoff laps")
     parser.add_argument("--imitate-steps", type=int, default=2000, help="--imitate: vector steps per DAgger round")
-    parser.add_argument("--imitate-rounds", type=int, default=2, help="--imitate: DAgger rounds (1: teacher only)")
+    parser.add_argument("--imitate-rounds", type=int, default=6,
+                        help="--imitate: DAgger rounds (1: teacher only; 3 left one clone in two stalling, docs/training.md)")
     parser.add_argument("--imitate-epochs", type=int, default=10, help="--imitate: passes over the labels per round")
     parser.add_argument("--imitate-noise", type=float, default=0.2, help="--imitate: noise std on the driven actions")
     parser.add_argument("--n-steps", type=int, default=PPO_DEFAULTS["n_steps"], help="PPO rollout steps per slot")
