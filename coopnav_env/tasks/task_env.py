@@ -282,7 +282,8 @@ class CoopNavTaskEnv(ParallelEnv):  # type: ignore[misc]
 
     def _features(self) -> dict[str, np.ndarray]:
         """Raw observation + agent one-hot + route features (from the estimate only) + (version 1) own hold
-        and teammates' broadcasts (communicated commands and hold flags, never ground truth)."""
+        and teammates' broadcasts (communicated commands and hold flags, never ground truth) + (version 2) own
+        and teammates' estimated laps."""
         space = self._observation_space
         features = self.core.features(self._raw, space.low, space.high)[0]
         return dict(zip(self.possible_agents, features))
