@@ -134,3 +134,28 @@ def test_the_relay_team_beats_master_slaves_on_the_short_loop_observation_only()
     assert task is not None and task.observation_version == 2 and task.team.name == "convoy"
     metrics = episode_metrics(task, relay, 7)
     assert metrics["route_completion"] == 1.0 and metrics["mean_error_m"] < 0.08 and metrics["return"] > 50
+
+
+def test_train_imitate_saves_the_clone_as_checkpoint_0_and_records_it(tmp_path) -> None:
+    import json
+
+    import torch
+
+    from training.arena import evaluate
+    from training.policies import SB3Controller
+    from training.train import main
+
+    main(["--scenario", "tiny_loop", "--n-robots", "2", "--batched", "--n-envs", "2", "--timesteps", "16", "--n-steps", "8",
+          "--normalize", "--max-offset-m", "1", "--imitate", "relay", "--imitate-steps", "40", "--imitate-rounds", "2",
+          "--imitate-epochs", "2", "--init-log-std", "-1.5", "--out", str(tmp_path), "--no-progress-bar", "--seed", "3"])
+    meta = json.loads((tmp_path / "model.json").read_text())
+    assert meta["imitation"]["samples"] == 2 * 40 * 4 and len(meta["imitation"]["action_mse"]) == 2
+    assert meta["observation_version"] == 2 and meta["task_kwargs"] == {"max_offset_m": 1.0}
+    clone = tmp_path / "checkpoints" / "ppo_0_steps.zip"
+    assert clone.exists() and (tmp_path / "checkpoints" / "ppo_vecnormalize_0_steps.pkl").exists()
+    controller = SB3Controller(clone)  # the arena scores the clone as any checkpoint, with its VecNormalize statistics
+    assert controller.normalizer is not None
+    assert torch.allclose(controller.model.policy.log_std, torch.full((2,), -1.5))
+    assert len(evaluate([controller], ["tiny_loop"], [100_000])[0].episodes) == 1
+    with pytest.raises(SystemExit, match="--imitate starts a fresh policy"):
+        main(["--scenario", "tiny_loop", "--imitate", "relay", "--init-action-mean", "1", "0", "--out", str(tmp_path)])
