@@ -27,7 +27,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecNormalize
 
 from coopnav_env import relay_actions
-from coopnav_env.tasks.relay import RELAY_OBSERVATION_VERSION, inside_signs
+from coopnav_env.tasks.relay import inside_signs, relay_slices
 
 Teacher = Callable[[np.ndarray], np.ndarray]
 IMITATION_TEACHERS = ("relay",)
@@ -57,10 +57,7 @@ def relay_teacher(venv: Any, handoff: float = 1.0) -> Teacher:
     Raises:
         ValueError: for a task whose observation has no estimated laps (version < 2).
     """
-    slices = dict(venv.get_attr("observation_layout")[0].slices)
-    if "lap" not in slices:
-        raise ValueError(f"the relay reads estimated laps: observation_version >= {RELAY_OBSERVATION_VERSION} needed, "
-                         f"the task's observation has {sorted(slices)}")
+    slices = relay_slices(venv.get_attr("observation_layout")[0])
     signs = inside_signs(venv.get_attr("team")[0].paths)
     return lambda raw: relay_actions(raw, slices, signs, handoff)
 
@@ -140,13 +137,11 @@ def clone(model: PPO, teacher: Teacher, name: str, steps_per_round: int, rounds:
         labels_all += labels
         rollouts.append((rewards, dones))
         value_rows = [discounted_returns(_scaled(normalizer, r), d, model.gamma, horizon) for r, d in rollouts]
-        mse.append(_fit(policy, optimizer, _normalized(normalizer, _stack(raw_all)), np.concatenate(labels_all),
-                        np.concatenate([v[0] for v in value_rows]).reshape(-1),
-                        np.concatenate([v[1] for v in value_rows]).reshape(-1), epochs, batch_size, rng))
-    labels_flat = np.concatenate(labels_all)
-    with torch.no_grad():
-        inputs = _rows(_normalized(normalizer, _stack(raw_all)), np.arange(len(labels_flat)))
-        mean = policy.get_distribution(inputs).distribution.mean.numpy()
+        labels_flat = np.concatenate(labels_all)
+        mean = _fit(policy, optimizer, _normalized(normalizer, _stack(raw_all)), labels_flat,
+                    np.concatenate([v[0] for v in value_rows]).reshape(-1),
+                    np.concatenate([v[1] for v in value_rows]).reshape(-1), epochs, batch_size, rng)
+        mse.append(float(np.mean((mean - labels_flat) ** 2)))
     agreement = float(np.mean(np.sign(mean[:, 0]) == np.sign(labels_flat[:, 0])))
     seen = sum(int(v[1].sum()) for v in value_rows)
     return CloneReport(name, rounds, steps_per_round, noise_std, epochs, len(labels_flat), mse, agreement, seen)
@@ -193,8 +188,8 @@ def _scaled(normalizer: VecNormalize | None, rewards: np.ndarray) -> np.ndarray:
 
 
 def _fit(policy: Any, optimizer: torch.optim.Optimizer, inputs: Any, labels: np.ndarray, returns: np.ndarray,
-         seen: np.ndarray, epochs: int, batch_size: int, rng: np.random.Generator) -> float:
-    """Minibatch Adam on the action MSE plus half the value MSE (seen returns only); the final action MSE."""
+         seen: np.ndarray, epochs: int, batch_size: int, rng: np.random.Generator) -> np.ndarray:
+    """Minibatch Adam on the action MSE plus half the value MSE (seen returns only); the fitted mean actions."""
     targets = torch.as_tensor(labels, dtype=torch.float32)
     value_targets = torch.as_tensor(returns, dtype=torch.float32)
     value_mask = torch.as_tensor(seen)
@@ -214,5 +209,4 @@ def _fit(policy: Any, optimizer: torch.optim.Optimizer, inputs: Any, labels: np.
             loss.backward()
             optimizer.step()
     with torch.no_grad():
-        mean = policy.get_distribution(_rows(inputs, np.arange(n))).distribution.mean
-        return float(((mean - targets) ** 2).mean())
+        return np.asarray(policy.get_distribution(_rows(inputs, np.arange(n))).distribution.mean.numpy())

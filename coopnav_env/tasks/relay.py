@@ -53,6 +53,19 @@ def relay_actions(observations: FloatArray, slices: dict[str, slice], inside_sig
     return actions
 
 
+def relay_slices(layout: Any) -> dict[str, slice]:
+    """The slices of a task's ``observation_layout`` the relay reads.
+
+    Raises:
+        ValueError: for a layout without estimated laps (observation version < 2).
+    """
+    slices = dict(layout.slices)
+    if "lap" not in slices:
+        raise ValueError(f"the relay reads estimated laps: observation_version >= {RELAY_OBSERVATION_VERSION} needed, "
+                         f"the task's observation has {sorted(slices)}")
+    return slices
+
+
 def inside_signs(paths: Sequence[Path]) -> FloatArray:
     """Per robot, +1 if its loop runs anti-clockwise (the inside on its left, ``a_offset > 0``), else -1."""
     return np.array([1.0 if path.signed_area() > 0 else -1.0 for path in paths])
@@ -85,11 +98,8 @@ class Relay:
         Raises:
             ValueError: for a task whose observations carry no estimated laps (version < 2).
         """
-        if env.observation_version < RELAY_OBSERVATION_VERSION:
-            raise ValueError(f"the relay reads estimated laps: observation_version >= {RELAY_OBSERVATION_VERSION} "
-                             f"needed, got {env.observation_version}")
+        self._slices = relay_slices(env.observation_layout)
         self._signs = inside_signs(env.team.paths)
-        self._slices = dict(env.observation_layout.slices)
 
     def act(self, env: Any, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         agents = [a for a in env.possible_agents if a in observations]
