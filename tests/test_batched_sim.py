@@ -119,6 +119,33 @@ def test_ray_casts_are_identical_for_one_and_two_threads_and_match_the_numpy_ref
     assert (results[1] < config.sensors.range_max_m).mean() > 0.05  # rays do hit things
 
 
+@pytest.mark.skipif(not NUMBA_AVAILABLE, reason="the culling is the compiled kernel's")
+@pytest.mark.parametrize("half_width", [0.3, np.pi / 3, np.pi / 2 - 1e-9])
+def test_sector_culling_changes_no_range(half_width: float) -> None:
+    # Groups of rays fanning out from their centre over [facing - half_width, facing + half_width], the edges
+    # included, among shapes all around: dropping the shapes outside the wedge leaves every range's bits.
+    rng = np.random.default_rng(11)
+    n_groups, per_group = 40, 33
+    starts = rng.uniform(-6, 6, (60, 2))
+    segments = np.hstack([starts, starts + rng.uniform(-2, 2, (60, 2))])
+    circles = np.column_stack([rng.uniform(-6, 6, (30, 2)), rng.uniform(0.05, 0.8, 30)])
+    geometry = RayGeometry.stack([segments], [circles])
+    centres = rng.uniform(-3, 3, (n_groups, 2))
+    facing = rng.uniform(-np.pi, np.pi, n_groups)
+    fan = np.linspace(-half_width, half_width, per_group)
+    angles = (facing[:, None] + fan).reshape(-1)
+    origins = np.repeat(centres, per_group, axis=0)
+    group = np.repeat(np.arange(n_groups), per_group)
+    mask = np.ones((n_groups, len(segments)), dtype=bool)
+    rays = (origins, angles, 5.0, np.zeros(len(angles), dtype=np.int64), geometry, mask, group)
+    plain = cast_rays_batch(*rays)
+    culled = cast_rays_batch(*rays, group_center=centres, group_reach=5.0, group_facing=facing, half_width=half_width)
+    np.testing.assert_array_equal(culled, plain)
+    assert 0.2 < (plain < 5.0).mean() < 0.95  # rays hit things, and miss others
+    with pytest.raises(ValueError, match="group_facing needs group_center"):
+        cast_rays_batch(*rays, group_facing=facing, half_width=half_width)
+
+
 @pytest.mark.parametrize("backend", ["numpy", "numba"])
 def test_padded_geometry_is_ignored(backend: str) -> None:
     # Env 1 has no circles; its padding row (a zero-radius circle at the origin) must not stop a ray from (0, 0).

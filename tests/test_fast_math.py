@@ -160,3 +160,16 @@ def test_compiled_and_plain_functions_agree_bitwise() -> None:
         np.testing.assert_array_equal(_unary(name, x, True), _unary(name, x, False))
     np.testing.assert_array_equal(np.stack(_sin_cos(x, True)), np.stack(_sin_cos(x, False)))
     np.testing.assert_array_equal(_atan2(x[::-1].copy(), x, True), _atan2(x[::-1].copy(), x, False))
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_pairwise_sum_is_numpys_sum_bit_for_bit(compiled: bool) -> None:
+    if compiled and not kernels.AVAILABLE:
+        pytest.skip("numba is not installed")
+    pairwise_sum = fast_math.pairwise_sum if compiled else fast_math.python_versions["pairwise_sum"]
+    rng = np.random.default_rng(4)
+    lengths = [*range(0, 300), 511, 512, 1000, 1024, 1025, 4096, 10007]
+    for count in lengths:
+        values = rng.standard_normal(count + 5) * 10.0 ** rng.uniform(-8, 8, count + 5)  # rounding in every addition
+        for first in (0, 3):
+            assert pairwise_sum(values, first, count) == values[first : first + count].sum(), (count, first)

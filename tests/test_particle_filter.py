@@ -67,6 +67,19 @@ def test_ess_formula_of_eq_2_3_on_hand_cases() -> None:
     assert effective_sample_size(np.array([0.5, 0.5, 0, 0])) == pytest.approx(2.0)
 
 
+@pytest.mark.parametrize("shape", [(3, 1024), (192, 256), (5, 7), (2, 129), (4, 4096), (6, 1000)])
+def test_the_compiled_ess_is_numpys_expression_bit_for_bit(shape: tuple[int, int]) -> None:
+    # The resampling decision can sit on tempering's bound to the last bit: the compiled rows loop must give
+    # the numpy expression's numbers (M / (1 + mean((M w - 1)^2)), numpy's pairwise sums), not close ones.
+    rng = np.random.default_rng(shape[1])
+    weights = np.exp(3.0 * rng.standard_normal(shape))
+    weights /= weights.sum(axis=1, keepdims=True)
+    m = shape[1]
+    expected = m / (1.0 + np.mean(np.square(weights * m - 1.0), axis=1))
+    assert np.array_equal(effective_sample_size(weights), expected)
+    assert np.array_equal(effective_sample_size(weights[0]), expected[0])  # 1-d: the numpy path
+
+
 @given(arrays(np.float64, 50, elements=st.floats(0.0, 1.0)).filter(lambda w: w.sum() > 1e-6))
 def test_ess_equals_inverse_sum_of_squares_and_is_bounded(raw: np.ndarray) -> None:
     w = raw / raw.sum()

@@ -142,8 +142,68 @@ def wrap(angle: float) -> float:
     return _PI - folded
 
 
+def _block_sum(values: np.ndarray, first: int, count: int) -> float:
+    # NumPy's sum of a run of at most 128 values: under 8 one after another, else in eight interleaved lanes
+    # added up as ((0+1)+(2+3))+((4+5)+(6+7)), then the remainder.
+    if count < 8:
+        total = 0.0
+        for i in range(first, first + count):
+            total += values[i]
+        return total
+    r0, r1, r2, r3 = values[first], values[first + 1], values[first + 2], values[first + 3]
+    r4, r5, r6, r7 = values[first + 4], values[first + 5], values[first + 6], values[first + 7]
+    whole = first + count - count % 8
+    for i in range(first + 8, whole, 8):
+        r0, r1, r2, r3 = r0 + values[i], r1 + values[i + 1], r2 + values[i + 2], r3 + values[i + 3]
+        r4, r5, r6, r7 = r4 + values[i + 4], r5 + values[i + 5], r6 + values[i + 6], r7 + values[i + 7]
+    total = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    for i in range(whole, first + count):
+        total += values[i]
+    return total
+
+
+def _split(count: int) -> int:
+    # Where NumPy splits a longer run: half its length, rounded down to a multiple of 8.
+    half = count // 2
+    return half - half % 8
+
+
+def pairwise_sum(values: np.ndarray, first: int, count: int) -> float:
+    """``values[first : first + count].sum()`` to NumPy's bit: its own order of additions for a contiguous float64 run.
+
+    NumPy sums runs of up to 128 values directly (:func:`_block_sum`) and splits longer ones in two
+    (:func:`_split`), summing each half so and adding the two. A compiled loop that calls this (no fast-math
+    flags) gives the numbers of the NumPy expression it replaces (``np.sum``, ``np.mean`` along a contiguous
+    row), not merely close ones. The halves are walked with an explicit stack: numba cannot cache a recursive
+    function.
+    """
+    if count <= 128:
+        return _block_sum(values, first, count)
+    starts, sizes = np.empty(64, dtype=np.int64), np.empty(64, dtype=np.int64)
+    lefts, left_done = np.empty(64), np.zeros(64, dtype=np.bool_)
+    depth = 0
+    starts[0], sizes[0] = first, count
+    while True:
+        while sizes[depth] > 128:  # down the left halves
+            left_done[depth] = False
+            starts[depth + 1], sizes[depth + 1] = starts[depth], _split(sizes[depth])
+            depth += 1
+        value = _block_sum(values, starts[depth], sizes[depth])
+        while True:  # up, until a node whose right half is still to sum
+            depth -= 1
+            if depth < 0:
+                return value
+            if not left_done[depth]:
+                lefts[depth], left_done[depth] = value, True
+                half = _split(sizes[depth])
+                starts[depth + 1], sizes[depth + 1] = starts[depth] + half, sizes[depth] - half
+                depth += 1
+                break
+            value = lefts[depth] + value
+
+
 # The plain functions, for the tests' comparison without the compiler.
-python_versions = {"sin_cos": sin_cos, "tan": tan, "atan2": atan2, "exp": exp, "wrap": wrap}
+python_versions = {"sin_cos": sin_cos, "tan": tan, "atan2": atan2, "exp": exp, "wrap": wrap, "pairwise_sum": pairwise_sum}
 
 if NUMBA_AVAILABLE:
     import numba
@@ -168,3 +228,6 @@ if NUMBA_AVAILABLE:
     atan2 = numba.njit(cache=True, inline="always", error_model="numpy")(atan2)
     exp = numba.njit(cache=True, inline="always")(exp)
     wrap = numba.njit(cache=True, inline="always")(wrap)
+    _block_sum = numba.njit(cache=True, inline="always")(_block_sum)
+    _split = numba.njit(cache=True, inline="always")(_split)
+    pairwise_sum = numba.njit(cache=True)(pairwise_sum)

@@ -118,8 +118,8 @@ def innovation_moments(
 
 
 def _moments(residuals: np.ndarray, weights: np.ndarray, mean: np.ndarray, covariance: np.ndarray) -> None:
-    # The weighted mean (size,) and covariance (size, size) of residuals (size, M), each sum over the particles in
-    # order: two passes (the mean, then centred products) keep the covariance accurate.
+    # The weighted mean (size,) and covariance (size, size) of residuals (size, M): two passes (the mean, then
+    # centred products) keep the covariance accurate. Compiled with reassociation (see _SUMS).
     size, n_particles = residuals.shape
     for a in range(size):
         total = 0.0
@@ -140,7 +140,7 @@ def _moments(residuals: np.ndarray, weights: np.ndarray, mean: np.ndarray, covar
 
 def _moments_of_two(residuals: np.ndarray, weights: np.ndarray, mean: np.ndarray, covariance: np.ndarray) -> None:
     # _moments of one sighting's (range, bearing): every sum in one loop, so their chains of additions overlap
-    # instead of waiting on each other; each sum keeps its order, so the numbers are _moments' to the bit.
+    # instead of waiting on each other.
     r0, r1 = residuals[0], residuals[1]
     m0 = m1 = 0.0
     for m in range(r0.shape[0]):
@@ -276,9 +276,14 @@ if kernels.AVAILABLE:
     import numba
 
     # error_model="numpy": a division is free of side effects, so the particle loops vectorize (see kernels).
-    _moments = numba.njit(cache=True, inline="always", error_model="numpy")(_moments)
-    _moments_of_two = numba.njit(cache=True, inline="always", error_model="numpy")(_moments_of_two)
-    _moments_of_four = numba.njit(cache=True, inline="always", error_model="numpy")(_moments_of_four)
+    # The moments' sums may be reassociated, so they vectorize too (a third of the test's time at 1024 particles):
+    # the NIS then depends on the vector width in its last bits, and it only meets a chi-square quantile, so no
+    # decision moves (the trajectories' bits did not). Not inlined: the flags stay on the sums, off fast_math's
+    # ordered polynomials in the caller.
+    _SUMS = {"reassoc", "contract"}
+    _moments = numba.njit(cache=True, error_model="numpy", fastmath=_SUMS)(_moments)
+    _moments_of_two = numba.njit(cache=True, error_model="numpy", fastmath=_SUMS)(_moments_of_two)
+    _moments_of_four = numba.njit(cache=True, error_model="numpy", fastmath=_SUMS)(_moments_of_four)
     _nis_kernel = numba.njit(cache=True, error_model="numpy")(_innovation_nis_loops)
     _nis_rows_kernel = numba.njit(cache=True, error_model="numpy")(_innovation_nis_rows)
     _fold_failures_kernel = numba.njit(cache=True)(_fold_failures)

@@ -39,6 +39,8 @@ def cast_rays_kernel(
     group_center: np.ndarray,
     group_reach: np.ndarray,
     cull: bool,
+    group_facing: np.ndarray,
+    half_width: float,
     out: np.ndarray,
 ) -> None:
     # Same geometry as the numpy path of cast_rays: first hit along each ray, or its max range.
@@ -50,6 +52,9 @@ def cast_rays_kernel(
     # than the group's reach from its centre are dropped: a ray's hit distance t is at least the
     # distance from its origin to the shape, so a dropped shape could never be the nearest hit
     # and the result is exactly the full scan's.
+    # With a sector (group_facing given, half_width < pi/2: then the wedge is the meet of two half-planes) a shape
+    # wholly outside one of the half-planes bounding the rays' directions is dropped as well, by the same argument.
+    sector = cull and group_facing.shape[0] == n_groups and half_width < 0.5 * math.pi
     seg_list = np.empty((n_groups, segments.shape[1]), dtype=np.int64)
     circ_list = np.empty((n_groups, circles.shape[1]), dtype=np.int64)
     n_seg_list = np.zeros(n_groups, dtype=np.int64)
@@ -58,6 +63,12 @@ def cast_rays_kernel(
         e = group_env[g]
         px, py = group_center[g, 0], group_center[g, 1]
         limit = group_reach[g] + 1e-6
+        # The sector's bounding directions: right (facing - half_width) and left; a point q (from the centre) lies
+        # inside both half-planes when right x q >= 0 >= left x q.
+        rx = ry = lx = ly = 0.0
+        if sector:
+            rx, ry = math.cos(group_facing[g] - half_width), math.sin(group_facing[g] - half_width)
+            lx, ly = math.cos(group_facing[g] + half_width), math.sin(group_facing[g] + half_width)
         count = 0
         for k in range(n_segments[e]):
             if not segment_mask[g, k]:
@@ -70,6 +81,13 @@ def cast_rays_kernel(
                 along = min(max(along, 0.0), 1.0)
                 if math.hypot(px - x0 - along * ex, py - y0 - along * ey) > limit:
                     continue
+            if sector:
+                ax, ay = segments[e, k, 0] - px, segments[e, k, 1] - py
+                bx, by = segments[e, k, 2] - px, segments[e, k, 3] - py
+                if rx * ay - ry * ax < -1e-6 and rx * by - ry * bx < -1e-6:
+                    continue
+                if lx * ay - ly * ax > 1e-6 and lx * by - ly * bx > 1e-6:
+                    continue
             seg_list[g, count] = k
             count += 1
         n_seg_list[g] = count
@@ -77,6 +95,10 @@ def cast_rays_kernel(
         for k in range(n_circles[e]):
             if cull and math.hypot(circles[e, k, 0] - px, circles[e, k, 1] - py) - circles[e, k, 2] > limit:
                 continue
+            if sector:
+                cx, cy, clear = circles[e, k, 0] - px, circles[e, k, 1] - py, circles[e, k, 2] + 1e-6
+                if rx * cy - ry * cx < -clear or lx * cy - ly * cx > clear:
+                    continue
             circ_list[g, count] = k
             count += 1
         n_circ_list[g] = count

@@ -12,6 +12,7 @@ thread count; the single-scene numba path is the batch kernel with E = 1.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -88,6 +89,8 @@ def cast_rays_batch(
     ray_group: NDArray[np.int64] | None = None,
     group_center: FloatArray | None = None,
     group_reach: FloatArray | float | None = None,
+    group_facing: FloatArray | None = None,
+    half_width: float = math.pi,
     backend: str = "numba",
     parallel: bool | None = None,
 ) -> FloatArray:
@@ -110,6 +113,9 @@ def cast_rays_batch(
         ray_group: ``(T,)`` group of each ray (required with a mask).
         group_center: ``(G, 2)`` [m], a point every ray of the group starts within reach of.
         group_reach: ``(G,)`` [m], bounds every ray's ``max_range`` plus its origin's distance to the centre.
+        group_facing: ``(G,)`` [rad], with ``half_width`` [rad] below pi / 2 and the culling: every ray of group g
+            starts at its centre and points within ``half_width`` of ``group_facing[g]`` (a laser's sector), so
+            shapes outside that wedge are dropped too (the same result again). None: no sector.
         backend: ``"numba"`` (one kernel call) or ``"numpy"`` (the reference, env by env, no culling).
         parallel: thread over groups and rays (``numba.prange``); None: when there are at
             least ``PARALLEL_MIN_RAYS`` rays and numba has more than one thread.
@@ -141,6 +147,11 @@ def cast_rays_batch(
     if group_center is None or group_reach is None:
         group_center = np.zeros((len(segment_mask), 2))
         group_reach = np.zeros(len(segment_mask))
+    if group_facing is None:
+        group_facing = np.zeros(0)
+    elif np.shape(group_facing) != (len(segment_mask),) or not cull:
+        raise ValueError(f"group_facing needs group_center and group_reach and shape ({len(segment_mask)},), "
+                         f"got {np.shape(group_facing)}")
     if parallel is None:
         parallel = n_rays >= PARALLEL_MIN_RAYS and get_num_threads() > 1
     out = np.empty(n_rays)
@@ -159,6 +170,8 @@ def cast_rays_batch(
         _contiguous(group_center, np.float64),
         _per_item(group_reach, len(segment_mask), "group_reach"),
         cull,
+        _contiguous(group_facing, np.float64),
+        float(half_width),
         out,
     )
     return out

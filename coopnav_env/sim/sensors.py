@@ -14,6 +14,7 @@ batch of one.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -106,14 +107,17 @@ class BatchLaserScanner:
             [np.vstack([w.obstacle_circles, w.beacon_circle]) for w in world.worlds],
             lead_segments=4 * n_robots,
         )
-        # One ray group per robot of each env: its rays start at the robot's centre, ignore
-        # its own box and can only hit what lies within range_max_m of that centre.
+        # One ray group per sector of each robot of each env (front, then rear; one for a full circle):
+        # its rays start at the robot's centre, ignore its own box and can only hit what lies within
+        # range_max_m of that centre, inside the sector's wedge.
+        self._sectors = 1 if self.config.full_circle else 2
         segment_owner = np.full(self.geometry.segments.shape[1], -1)
         segment_owner[: 4 * n_robots] = np.repeat(np.arange(n_robots), 4)
         own = np.arange(n_robots)[:, None] != segment_owner[None, :]
-        self._segment_mask = np.tile(own, (n_envs, 1))
+        self._segment_mask = np.tile(np.repeat(own, self._sectors, axis=0), (n_envs, 1))
         self._ray_env = np.repeat(np.arange(n_envs), n_robots * n_rays)
-        self._ray_group = np.repeat(np.arange(n_envs * n_robots), n_rays)
+        self._ray_group = np.repeat(np.arange(n_envs * n_robots * self._sectors), n_rays // self._sectors)
+        self._sector_facing = np.array([0.0, np.pi])[: self._sectors]  # laser_ray_angles' front and rear
 
     def true_ranges(self, poses: FloatArray) -> FloatArray:
         """Noise-free ranges ``(E, N, n_rays)`` [m] from the robot centres at ``poses (E, N, 3)``."""
@@ -133,8 +137,10 @@ class BatchLaserScanner:
             self.geometry,
             self._segment_mask,
             self._ray_group,
-            group_center=poses[..., :2].reshape(-1, 2),
+            group_center=np.repeat(poses[..., :2].reshape(-1, 2), self._sectors, axis=0),
             group_reach=self.config.range_max_m,
+            group_facing=(poses[..., 2:3] + self._sector_facing).reshape(-1),
+            half_width=math.pi if self.config.full_circle else self.config.sector_half_width_rad,
             backend=self.backend,
         )
         return ranges.reshape(n_envs, n_robots, n_rays)
