@@ -381,3 +381,46 @@ def test_shrinkage_in_the_kernel_equals_the_numpy_jitter_and_the_default_is_with
     difference = results[0] - results[1]
     difference[..., 2] = wrap_angle(difference[..., 2])
     np.testing.assert_allclose(difference, 0.0, atol=1e-12)
+
+
+@pytest.mark.skipif(not kernels.AVAILABLE, reason="the compiled jitter needs numba")
+@pytest.mark.parametrize("shrink", [1.0, 0.93])
+@pytest.mark.parametrize("n_particles", [300, 1024])
+def test_the_compiled_constant_jitter_is_the_numpy_expression_bit_for_bit(shrink: float, n_particles: int) -> None:
+    from coopnav_env.filter.particle_filter import jitter_particle_constants
+
+    rng = np.random.default_rng(n_particles)
+    constants = 1.0 + 0.05 * rng.standard_normal((5, n_particles))
+    constants[3] = 1.02  # a collapsed row: the floor of a tenth of the prior std takes over
+    rows, prior_std = np.array([0, 3, 4]), np.array([0.05, 0.04, 0.2])
+    draws = rng.standard_normal((3, n_particles))
+    chosen = constants[rows]  # the numpy expression, operation by operation
+    spread = np.maximum(chosen.std(axis=1, keepdims=True), 0.1 * prior_std[:, None])
+    bandwidth = 0.4 * regularization_bandwidth(n_particles)
+    if shrink < 1.0:
+        centre = chosen.mean(axis=1, keepdims=True)
+        chosen = centre + shrink * (chosen - centre)
+    expected = constants.copy()
+    expected[rows] = chosen + bandwidth * spread * draws
+    jitter_particle_constants(constants, rows, 0.4, prior_std, draws, shrink)
+    assert np.array_equal(constants, expected)
+
+
+@pytest.mark.skipif(not kernels.AVAILABLE, reason="the compiled resampling needs numba")
+def test_finishing_a_resampling_is_the_numpy_steps_bit_for_bit() -> None:
+    rng = np.random.default_rng(8)
+    n_rows, m = 4, 512
+    particles, speed_scale = rng.standard_normal((n_rows, m, 3)), 1.0 + 0.1 * rng.standard_normal((n_rows, m))
+    log_weights = np.log(rng.dirichlet(np.ones(m), n_rows))
+    weights, ess = np.exp(log_weights), effective_sample_size(np.exp(log_weights))
+    rows, indexes = np.array([1, 3]), rng.integers(0, m, (2, m))
+    expected = [array.copy() for array in (particles, speed_scale, log_weights, weights, ess)]
+    expected[0][rows] = np.take_along_axis(particles[rows], indexes[..., None], axis=1)
+    expected[1][rows] = np.take_along_axis(speed_scale[rows], indexes, axis=1)
+    expected[2][rows] = -np.log(m)
+    expected[3][rows] = np.exp(expected[2][rows])
+    expected[4][rows] = effective_sample_size(expected[3][rows])
+    log_uniform, uniform, _, _ = ParticleFilter(n_rows, m, np.random.default_rng(0)).roughening(0.0, np.zeros(3))
+    resample_kernels.finish_resampling(particles, log_weights, weights, ess, speed_scale, rows, indexes, log_uniform, uniform)
+    for got, want in zip((particles, speed_scale, log_weights, weights, ess), expected, strict=True):
+        assert np.array_equal(got, want)

@@ -341,24 +341,22 @@ class FilterBank:
         self.weights_after_update = (weights, ess)
         if len(chosen) == 0:
             return [None] * len(filters)
-        env_of = chosen // self.n_filters
-        envs, firsts = np.unique(env_of, return_index=True)
-        bounds = np.append(firsts, len(chosen))
+        env_of = chosen // self.n_filters  # sorted, as chosen
+        firsts = np.flatnonzero(env_of[1:] != env_of[:-1]) + 1
+        envs, bounds = env_of[np.append(0, firsts)], np.concatenate(([0], firsts, [len(chosen)]))
         offsets = np.empty(len(chosen))  # env e's draws of rng.random((k, 1)) for its k rows, in one call
         handles = self._handles(filters)[envs]
         resample_kernels.fill_uniform_blocks(handles, bounds, offsets)
         indexes = np.empty((len(chosen), n_particles), dtype=np.int64)
         resample_kernels.systematic_resample_rows(weights[chosen], offsets, indexes)  # the update's weights
-        resample_kernels.gather_rows(self.particles, chosen, indexes)
-        self.log_weights[chosen] = -np.log(n_particles)
-        # The resampled rows' weights and ESS afresh (elementwise exp and a per-row mean: each row's values are
-        # those of the whole array's, so estimate's numbers do not change).
-        weights[chosen] = np.exp(self.log_weights[chosen])
-        ess[chosen] = effective_sample_size(weights[chosen])
-        followed = [None] * len(filters)
+        # The resampled rows' particles and speed scales gathered, their weights and ESS afresh: 1/M as the
+        # elementwise np.exp gives it and the ESS of equal weights, so estimate's numbers do not change.
         scaled = self._scaled(filters)
-        if scaled:  # a gather: one call for all rows
-            self.speed_scale[chosen] = np.take_along_axis(self.speed_scale[chosen], indexes, axis=1)
+        log_uniform, uniform, factor, min_var = filters[0].roughening(roughening_scale, min_std)
+        resample_kernels.finish_resampling(self.particles, self.log_weights, weights, ess,
+                                           self.speed_scale if scaled else _NO_ROWS, chosen, indexes, log_uniform,
+                                           uniform)  # fmt: skip
+        followed = [None] * len(filters)
         for i, e in enumerate(envs.tolist()):
             part = slice(bounds[i], bounds[i + 1])
             own_rows, own_indexes = chosen[part] - e * self.n_filters, indexes[part]
@@ -382,7 +380,6 @@ class FilterBank:
                 part = slice(bounds[i], bounds[i + 1])
                 resample_kernels.standard_normal(filters[e].rng, draws[part])
                 filters[e].roughen_speed_scale(chosen[part] - e * self.n_filters, roughening_scale)
-        _, uniform, factor, min_var = filters[0].roughening(roughening_scale, min_std)
         shrink = _shared([pf.roughening_shrink(roughening_scale) for pf in filters], "shrink their roughening", 1.0)
         resample_kernels.roughen_rows(self.particles, chosen, draws.reshape(len(chosen), -1), factor, min_var, uniform, shrink)
         if scaled:
@@ -392,6 +389,9 @@ class FilterBank:
             if filters[e].steering_offset is not None:
                 filters[e].roughen_steering_offset(chosen[bounds[i] : bounds[i + 1]] - e * self.n_filters, roughening_scale)
         return followed
+
+
+_NO_ROWS = np.zeros((0, 0))  # finish_resampling's speed scales where the filters have none
 
 
 def _shared(values: Sequence[float], what: str, default: float) -> float:

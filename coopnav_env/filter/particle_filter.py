@@ -11,6 +11,7 @@ Resamplers: :mod:`coopnav_env.filter.resampling`.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -61,6 +62,17 @@ def weighted_pose_mean(
     # Same sum as einsum("bm,bmi,bmj->bij"), as one batched matmul: several times faster.
     covariance = np.matmul(np.swapaxes(w[..., None] * residual, -1, -2), residual)
     return mean, covariance
+
+
+@functools.lru_cache(maxsize=64)
+def _roughening_constants(n_particles: int, scale: float, min_std: tuple[float, ...]) -> tuple[float, float, float, FloatArray]:
+    # ParticleFilter.roughening's constants, computed once per setting (read-only).
+    log_uniform = -np.log(n_particles)
+    uniform = float(np.exp(np.full(1, log_uniform))[0])  # 1/M as the weights' np.exp gives it
+    factor = scale * regularization_bandwidth(n_particles) if scale > 0 else 0.0
+    min_var = np.asarray(min_std, dtype=np.float64) ** 2
+    min_var.setflags(write=False)
+    return float(log_uniform), uniform, factor, min_var
 
 
 def regularization_bandwidth(n_particles: int, dimension: int = 3) -> float:
@@ -128,9 +140,14 @@ def jitter_particle_constants(
     (:meth:`ParticleFilter.roughen_speed_scale`, :meth:`ParticleFilter.roughen_steering_offset`); with
     ``shrink`` < 1 the constants first move towards their row's mean by that factor, as the poses do.
     """
+    bandwidth = scale * regularization_bandwidth(constants.shape[1])
+    if kernels.AVAILABLE and constants.dtype == np.float64 and constants.flags.c_contiguous:  # one pass, same bits
+        resample_kernels.jitter_constant_rows(constants, np.asarray(rows, dtype=np.int64), bandwidth,
+                                              np.ascontiguousarray(prior_std, dtype=np.float64),
+                                              np.ascontiguousarray(draws, dtype=np.float64), float(shrink))  # fmt: skip
+        return
     chosen = constants[rows]
     spread = np.maximum(chosen.std(axis=1, keepdims=True), 0.1 * prior_std[:, None])
-    bandwidth = scale * regularization_bandwidth(constants.shape[1])
     if shrink < 1.0:
         centre = chosen.mean(axis=1, keepdims=True)
         chosen = centre + shrink * (chosen - centre)
@@ -490,10 +507,7 @@ class ParticleFilter:
     def roughening(self, scale: float, min_std: FloatArray) -> tuple[float, float, float, FloatArray]:
         """:func:`resample_kernels.resample_roughen`'s constants: ``log 1/M``, ``1/M``, ``scale * h`` (0: none),
         ``min_std**2``."""
-        log_uniform = -np.log(self.n_particles)
-        uniform = float(np.exp(np.full(1, log_uniform))[0])  # 1/M as the weights' np.exp gives it
-        factor = scale * regularization_bandwidth(self.n_particles) if scale > 0 else 0.0
-        return float(log_uniform), uniform, factor, np.asarray(min_std, dtype=np.float64) ** 2
+        return _roughening_constants(self.n_particles, float(scale), tuple(np.asarray(min_std, dtype=np.float64).tolist()))
 
     def roughening_shrink(self, scale: float) -> float:
         """Liu and West's shrinkage factor ``a = sqrt(1 - (scale h)^2)`` of a roughening at ``scale`` (1: none).

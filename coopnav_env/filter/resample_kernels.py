@@ -14,7 +14,9 @@ from typing import Any
 
 import numpy as np
 
+from coopnav_env.filter import fast_math
 from coopnav_env.filter.kernels import AVAILABLE, _pose_mean_row, _wrap
+from coopnav_env.filter.resampling import _ess_rows_kernel
 
 if AVAILABLE:
     import numba
@@ -122,6 +124,57 @@ def _gather_rows(particles: np.ndarray, rows: np.ndarray, indexes: np.ndarray) -
             buffer[m, 1] = particles[b, source, 1]
             buffer[m, 2] = particles[b, source, 2]
         particles[b, :, :] = buffer
+
+
+def _finish_resampling(
+    particles: np.ndarray, log_weights: np.ndarray, weights: np.ndarray, ess: np.ndarray, speed_scale: np.ndarray,
+    rows: np.ndarray, indexes: np.ndarray, log_uniform: float, uniform: float,
+) -> None:
+    # After the resampling indexes of rows (R,): their particles and (speed_scale of zero rows: none) speed scales
+    # gathered, their log weights log_uniform, weights uniform (1/M as np.exp gives it) and ESS that of equal weights.
+    gather_rows(particles, rows, indexes)
+    n_particles = particles.shape[1]
+    if speed_scale.shape[0] > 0:
+        buffer = np.empty(n_particles)
+        for r in range(rows.shape[0]):
+            b = rows[r]
+            for m in range(n_particles):
+                buffer[m] = speed_scale[b, indexes[r, m]]
+            speed_scale[b, :] = buffer
+    for r in range(rows.shape[0]):
+        log_weights[rows[r], :] = log_uniform
+        weights[rows[r], :] = uniform
+    if rows.shape[0] > 0:
+        equal = np.empty(1)
+        _ess_rows_kernel(weights[rows[0] : rows[0] + 1], equal)
+        for r in range(rows.shape[0]):
+            ess[rows[r]] = equal[0]
+
+
+def _jitter_constant_rows(
+    constants: np.ndarray, rows: np.ndarray, bandwidth: float, prior_std: np.ndarray, draws: np.ndarray, shrink: float
+) -> None:
+    # particle_filter.jitter_particle_constants' numpy expression row by row, each operation as NumPy does it (the
+    # mean and the variance by its pairwise sums, the product bandwidth * spread first, no fused multiply-add):
+    # the same bits.
+    n_particles = constants.shape[1]
+    row, squares = np.empty(n_particles), np.empty(n_particles)
+    for r in range(rows.shape[0]):
+        b = rows[r]
+        for m in range(n_particles):
+            row[m] = constants[b, m]
+        mean = fast_math.pairwise_sum(row, 0, n_particles) / n_particles
+        for m in range(n_particles):
+            offset = row[m] - mean
+            squares[m] = offset * offset
+        std = math.sqrt(fast_math.pairwise_sum(squares, 0, n_particles) / n_particles)
+        floor = 0.1 * prior_std[r]
+        spread = std if (std >= floor or std != std) else floor  # np.maximum (a NaN wins)
+        spread = floor if floor != floor else spread
+        scaled = bandwidth * spread
+        for m in range(n_particles):
+            value = mean + shrink * (row[m] - mean) if shrink < 1.0 else row[m]
+            constants[b, m] = value + scaled * draws[r, m]
 
 
 def _fill_standard_normal(rng: np.random.Generator, flat: np.ndarray) -> None:
@@ -405,6 +458,8 @@ if AVAILABLE:
     fill_uniform_blocks_kernel = numba.njit(cache=True)(_fill_uniform_blocks)
     systematic_resample_rows = numba.njit(cache=True)(_systematic_resample_rows)
     gather_rows = numba.njit(cache=True)(_gather_rows)
+    finish_resampling = numba.njit(cache=True)(_finish_resampling)
+    jitter_constant_rows = numba.njit(cache=True)(_jitter_constant_rows)
     _roughen_row = numba.njit(cache=True, error_model="numpy")(_roughen_row)
     resample_roughen = numba.njit(cache=True, error_model="numpy")(_resample_roughen)  # as its inlined kernels
     roughen_rows = numba.njit(cache=True, error_model="numpy")(_roughen_rows)
@@ -412,6 +467,8 @@ if AVAILABLE:
 else:  # pragma: no cover
     systematic_resample_rows = _systematic_resample_rows  # type: ignore[assignment]
     gather_rows = _gather_rows  # type: ignore[assignment]
+    finish_resampling = _finish_resampling  # type: ignore[assignment]
+    jitter_constant_rows = _jitter_constant_rows  # type: ignore[assignment]
     resample_roughen = _resample_roughen  # type: ignore[assignment]
     roughen_rows = _roughen_rows  # type: ignore[assignment]
     fill_standard_normal = _fill_standard_normal  # type: ignore[assignment]
