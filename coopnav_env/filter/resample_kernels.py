@@ -16,7 +16,6 @@ import numpy as np
 
 from coopnav_env.filter import fast_math
 from coopnav_env.filter.kernels import AVAILABLE, _pose_mean_row, _wrap
-from coopnav_env.filter.resampling import _ess_rows_kernel
 
 if AVAILABLE:
     import numba
@@ -126,6 +125,19 @@ def _gather_rows(particles: np.ndarray, rows: np.ndarray, indexes: np.ndarray) -
         particles[b, :, :] = buffer
 
 
+def _ess_rows(weights: np.ndarray, ess: np.ndarray) -> None:
+    # resampling.effective_sample_size's expression per row, each operation as NumPy does it (a product, a
+    # difference, a square, then its pairwise sum): the same bits. The resampling decision sits on ties with
+    # tempering's bound (both 0.5 M by default), so an ESS that is only close would move trajectories.
+    n_rows, m = weights.shape
+    squares = np.empty(m)
+    for r in range(n_rows):
+        for i in range(m):
+            spread = weights[r, i] * m - 1.0
+            squares[i] = spread * spread
+        ess[r] = m / (1.0 + fast_math.pairwise_sum(squares, 0, m) / m)
+
+
 def _finish_resampling(
     particles: np.ndarray, log_weights: np.ndarray, weights: np.ndarray, ess: np.ndarray, speed_scale: np.ndarray,
     rows: np.ndarray, indexes: np.ndarray, log_uniform: float, uniform: float,
@@ -146,7 +158,7 @@ def _finish_resampling(
         weights[rows[r], :] = uniform
     if rows.shape[0] > 0:
         equal = np.empty(1)
-        _ess_rows_kernel(weights[rows[0] : rows[0] + 1], equal)
+        ess_rows(weights[rows[0] : rows[0] + 1], equal)
         for r in range(rows.shape[0]):
             ess[rows[r]] = equal[0]
 
@@ -458,6 +470,7 @@ if AVAILABLE:
     fill_uniform_blocks_kernel = numba.njit(cache=True)(_fill_uniform_blocks)
     systematic_resample_rows = numba.njit(cache=True)(_systematic_resample_rows)
     gather_rows = numba.njit(cache=True)(_gather_rows)
+    ess_rows = numba.njit(cache=True)(_ess_rows)
     finish_resampling = numba.njit(cache=True)(_finish_resampling)
     jitter_constant_rows = numba.njit(cache=True)(_jitter_constant_rows)
     _roughen_row = numba.njit(cache=True, error_model="numpy")(_roughen_row)
@@ -467,6 +480,7 @@ if AVAILABLE:
 else:  # pragma: no cover
     systematic_resample_rows = _systematic_resample_rows  # type: ignore[assignment]
     gather_rows = _gather_rows  # type: ignore[assignment]
+    ess_rows = _ess_rows  # type: ignore[assignment]
     finish_resampling = _finish_resampling  # type: ignore[assignment]
     jitter_constant_rows = _jitter_constant_rows  # type: ignore[assignment]
     resample_roughen = _resample_roughen  # type: ignore[assignment]

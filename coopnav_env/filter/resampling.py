@@ -7,13 +7,11 @@ Normalized log weights and the effective sample size that decides when to resamp
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from coopnav_env.backend import NUMBA_AVAILABLE
-from coopnav_env.filter import fast_math
+from coopnav_env.filter import resample_kernels
 from coopnav_env.filter.kinematics import FloatArray
 
 IntArray = NDArray[np.int64]
@@ -79,9 +77,9 @@ def effective_sample_size(weights: FloatArray) -> FloatArray:
     when one particle carries all the weight.
     """
     weights = np.asarray(weights, dtype=np.float64)
-    if NUMBA_AVAILABLE and weights.ndim == 2 and weights.shape[1] > 0:  # one pass, no (B, M) temporaries
+    if resample_kernels.AVAILABLE and weights.ndim == 2 and weights.shape[1] > 0:  # one pass, no (B, M) temporaries
         ess = np.empty(weights.shape[0])
-        _ess_rows_kernel(np.ascontiguousarray(weights), ess)
+        resample_kernels.ess_rows(np.ascontiguousarray(weights), ess)
         return ess
     m = weights.shape[-1]
     spread = np.multiply(weights, m)  # (m w - 1)^2 in one buffer: the same operations as the expression
@@ -89,26 +87,6 @@ def effective_sample_size(weights: FloatArray) -> FloatArray:
     np.square(spread, out=spread)
     cv2 = np.mean(spread, axis=-1)
     return m / (1.0 + cv2)
-
-
-def _ess_rows(weights: np.ndarray, ess: np.ndarray) -> None:
-    # effective_sample_size's expression per row, each operation as NumPy does it (a product, a difference, a
-    # square, then its pairwise sum): the same bits. The resampling decision sits on ties with tempering's bound
-    # (both 0.5 M by default), so an ESS that is only close would move trajectories.
-    n_rows, m = weights.shape
-    squares = np.empty(m)
-    for r in range(n_rows):
-        for i in range(m):
-            spread = weights[r, i] * m - 1.0
-            squares[i] = spread * spread
-        ess[r] = m / (1.0 + fast_math.pairwise_sum(squares, 0, m) / m)
-
-
-_ess_rows_kernel: Any = _ess_rows
-if NUMBA_AVAILABLE:
-    import numba
-
-    _ess_rows_kernel = numba.njit(cache=True)(_ess_rows)
 
 
 def normalize_log_weights(log_weights: FloatArray) -> FloatArray:
