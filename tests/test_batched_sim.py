@@ -146,6 +146,31 @@ def test_sector_culling_changes_no_range(half_width: float) -> None:
         cast_rays_batch(*rays, group_facing=facing, half_width=half_width)
 
 
+@pytest.mark.skipif(not NUMBA_AVAILABLE, reason="the compiled physics loop needs numba")
+def test_the_compiled_physics_loop_is_the_python_loop_bit_for_bit(monkeypatch: pytest.MonkeyPatch) -> None:
+    from coopnav_env.sim import bodies
+
+    config = build_config(**CROWDED)
+
+    def drive(compiled: bool) -> tuple[np.ndarray, np.ndarray]:
+        if not compiled:
+            monkeypatch.setattr(bodies, "advance_spaces", None)
+            monkeypatch.setattr(bodies, "read_spaces", None)
+        batch = BatchWorld.build(config, default_start_poses(config), [np.random.default_rng([5, e]) for e in range(6)])
+        rng = np.random.default_rng(1)
+        trail = []
+        for _ in range(120):  # fast enough to crash into walls, obstacles and each other
+            batch.advance(rng.uniform(-2.0, 3.0, (6, 4)), rng.uniform(-0.6, 0.6, (6, 4)), config.dt_s)
+            trail.append(batch.robot_poses())
+        monkeypatch.undo()
+        return np.array(trail), batch.collisions()
+
+    compiled, python = drive(True), drive(False)
+    np.testing.assert_array_equal(compiled[0], python[0])
+    np.testing.assert_array_equal(compiled[1], python[1])
+    assert compiled[1].sum() > 0  # the contacts were part of it
+
+
 @pytest.mark.parametrize("backend", ["numpy", "numba"])
 def test_padded_geometry_is_ignored(backend: str) -> None:
     # Env 1 has no circles; its padding row (a zero-radius circle at the origin) must not stop a ray from (0, 0).

@@ -11,12 +11,18 @@ on every call, which cost as much as the attribute writes they replace (4.6 us
 against 5.6 us per substep of three robots); here the struct is built once and
 the same native iterators are called directly (1.9 us). The record array is a
 numpy view on pymunk's own buffer, rebuilt if pymunk ever moves that buffer.
+
+With numba, :func:`advance_spaces` and :func:`read_spaces` run a batch's whole substep loop and
+pose read in one compiled call each: the same native functions (``cpSpaceEachBody`` with the
+batched iterators, ``cpSpaceStep``), called through their addresses in the same order, so the
+bodies move to the same bits (0.79 against 0.32 ms a step for 64 worlds of three robots).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import pymunk
@@ -99,6 +105,13 @@ class BodyRecords:
         lib.cpSpaceEachBody(self._space, _SET, self._data)
         array.num = count
 
+    def native_handle(self) -> tuple[int, int, int]:
+        """Addresses of the space, the batched-data struct and its float array, for :func:`advance_spaces`.
+
+        Valid while these records live (the world keeps them; a pickled world builds new ones).
+        """
+        return tuple(int(ffi.cast("uintptr_t", pointer)) for pointer in (self._space, self._data, self._buffer._float_arr))  # type: ignore[return-value]
+
 
 def drive_controls(
     records: FloatArray, robot_rows: NDArray[np.int64], control_rows: NDArray[np.int64], speed: FloatArray, yaw_rate: FloatArray
@@ -123,8 +136,101 @@ def poses_from_records(records: FloatArray, robot_rows: NDArray[np.int64], out: 
         out[i, 2] = math.atan2(math.sin(angle), math.cos(angle))
 
 
+NATIVE_FUNCTIONS = np.array([int(ffi.cast("uintptr_t", f)) for f in (_GET, _SET, ffi.addressof(lib, "cpSpaceEachBody"),
+                                                                 ffi.addressof(lib, "cpSpaceStep"))], dtype=np.uint64)
+"""Addresses of the get and set iterators, ``cpSpaceEachBody`` and ``cpSpaceStep`` (the compiled loops' calls;
+passed as an argument, not read as a global, which numba would freeze into its cache)."""
+_COUNT_AT = ffi.offsetof("pmFloatArray", "num")
+_VALUES_AT = ffi.offsetof("pmFloatArray", "arr")
+assert ffi.sizeof(ffi.typeof("pmFloatArray").fields[0][1].type) == 4 and ffi.sizeof("cpFloat") == 8
+
+
+def _advance_spaces(
+    handles: np.ndarray, width: int, robot_rows: np.ndarray, control_rows: np.ndarray, speed: np.ndarray,
+    yaw_rate: np.ndarray, substeps: int, h: float, functions: np.ndarray,
+) -> None:
+    # advance_worlds' loop in compiled code: for each space e (handles[e]: space, data, float array) and substep,
+    # the records read, drive_controls on them, written back, then cpSpaceStep: the same native calls in the same
+    # order as the Python loop, and the same arithmetic, so the same bits.
+    get, put, each_body, step = functions[0], functions[1], functions[2], functions[3]
+    for e in range(handles.shape[0]):
+        space, data, array = handles[e, 0], handles[e, 1], handles[e, 2]
+        count_of = numba.carray(_int32_at(array + _COUNT_AT), 1)
+        for _ in range(substeps):
+            count_of[0] = 0
+            _call_three(each_body, space, get, data)
+            count = count_of[0]
+            records = numba.carray(_double_at(numba.carray(_word_at(array + _VALUES_AT), 1)[0]), (count // width, width))
+            drive_controls(records, robot_rows[e], control_rows[e], speed[e], yaw_rate[e])
+            count_of[0] = 0
+            _call_three(each_body, space, put, data)
+            count_of[0] = count
+            _call_step(step, space, h)
+
+
+def _read_spaces(handles: np.ndarray, width: int, robot_rows: np.ndarray, functions: np.ndarray, out: np.ndarray) -> None:
+    # read_poses' loop in compiled code: each space's pose records, then poses_from_records on them.
+    get, each_body = functions[0], functions[2]
+    for e in range(handles.shape[0]):
+        space, data, array = handles[e, 0], handles[e, 1], handles[e, 2]
+        count_of = numba.carray(_int32_at(array + _COUNT_AT), 1)
+        count_of[0] = 0
+        _call_three(each_body, space, get, data)
+        count = count_of[0]
+        records = numba.carray(_double_at(numba.carray(_word_at(array + _VALUES_AT), 1)[0]), (count // width, width))
+        poses_from_records(records, robot_rows[e], out[e])
+
+
+advance_spaces: Any = None
+"""The compiled :func:`_advance_spaces` (None without numba: the worlds then loop in Python)."""
+read_spaces: Any = None
+"""The compiled :func:`_read_spaces` (None without numba)."""
+
 if NUMBA_AVAILABLE:
     import numba
+    from llvmlite import ir
+    from numba.core import types
+    from numba.extending import intrinsic
 
+    def _pointer_intrinsic(element: types.Type) -> Any:
+        @intrinsic
+        def cast(typingctx: object, address: types.Type) -> object:
+            # The uint64 address as a typed pointer (for numba.carray).
+            def codegen(context: Any, builder: ir.IRBuilder, signature: object, args: list[ir.Value]) -> ir.Value:
+                return builder.inttoptr(args[0], context.get_value_type(types.CPointer(element)))
+
+            return types.CPointer(element)(types.uint64), codegen
+
+        return cast
+
+    @intrinsic
+    def _call_three_intrinsic(typingctx: object, function: types.Type, a: types.Type, b: types.Type, c: types.Type) -> object:
+        # void function(void *, void *, void *) at address ``function`` (cpSpaceEachBody).
+        def codegen(context: Any, builder: ir.IRBuilder, signature: object, args: list[ir.Value]) -> ir.Value:
+            void_ptr = ir.IntType(8).as_pointer()
+            kind = ir.FunctionType(ir.VoidType(), [void_ptr, void_ptr, void_ptr])
+            builder.call(builder.inttoptr(args[0], kind.as_pointer()), [builder.inttoptr(x, void_ptr) for x in args[1:]])
+            return context.get_dummy_value()
+
+        return types.none(types.uint64, types.uint64, types.uint64, types.uint64), codegen
+
+    @intrinsic
+    def _call_step_intrinsic(typingctx: object, function: types.Type, space: types.Type, h: types.Type) -> object:
+        # void function(void *, double) at address ``function`` (cpSpaceStep).
+        def codegen(context: Any, builder: ir.IRBuilder, signature: object, args: list[ir.Value]) -> ir.Value:
+            void_ptr = ir.IntType(8).as_pointer()
+            kind = ir.FunctionType(ir.VoidType(), [void_ptr, ir.DoubleType()])
+            builder.call(builder.inttoptr(args[0], kind.as_pointer()), [builder.inttoptr(args[1], void_ptr), args[2]])
+            return context.get_dummy_value()
+
+        return types.none(types.uint64, types.uint64, types.float64), codegen
+
+    _int32_at: Any = _pointer_intrinsic(types.int32)
+    _double_at: Any = _pointer_intrinsic(types.float64)
+    _word_at: Any = _pointer_intrinsic(types.uint64)
+    _call_three: Any = _call_three_intrinsic
+    _call_step: Any = _call_step_intrinsic
     drive_controls = numba.njit(cache=True)(drive_controls)
     poses_from_records = numba.njit(cache=True)(poses_from_records)
+    advance_spaces = numba.njit(cache=True)(_advance_spaces)
+    read_spaces = numba.njit(cache=True)(_read_spaces)

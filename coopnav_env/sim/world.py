@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 from coopnav_env.backend import NUMBA_AVAILABLE
 from coopnav_env.config import CircleObstacle, EnvConfig, Obstacle
 from coopnav_env.filter.kinematics import FloatArray
+from coopnav_env.sim import bodies
 from coopnav_env.sim.arena import default_start_poses as default_start_poses  # re-exported: the env and tasks import them here
 from coopnav_env.sim.arena import obstacle_bounding_circle as obstacle_bounding_circle
 from coopnav_env.sim.arena import random_obstacles
@@ -97,10 +98,12 @@ class World:
         self._robot_rows = self._motion.rows(self.bodies)
         self._control_rows = self._motion.rows(self.controls)
         self._pose_rows = self._pose_records.rows(self.bodies)
+        self._native_handles = (self._motion.native_handle(), self._pose_records.native_handle())
 
     def __getstate__(self) -> dict[str, object]:
         state = self.__dict__.copy()
         del state["_motion"], state["_pose_records"]  # views on pymunk's native buffers: rebuilt on load
+        del state["_native_handles"]  # their addresses, likewise
         return state
 
     def __setstate__(self, state: dict[str, object]) -> None:
@@ -208,12 +211,38 @@ class World:
         _box_segments_kernel(poses, self._box_corners, out)
 
 
-def advance_worlds(worlds: Sequence[World], speed: FloatArray, steering: FloatArray, dt: float) -> None:
+@dataclasses.dataclass(frozen=True)
+class NativeWorlds:
+    """E worlds' native handles (:meth:`BodyRecords.native_handle`) and body rows, for the compiled loops."""
+
+    motion: NDArray[np.uint64]  # (E, 3) the motion records' space, data and float array addresses
+    poses: NDArray[np.uint64]  # (E, 3) the pose records'
+    robot_rows: NDArray[np.int64]  # (E, N) each robot's row in the motion records
+    control_rows: NDArray[np.int64]  # (E, N) its control body's
+    pose_rows: NDArray[np.int64]  # (E, N) each robot's row in the pose records
+
+
+def native_worlds(worlds: Sequence[World]) -> NativeWorlds:
+    """:class:`NativeWorlds` of ``worlds`` (valid while they live)."""
+    return NativeWorlds(
+        np.array([w._native_handles[0] for w in worlds], dtype=np.uint64).reshape(-1, 3),
+        np.array([w._native_handles[1] for w in worlds], dtype=np.uint64).reshape(-1, 3),
+        np.array([w._robot_rows for w in worlds], dtype=np.int64),
+        np.array([w._control_rows for w in worlds], dtype=np.int64),
+        np.array([w._pose_rows for w in worlds], dtype=np.int64),
+    )
+
+
+def advance_worlds(
+    worlds: Sequence[World], speed: FloatArray, steering: FloatArray, dt: float, natives: NativeWorlds | None = None
+) -> None:
     """Drive E worlds' robots (same config) with ``speed (E, N)`` [m/s], ``steering (E, N)`` [rad] for ``dt`` [s].
 
     Each world's space is stepped ``physics_substeps`` times; before every substep
     each control body gets its robot's speed along the robot's current heading and
     the bicycle model's yaw rate, written for all bodies of the space in one call.
+    With numba the whole loop is one compiled call (``natives``: the worlds' :func:`native_worlds`,
+    built here when None).
     """
     if len(worlds) == 0:
         return
@@ -227,6 +256,12 @@ def advance_worlds(worlds: Sequence[World], speed: FloatArray, steering: FloatAr
             f"speed and steering must have shape (n_envs, n_robots) = {(len(worlds), worlds[0].n_robots)}, "
             f"got {speed.shape} and {np.shape(steering)}"
         )
+    if bodies.advance_spaces is not None:
+        natives = native_worlds(worlds) if natives is None else natives
+        bodies.advance_spaces(natives.motion, worlds[0]._motion.width, natives.robot_rows, natives.control_rows,
+                              np.ascontiguousarray(speed), np.ascontiguousarray(yaw_rate), substeps, h,
+                              bodies.NATIVE_FUNCTIONS)  # fmt: skip
+        return
     for world, v, omega in zip(worlds, speed, yaw_rate):
         motion, robots, controls = world._motion, world._robot_rows, world._control_rows
         for _ in range(substeps):
@@ -235,10 +270,14 @@ def advance_worlds(worlds: Sequence[World], speed: FloatArray, steering: FloatAr
             motion.step(h)
 
 
-def read_poses(worlds: Sequence[World], out: FloatArray | None = None) -> FloatArray:
+def read_poses(worlds: Sequence[World], out: FloatArray | None = None, natives: NativeWorlds | None = None) -> FloatArray:
     """True poses ``(E, N, 3)`` [m, rad] of E worlds' robots, headings in (-pi, pi] (ground truth)."""
     if out is None:
         out = np.empty((len(worlds), worlds[0].n_robots if worlds else 0, 3))
+    if bodies.read_spaces is not None and len(worlds):
+        natives = native_worlds(worlds) if natives is None else natives
+        bodies.read_spaces(natives.poses, worlds[0]._pose_records.width, natives.pose_rows, bodies.NATIVE_FUNCTIONS, out)
+        return out
     for world, poses in zip(worlds, out):
         poses_from_records(world._pose_records.read(), world._pose_rows, poses)
     return out
@@ -272,7 +311,20 @@ class BatchWorld:
         self.version = 0
         """Counts :meth:`replace` calls: sensors rebuild their per-env geometry when it changes."""
         self._poses = np.empty((len(worlds), worlds[0].n_robots, 3))
+        self._natives: NativeWorlds | None = None
         self._build_geometry()
+
+    def __getstate__(self) -> dict[str, object]:
+        state = self.__dict__.copy()
+        state["_natives"] = None  # native addresses: rebuilt after a load
+        return state
+
+    @property
+    def natives(self) -> NativeWorlds:
+        """The worlds' native handles and body rows (:func:`native_worlds`), kept until :meth:`replace_many`."""
+        if self._natives is None:
+            self._natives = native_worlds(self.worlds)
+        return self._natives
 
     def _build_geometry(self) -> None:
         self.beacon_xy: FloatArray = np.stack([w.beacon_xy for w in self.worlds])
@@ -299,6 +351,7 @@ class BatchWorld:
                 raise ValueError(f"env index {e} out of range for {self.n_envs} envs")
             self.worlds[e] = world
         self._build_geometry()
+        self._natives = None
         self.version += 1
 
     @classmethod
@@ -317,11 +370,11 @@ class BatchWorld:
 
     def advance(self, speed: FloatArray, steering: FloatArray, dt: float) -> None:
         """Drive all robots with true inputs ``speed (E, N)`` [m/s], ``steering (E, N)`` [rad] for ``dt`` [s]."""
-        advance_worlds(self.worlds, speed, steering, dt)
+        advance_worlds(self.worlds, speed, steering, dt, self.natives)
 
     def robot_poses(self) -> FloatArray:
         """True poses ``(E, N, 3)`` [m, rad] (ground truth: never for observations)."""
-        return read_poses(self.worlds, self._poses).copy()
+        return read_poses(self.worlds, self._poses, self.natives).copy()
 
     def collisions(self) -> NDArray[np.int64]:
         """Collisions begun so far ``(E, N)`` per env and robot."""
