@@ -22,6 +22,7 @@ LAYERS: dict[str, tuple[str, ...]] = {
         "detection_kernels",
         "sensors",
         "observation_kernel",
+        "metrics_kernel",
         "observation",
         "engine",
         "rendering",

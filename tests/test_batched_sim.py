@@ -299,3 +299,25 @@ def test_sensors_reject_poses_or_generators_that_do_not_fit_the_batch() -> None:
         detect_batch(config, batch, poses, [np.random.default_rng(0)] * 3)
     with pytest.raises(ValueError, match=r"shape \(n_envs, n_robots, 3\) = \(2, 3, 3\)"):
         laser.true_ranges(poses[:1])
+
+
+@pytest.mark.skipif(not NUMBA_AVAILABLE, reason="the metrics kernel needs numba")
+def test_the_metrics_kernel_is_the_numpy_nees_and_heading_error() -> None:
+    from coopnav_env.filter.kinematics import wrap_angle
+    from coopnav_env.sim.metrics_kernel import fill_metrics
+
+    rng = np.random.default_rng(3)
+    poses = np.concatenate([rng.uniform(0, 20, (7, 3, 2)), rng.uniform(-np.pi, np.pi, (7, 3, 1))], axis=2)
+    estimates = poses + 0.3 * rng.standard_normal((7, 3, 3))
+    estimates[..., 2] = wrap_angle(estimates[..., 2])  # some residuals cross +-pi
+    factors = rng.standard_normal((7, 3, 3, 3)) * np.array([0.2, 0.2, 0.05])
+    covariances = factors @ np.swapaxes(factors, -1, -2)
+    covariances[0, 0] = 0.0  # a collapsed cloud: the jitter alone
+    residuals = poses - estimates
+    residuals[..., 2] = wrap_angle(residuals[..., 2])
+    jitter = 1e-9
+    expected = np.einsum("...i,...i->...", residuals, np.linalg.solve(covariances + jitter * np.eye(3), residuals[..., None])[..., 0])
+    nees, heading_error = np.empty((7, 3)), np.empty((7, 3))
+    fill_metrics(poses, estimates, covariances, jitter, nees, heading_error)
+    np.testing.assert_allclose(nees, expected, rtol=1e-9)
+    assert np.array_equal(heading_error, np.abs(wrap_angle(estimates[..., 2] - poses[..., 2])))

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from coopnav_env.backend import NUMBA_AVAILABLE
 from coopnav_env.config import EnvConfig
 from coopnav_env.filter.anchor_session import version_beliefs
 from coopnav_env.filter.filter_bank import FilterBank, Rounds
@@ -34,6 +35,7 @@ from coopnav_env.filter.kinematics import BicycleModel, FloatArray, wrap_angle
 from coopnav_env.filter.localization import CooperativeLocalizer, PendingUpdate
 from coopnav_env.filter.measurements import BEACON, Detections
 from coopnav_env.filter.recovery import InnovationMonitor, beacon_innovations
+from coopnav_env.sim.metrics_kernel import fill_metrics
 from coopnav_env.sim.observation import Float32Array, ObservationLayout, build_observations
 from coopnav_env.sim.sensors import BatchDetections, BatchLaserScanner, LaserScanner, _draw_normals, detect, detect_batch
 from coopnav_env.sim.world import BatchWorld, World, default_start_poses, same_but_obstacles
@@ -438,10 +440,15 @@ class BatchEngine:
         ``true_pose`` and the errors are ground truth: for metrics and critics, never for actors.
         """
         poses, estimates, covariances = self.poses, self.estimates, self.covariances
-        residuals = poses - estimates
-        residuals[..., 2] = wrap_angle(residuals[..., 2])
-        # NEES: residual' P^-1 residual.
-        solved = np.linalg.solve(covariances + _NEES_JITTER, residuals[..., None])[..., 0]
+        nees, heading_error = np.empty(poses.shape[:2]), np.empty(poses.shape[:2])
+        if NUMBA_AVAILABLE:
+            fill_metrics(poses, estimates, np.ascontiguousarray(covariances), _NEES_JITTER[0, 0], nees, heading_error)
+        else:  # the reference: NEES = residual' P^-1 residual
+            residuals = poses - estimates
+            residuals[..., 2] = wrap_angle(residuals[..., 2])
+            solved = np.linalg.solve(covariances + _NEES_JITTER, residuals[..., None])[..., 0]
+            nees = np.einsum("...i,...i->...", residuals, solved)
+            heading_error = np.abs(wrap_angle(estimates[..., 2] - poses[..., 2]))
         visible = self.detections.visible
         # Terms that reweighted the particles: none for a robot the filter did not update (e.g. stopped).
         applied = self.terms_used * self.updated[..., None]
@@ -450,8 +457,8 @@ class BatchEngine:
             "estimate": estimates.copy(),
             "covariance": covariances.copy(),
             "position_error": self.position_error.copy(),
-            "heading_error": np.abs(wrap_angle(estimates[..., 2] - poses[..., 2])),
-            "nees": np.einsum("...i,...i->...", residuals, solved),
+            "heading_error": heading_error,
+            "nees": nees,
             "ess": self.ess.copy(),
             "sees_beacon": visible[:, 1:, BEACON].copy(),
             "seen_by_beacon": visible[:, BEACON, 1:].copy(),
