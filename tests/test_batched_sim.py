@@ -316,7 +316,8 @@ def test_the_metrics_kernel_is_the_numpy_nees_and_heading_error() -> None:
     residuals = poses - estimates
     residuals[..., 2] = wrap_angle(residuals[..., 2])
     jitter = 1e-9
-    expected = np.einsum("...i,...i->...", residuals, np.linalg.solve(covariances + jitter * np.eye(3), residuals[..., None])[..., 0])
+    solved = np.linalg.solve(covariances + jitter * np.eye(3), residuals[..., None])[..., 0]
+    expected = np.einsum("...i,...i->...", residuals, solved)
     nees, heading_error = np.empty((7, 3)), np.empty((7, 3))
     fill_metrics(poses, estimates, covariances, jitter, nees, heading_error)
     np.testing.assert_allclose(nees, expected, rtol=1e-9)

@@ -67,11 +67,17 @@ def test_any_worker_count_gives_the_one_process_batch_bit_for_bit() -> None:
     actions = np.random.default_rng(4).uniform(-1.3, 1.3, (STEPS, n_envs, 3, 2))
     expected = trajectory(coopnav_env.vector_env(n_envs, **CONFIG), actions, seed=11)
     assert sum("final_observation" in record for record in expected) >= 2  # autoresets happened
+    import numba
+
+    threads = numba.get_num_threads()
     for workers in (2, 3):
         sharded = coopnav_env.vector_env(n_envs, workers=workers, **CONFIG)
         assert isinstance(sharded, ShardedVectorEnv) and sharded.shard_sizes == shard_sizes(n_envs, workers)
         assert sharded.observation_space.shape == (n_envs, 3, sharded.single_observation_space.shape[0])
         assert_same(expected, trajectory(sharded, actions, seed=11))
+        # Shard 0 stepped in this process, on one numba thread while it did, and its processes are W - 1.
+        assert sum(process is not None for process in sharded._processes) == workers - 1
+        assert numba.get_num_threads() == threads
 
 
 def test_shards_where_no_env_ended_fill_the_final_rows_with_their_current_step() -> None:
@@ -147,10 +153,14 @@ def test_bad_actions_are_refused_in_the_callers_process_naming_the_global_env() 
 
 def test_a_workers_exception_is_raised_in_the_caller_with_its_message() -> None:
     env = coopnav_env.vector_env(2, workers=2, **CONFIG)
-    with pytest.raises(ConfigError, match="fusion_roles") as raised:
+    with pytest.raises(ConfigError, match="fusion_roles"):  # the caller's own shard (0) raises it first
         env.reset(seed=0, options={"fusion_roles": "nonsense"})
-    assert isinstance(raised.value.__cause__, WorkerError) and "worker 0 (envs 0-0)" in str(raised.value.__cause__)
     assert env.reset(seed=0)[0].shape[0] == 2  # the pipes are still in step
+    env._local.only_here = 1  # a command that fails in the worker alone
+    with pytest.raises(AttributeError, match="only_here") as raised:
+        env.get_shard_attribute("only_here")
+    assert isinstance(raised.value.__cause__, WorkerError) and "worker 1 (envs 1-1)" in str(raised.value.__cause__)
+    assert env.get_shard_attribute("n_envs") == [1, 1]
     env.close()
     with pytest.raises(ConfigError, match="no_such_option"):
         coopnav_env.vector_env(2, workers=2, filter={"no_such_option": 1})

@@ -1,18 +1,24 @@
 """A batched env split across worker processes: ``vector_env(n_envs, workers=W)``.
 
-The E envs are cut into W contiguous shards; worker w runs shard w as an ordinary batched
-env (:class:`~coopnav_env.sim.vector_env.VectorCoopNavEnv` or a task's
-:class:`~coopnav_env.tasks.task_vector_env.VectorCoopNavTaskEnv`) in its own process, so
-every stage (filters, lasers, fusion bookkeeping, pymunk) runs on W cores at once, Python
-included, which numba's threads cannot do. Shard w is built with ``first_env_index`` = its
-first global env, so env k is seeded from ``env_seed(seed, k)`` whatever W is: the outputs
-are those of the one-process batch bit for bit, for any worker count (tested).
+The E envs are cut into W contiguous shards, each an ordinary batched env
+(:class:`~coopnav_env.sim.vector_env.VectorCoopNavEnv` or a task's
+:class:`~coopnav_env.tasks.task_vector_env.VectorCoopNavTaskEnv`): shard 0 runs in the
+calling process, which would otherwise wait idle while the others step, and shard w >= 1 in
+worker process w, so every stage (filters, lasers, fusion bookkeeping, pymunk) runs on W
+cores at once, Python included, which numba's threads cannot do. Shard w is built with
+``first_env_index`` = its first global env, so env k is seeded from ``env_seed(seed, k)``
+whatever W is: the outputs are those of the one-process batch bit for bit, for any worker
+count (tested).
 
 What crosses the process boundary per step: the validated actions down, the shard's step
-result (arrays) up, through one pipe per worker. Actions are checked in the caller's process
-first (shape, NaN, clipping with its one warning), so errors name the global env index and
-the warning is raised where the caller can catch it. Workers run their numba kernels on one
-thread each: the processes are the parallelism.
+result (arrays) up, through one pipe per worker; the caller's own shard needs neither. With
+W processes for W shards (not W + 1), two processes of a 2-core machine wake each other twice a
+step instead of four times: in a virtual machine each wake-up costs tens to hundreds of
+microseconds (E = 64 at 256 particles: 7,800 against 6,500-7,000 env-steps/s with a caller that
+only waited). Actions are checked in the caller's process first (shape, NaN, clipping with its one
+warning), so errors name the global env index and the warning is raised where the caller can catch
+it. Every shard runs its numba kernels on one thread (the caller's shard too, while it steps): the
+processes are the parallelism.
 
 Rendering needs ``workers=1`` (the rendered env's state lives in a worker).
 """
@@ -63,6 +69,27 @@ def shard_sizes(n_envs: int, workers: int) -> list[int]:
     return [base + (w < extra) for w in range(workers)]
 
 
+def _run(shard: Any, command: str, argument: Any) -> Any:
+    """A shard's answer to a worker command (``step``, ``reset``, ``getattr``)."""
+    if command == "step":
+        return shard.step(argument)
+    if command == "reset":
+        return shard.reset(**argument)
+    if command == "getattr":
+        return getattr(shard, argument)
+    raise ValueError(f"unknown worker command {command!r}")
+
+
+def numba_threads(count: int) -> int:
+    """Set numba's thread count for the calling thread (a thread-local setting) to ``count``; returns the previous one."""
+    import numba
+
+    before = numba.get_num_threads()
+    if count != before:
+        numba.set_num_threads(count)
+    return before
+
+
 def _serve(connection: Connection, factory: ShardFactory, n_envs: int, first_env_index: int, kwargs: dict[str, Any]) -> None:
     """A worker's loop: build the shard, then answer (command, argument) messages until ``close``."""
     import numba
@@ -77,19 +104,11 @@ def _serve(connection: Connection, factory: ShardFactory, n_envs: int, first_env
     while True:
         command, argument = connection.recv()
         try:
-            if command == "step":
-                reply: Any = shard.step(argument)
-            elif command == "reset":
-                reply = shard.reset(**argument)
-            elif command == "getattr":
-                reply = getattr(shard, argument)
-            elif command == "close":
+            if command == "close":
                 shard.close()
                 connection.send(("ok", None))
                 return
-            else:
-                raise ValueError(f"unknown worker command {command!r}")
-            connection.send(("ok", reply))
+            connection.send(("ok", _run(shard, command, argument)))
         except Exception as error:  # reported to the caller, who raises it; the worker serves on
             _report(connection, error)
 
@@ -158,21 +177,27 @@ class ShardedVectorEnv:
         self.workers = workers
         self.n_envs = n_envs
         context = multiprocessing.get_context("spawn")  # fork would copy numba's OpenMP state into the child
-        self._connections: list[Connection] = []
-        self._processes: list[Any] = []
-        first = 0
-        for size in self.shard_sizes:
+        self._bounds = np.cumsum([0, *self.shard_sizes])
+        # Indexed by shard: shard 0 (the caller's) has no pipe and no process.
+        self._connections: list[Connection | None] = [None]
+        self._processes: list[Any] = [None]
+        for w in range(1, workers):
             parent, child = context.Pipe()
-            process = context.Process(target=_serve, args=(child, factory, size, first, kwargs), daemon=True)
+            process = context.Process(target=_serve, args=(child, factory, self.shard_sizes[w], int(self._bounds[w]),
+                                                           kwargs), daemon=True)  # fmt: skip
             process.start()
             child.close()
             self._connections.append(parent)
             self._processes.append(process)
-            first += size
         self._closed = False
-        self._bounds = np.cumsum([0, *self.shard_sizes])
-        replies = self._gather()
-        shared = replies[0]
+        try:
+            self._local = factory(self.shard_sizes[0], first_env_index=0, **kwargs)
+        except Exception:
+            self._gather()  # the workers' replies (their own errors, if any, are dropped for the caller's)
+            self.close()
+            raise
+        self._gather()
+        shared: dict[str, Any] = {name: getattr(self._local, name, None) for name in _SHARED_ATTRIBUTES}
         self.n_agents: int = shared["n_agents"]
         self.possible_agents: list[str] = list(shared["possible_agents"])
         self.single_observation_space: gymnasium.spaces.Box = shared["single_observation_space"]
@@ -196,7 +221,7 @@ class ShardedVectorEnv:
         self._warned_clip = False
 
     def _gather(self) -> list[Any]:
-        """Every worker's reply, in shard order; the first worker's exception is re-raised here.
+        """Every worker's reply, in shard order (from shard 1); the first worker's exception is re-raised here.
 
         The exception keeps its type (a bad configuration is the ``ConfigError`` it is with one process);
         its cause is a :class:`WorkerError` with the worker's index and traceback.
@@ -204,6 +229,8 @@ class ShardedVectorEnv:
         replies: list[Any] = []
         failure: tuple[int, BaseException, str] | None = None
         for w, connection in enumerate(self._connections):
+            if connection is None:  # the caller's shard
+                continue
             try:
                 status, reply = connection.recv()  # every worker answers, so the pipes stay in step after an error
             except EOFError:  # the worker process is gone (killed, out of memory, a crash in compiled code)
@@ -224,14 +251,25 @@ class ShardedVectorEnv:
                            f"(exit code {self._processes[w].exitcode}); the sharded env is closed")
 
     def _broadcast(self, command: str, arguments: list[Any]) -> list[Any]:
+        """``command`` with ``arguments[w]`` on every shard: the workers' sent first, then the caller's run here."""
         if self._closed:
             raise RuntimeError("the sharded env is closed")
         for w, (connection, argument) in enumerate(zip(self._connections, arguments, strict=True)):
+            if connection is None:
+                continue
             try:
                 connection.send((command, argument))
             except (BrokenPipeError, ConnectionResetError):
                 raise self._died(w) from None
-        return self._gather()
+        threads = numba_threads(1)
+        try:
+            mine = _run(self._local, command, arguments[0])
+        except Exception:
+            self._gather()  # every worker answers first, so the pipes stay in step
+            raise
+        finally:
+            numba_threads(threads)
+        return [mine, *self._gather()]
 
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         """Start a new episode in every env; env k from ``env_seed(seed, k)`` as in the one-process batch."""
@@ -262,7 +300,12 @@ class ShardedVectorEnv:
         if self._closed:
             return
         self._closed = True
+        local = self.__dict__.get("_local")
+        if local is not None:
+            local.close()
         for connection in self._connections:
+            if connection is None:
+                continue
             try:
                 connection.send(("close", None))
                 # A reply still pending (a step whose broadcast failed at another worker) comes first.
@@ -272,6 +315,8 @@ class ShardedVectorEnv:
                 pass
             connection.close()
         for process in self._processes:
+            if process is None:
+                continue
             process.join(timeout=10)
             if process.is_alive():
                 process.terminate()
