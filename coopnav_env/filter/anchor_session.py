@@ -174,6 +174,8 @@ class AnchorSessions:
 
     def permute(self, rows: NDArray[np.int64], indexes: NDArray[np.int64]) -> None:
         """Resampling of the robots ``rows (R,)`` by ``indexes (R, M)``: their sessions' running sums follow the particles."""
+        if not self.sessions:  # the common step: nothing follows
+            return
         for row, row_indexes in zip(rows.tolist(), indexes, strict=True):
             for (owner, _), session in self.sessions.items():
                 if owner == row:

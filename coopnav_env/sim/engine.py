@@ -352,10 +352,11 @@ class BatchEngine:
                 for e, pending in enumerate(pendings):
                     if pending is not None and pending.sessions is not None:
                         sessions[e * n : (e + 1) * n] = pending.sessions
+            # The roughened particles' old positions are kept only for sessions to follow (none open: no copy).
+            follow = config.filter.session_follows_moves and any(loc.stationary.sessions.sessions for loc in localizers)
             followed = bank.update_and_resample(filters, total, mask, config.filter.resample_threshold,
                                                 config.filter.roughening_scale, first.roughening_min_std,
-                                                keep_roughened=config.filter.session_follows_moves,
-                                                untempered=sessions)  # fmt: skip
+                                                keep_roughened=follow, untempered=sessions)  # fmt: skip
             updated_weights = bank.weights_after_update
             exponents = bank.exponents if bank.exponents is not None else np.ones(len(total))
             for e, (loc, pending) in enumerate(zip(localizers, pendings, strict=True)):
