@@ -294,7 +294,9 @@ class BatchEngine:
         collisions = batch.collisions()
         new_collisions = collisions - self.collisions
         self.collisions = collisions
-        self.position_error = np.linalg.norm(self.estimates[..., :2] - poses[..., :2], axis=-1)
+        offset = self.estimates[..., :2] - poses[..., :2]
+        # np.linalg.norm's own arithmetic for a 2-vector (sqrt of the sum of squares), without its ~10 us of checks.
+        self.position_error = np.sqrt(offset[..., 0] * offset[..., 0] + offset[..., 1] * offset[..., 1])
         return -config.error_reward_weight * self.position_error - config.collision_penalty * new_collisions
 
     def _filter_step(self, commands: FloatArray) -> None:

@@ -69,10 +69,20 @@ def _contiguous(array: np.ndarray, dtype: type) -> np.ndarray:
     return np.ascontiguousarray(array, dtype=dtype)
 
 
+_FILLED: dict[tuple[float, int], FloatArray] = {}  # read-only (n,) arrays of one value: a laser's range, every step
+
+
 def _per_item(value: FloatArray | float, n: int, name: str) -> FloatArray:
-    """A scalar or ``(n,)`` array as a contiguous float64 ``(n,)`` array."""
-    if np.ndim(value) == 0:
-        return np.full(n, float(value))  # type: ignore[arg-type]
+    """A scalar or ``(n,)`` array as a contiguous float64 ``(n,)`` array (a scalar's: read-only, shared)."""
+    if isinstance(value, (float, int)) or np.ndim(value) == 0:
+        key = (float(value), n)  # type: ignore[arg-type]
+        filled = _FILLED.get(key)
+        if filled is None:
+            if len(_FILLED) >= 64:
+                _FILLED.clear()
+            filled = _FILLED[key] = np.full(n, key[0])
+            filled.setflags(write=False)
+        return filled
     array = _contiguous(np.asarray(value), np.float64)
     if array.shape != (n,):
         raise ValueError(f"{name} must be a scalar or have shape ({n},), got {array.shape}")
