@@ -230,16 +230,18 @@ class FilterBank:
         observes = np.concatenate([group.robot_observes for _, group, _, _ in groups])
         ranges = np.concatenate([group.ranges for _, group, _, _ in groups])
         bearings = np.concatenate([group.bearings for _, group, _, _ in groups])
-        covariances = np.concatenate([covs for *_, covs in groups]) if anchor_uncertainty else None
         beacon_only = all(group.anchors[0] == BEACON for _, group, _, _ in groups)
         if beacon_only and bool((row_of[1:] >= row_of[:-1]).all()):
             # The common step: beacon terms alone, already in row order (what the sort would leave), one group,
             # every anchor the beacon's pose: no sort, no gathers, no teammate products before a row's terms.
+            # The beacon's pose is exact (zero covariance): extra_variances would add +0.0 to every term.
             starts = np.flatnonzero(np.concatenate(([True], row_of[1:] != row_of[:-1])))
             splits = starts
             pair_next = np.zeros(len(row_of), dtype=np.bool_)
             pair_next[:-1] = row_of[:-1] == row_of[1:]
+            range_var, bearing_var = np.zeros(len(row_of)), np.zeros(len(row_of))
         else:
+            covariances = np.concatenate([covs for *_, covs in groups]) if anchor_uncertainty else None
             group_of = np.concatenate([np.full(len(group.robots), int(group.anchors[0] == BEACON)) for _, group, _, _ in groups])
             order = np.lexsort((group_of, row_of))
             row_of, group_of = row_of[order], group_of[order]
@@ -251,13 +253,14 @@ class FilterBank:
             pair_next = np.zeros(len(row_of), dtype=np.bool_)
             same_group = (row_of[:-1] == row_of[1:]) & (group_of[:-1] == group_of[1:])
             pair_next[:-1] = same_group & np.all(anchors[:-1] == anchors[1:], axis=1)
-        range_var, bearing_var = extra_variances(
-            len(row_of), observes, ranges, covariances, second_order=model.teammate_second_order
-        )
+            range_var, bearing_var = extra_variances(
+                len(row_of), observes, ranges, covariances, second_order=model.teammate_second_order
+            )
         rows, bounds = row_of[starts], np.append(starts, len(row_of))
         params, kind = batch_kernels.kernel_parameters(model)
         batch_kernels.row_log_likelihood(
-            self.particles, rows.astype(np.int64), bounds.astype(np.int64), splits.astype(np.int64), anchors,
+            self.particles, np.asarray(rows, dtype=np.int64), np.asarray(bounds, dtype=np.int64),
+            np.asarray(splits, dtype=np.int64), anchors,
             observes, ranges, bearings, range_var, bearing_var, params, kind, pair_next, total,
         )  # fmt: skip
         return self._add_sessions(total, pendings)
