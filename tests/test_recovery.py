@@ -194,7 +194,7 @@ def test_team_innovations_are_each_robots_own() -> None:
         mine = robots == robot
         alone = beacon_innovation_nis(particles[robot], np.exp(np.log(weights[robot])), beacon, robot_observes[mine],
                                       ranges[mine], bearings[mine], 0.05, 0.02)  # fmt: skip
-        assert nis[robot] == alone
+        assert nis[robot] == pytest.approx(alone, rel=1e-12)  # the weights' exp: fast_math's, numpy's to rounding
 
 
 def test_injection_trigger_settings_are_checked() -> None:

@@ -246,16 +246,26 @@ def _innovation_nis_loops(
 
 
 def _innovation_nis_rows(
-    particles: np.ndarray, weights: np.ndarray, rows: np.ndarray, bounds: np.ndarray, beacon: np.ndarray,
-    robot_observes: np.ndarray, ranges: np.ndarray, bearings: np.ndarray, range_variance: float,
-    bearing_variance: float, nis: np.ndarray,
+    particles: np.ndarray, log_weights: np.ndarray, robots: np.ndarray, beacon: np.ndarray, robot_observes: np.ndarray,
+    ranges: np.ndarray, bearings: np.ndarray, range_variance: float, bearing_variance: float, nis: np.ndarray,
+    dof: np.ndarray,
 ) -> None:
-    # The NIS of each tested row rows[i] (weights[i]: its weights) by its terms bounds[i]:bounds[i + 1] into nis[i]:
-    # one call for every robot of a team, or of a bank of teams. The terms are slices, not masks: no copies.
-    for i in range(rows.shape[0]):
-        first, end = bounds[i], bounds[i + 1]
-        nis[i] = _nis_kernel(particles[rows[i]], weights[i], beacon, robot_observes[first:end],
-                             ranges[first:end], bearings[first:end], range_variance, bearing_variance)  # fmt: skip
+    # The NIS and degrees of freedom of every row with terms, into nis[row] and dof[row]: the terms (T,) sorted by
+    # their row robots, a row's terms a slice, not a mask (no copies). One call for every robot of a team, or of a
+    # bank of teams. Each row's weights are exp of its log weights by fast_math (NumPy's to rounding: the NIS only
+    # meets a chi-square quantile).
+    weights = np.empty(log_weights.shape[1])
+    first = 0
+    while first < robots.shape[0]:
+        row, end = robots[first], first + 1
+        while end < robots.shape[0] and robots[end] == row:
+            end += 1
+        for m in range(weights.shape[0]):
+            weights[m] = fast_math.exp(log_weights[row, m])
+        dof[row] = 2 * (end - first)
+        nis[row] = _nis_kernel(particles[row], weights, beacon, robot_observes[first:end], ranges[first:end],
+                               bearings[first:end], range_variance, bearing_variance)  # fmt: skip
+        first = end
 
 
 def _fold_failures(nis: np.ndarray, dof: np.ndarray, thresholds: np.ndarray, failures: np.ndarray) -> bool:
@@ -322,22 +332,20 @@ def beacon_innovations(
         order = np.argsort(robots, kind="stable")
         robots, robot_observes = robots[order], np.asarray(robot_observes)[order]
         ranges, bearings = np.asarray(ranges)[order], np.asarray(bearings)[order]
+    if kernels.AVAILABLE:  # the whole test in one compiled call
+        _nis_rows_kernel(np.ascontiguousarray(particles, dtype=np.float64), np.ascontiguousarray(log_weights, dtype=np.float64),
+                         robots, beacon, np.asarray(robot_observes, dtype=np.bool_), np.asarray(ranges, dtype=np.float64),
+                         np.asarray(bearings, dtype=np.float64), float(range_sigma) ** 2, float(bearing_sigma) ** 2,
+                         nis, dof)  # fmt: skip
+        return nis, dof
     starts = np.flatnonzero(np.concatenate(([True], robots[1:] != robots[:-1])))
     rows, counts = robots[starts], np.diff(np.append(starts, len(robots)))
     dof[rows] = 2 * counts
     weights = np.exp(log_weights[rows])
-    row_nis = np.zeros(len(rows))
-    if not kernels.AVAILABLE:
-        for i, (row, first, count) in enumerate(zip(rows.tolist(), starts.tolist(), counts.tolist(), strict=True)):
-            terms = slice(first, first + count)
-            row_nis[i] = beacon_innovation_nis(particles[row], weights[i], beacon, robot_observes[terms],
-                                              ranges[terms], bearings[terms], range_sigma, bearing_sigma)  # fmt: skip
-    else:
-        _nis_rows_kernel(np.ascontiguousarray(particles, dtype=np.float64), weights, rows, np.append(starts, len(robots)),
-                         beacon, np.asarray(robot_observes, dtype=np.bool_), np.asarray(ranges, dtype=np.float64),
-                         np.asarray(bearings, dtype=np.float64), float(range_sigma) ** 2, float(bearing_sigma) ** 2,
-                         row_nis)  # fmt: skip
-    nis[rows] = row_nis
+    for i, (row, first, count) in enumerate(zip(rows.tolist(), starts.tolist(), counts.tolist(), strict=True)):
+        terms = slice(first, first + count)
+        nis[row] = beacon_innovation_nis(particles[row], weights[i], beacon, robot_observes[terms], ranges[terms],
+                                         bearings[terms], range_sigma, bearing_sigma)  # fmt: skip
     return nis, dof
 
 
