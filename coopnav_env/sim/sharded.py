@@ -14,8 +14,8 @@ What crosses the process boundary per step: the validated actions down, the shar
 result (arrays) up, through one pipe per worker; the caller's own shard needs neither. With
 W processes for W shards (not W + 1), two processes of a 2-core machine wake each other twice a
 step instead of four times: in a virtual machine each wake-up costs tens to hundreds of
-microseconds (E = 64 at 256 particles: 7,800 against 6,500-7,000 env-steps/s with a caller that
-only waited). Actions are checked in the caller's process first (shape, NaN, clipping with its one
+microseconds (E = 64 on 2 cores: +4 % at the default config, +6 % at 256 particles against a
+caller that only waited). Actions are checked in the caller's process first (shape, NaN, clipping with its one
 warning), so errors name the global env index and the warning is raised where the caller can catch
 it. Every shard runs its numba kernels on one thread (the caller's shard too, while it steps): the
 processes are the parallelism.
@@ -193,7 +193,8 @@ class ShardedVectorEnv:
         try:
             self._local = factory(self.shard_sizes[0], first_env_index=0, **kwargs)
         except Exception:
-            self._gather()  # the workers' replies (their own errors, if any, are dropped for the caller's)
+            with contextlib.suppress(Exception):  # the workers' replies; their own errors give way to the caller's
+                self._gather()
             self.close()
             raise
         self._gather()
