@@ -137,11 +137,11 @@ def poses_from_records(records: FloatArray, robot_rows: NDArray[np.int64], out: 
 
 
 NATIVE_FUNCTIONS = np.array([int(ffi.cast("uintptr_t", f)) for f in (_GET, _SET, ffi.addressof(lib, "cpSpaceEachBody"),
-                                                                 ffi.addressof(lib, "cpSpaceStep"))], dtype=np.uint64)
-"""Addresses of the get and set iterators, ``cpSpaceEachBody`` and ``cpSpaceStep`` (the compiled loops' calls;
-passed as an argument, not read as a global, which numba would freeze into its cache)."""
-_COUNT_AT = ffi.offsetof("pmFloatArray", "num")
-_VALUES_AT = ffi.offsetof("pmFloatArray", "arr")
+                                                                 ffi.addressof(lib, "cpSpaceStep"))]
+                            + [ffi.offsetof("pmFloatArray", "num"), ffi.offsetof("pmFloatArray", "arr")], dtype=np.uint64)
+"""Addresses of the get and set iterators, ``cpSpaceEachBody`` and ``cpSpaceStep`` (the compiled loops' calls),
+then the offsets of pymunk's float array's count and values: passed as an argument, not read as globals, which
+numba would freeze into its cache (a pymunk upgrade does not invalidate it)."""
 assert ffi.sizeof(ffi.typeof("pmFloatArray").fields[0][1].type) == 4 and ffi.sizeof("cpFloat") == 8
 
 
@@ -152,15 +152,16 @@ def _advance_spaces(
     # advance_worlds' loop in compiled code: for each space e (handles[e]: space, data, float array) and substep,
     # the records read, drive_controls on them, written back, then cpSpaceStep: the same native calls in the same
     # order as the Python loop, and the same arithmetic, so the same bits.
-    get, put, each_body, step = functions[0], functions[1], functions[2], functions[3]
+    get, put, each_body, step, count_at, values_at = (functions[0], functions[1], functions[2], functions[3],
+                                                      functions[4], functions[5])
     for e in range(handles.shape[0]):
         space, data, array = handles[e, 0], handles[e, 1], handles[e, 2]
-        count_of = numba.carray(_int32_at(array + _COUNT_AT), 1)
+        count_of = numba.carray(_int32_at(array + count_at), 1)
         for _ in range(substeps):
             count_of[0] = 0
             _call_three(each_body, space, get, data)
             count = count_of[0]
-            records = numba.carray(_double_at(numba.carray(_word_at(array + _VALUES_AT), 1)[0]), (count // width, width))
+            records = numba.carray(_double_at(numba.carray(_word_at(array + values_at), 1)[0]), (count // width, width))
             drive_controls(records, robot_rows[e], control_rows[e], speed[e], yaw_rate[e])
             count_of[0] = 0
             _call_three(each_body, space, put, data)
@@ -170,14 +171,14 @@ def _advance_spaces(
 
 def _read_spaces(handles: np.ndarray, width: int, robot_rows: np.ndarray, functions: np.ndarray, out: np.ndarray) -> None:
     # read_poses' loop in compiled code: each space's pose records, then poses_from_records on them.
-    get, each_body = functions[0], functions[2]
+    get, each_body, count_at, values_at = functions[0], functions[2], functions[4], functions[5]
     for e in range(handles.shape[0]):
         space, data, array = handles[e, 0], handles[e, 1], handles[e, 2]
-        count_of = numba.carray(_int32_at(array + _COUNT_AT), 1)
+        count_of = numba.carray(_int32_at(array + count_at), 1)
         count_of[0] = 0
         _call_three(each_body, space, get, data)
         count = count_of[0]
-        records = numba.carray(_double_at(numba.carray(_word_at(array + _VALUES_AT), 1)[0]), (count // width, width))
+        records = numba.carray(_double_at(numba.carray(_word_at(array + values_at), 1)[0]), (count // width, width))
         poses_from_records(records, robot_rows[e], out[e])
 
 
