@@ -161,7 +161,7 @@ def _advance_spaces(
             count_of[0] = 0
             _call_three(each_body, space, get, data)
             count = count_of[0]
-            records = numba.carray(_double_at(numba.carray(_word_at(array + values_at), 1)[0]), (count // width, width))
+            records = numba.carray(_double_at(_load_word(array + values_at, 0)), (count // width, width))
             drive_controls(records, robot_rows[e], control_rows[e], speed[e], yaw_rate[e])
             count_of[0] = 0
             _call_three(each_body, space, put, data)
@@ -178,7 +178,7 @@ def _read_spaces(handles: np.ndarray, width: int, robot_rows: np.ndarray, functi
         count_of[0] = 0
         _call_three(each_body, space, get, data)
         count = count_of[0]
-        records = numba.carray(_double_at(numba.carray(_word_at(array + values_at), 1)[0]), (count // width, width))
+        records = numba.carray(_double_at(_load_word(array + values_at, 0)), (count // width, width))
         poses_from_records(records, robot_rows[e], out[e])
 
 
@@ -192,6 +192,8 @@ if NUMBA_AVAILABLE:
     from llvmlite import ir
     from numba.core import types
     from numba.extending import intrinsic
+
+    from coopnav_env.filter.resample_kernels import _load_word  # the uint64 at an address (the values' pointer)
 
     def _pointer_intrinsic(element: types.Type) -> Any:
         @intrinsic
@@ -228,7 +230,6 @@ if NUMBA_AVAILABLE:
 
     _int32_at: Any = _pointer_intrinsic(types.int32)
     _double_at: Any = _pointer_intrinsic(types.float64)
-    _word_at: Any = _pointer_intrinsic(types.uint64)
     _call_three: Any = _call_three_intrinsic
     _call_step: Any = _call_step_intrinsic
     drive_controls = numba.njit(cache=True)(drive_controls)

@@ -92,12 +92,10 @@ def numba_threads(count: int) -> int:
 
 def _serve(connection: Connection, factory: ShardFactory, n_envs: int, first_env_index: int, kwargs: dict[str, Any]) -> None:
     """A worker's loop: build the shard, then answer (command, argument) messages until ``close``."""
-    import numba
-
-    numba.set_num_threads(1)  # the workers are the parallelism; threads would only contend for the cores
+    numba_threads(1)  # the workers are the parallelism; threads would only contend for the cores
     try:
         shard = factory(n_envs, first_env_index=first_env_index, **kwargs)
-        connection.send(("ok", {name: getattr(shard, name, None) for name in _SHARED_ATTRIBUTES}))
+        connection.send(("ok", None))  # built (the caller reads the shared attributes from its own shard)
     except Exception as error:  # reported to the caller, who raises it
         _report(connection, error)
         return
