@@ -142,6 +142,12 @@ def test_sector_culling_changes_no_range(half_width: float) -> None:
     culled = cast_rays_batch(*rays, group_center=centres, group_reach=5.0, group_facing=facing, half_width=half_width)
     np.testing.assert_array_equal(culled, plain)
     assert 0.2 < (plain < 5.0).mean() < 0.95  # rays hit things, and miss others
+    np.testing.assert_allclose(plain, cast_rays_batch(*rays, backend="numpy"), rtol=0, atol=1e-9)
+    # The kernel sorts rays by group: groups interleaved in any order give each ray the same bits.
+    shuffle = rng.permutation(len(angles))
+    shuffled = cast_rays_batch(origins[shuffle], angles[shuffle], 5.0, rays[3], geometry, mask, group[shuffle],
+                               group_center=centres, group_reach=5.0, group_facing=facing, half_width=half_width)
+    np.testing.assert_array_equal(shuffled, culled[shuffle])
     with pytest.raises(ValueError, match="group_facing needs group_center"):
         cast_rays_batch(*rays, group_facing=facing, half_width=half_width)
 

@@ -5,7 +5,7 @@ reference as ``(R, S)`` and ``(R, C)`` arrays, and a numba kernel in one
 compiled loop (tests check both against pymunk's ``segment_query_first``).
 ``cast_rays_batch`` casts the rays of E scenes (envs) in one kernel call, each
 ray against its own env's geometry (:class:`RayGeometry`, padded to common
-counts), optionally threaded over rays with ``numba.prange``. Every ray is
+counts), optionally threaded over ray groups with ``numba.prange``. Every ray is
 independent and draws nothing at random, so results do not depend on the
 thread count; the single-scene numba path is the batch kernel with E = 1.
 """
@@ -127,7 +127,7 @@ def cast_rays_batch(
             starts at its centre and points within ``half_width`` of ``group_facing[g]`` (a laser's sector), so
             shapes outside that wedge are dropped too (the same result again). None: no sector.
         backend: ``"numba"`` (one kernel call) or ``"numpy"`` (the reference, env by env, no culling).
-        parallel: thread over groups and rays (``numba.prange``); None: when there are at
+        parallel: thread over ray groups (``numba.prange``); None: when there are at
             least ``PARALLEL_MIN_RAYS`` rays and numba has more than one thread.
     """
     n_rays = len(angles)
