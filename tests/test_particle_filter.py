@@ -128,6 +128,47 @@ def test_systematic_numba_kernel_matches_numpy() -> None:
         np.testing.assert_array_equal(a, b)
 
 
+def _merge_walk(weights: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    # The textbook walk: pointer m takes the first j whose running sum exceeds (m + offset) / M.
+    n_rows, m_count = weights.shape
+    indexes = np.empty((n_rows, m_count), dtype=np.int64)
+    for b in range(n_rows):
+        cumulative, j = weights[b, 0], 0
+        for m in range(m_count):
+            while cumulative <= (m + offsets[b]) / m_count and j < m_count - 1:
+                j += 1
+                cumulative += weights[b, j]
+            indexes[b, m] = j
+    return indexes
+
+
+@pytest.mark.parametrize("n_particles", [1, 2, 7, 64, 100, 256])
+def test_branch_free_systematic_kernel_is_the_merge_walk(n_particles: int) -> None:
+    # The kernel counts pointers below each running sum instead of walking: ties, zero weights, one-hot rows,
+    # a zero offset and sums that round below 1 must all land on the walk's indexes.
+    rng = np.random.default_rng(17)
+    for trial in range(60):
+        kind = trial % 5
+        shape = (3, n_particles)
+        if kind == 0:
+            w = rng.gamma(0.3, size=shape)
+        elif kind == 1:
+            w = np.where(rng.random(shape) < 0.9, 0.0, rng.random(shape))
+            w[:, rng.integers(n_particles)] += 1e-3
+        elif kind == 2:
+            w = np.ones(shape)
+        elif kind == 3:
+            w = np.zeros(shape)
+            w[np.arange(3), rng.integers(0, n_particles, 3)] = 1.0
+        else:
+            w = np.full(shape, 1.0 / n_particles - 1e-17)
+        w = w / w.sum(axis=1, keepdims=True) if kind != 4 else w
+        offsets = rng.random(3) if trial % 3 else np.zeros(3)
+        out = np.empty(shape, dtype=np.int64)
+        resample_kernels.systematic_resample_rows(w, offsets, out)
+        np.testing.assert_array_equal(out, _merge_walk(w, offsets))
+
+
 def test_resample_triggers_below_threshold_only() -> None:
     pf = ParticleFilter(2, 100, np.random.default_rng(0))
     pf.initialize(np.zeros((2, 3)), np.ones(3))

@@ -98,17 +98,35 @@ def _roughen_row(
 
 
 def _systematic_resample_rows(weights: np.ndarray, offsets: np.ndarray, indexes: np.ndarray) -> None:
-    # One merge walk per row over the cumulative weights and the M evenly spaced pointers.
+    # Per row, the merge walk of the cumulative weights against the M evenly spaced pointers
+    # p_m = (m + offset) / M: index m gets the first j with cumulative[j] > p_m (at most M - 1). The walk's
+    # exit branch is a coin flip per particle, so it is done without it: for each j < M - 1 the count
+    # L_j of pointers below cumulative[j] (a guess from cumulative[j] * M, settled by the walk's own
+    # comparisons, whose loops almost never run), and index m = #{j : L_j <= m}, a running count. The same
+    # prefix sums and comparisons as the walk: the same indexes.
     n_rows, n_particles = weights.shape
+    cumulative = np.empty(n_particles)
+    starts = np.zeros(n_particles + 1, dtype=np.int64)  # starts[k]: how many j have L_j == k
     for b in range(n_rows):
-        cumulative = weights[b, 0]
-        j = 0
+        offset = offsets[b]
+        total = weights[b, 0]
+        cumulative[0] = total
+        for j in range(1, n_particles):
+            total += weights[b, j]
+            cumulative[j] = total
+        starts[:] = 0
+        for j in range(n_particles - 1):
+            level = cumulative[j]
+            below = min(max(math.ceil(level * n_particles - offset), 0), n_particles)
+            while below > 0 and not ((below - 1 + offset) / n_particles < level):
+                below -= 1
+            while below < n_particles and (below + offset) / n_particles < level:
+                below += 1
+            starts[below] += 1
+        count = 0
         for m in range(n_particles):
-            position = (m + offsets[b]) / n_particles
-            while cumulative <= position and j < n_particles - 1:
-                j += 1
-                cumulative += weights[b, j]
-            indexes[b, m] = j
+            count += starts[m]
+            indexes[b, m] = count
 
 
 def _gather_rows(particles: np.ndarray, rows: np.ndarray, indexes: np.ndarray) -> None:
@@ -468,7 +486,7 @@ if AVAILABLE:
     _fill_pcg64_rows = numba.njit(cache=True)(_fill_pcg64_rows)
     fill_normal_blocks_kernel = numba.njit(cache=True)(_fill_normal_blocks)
     fill_uniform_blocks_kernel = numba.njit(cache=True)(_fill_uniform_blocks)
-    systematic_resample_rows = numba.njit(cache=True)(_systematic_resample_rows)
+    systematic_resample_rows = numba.njit(cache=True, error_model="numpy")(_systematic_resample_rows)
     gather_rows = numba.njit(cache=True)(_gather_rows)
     ess_rows = numba.njit(cache=True)(_ess_rows)
     finish_resampling = numba.njit(cache=True)(_finish_resampling)
