@@ -15,7 +15,8 @@ result (arrays) up, through one pipe per worker; the caller's own shard needs ne
 W processes for W shards (not W + 1), two processes of a 2-core machine wake each other twice a
 step instead of four times: in a virtual machine each wake-up costs tens to hundreds of
 microseconds (E = 64 on 2 cores: +4 % at the default config, +6 % at 256 particles against a
-caller that only waited). Actions are checked in the caller's process first (shape, NaN, clipping with its one
+caller that only waited), and each side polls its pipe for up to :data:`WAIT_SPIN_S` before it
+sleeps, which saves most of the rest. Actions are checked in the caller's process first (shape, NaN, clipping with its one
 warning), so errors name the global env index and the warning is raised where the caller can catch
 it. Every shard runs its numba kernels on one thread (the caller's shard too, while it steps): the
 processes are the parallelism.
@@ -27,6 +28,7 @@ from __future__ import annotations
 
 import contextlib
 import multiprocessing
+import time
 import traceback
 from collections.abc import Callable
 from multiprocessing.connection import Connection
@@ -80,6 +82,24 @@ def _run(shard: Any, command: str, argument: Any) -> Any:
     raise ValueError(f"unknown worker command {command!r}")
 
 
+WAIT_SPIN_S = 0.002
+"""How long [s] a process polls its pipe before it sleeps in ``recv`` (the caller for a worker's result, a worker
+for its next command). Read when the env is built, workers included; 0: sleep at once.
+
+In a virtual machine a sleeping process's wake-up costs tens to hundreds of microseconds, twice a step; the
+other side usually answers within a millisecond (E = 64 on 2 cores, 256 particles: 5 to 10 % more env-steps/s).
+The poll burns its core meanwhile, which on a machine with a process per core would otherwise idle."""
+
+
+def _receive(connection: Connection, spin_s: float) -> Any:
+    """``connection.recv()``, after polling for up to ``spin_s`` [s] (see :data:`WAIT_SPIN_S`)."""
+    if spin_s > 0 and not connection.poll():
+        deadline = time.perf_counter() + spin_s
+        while not connection.poll() and time.perf_counter() < deadline:
+            pass
+    return connection.recv()
+
+
 def numba_threads(count: int) -> int:
     """Set numba's thread count for the calling thread (a thread-local setting) to ``count``; returns the previous one."""
     import numba
@@ -90,8 +110,12 @@ def numba_threads(count: int) -> int:
     return before
 
 
-def _serve(connection: Connection, factory: ShardFactory, n_envs: int, first_env_index: int, kwargs: dict[str, Any]) -> None:
-    """A worker's loop: build the shard, then answer (command, argument) messages until ``close``."""
+def _serve(connection: Connection, factory: ShardFactory, n_envs: int, first_env_index: int, kwargs: dict[str, Any],
+           spin_s: float = 0.0) -> None:
+    """A worker's loop: build the shard, then answer (command, argument) messages until ``close``.
+
+    ``spin_s``: the caller's :data:`WAIT_SPIN_S` (polling before each wait for a command).
+    """
     numba_threads(1)  # the workers are the parallelism; threads would only contend for the cores
     try:
         shard = factory(n_envs, first_env_index=first_env_index, **kwargs)
@@ -100,7 +124,7 @@ def _serve(connection: Connection, factory: ShardFactory, n_envs: int, first_env
         _report(connection, error)
         return
     while True:
-        command, argument = connection.recv()
+        command, argument = _receive(connection, spin_s)
         try:
             if command == "close":
                 shard.close()
@@ -176,13 +200,14 @@ class ShardedVectorEnv:
         self.n_envs = n_envs
         context = multiprocessing.get_context("spawn")  # fork would copy numba's OpenMP state into the child
         self._bounds = np.cumsum([0, *self.shard_sizes])
+        self._spin_s = WAIT_SPIN_S
         # Indexed by shard: shard 0 (the caller's) has no pipe and no process.
         self._connections: list[Connection | None] = [None]
         self._processes: list[Any] = [None]
         for w in range(1, workers):
             parent, child = context.Pipe()
             process = context.Process(target=_serve, args=(child, factory, self.shard_sizes[w], int(self._bounds[w]),
-                                                           kwargs), daemon=True)  # fmt: skip
+                                                           kwargs, self._spin_s), daemon=True)  # fmt: skip
             process.start()
             child.close()
             self._connections.append(parent)
@@ -231,7 +256,7 @@ class ShardedVectorEnv:
             if connection is None:  # the caller's shard
                 continue
             try:
-                status, reply = connection.recv()  # every worker answers, so the pipes stay in step after an error
+                status, reply = _receive(connection, self._spin_s)  # every worker answers, so the pipes stay in step after an error
             except EOFError:  # the worker process is gone (killed, out of memory, a crash in compiled code)
                 raise self._died(w) from None
             if status == "error" and failure is None:
