@@ -384,6 +384,35 @@ def test_predict_kernel_folds_speed_scales_as_fold_speed_scale(threaded: bool) -
     assert not np.array_equal(folded, noise)  # the scales did change the draws
 
 
+@pytest.mark.skipif(not kernels.AVAILABLE, reason="numba kernels")
+@pytest.mark.parametrize("threaded", [False, True])
+def test_row_predict_is_the_one_particle_arc_bit_for_bit(threaded: bool) -> None:
+    # The row kernel takes every particle's sin(h)/h from its series first and recomputes it exactly only where
+    # |h| >= 0.05: each particle must still get the one-particle step's bits, in both regimes.
+    from coopnav_env.filter.particle_filter import NO_SPEED_SCALE
+
+    rng = np.random.default_rng(8)
+    rows, m_count, wheelbase, dt, limit = 24 if threaded else 4, 64, 0.5, 0.1, 0.5
+    particles = rng.uniform(-2.0, 2.0, (rows, m_count, 3))
+    controls = np.column_stack([rng.uniform(-1.2, 1.2, rows), rng.uniform(-0.6, 0.6, rows)])
+    control_std = np.tile([0.05, 0.03], (rows, 1))
+    noise = 3.0 * rng.standard_normal((rows, m_count, 2))
+    expected = particles.copy()
+    halves = []
+    for b in range(rows):
+        for m in range(m_count):
+            speed = controls[b, 0] + control_std[b, 0] * noise[b, m, 0]
+            second = controls[b, 1] + control_std[b, 1] * noise[b, m, 1]
+            halves.append(0.5 * speed * np.tan(np.clip(second, -limit, limit)) / wheelbase * dt)
+            kernels._advance(expected, b, m, speed, second, kernels.YAW_FROM_STEERING, wheelbase, dt, limit)
+    kernel = kernels.predict_parallel if threaded else kernels.predict
+    kernel(particles, controls, control_std, noise, NO_SPEED_SCALE, np.zeros(rows), kernels.YAW_FROM_STEERING, wheelbase,
+           dt, limit)  # fmt: skip
+    np.testing.assert_array_equal(particles, expected)
+    wide = np.abs(halves) >= 0.05
+    assert 0.05 < wide.mean() < 0.95  # both regimes are exercised
+
+
 @pytest.mark.parametrize("backend", ["numpy", "numba"])
 def test_roughening_with_shrinkage_keeps_the_clouds_covariance(backend: str) -> None:
     # Liu and West: shrinking towards the mean by a = sqrt(1 - (scale h)^2) before the jitter keeps the cloud's

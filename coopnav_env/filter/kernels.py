@@ -121,26 +121,48 @@ def _advance_row(
     for m in range(n_particles):
         second[m] = controls[r, 1] + control_std[r, 1] * noise[r, m, 1]
         theta[m] = particles[b, m, 2]
+    # _arc's two cases apart: the series for every particle first, then sin(h) / h only where |h| >= 0.05
+    # (rare: a fast, sharp turn), so the loop does not evaluate a sine it discards. second then holds h, dx the chord.
+    turn, chord = second, dx
+    wide = 0
     for m in range(n_particles):
-        half, chord = _arc(speed[m], second[m], yaw_mode, wheelbase, dt, second_limit)
-        sin_heading, cos_heading = fast_math.sin_cos(theta[m] + half)
-        dx[m], dy[m] = chord * cos_heading, chord * sin_heading
-        theta[m] = fast_math.wrap(theta[m] + 2.0 * half)
+        half = _half_turn(speed[m], second[m], yaw_mode, wheelbase, dt, second_limit)
+        turn[m] = half
+        chord[m] = speed[m] * dt * _sinc_series(half)
+        wide += not abs(half) < 0.05
+    if wide:
+        for m in range(n_particles):
+            if not abs(turn[m]) < 0.05:
+                chord[m] = speed[m] * dt * (fast_math.sin(turn[m]) / turn[m])
+    for m in range(n_particles):
+        sin_heading, cos_heading = fast_math.sin_cos(theta[m] + turn[m])
+        length = chord[m]
+        dx[m], dy[m] = length * cos_heading, length * sin_heading
+        theta[m] = fast_math.wrap(theta[m] + 2.0 * turn[m])
     for m in range(n_particles):
         particles[b, m, 0] += dx[m]
         particles[b, m, 1] += dy[m]
         particles[b, m, 2] = theta[m]
 
 
+def _half_turn(speed: float, second: float, yaw_mode: int, wheelbase: float, dt: float, second_limit: float) -> float:
+    # Half the heading change [rad] of one particle's step under noisy inputs (speed, second), second clipped.
+    second = min(max(second, -second_limit), second_limit)
+    yaw_rate = speed * fast_math.tan(second) / wheelbase if yaw_mode == YAW_FROM_STEERING else second
+    return 0.5 * yaw_rate * dt
+
+
+def _sinc_series(half: float) -> float:
+    # sin(h)/h by its Taylor series, exact to 1e-12 for |h| < 0.05.
+    h2 = half * half
+    return 1.0 - h2 / 6.0 * (1.0 - h2 / 20.0)
+
+
 def _arc(speed: float, second: float, yaw_mode: int, wheelbase: float, dt: float, second_limit: float) -> tuple[float, float]:
     # Half the heading change [rad] and the chord [m] of one particle's exact arc under noisy inputs (speed, second).
     # fast_math's branch-free functions instead of libm's, so that the particle loops around this vectorize.
-    second = min(max(second, -second_limit), second_limit)
-    yaw_rate = speed * fast_math.tan(second) / wheelbase if yaw_mode == YAW_FROM_STEERING else second
-    half = 0.5 * yaw_rate * dt
-    h2 = half * half
-    # sin(h)/h: the Taylor series is exact to 1e-12 for |h| < 0.05.
-    sinc = 1.0 - h2 / 6.0 * (1.0 - h2 / 20.0) if abs(half) < 0.05 else fast_math.sin(half) / half
+    half = _half_turn(speed, second, yaw_mode, wheelbase, dt, second_limit)
+    sinc = _sinc_series(half) if abs(half) < 0.05 else fast_math.sin(half) / half
     return half, speed * dt * sinc
 
 
@@ -417,6 +439,8 @@ if AVAILABLE:
     _geometry = numba.njit(cache=True, inline="always", error_model="numpy")(_geometry)
     _variances = numba.njit(cache=True, inline="always", error_model="numpy")(_variances)
     _bearing = numba.njit(cache=True, inline="always", error_model="numpy")(_bearing)
+    _half_turn = numba.njit(cache=True, inline="always", error_model="numpy")(_half_turn)
+    _sinc_series = numba.njit(cache=True, inline="always", error_model="numpy")(_sinc_series)
     _arc = numba.njit(cache=True, inline="always", error_model="numpy")(_arc)
     _advance = numba.njit(cache=True, inline="always", error_model="numpy")(_advance)
     _advance_row = numba.njit(cache=True, inline="always", error_model="numpy")(_advance_row)

@@ -256,7 +256,7 @@ class ShardedVectorEnv:
             if connection is None:  # the caller's shard
                 continue
             try:
-                status, reply = _receive(connection, self._spin_s)  # every worker answers, so the pipes stay in step after an error
+                status, reply = _receive(connection, self._spin_s)  # every worker answers: the pipes stay in step
             except EOFError:  # the worker process is gone (killed, out of memory, a crash in compiled code)
                 raise self._died(w) from None
             if status == "error" and failure is None:
