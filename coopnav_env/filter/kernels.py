@@ -364,45 +364,44 @@ def _weighted_pose_mean_rows(
 def _pose_mean_row(
     particles: np.ndarray, b: int, weights: np.ndarray, r: int, min_weight: float, mean: np.ndarray, cov: np.ndarray, out: int
 ) -> None:
-    # Filter b's estimate under the weights of row r, into mean[out], cov[out]. The headings' sines, cosines and
-    # wrapped residuals in loops of their own over contiguous buffers (vectorized), the sums in order.
+    # Filter b's estimate under the weights of row r, into mean[out], cov[out]. Everything per particle (sines,
+    # cosines, wrapped residuals, offsets, weights over their total) in loops of their own over contiguous buffers
+    # (vectorized); the loops that remain are the sums, in order, as their chains of additions allow.
     n_particles = particles.shape[1]
-    buffers = np.empty((3, n_particles))
-    heading, sines, cosines = buffers[0], buffers[1], buffers[2]
+    buffers = np.empty((6, n_particles))
+    xs, ys, heading, sines, cosines, share = buffers[0], buffers[1], buffers[2], buffers[3], buffers[4], buffers[5]
     for m in range(n_particles):
-        heading[m] = particles[b, m, 2]
+        xs[m], ys[m], heading[m] = particles[b, m, 0], particles[b, m, 1], particles[b, m, 2]
     for m in range(n_particles):
         sines[m], cosines[m] = fast_math.sin_cos(heading[m])
+    row = weights[r]
     total = 0.0
     for m in range(n_particles):
-        if weights[r, m] > min_weight:
-            total += weights[r, m]
+        if row[m] > min_weight:
+            total += row[m]
     # Eq. 4 keeps the weights above w_min; when none is above, every particle counts (weights sum to 1).
     threshold = min_weight if total > 0.0 else -1.0
     if total <= 0.0:
         total = 1.0
     sx = sy = ss = sc = 0.0
     for m in range(n_particles):
-        w = weights[r, m]
+        w = row[m]
         if w > threshold:
-            sx += w * particles[b, m, 0]
-            sy += w * particles[b, m, 1]
+            sx += w * xs[m]
+            sy += w * ys[m]
             ss += w * sines[m]
             sc += w * cosines[m]
     mx, my, mtheta = sx / total, sy / total, math.atan2(ss, sc)
     mean[out, 0], mean[out, 1], mean[out, 2] = mx, my, mtheta
-    for m in range(n_particles):  # the heading residuals, over the sines' buffer
+    for m in range(n_particles):  # the residuals over the positions' and sines' buffers, the weights' shares
+        xs[m] = xs[m] - mx
+        ys[m] = ys[m] - my
         sines[m] = fast_math.wrap(heading[m] - mtheta)
-    # Sums in locals, not in cov: the compiler cannot rule out that cov aliases the particles, so sums in cov
-    # would be stored and reloaded every particle. The same additions in the same order.
+        share[m] = row[m] / total
     c00 = c01 = c02 = c11 = c12 = c22 = 0.0
     for m in range(n_particles):
-        w = weights[r, m]
-        if w > threshold:
-            w /= total
-            r0 = particles[b, m, 0] - mx
-            r1 = particles[b, m, 1] - my
-            r2 = sines[m]
+        if row[m] > threshold:
+            w, r0, r1, r2 = share[m], xs[m], ys[m], sines[m]
             c00 += w * r0 * r0
             c01 += w * r0 * r1
             c02 += w * r0 * r2
