@@ -296,3 +296,20 @@ def test_the_batched_update_refuses_a_nan_likelihood_among_impossible_particles(
     total[3, 7] = np.nan
     with pytest.raises(ValueError, match="NaN"):
         bank.update_and_resample(filters, total, np.ones(4, dtype=bool), 0.5, 0.0, np.zeros(3))
+
+
+@pytest.mark.parametrize("keys", [[], [4], [0, 0, 1, 3, 3, 3, 7], [2, 2, 2], [0, 1, 2, 3]])
+def test_sorted_runs_are_the_numpy_runs(keys: list[int]) -> None:
+    # One compiled call for the runs of a nondecreasing key array: bounds, keys and "my successor shares my key".
+    array = np.asarray(keys, dtype=np.int64)
+    runs = batch_kernels.sorted_runs(array)
+    assert runs is not None
+    bounds, run_keys, pair_next = runs
+    starts = np.flatnonzero(np.concatenate(([True], array[1:] != array[:-1]))) if len(array) else np.zeros(0, np.int64)
+    np.testing.assert_array_equal(bounds, np.append(starts, len(array)))
+    np.testing.assert_array_equal(run_keys, array[starts])
+    np.testing.assert_array_equal(pair_next, np.append(array[:-1] == array[1:], False)[: len(array)])
+
+
+def test_sorted_runs_refuse_keys_out_of_order() -> None:
+    assert batch_kernels.sorted_runs(np.array([0, 2, 1, 3], dtype=np.int64)) is None

@@ -146,6 +146,37 @@ def _add_and_normalize_rows(log_weights: np.ndarray, log_likelihood: np.ndarray,
             rejected[b] += 1
 
 
+def _sorted_runs(keys: np.ndarray, starts: np.ndarray, run_keys: np.ndarray, pair_next: np.ndarray) -> int:
+    # keys (K,): where each run of equal keys starts (starts[:R], and starts[R] = K), its key (run_keys[:R]) and
+    # whether entry k's successor has its key (pair_next); returns R, or -1 as soon as a key is below its predecessor.
+    n_keys = keys.shape[0]
+    count = 0
+    for k in range(n_keys):
+        if k > 0 and keys[k] < keys[k - 1]:
+            return -1
+        if k == 0 or keys[k] != keys[k - 1]:
+            starts[count] = k
+            run_keys[count] = keys[k]
+            count += 1
+        pair_next[k] = k + 1 < n_keys and keys[k + 1] == keys[k]
+    starts[count] = n_keys
+    return count
+
+
+def sorted_runs(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The runs of equal entries of ``keys (K,)`` int64, when it is nondecreasing (else None), in one compiled call.
+
+    Returns:
+        ``bounds (R + 1,)``: run r is ``keys[bounds[r]:bounds[r + 1]]``; ``run_keys (R,)``: their keys;
+        ``pair_next (K,)``: whether entry k and entry k + 1 share a key.
+    """
+    starts, run_keys = np.empty(len(keys) + 1, dtype=np.int64), np.empty(len(keys), dtype=np.int64)
+    pair_next = np.empty(len(keys), dtype=np.bool_)
+    count = _sorted_runs_kernel(keys, starts, run_keys, pair_next)
+    return None if count < 0 else (starts[: count + 1], run_keys[:count], pair_next)
+
+
+_sorted_runs_kernel: Any = _sorted_runs
 _row_log_likelihood_serial: Any = _row_log_likelihood
 _row_log_likelihood_parallel: Any = _row_log_likelihood
 _add_and_normalize_rows_serial: Any = _add_and_normalize_rows
@@ -156,6 +187,7 @@ if kernels.AVAILABLE:  # the njit dispatchers replace the plain functions (the p
     # error_model="numpy" (divisions free of side effects): the particle loops vectorize (see kernels).
     _add_group = numba.njit(cache=True, inline="always", error_model="numpy")(_add_group)
     _term_values = numba.njit(cache=True, inline="always", error_model="numpy")(_term_values)
+    _sorted_runs_kernel = numba.njit(cache=True)(_sorted_runs)
     _row_log_likelihood_serial = numba.njit(cache=True, error_model="numpy")(_row_log_likelihood)
     _row_log_likelihood_parallel = numba.njit(cache=True, parallel=True, error_model="numpy")(threaded_twin(_row_log_likelihood))
     _add_and_normalize_rows_serial = numba.njit(cache=True, error_model="numpy")(_add_and_normalize_rows)

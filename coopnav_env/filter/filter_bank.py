@@ -231,15 +231,14 @@ class FilterBank:
         ranges = np.concatenate([group.ranges for _, group, _, _ in groups])
         bearings = np.concatenate([group.bearings for _, group, _, _ in groups])
         beacon_only = all(group.anchors[0] == BEACON for _, group, _, _ in groups)
-        if beacon_only and bool((row_of[1:] >= row_of[:-1]).all()):
+        runs = batch_kernels.sorted_runs(row_of) if beacon_only else None
+        if runs is not None:
             # The common step: beacon terms alone, already in row order (what the sort would leave), one group,
             # every anchor the beacon's pose: no sort, no gathers, no teammate products before a row's terms.
             # The beacon's pose is exact (zero covariance): extra_variances would add +0.0 to every term.
-            starts = np.flatnonzero(np.concatenate(([True], row_of[1:] != row_of[:-1])))
-            splits = starts
-            pair_next = np.zeros(len(row_of), dtype=np.bool_)
-            pair_next[:-1] = row_of[:-1] == row_of[1:]
-            range_var, bearing_var = np.zeros(len(row_of)), np.zeros(len(row_of))
+            bounds, rows, pair_next = runs
+            splits = bounds[:-1]
+            range_var = bearing_var = np.zeros(len(row_of))  # read only
         else:
             covariances = np.concatenate([covs for *_, covs in groups]) if anchor_uncertainty else None
             group_of = np.concatenate([np.full(len(group.robots), int(group.anchors[0] == BEACON)) for _, group, _, _ in groups])
@@ -256,7 +255,7 @@ class FilterBank:
             range_var, bearing_var = extra_variances(
                 len(row_of), observes, ranges, covariances, second_order=model.teammate_second_order
             )
-        rows, bounds = row_of[starts], np.append(starts, len(row_of))
+            rows, bounds = row_of[starts], np.append(starts, len(row_of))
         params, kind = batch_kernels.kernel_parameters(model)
         batch_kernels.row_log_likelihood(
             self.particles, np.asarray(rows, dtype=np.int64), np.asarray(bounds, dtype=np.int64),

@@ -75,7 +75,7 @@ def check_actions(parsed: FloatArray, agents: Sequence[str], warned: bool, stack
         if not warned:
             warnings.warn("actions outside [-1, 1] are clipped (warned once per env)", stacklevel=stacklevel)
             warned = True
-        parsed = np.clip(parsed, -1.0, 1.0)
+        parsed = parsed.clip(-1.0, 1.0)
     return parsed, warned
 
 
@@ -278,8 +278,7 @@ class BatchEngine:
         streams = [stream for robots in self.motion_rngs for stream in robots]  # env by env, robot by robot
         noise = _draw_normals(streams, (2,)).reshape(self.n_envs, config.n_robots, 2)
         true_speed = commands[..., 0] * (self.speed_scale + robot.speed_noise_frac * noise[..., 0])
-        true_steering = np.clip(
-            commands[..., 1] + self.steering_offset + robot.steering_noise_std_rad * noise[..., 1],
+        true_steering = (commands[..., 1] + self.steering_offset + robot.steering_noise_std_rad * noise[..., 1]).clip(
             -robot.max_steering_rad,
             robot.max_steering_rad,
         )

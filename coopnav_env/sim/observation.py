@@ -194,7 +194,7 @@ def build_observations(
         ess_fraction: ``([E,] N)`` ESS / M.
         last_actions: ``([E,] N, 2)`` last normalized (clipped) actions.
     """
-    batched = np.ndim(scan) == 3
+    batched = (scan.ndim if isinstance(scan, np.ndarray) else np.ndim(scan)) == 3
     if not batched:
         scan, estimates, covariances = scan[None], estimates[None], covariances[None]
         ess_fraction, last_actions = np.asarray(ess_fraction)[None], last_actions[None]

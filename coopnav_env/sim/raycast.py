@@ -74,7 +74,7 @@ _FILLED: dict[tuple[float, int], FloatArray] = {}  # read-only (n,) arrays of on
 
 def _per_item(value: FloatArray | float, n: int, name: str) -> FloatArray:
     """A scalar or ``(n,)`` array as a contiguous float64 ``(n,)`` array (a scalar's: read-only, shared)."""
-    if isinstance(value, (float, int)) or np.ndim(value) == 0:
+    if isinstance(value, (float, int)) or (value.ndim if isinstance(value, np.ndarray) else np.ndim(value)) == 0:
         key = (float(value), n)  # type: ignore[arg-type]
         filled = _FILLED.get(key)
         if filled is None:
@@ -159,7 +159,7 @@ def cast_rays_batch(
         group_reach = np.zeros(len(segment_mask))
     if group_facing is None:
         group_facing = np.zeros(0)
-    elif np.shape(group_facing) != (len(segment_mask),) or not cull:
+    elif np.asarray(group_facing).shape != (len(segment_mask),) or not cull:
         raise ValueError(f"group_facing needs group_center and group_reach and shape ({len(segment_mask)},), "
                          f"got {np.shape(group_facing)}")
     if parallel is None:

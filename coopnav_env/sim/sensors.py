@@ -68,7 +68,7 @@ class BatchDetections:
 def _check_batch(world: BatchWorld, poses: FloatArray, rngs: Sequence[np.random.Generator] | None = None) -> None:
     """Raise ValueError unless ``poses`` is ``(E, N, 3)`` for the batch and there is one generator per env."""
     expected = (world.n_envs, world.n_robots, 3)
-    if np.shape(poses) != expected:
+    if (poses.shape if isinstance(poses, np.ndarray) else np.shape(poses)) != expected:  # no wrapper for an array
         raise ValueError(f"poses must have shape (n_envs, n_robots, 3) = {expected}, got {np.shape(poses)}")
     if rngs is not None and len(rngs) != world.n_envs:
         raise ValueError(f"need one generator per env ({world.n_envs}), got {len(rngs)}")
@@ -126,7 +126,7 @@ class BatchLaserScanner:
         _check_batch(self.world, poses)
         n_envs, n_robots = poses.shape[:2]
         n_rays = len(self.relative_angles)
-        origins = np.repeat(poses[..., :2], n_rays, axis=1).reshape(-1, 2)
+        origins = poses[..., :2].repeat(n_rays, axis=1).reshape(-1, 2)
         angles = (poses[..., 2:3] + self.relative_angles).reshape(-1)
         self.world.worlds[0].write_box_segments(poses, self.geometry.segments[:, : 4 * n_robots])
         ranges = cast_rays_batch(
@@ -137,7 +137,7 @@ class BatchLaserScanner:
             self.geometry,
             self._segment_mask,
             self._ray_group,
-            group_center=np.repeat(poses[..., :2].reshape(-1, 2), self._sectors, axis=0),
+            group_center=poses[..., :2].reshape(-1, 2).repeat(self._sectors, axis=0),
             group_reach=self.config.range_max_m,
             group_facing=(poses[..., 2:3] + self._sector_facing).reshape(-1),
             half_width=math.pi if self.config.full_circle else self.config.sector_half_width_rad,
@@ -150,7 +150,7 @@ class BatchLaserScanner:
         _check_batch(self.world, poses, rngs)
         ranges = self.true_ranges(poses)
         noise = self.config.range_noise_std_m * _draw_normals(rngs, ranges.shape[1:])
-        return np.clip(ranges + noise, 0.0, self.config.range_max_m)
+        return (ranges + noise).clip(0.0, self.config.range_max_m)
 
 
 class LaserScanner:
