@@ -87,8 +87,9 @@ WAIT_SPIN_S = 0.002
 for its next command). Read when the env is built, workers included; 0: sleep at once.
 
 In a virtual machine a sleeping process's wake-up costs tens to hundreds of microseconds, twice a step; the
-other side usually answers within a millisecond (E = 64 on 2 cores, 256 particles: 5 to 10 % more env-steps/s).
-The poll burns its core meanwhile, which on a machine with a process per core would otherwise idle."""
+other side usually answers within a millisecond. On 2 cores: +4 % env-steps/s at E = 64 and 256 particles,
++5.5 % at E = 16, nothing measurable at the default config (docs/benchmarks.md, round 13). The poll burns its
+core meanwhile, which on a machine with a process per core would otherwise idle."""
 
 
 def _receive(connection: Connection, spin_s: float) -> Any:
