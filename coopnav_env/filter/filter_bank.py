@@ -238,7 +238,7 @@ class FilterBank:
             # The beacon's pose is exact (zero covariance): extra_variances would add +0.0 to every term.
             bounds, rows, pair_next = runs
             splits = bounds[:-1]
-            range_var = bearing_var = np.zeros(len(row_of))  # read only
+            range_var = bearing_var = np.zeros(len(row_of))  # one array for both: the kernel only reads them
         else:
             covariances = np.concatenate([covs for *_, covs in groups]) if anchor_uncertainty else None
             group_of = np.concatenate([np.full(len(group.robots), int(group.anchors[0] == BEACON)) for _, group, _, _ in groups])
