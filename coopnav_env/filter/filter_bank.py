@@ -246,7 +246,10 @@ class FilterBank:
             row_of, group_of = row_of[order], group_of[order]
             anchors, observes, ranges, bearings = anchors[order], observes[order], ranges[order], bearings[order]
             covariances = covariances[order] if covariances is not None else None
-            starts = np.flatnonzero(np.concatenate(([True], row_of[1:] != row_of[:-1])))  # row_of is sorted
+            runs = batch_kernels.sorted_runs(row_of)
+            assert runs is not None  # row_of is sorted now
+            bounds, rows, _ = runs
+            starts = bounds[:-1]
             # A row's first-group terms end where its second group (beacon terms) begins.
             splits = starts + np.add.reduceat(group_of == 0, starts)
             pair_next = np.zeros(len(row_of), dtype=np.bool_)
@@ -255,7 +258,6 @@ class FilterBank:
             range_var, bearing_var = extra_variances(
                 len(row_of), observes, ranges, covariances, second_order=model.teammate_second_order
             )
-            rows, bounds = row_of[starts], np.append(starts, len(row_of))
         params, kind = batch_kernels.kernel_parameters(model)
         batch_kernels.row_log_likelihood(
             self.particles, np.asarray(rows, dtype=np.int64), np.asarray(bounds, dtype=np.int64),
